@@ -1,0 +1,90 @@
+"""The description of a team of heterogeneous agents, shared by the simulator, the trainer and the ROS nodes.
+
+Heterogeneity is data: a team is a tuple of agent types, each with its own observation and action sizes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["AgentTypeSpec", "StepOutput", "TeamSpec"]
+
+
+@dataclass(frozen=True)
+class AgentTypeSpec:
+    """One agent type: every agent of a type shares observation size, action set and (in STSR) one policy."""
+
+    name: str
+    agent_names: tuple[str, ...]
+    obs_size: int
+    n_actions: int
+    action_names: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.action_names) != self.n_actions:
+            raise ValueError(
+                f"type {self.name!r}: {len(self.action_names)} action names for n_actions={self.n_actions}; "
+                "give one name per action"
+            )
+        if self.obs_size <= 0 or self.n_actions <= 0 or not self.agent_names:
+            raise ValueError(
+                f"type {self.name!r}: obs_size={self.obs_size}, n_actions={self.n_actions}, "
+                f"agents={self.agent_names!r}; all must be positive / non-empty"
+            )
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.agent_names)
+
+
+@dataclass(frozen=True)
+class TeamSpec:
+    """A team: its agent types in a stable order, the global state size and the episode limit."""
+
+    types: tuple[AgentTypeSpec, ...]
+    state_size: int
+    episode_limit: int
+
+    @property
+    def type_names(self) -> tuple[str, ...]:
+        return tuple(t.name for t in self.types)
+
+    @property
+    def agent_names(self) -> tuple[str, ...]:
+        """All agents, types in order, agents of a type in order."""
+        return tuple(a for t in self.types for a in t.agent_names)
+
+    @property
+    def n_agents(self) -> int:
+        return sum(t.n_agents for t in self.types)
+
+    def type_of(self, agent_name: str) -> AgentTypeSpec:
+        for t in self.types:
+            if agent_name in t.agent_names:
+                return t
+        raise KeyError(f"agent {agent_name!r} is not in this team; agents are {self.agent_names!r}")
+
+    def agent_types(self) -> dict[str, list[str]]:
+        """The mapping type name -> agent names, as the trainer takes it."""
+        return {t.name: list(t.agent_names) for t in self.types}
+
+    def __getitem__(self, type_name: str) -> AgentTypeSpec:
+        for t in self.types:
+            if t.name == type_name:
+                return t
+        raise KeyError(f"type {type_name!r} is not in this team; types are {self.type_names!r}")
+
+
+@dataclass
+class StepOutput:
+    """What one step of B worlds returns. Arrays have a leading world axis of size B."""
+
+    reward: npt.NDArray[np.float32]
+    terminated: npt.NDArray[np.bool_]
+    truncated: npt.NDArray[np.bool_]
+    won: npt.NDArray[np.bool_]
+    invalid_actions: npt.NDArray[np.int64]
+    extras: dict[str, npt.NDArray[np.generic]] = field(default_factory=dict)
