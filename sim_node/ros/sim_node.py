@@ -1,0 +1,279 @@
+"""The simulator as a ROS 2 node: steps the training core (one world) in lock-step with one agent node per robot.
+
+Each step the node publishes every robot's observation on ``/<robot>/observation``, waits for each robot's answer on
+``/<robot>/action`` until ``step_timeout_s``, substitutes stop for the answers that did not arrive (counted as missing
+actions), and steps the same ``SkirmishCore`` the trainer uses; no game rule lives here. At an episode's end it
+publishes the final observations (``terminated``/``truncated`` set, nothing owed) and an ``EpisodeStatus`` on
+``/episode``. Episode ``e`` is reset with seed ``seed + e``. At exit it prints a summary (and writes it as JSON to
+``summary_file`` when given); ``trace_file`` records every step's actions as JSON lines.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from stsr_ros._rclpy import rclpy
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from stsr_msgs.msg import AgentAction, AgentObservation, EpisodeStatus
+
+from sim_node.core import SkirmishCore
+from sim_node.scenarios import load_scenario
+from stsr_ros.qos import ACTION_QOS, EPISODE_QOS, OBSERVATION_QOS
+
+__all__ = ["RunSummary", "SimNode", "main"]
+
+
+@dataclass
+class RunSummary:
+    """What a run of the simulator node did, printed at exit."""
+
+    scenario: str
+    episodes: int = 0
+    wins: int = 0
+    steps: int = 0
+    agent_steps: int = 0
+    missing_actions: int = 0
+    steps_with_missing_action: int = 0
+    fallback_actions: int = 0
+    late_actions: int = 0
+    invalid_actions: int = 0
+    returns: list[float] = field(default_factory=list)
+    lengths: list[int] = field(default_factory=list)
+    won: list[bool] = field(default_factory=list)
+    round_trip_ms: list[float] = field(default_factory=list)
+
+    def report(self) -> dict[str, Any]:
+        trips = np.asarray(self.round_trip_ms) if self.round_trip_ms else np.zeros(1)
+        report = asdict(self)
+        del report["round_trip_ms"]
+        report.update(
+            win_rate=self.wins / max(self.episodes, 1),
+            mean_return=float(np.mean(self.returns)) if self.returns else 0.0,
+            missing_step_fraction=self.steps_with_missing_action / max(self.steps, 1),
+            step_round_trip_ms_median=float(np.median(trips)),
+            step_round_trip_ms_p99=float(np.percentile(trips, 99)),
+        )
+        return report
+
+
+class SimNode(Node):
+    """Steps one world of the skirmish core against the team's agent nodes."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("sim", **kwargs)
+        self.declare_parameter("scenario", "MMM2", ParameterDescriptor(description="Built-in scenario name."))
+        self.declare_parameter("episodes", 1, ParameterDescriptor(description="Episodes to run before exiting."))
+        self.declare_parameter("seed", 0, ParameterDescriptor(description="Episode e is reset with seed + e."))
+        self.declare_parameter(
+            "step_timeout_s",
+            1.0,
+            ParameterDescriptor(description="Seconds to wait for the robots' actions before substituting stop."),
+        )
+        self.declare_parameter(
+            "step_period_s",
+            0.0,
+            ParameterDescriptor(description="Minimum seconds per step (0.1 = 10 Hz); 0 steps as fast as answers come."),
+        )
+        self.declare_parameter(
+            "start_timeout_s",
+            30.0,
+            ParameterDescriptor(description="Seconds to wait for every robot's agent to connect before episode 0."),
+        )
+        self.declare_parameter("trace_file", "", ParameterDescriptor(description="JSON-lines trace of every step."))
+        self.declare_parameter("summary_file", "", ParameterDescriptor(description="Write the exit summary as JSON."))
+        self.scenario_name = str(self.get_parameter("scenario").value)
+        self.core = SkirmishCore(load_scenario(self.scenario_name), num_worlds=1)
+        self.spec = self.core.spec
+        self.summary = RunSummary(scenario=self.scenario_name)
+        self._stop_action = {
+            t.name: t.action_names.index("stop") if "stop" in t.action_names else 0 for t in self.spec.types
+        }
+        self._observation_publishers = {
+            agent: self.create_publisher(AgentObservation, f"/{agent}/observation", OBSERVATION_QOS)
+            for agent in self.spec.agent_names
+        }
+        self._action_subscriptions = [
+            self.create_subscription(AgentAction, f"/{agent}/action", self._on_action, ACTION_QOS)
+            for agent in self.spec.agent_names
+        ]
+        self._episode_publisher = self.create_publisher(EpisodeStatus, "/episode", EPISODE_QOS)
+        self._pending: dict[str, AgentAction] = {}
+        self._awaited: tuple[int, int] = (-1, -1)  # (episode_id, step) whose actions are being collected
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self)
+
+    def _on_action(self, msg: AgentAction) -> None:
+        if (int(msg.episode_id), int(msg.step)) != self._awaited or msg.agent_id not in self._observation_publishers:
+            self.summary.late_actions += 1
+            return
+        self._pending[msg.agent_id] = msg
+
+    def wait_for_agents(self) -> bool:
+        """Spin until every robot's observation has a reader and its action a writer, or ``start_timeout_s``."""
+        deadline = time.monotonic() + float(self.get_parameter("start_timeout_s").value)
+        while time.monotonic() < deadline:
+            connected = all(p.get_subscription_count() > 0 for p in self._observation_publishers.values()) and all(
+                s.get_publisher_count() > 0 for s in self._action_subscriptions
+            )
+            if connected:
+                return True
+            self._executor.spin_once(timeout_sec=0.05)
+        missing = [a for a, p in self._observation_publishers.items() if p.get_subscription_count() == 0]
+        self.get_logger().warning(f"starting without agents for {missing!r}; their actions will be stop")
+        return False
+
+    def run(self) -> RunSummary:
+        episodes = int(self.get_parameter("episodes").value)
+        seed = int(self.get_parameter("seed").value)
+        trace_path = str(self.get_parameter("trace_file").value)
+        with contextlib.ExitStack() as stack:
+            trace = stack.enter_context(Path(trace_path).open("w")) if trace_path else None
+            self.wait_for_agents()
+            for episode in range(episodes):
+                self.run_episode(episode, seed + episode, trace)
+        return self.summary
+
+    def _publish_observations(
+        self, episode_id: int, step: int, reward: float, terminated: bool, truncated: bool
+    ) -> None:
+        observations, masks = self.core.observations(), self.core.action_masks()
+        stamp = self.get_clock().now().to_msg()
+        for agent_type in self.spec.types:
+            for index, agent in enumerate(agent_type.agent_names):
+                msg = AgentObservation()
+                msg.header.stamp = stamp
+                msg.header.frame_id = agent
+                msg.agent_id = agent
+                msg.agent_type = agent_type.name
+                msg.episode_id = episode_id
+                msg.step = step
+                msg.observation = observations[agent_type.name][0, index].astype(np.float32)
+                msg.action_mask = masks[agent_type.name][0, index].tolist()
+                msg.reward = reward
+                msg.terminated = terminated
+                msg.truncated = truncated
+                self._observation_publishers[agent].publish(msg)
+
+    def _collect_actions(self, deadline: float) -> None:
+        while len(self._pending) < self.spec.n_agents:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            self._executor.spin_once(timeout_sec=remaining)
+
+    def run_episode(self, episode_id: int, seed: int, trace: TextIO | None) -> None:
+        self.core.reset([seed])
+        timeout = float(self.get_parameter("step_timeout_s").value)
+        period = float(self.get_parameter("step_period_s").value)
+        episode_return, missing_in_episode, step = 0.0, 0, 0
+        reward, terminated, truncated, won = 0.0, False, False, False
+        while True:
+            self._pending.clear()
+            self._awaited = (episode_id, step)
+            started = time.monotonic()
+            self._publish_observations(episode_id, step, reward, terminated, truncated)
+            if terminated or truncated:
+                break
+            self._collect_actions(started + timeout)
+            answered = time.monotonic()
+            actions: dict[str, np.ndarray] = {}
+            record: dict[str, int] = {}
+            missing: list[str] = []
+            for agent_type in self.spec.types:
+                chosen = np.empty((1, agent_type.n_agents), dtype=np.int64)
+                for index, agent in enumerate(agent_type.agent_names):
+                    answer = self._pending.get(agent)
+                    if answer is None:
+                        missing.append(agent)
+                        chosen[0, index] = self._stop_action[agent_type.name]
+                    else:
+                        chosen[0, index] = answer.action
+                        self.summary.fallback_actions += int(answer.fallback)
+                    record[agent] = int(chosen[0, index])
+                actions[agent_type.name] = chosen
+            if not missing:
+                self.summary.round_trip_ms.append((answered - started) * 1e3)
+            out = self.core.step(actions)
+            reward = float(out.reward[0])
+            terminated, truncated, won = bool(out.terminated[0]), bool(out.truncated[0]), bool(out.won[0])
+            episode_return += reward
+            missing_in_episode += len(missing)
+            self.summary.steps += 1
+            self.summary.agent_steps += self.spec.n_agents
+            self.summary.missing_actions += len(missing)
+            self.summary.steps_with_missing_action += int(bool(missing))
+            self.summary.invalid_actions += int(out.invalid_actions[0])
+            if trace is not None:
+                line = {"episode": episode_id, "seed": seed, "step": step, "actions": record, "missing": missing}
+                trace.write(json.dumps(line) + "\n")
+            step += 1
+            if period > 0:
+                # Hold the step rate; late answers that arrive meanwhile are drained and counted.
+                self._executor.spin_once(timeout_sec=0.0)
+                while (rest := started + period - time.monotonic()) > 0:
+                    self._executor.spin_once(timeout_sec=rest)
+        status = EpisodeStatus()
+        status.header.stamp = self.get_clock().now().to_msg()
+        status.scenario = self.scenario_name
+        status.episode_id = episode_id
+        status.length = step
+        status.won = won
+        status.episode_return = episode_return
+        status.missing_actions = missing_in_episode
+        status.done = True
+        self._episode_publisher.publish(status)
+        self.summary.episodes += 1
+        self.summary.wins += int(won)
+        self.summary.returns.append(episode_return)
+        self.summary.lengths.append(step)
+        self.summary.won.append(won)
+        if trace is not None:
+            line = {
+                "episode": episode_id,
+                "seed": seed,
+                "done": True,
+                "won": won,
+                "return": episode_return,
+                "length": step,
+            }
+            trace.write(json.dumps(line) + "\n")
+        self.get_logger().info(
+            f"episode {episode_id} (seed {seed}): won={won} return={episode_return:.3f} length={step} "
+            f"missing_actions={missing_in_episode}"
+        )
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run sim_node sim`` and ``python -m sim_node.ros.sim_node``."""
+    rclpy.init(args=list(args) if args is not None else sys.argv)
+    node = SimNode()
+    exit_code = 0
+    try:
+        summary = node.run()
+        report = summary.report()
+        print("sim summary: " + json.dumps(report), flush=True)
+        summary_path = str(node.get_parameter("summary_file").value)
+        if summary_path:
+            Path(summary_path).write_text(json.dumps(report, indent=2) + "\n")
+    except (KeyboardInterrupt, ExternalShutdownException):
+        exit_code = 130  # interrupted before the requested episodes were done
+        print("sim summary (interrupted): " + json.dumps(node.summary.report()), flush=True)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,296 @@
+"""The agent node: one process per robot, running its type's exported policy over DDS.
+
+Start-up contract (a lifecycle node, ``rclpy.lifecycle``):
+
+- *configure* reads the parameters, loads the type policy (sha256-checked) and creates the ``observation``
+  subscription and the ``action`` / ``diagnostics`` publishers, all relative to the node's namespace (the robot);
+- *activate* starts answering observations and publishing diagnostics;
+- *deactivate* stops answering; *cleanup* releases the policy and the topics.
+
+With ``autostart`` true (the default) the node configures and activates itself at start-up, so ``ros2 run stsr_ros
+agent`` alone gives a working robot; with ``autostart:=false`` a lifecycle manager (``ros2 lifecycle set``) drives it.
+
+The node never crashes on bad input. Each fault is logged once per ``log_throttle_s`` seconds per kind, counted on the
+``diagnostics`` topic, and, where the simulator is owed an action, answered with the type's safe action (stop) with
+``fallback=true``. A policy that fails its sha256 check leaves the node configured in fallback mode: it answers every
+observation with stop and reports ``policy_unavailable``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import Counter
+from collections.abc import Sequence
+
+from stsr_ros._rclpy import rclpy
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
+
+from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyRuntimeError
+from stsr_ros.export_manifest import ExportManifest
+from stsr_ros.policy_runtime import TypePolicyRuntime
+from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS
+
+__all__ = ["AgentNode", "main"]
+
+# Counters always present on the diagnostics topic, so a monitor sees zeros rather than missing names.
+COUNTER_NAMES = (
+    "observations",
+    "actions_sent",
+    "fallbacks",
+    "episodes",
+    "foreign_observations",
+    "repeated_steps",
+    "out_of_order_steps",
+    "skipped_steps",
+    "bad_observation_size",
+    "bad_action_mask_size",
+    "non_finite_observation",
+    "empty_action_mask",
+    "policy_unavailable",
+    "policy_errors",
+)
+
+
+class AgentNode(LifecycleNode):
+    """One robot's agent: observation in, greedy action of its type policy out."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__("agent", **kwargs)  # type: ignore[arg-type]
+        self.declare_parameter(
+            "policy", "", ParameterDescriptor(description="Export directory written by `python -m stsr_train export`.")
+        )
+        self.declare_parameter(
+            "agent_id",
+            "",
+            ParameterDescriptor(description="Agent name from the TeamSpec; empty = the last part of the namespace."),
+        )
+        self.declare_parameter(
+            "agent_type",
+            "",
+            ParameterDescriptor(
+                description="Agent type whose policy to run; empty = the type of agent_id in the export."
+            ),
+        )
+        self.declare_parameter(
+            "autostart", True, ParameterDescriptor(description="Configure and activate at start-up.")
+        )
+        self.declare_parameter(
+            "diagnostics_period_s",
+            1.0,
+            ParameterDescriptor(description="Seconds between diagnostics messages."),
+        )
+        self.declare_parameter(
+            "log_throttle_s",
+            5.0,
+            ParameterDescriptor(description="At most one log line per fault kind in this many seconds."),
+        )
+        self.declare_parameter(
+            "intra_op_threads",
+            1,
+            ParameterDescriptor(description="onnxruntime intra-op threads (1 is fastest for one small policy)."),
+        )
+        self.counters: Counter[str] = Counter({name: 0 for name in COUNTER_NAMES})
+        self.last_error = ""
+        self.agent_id = ""
+        self.runtime: TypePolicyRuntime | None = None
+        self.safe_action = 1
+        self._active = False
+        self._episode_id: int | None = None
+        self._last_step: int | None = None
+        self._last_answer: tuple[int, bool] = (0, False)
+        self._last_logged: dict[str, float] = {}
+        self._suppressed: Counter[str] = Counter()
+        self._observation_subscription = None
+        self._action_publisher = None
+        self._diagnostics_publisher = None
+        self._diagnostics_timer = None
+
+    # --- lifecycle ------------------------------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        policy_dir = str(self.get_parameter("policy").value)
+        self.agent_id = str(self.get_parameter("agent_id").value) or self.get_namespace().rstrip("/").split("/")[-1]
+        agent_type = str(self.get_parameter("agent_type").value)
+        if not self.agent_id:
+            self.get_logger().error("no agent_id: set -p agent_id:=<name> or run the node in the robot's namespace")
+            return TransitionCallbackReturn.FAILURE
+        try:
+            manifest = ExportManifest.read(policy_dir)  # type: ignore[arg-type]
+            type_policy = manifest.type_policy(agent_type) if agent_type else manifest.type_of_agent(self.agent_id)
+            self.safe_action = type_policy.safe_action
+            self.runtime = TypePolicyRuntime(
+                policy_dir, type_policy.type_name, intra_op_threads=int(self.get_parameter("intra_op_threads").value)
+            )
+            self.get_logger().info(
+                f"agent {self.agent_id!r}: type {type_policy.type_name!r} policy from {policy_dir!r} "
+                f"(run {manifest.source_run!r} step {manifest.source_step})"
+            )
+        except PolicyExportError as error:
+            # The robot stays on the team in fallback mode: it answers with stop, and says why on diagnostics.
+            self.runtime = None
+            self._fault("policy_unavailable", str(error), count=False)
+        self._action_publisher = self.create_lifecycle_publisher(AgentAction, "action", ACTION_QOS)
+        self._diagnostics_publisher = self.create_lifecycle_publisher(AgentDiagnostics, "diagnostics", DIAGNOSTICS_QOS)
+        self._observation_subscription = self.create_subscription(
+            AgentObservation, "observation", self._on_observation, OBSERVATION_QOS
+        )
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        result = super().on_activate(state)
+        self._active = True
+        period = float(self.get_parameter("diagnostics_period_s").value)
+        self._diagnostics_timer = self.create_timer(period, self.publish_diagnostics)
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        if self._diagnostics_timer is not None:
+            self.destroy_timer(self._diagnostics_timer)
+            self._diagnostics_timer = None
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        self._release()
+        return super().on_shutdown(state)
+
+    def _release(self) -> None:
+        if self._observation_subscription is not None:
+            self.destroy_subscription(self._observation_subscription)
+            self._observation_subscription = None
+        for publisher in (self._action_publisher, self._diagnostics_publisher):
+            if publisher is not None:
+                self.destroy_lifecycle_publisher(publisher)
+        self._action_publisher = self._diagnostics_publisher = None
+        self.runtime = None
+
+    # --- the control loop -----------------------------------------------------------------------------------------
+    def _on_observation(self, msg: AgentObservation) -> None:
+        if not self._active:
+            return
+        self.counters["observations"] += 1
+        if msg.agent_id != self.agent_id:
+            self._fault(
+                "foreign_observations",
+                f"observation for agent {msg.agent_id!r} arrived at agent {self.agent_id!r}; ignored "
+                "(check the namespace remapping of the simulator and this node)",
+            )
+            return
+        episode_id, step = int(msg.episode_id), int(msg.step)
+        # Step 0 always opens an episode, so a simulator restarted with the same episode ids still resets robots.
+        if episode_id != self._episode_id or step == 0:
+            self._episode_id, self._last_step = episode_id, None
+            self.counters["episodes"] += 1
+            if self.runtime is not None:
+                self.runtime.reset()
+        elif self._last_step is not None and step <= self._last_step:
+            if step == self._last_step:
+                # Answered already: repeat the same answer without advancing the recurrent state.
+                self._fault("repeated_steps", f"step {step} of episode {episode_id} seen twice; re-sent the answer")
+                self._send(msg, *self._last_answer)
+            else:
+                self._fault(
+                    "out_of_order_steps",
+                    f"step {step} of episode {episode_id} arrived after step {self._last_step}; ignored",
+                )
+            return
+        elif self._last_step is not None and step > self._last_step + 1:
+            self._fault(
+                "skipped_steps",
+                f"step {step} of episode {episode_id} follows step {self._last_step}; observations were lost",
+            )
+        self._last_step = step
+        if msg.terminated or msg.truncated:
+            return  # the episode's last observation: nothing is owed
+        action, fallback = self._decide(msg)
+        self._last_answer = (action, fallback)
+        self._send(msg, action, fallback)
+
+    def _decide(self, msg: AgentObservation) -> tuple[int, bool]:
+        if self.runtime is None:
+            self._fault("policy_unavailable", f"no usable policy: {self.last_error}")
+            return self.safe_action, True
+        try:
+            return self.runtime.act(msg.observation, msg.action_mask), False
+        except InputFaultError as fault:
+            self._fault(fault.counter, str(fault))
+        except PolicyRuntimeError as error:
+            self._fault("policy_errors", str(error))
+        self.runtime.record_action(self.safe_action)
+        return self.safe_action, True
+
+    def _send(self, msg: AgentObservation, action: int, fallback: bool) -> None:
+        if self._action_publisher is None:
+            return
+        answer = AgentAction()
+        answer.header.stamp = self.get_clock().now().to_msg()
+        answer.header.frame_id = self.agent_id
+        answer.agent_id = self.agent_id
+        answer.episode_id = msg.episode_id
+        answer.step = msg.step
+        answer.action = action
+        answer.fallback = fallback
+        self._action_publisher.publish(answer)
+        self.counters["actions_sent"] += 1
+        self.counters["fallbacks"] += int(fallback)
+
+    # --- faults and diagnostics -----------------------------------------------------------------------------------
+    def _fault(self, counter: str, message: str, *, count: bool = True) -> None:
+        if count:
+            self.counters[counter] += 1
+        self.last_error = f"{counter}: {message}"
+        now = time.monotonic()
+        throttle = float(self.get_parameter("log_throttle_s").value)
+        last = self._last_logged.get(counter)
+        if last is not None and now - last < throttle:
+            self._suppressed[counter] += 1
+            return
+        self._last_logged[counter] = now
+        suppressed = self._suppressed.pop(counter, 0)
+        tail = f" ({suppressed} more since the last report)" if suppressed else ""
+        self.get_logger().warning(f"[{counter}] {message}{tail}")
+
+    def publish_diagnostics(self) -> None:
+        if self._diagnostics_publisher is None:
+            return
+        msg = AgentDiagnostics()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.agent_id = self.agent_id
+        msg.counter_names = list(self.counters)
+        msg.counter_values = [int(v) for v in self.counters.values()]
+        msg.last_error = self.last_error
+        self._diagnostics_publisher.publish(msg)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run stsr_ros agent`` and ``python -m stsr_ros.agent_node``."""
+    rclpy.init(args=list(args) if args is not None else sys.argv)
+    node = AgentNode()
+    exit_code = 0
+    try:
+        if node.get_parameter("autostart").value:
+            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                exit_code = 2  # no identity: the node could not even join the team in fallback mode
+            else:
+                node.trigger_activate()
+        if exit_code == 0:
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        exit_code = 0  # Ctrl-C or SIGINT from the team launcher: a clean stop
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

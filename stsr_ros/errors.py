@@ -1,0 +1,71 @@
+"""Exceptions of the robot-side runtime and nodes.
+
+Every message names the bad value, the rule it broke and what to do. Input faults that a running robot must survive
+(a bad observation, a mask with no valid action) carry a ``counter`` name: the agent node counts them on its
+diagnostics topic and answers with the safe action instead of crashing.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "BadActionMaskError",
+    "BadObservationError",
+    "EmptyActionMaskError",
+    "InputFaultError",
+    "NonFiniteObservationError",
+    "PolicyExportError",
+    "PolicyIntegrityError",
+    "PolicyRuntimeError",
+    "StsrRosError",
+    "TeamLaunchError",
+]
+
+
+class StsrRosError(Exception):
+    """Base class of every error raised by ``stsr_ros``."""
+
+
+class PolicyExportError(StsrRosError):
+    """An export directory or its manifest is missing, malformed or does not hold the requested type."""
+
+
+class PolicyIntegrityError(PolicyExportError):
+    """A policy graph's sha256 does not match the one recorded in the manifest."""
+
+
+class PolicyRuntimeError(StsrRosError):
+    """onnxruntime failed while running a type policy."""
+
+
+class TeamLaunchError(StsrRosError):
+    """The team launcher was given arguments it cannot start a team from."""
+
+
+class InputFaultError(StsrRosError):
+    """One observation that the policy cannot act on; the node answers with the safe action and counts ``counter``."""
+
+    counter = "input_faults"
+
+
+class BadObservationError(InputFaultError):
+    """The observation vector has the wrong length for the agent's type."""
+
+    counter = "bad_observation_size"
+
+
+class BadActionMaskError(InputFaultError):
+    """The action mask has the wrong length for the agent's type."""
+
+    counter = "bad_action_mask_size"
+
+
+class NonFiniteObservationError(InputFaultError):
+    """The observation holds NaN or Inf values."""
+
+    counter = "non_finite_observation"
+
+
+class EmptyActionMaskError(InputFaultError):
+    """The action mask allows no action at all."""
+
+    counter = "empty_action_mask"

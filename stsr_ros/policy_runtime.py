@@ -1,0 +1,140 @@
+"""Run one agent type's exported policy on a robot: onnxruntime and numpy, never torch.
+
+``TypePolicyRuntime`` loads the type's ONNX graph from an export directory after checking its sha256 against the
+manifest, and carries the recurrent state of one agent from step to step, exactly as the trainer's greedy evaluation
+does: at the first step of an episode the hidden state and the last action are zeros; after each step the hidden
+state is the graph's ``hidden_out`` and the last action is the one-hot of the action that was sent.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import onnxruntime
+
+from stsr_ros.errors import (
+    BadActionMaskError,
+    BadObservationError,
+    EmptyActionMaskError,
+    NonFiniteObservationError,
+    PolicyExportError,
+    PolicyIntegrityError,
+    PolicyRuntimeError,
+)
+from stsr_ros.export_manifest import ExportManifest, TypePolicyManifest, file_sha256
+
+__all__ = ["TypePolicyRuntime"]
+
+
+class TypePolicyRuntime:
+    """The greedy policy of one agent of one type, with its recurrent state.
+
+    ``act(observation, action_mask)`` validates the input (raising an ``InputFaultError`` subclass that leaves the state
+    untouched), runs one step and returns the greedy action. ``record_action(a)`` overrides the last action when the
+    robot sent something else (a fallback), so the next step sees what was really executed.
+    """
+
+    def __init__(self, export_dir: Path | str, agent_type: str, *, intra_op_threads: int = 1) -> None:
+        self.export_dir = Path(export_dir)
+        self.manifest = ExportManifest.read(self.export_dir)
+        self.type_policy: TypePolicyManifest = self.manifest.type_policy(agent_type)
+        graph_path = self.export_dir / self.type_policy.graph_file
+        if not graph_path.is_file():
+            raise PolicyExportError(
+                f"graph {str(graph_path)!r} of type {agent_type!r} is missing; re-export the run into this directory"
+            )
+        digest = file_sha256(graph_path)
+        if digest != self.type_policy.sha256:
+            raise PolicyIntegrityError(
+                f"graph {str(graph_path)!r} has sha256 {digest!r} but the manifest records "
+                f"{self.type_policy.sha256!r}; the file was changed or corrupted: re-export or re-copy the directory"
+            )
+        options = onnxruntime.SessionOptions()
+        # One robot runs one small policy per step; a thread pool only adds wake-up latency and memory.
+        options.intra_op_num_threads = intra_op_threads
+        options.inter_op_num_threads = 1
+        options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
+        self._session = onnxruntime.InferenceSession(
+            str(graph_path), sess_options=options, providers=["CPUExecutionProvider"]
+        )
+        spec = self.type_policy
+        self._hidden = np.zeros((1, spec.hidden_size), dtype=np.float32)
+        self._last_action = np.zeros((1, spec.n_actions), dtype=np.float32)
+        self.last_q: npt.NDArray[np.float32] = np.zeros(spec.n_actions, dtype=np.float32)
+
+    @property
+    def obs_size(self) -> int:
+        return self.type_policy.obs_size
+
+    @property
+    def n_actions(self) -> int:
+        return self.type_policy.n_actions
+
+    @property
+    def safe_action(self) -> int:
+        return self.type_policy.safe_action
+
+    def reset(self) -> None:
+        """Start a new episode: zero hidden state, no last action."""
+        self._hidden[:] = 0.0
+        self._last_action[:] = 0.0
+
+    def check_input(
+        self, observation: npt.ArrayLike, action_mask: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
+        """The observation and mask as [1, size] arrays, or an ``InputFaultError`` naming what is wrong."""
+        obs = np.asarray(observation, dtype=np.float32).reshape(1, -1)
+        mask = np.asarray(action_mask, dtype=np.bool_).reshape(1, -1)
+        name = self.type_policy.type_name
+        if obs.shape[1] != self.obs_size:
+            raise BadObservationError(
+                f"observation of length {obs.shape[1]} for type {name!r}, which observes {self.obs_size} values; "
+                "check that the robot runs the policy of its own type"
+            )
+        if mask.shape[1] != self.n_actions:
+            raise BadActionMaskError(
+                f"action mask of length {mask.shape[1]} for type {name!r}, which has {self.n_actions} actions; "
+                "check that the robot runs the policy of its own type"
+            )
+        if not np.isfinite(obs).all():
+            bad = np.flatnonzero(~np.isfinite(obs[0]))
+            raise NonFiniteObservationError(
+                f"observation holds non-finite values at indices {bad[:8].tolist()!r} "
+                f"(e.g. {float(obs[0, bad[0]])!r}); observations must be finite: check the sensor pipeline"
+            )
+        if not mask.any():
+            raise EmptyActionMaskError(
+                f"action mask for type {name!r} allows none of its {self.n_actions} actions; at least one must be "
+                "allowed (a dead agent's mask allows no_op)"
+            )
+        return obs, mask
+
+    def act(self, observation: npt.ArrayLike, action_mask: npt.ArrayLike) -> int:
+        """One greedy step: validate, run the graph, advance the recurrent state, return the action index."""
+        obs, mask = self.check_input(observation, action_mask)
+        try:
+            q, action, hidden_out = self._session.run(
+                None,
+                {"observation": obs, "last_action": self._last_action, "action_mask": mask, "hidden": self._hidden},
+            )
+        except Exception as error:  # onnxruntime raises its own unexported exception classes
+            raise PolicyRuntimeError(
+                f"onnxruntime failed on type {self.type_policy.type_name!r}: {error}; the export may not match "
+                "this onnxruntime version: re-export the run"
+            ) from error
+        chosen = int(action[0])
+        self._hidden = np.ascontiguousarray(hidden_out, dtype=np.float32)
+        self.last_q = np.asarray(q[0], dtype=np.float32)
+        self.record_action(chosen)
+        return chosen
+
+    def record_action(self, action: int) -> None:
+        """Make ``action`` the last action seen by the next step (the one-hot input of the graph)."""
+        if not 0 <= action < self.n_actions:
+            raise PolicyRuntimeError(
+                f"action {action!r} is outside 0..{self.n_actions - 1} of type {self.type_policy.type_name!r}"
+            )
+        self._last_action[:] = 0.0
+        self._last_action[0, action] = 1.0
