@@ -1,0 +1,82 @@
+"""``ros2 launch`` face of ``python -m stsr_ros.team``, for a full ROS 2 Jazzy install.
+
+    ros2 launch stsr_ros/launch/team.launch.py export:=<export dir> [scenario:=MMM2] [with_sim:=true] \
+        [episodes:=10] [seed:=0] [step_timeout_s:=1.0] [step_period_s:=0.0] [with_recorder:=<bag dir>]
+
+The same processes as the launcher: the robots come from ``stsr_ros.team.team_members`` (one ``stsr_ros agent`` per
+robot in its namespace, respawned when it exits, like the launcher's supervision), plus the ``sim_node sim``
+simulator (its exit shuts the launch down) and the ``stsr_ros recorder`` when asked for.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from launch import LaunchContext, LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from stsr_ros.export_manifest import ExportManifest
+from stsr_ros.team import team_members
+
+ARGUMENTS = {
+    "export": ("", "export directory written by `python -m stsr_train export`"),
+    "scenario": ("", "scenario whose robots to start (default: the export's)"),
+    "with_sim": ("false", "also run the simulator node"),
+    "with_recorder": ("", "also record the team into this bag directory"),
+    "episodes": ("1", "simulator episodes"),
+    "seed": ("0", "simulator seed of episode 0"),
+    "step_timeout_s": ("1.0", "simulator wait for actions per step"),
+    "step_period_s": ("0.0", "simulator minimum step period (0.1 = 10 Hz)"),
+    "start_timeout_s": ("60.0", "simulator wait for agents at start"),
+}
+
+
+def _team(context: LaunchContext) -> list[object]:
+    value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    export_dir = Path(value["export"]).resolve()
+    scenario = value["scenario"] or ExportManifest.read(export_dir).scenario
+    actions: list[object] = [
+        Node(
+            package="stsr_ros",
+            executable="agent",
+            namespace=member.agent_id,
+            name="agent",
+            parameters=[{"policy": str(export_dir), "agent_type": member.agent_type, "agent_id": member.agent_id}],
+            respawn=True,
+            respawn_delay=1.0,
+            output="screen",
+        )
+        for member in team_members(export_dir, scenario)
+    ]
+    if value["with_recorder"]:
+        actions.append(Node(package="stsr_ros", executable="recorder", parameters=[{"output": value["with_recorder"]}]))
+    if value["with_sim"].lower() == "true":
+        sim = Node(
+            package="sim_node",
+            executable="sim",
+            output="screen",
+            parameters=[
+                {
+                    "scenario": scenario,
+                    "episodes": int(value["episodes"]),
+                    "seed": int(value["seed"]),
+                    "step_timeout_s": float(value["step_timeout_s"]),
+                    "step_period_s": float(value["step_period_s"]),
+                    "start_timeout_s": float(value["start_timeout_s"]),
+                }
+            ],
+        )
+        actions += [sim, RegisterEventHandler(OnProcessExit(target_action=sim, on_exit=[EmitEvent(event=Shutdown())]))]
+    return actions
+
+
+def generate_launch_description() -> LaunchDescription:
+    declared = [
+        DeclareLaunchArgument(name, default_value=default, description=text)
+        for name, (default, text) in ARGUMENTS.items()
+    ]
+    return LaunchDescription([*declared, OpaqueFunction(function=_team)])
