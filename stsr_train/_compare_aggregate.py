@@ -1,0 +1,235 @@
+"""Reading finished runs and summarising them over seeds: median and interquartile range at the fixed budget.
+
+A run's score is its last greedy evaluation at or before the scenario's budget (the trainer evaluates at the budget).
+Learning curves are the evaluations of each seed put on a common step grid (the value of the latest evaluation at
+each step), then summarised per step by median and IQR, as the paper's Fig. 6 and 7 draw them.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stsr_train._compare_grid import CompareError, GridSpec, Job, RunSpec, Variant, grid_runs, run_directory
+
+__all__ = [
+    "METRIC_COLUMNS",
+    "STEP_COLUMN",
+    "Curve",
+    "GridResults",
+    "Summary",
+    "TransferResult",
+    "collect",
+    "read_curve",
+    "summarise",
+]
+
+STEP_COLUMN = "env_steps"
+"""metrics.csv column holding environment steps (summed over worlds)."""
+METRIC_COLUMNS = {"win_rate": "test_win_rate", "return": "test_return"}
+"""metrics.csv columns of the greedy evaluations; rows without an evaluation leave them empty."""
+
+
+@dataclass(frozen=True)
+class Curve:
+    """The greedy evaluations of one run: steps and the value of each metric there."""
+
+    steps: np.ndarray
+    values: dict[str, np.ndarray]
+
+    def at_budget(self, metric: str, budget_steps: int) -> float | None:
+        """The last evaluation at or before ``budget_steps``, or ``None`` if the run has none."""
+        keep = self.steps <= budget_steps
+        if not keep.any():
+            return None
+        return float(self.values[metric][keep][-1])
+
+    def last_step(self) -> int:
+        return int(self.steps[-1]) if len(self.steps) else 0
+
+
+def read_curve(run_dir: Path) -> Curve:
+    """Parse ``run_dir/metrics.csv`` into its evaluation rows; errors name the file and the missing column."""
+    path = run_dir / "metrics.csv"
+    try:
+        with path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+    except FileNotFoundError:
+        raise CompareError(
+            f"{str(path)!r} does not exist; the run has not finished (rerun compare to train it)"
+        ) from None
+    columns = set(rows[0]) if rows else set()
+    needed = {STEP_COLUMN, *METRIC_COLUMNS.values()}
+    if rows and not needed <= columns:
+        raise CompareError(
+            f"{str(path)!r} lacks column(s) {sorted(needed - columns)!r}; it has {sorted(columns)!r}. "
+            "compare reads the trainer's metrics.csv format"
+        )
+    steps: list[int] = []
+    values: dict[str, list[float]] = {m: [] for m in METRIC_COLUMNS}
+    for row in rows:
+        cells = {m: row.get(col, "") for m, col in METRIC_COLUMNS.items()}
+        if any(c in ("", None) for c in cells.values()):
+            continue
+        steps.append(int(float(row[STEP_COLUMN])))
+        for m, c in cells.items():
+            values[m].append(float(c))
+    order = np.argsort(np.asarray(steps, dtype=np.int64), kind="stable")
+    return Curve(
+        steps=np.asarray(steps, dtype=np.int64)[order],
+        values={m: np.asarray(v, dtype=np.float64)[order] for m, v in values.items()},
+    )
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Median and interquartile range over seeds; ``n`` is how many seeds had a value."""
+
+    median: float
+    q25: float
+    q75: float
+    n: int
+
+    def fmt(self, percent: bool) -> str:
+        if self.n == 0:
+            return "not run"
+        if percent:
+            return f"{100 * self.median:.0f} [{100 * self.q25:.0f}, {100 * self.q75:.0f}]"
+        return f"{self.median:.2f} [{self.q25:.2f}, {self.q75:.2f}]"
+
+
+def summarise(values: list[float]) -> Summary:
+    """Median and IQR (numpy's linear interpolation between order statistics) of the finite values."""
+    finite = [v for v in values if math.isfinite(v)]
+    if not finite:
+        return Summary(math.nan, math.nan, math.nan, 0)
+    q25, median, q75 = np.percentile(np.asarray(finite), [25, 50, 75])
+    return Summary(float(median), float(q25), float(q75), len(finite))
+
+
+def curve_band(curves: list[Curve], metric: str, budget_steps: int, points: int = 40) -> dict[str, np.ndarray]:
+    """Median and IQR across runs on a common step grid; each run holds its latest evaluation at each step."""
+    grid = np.linspace(0, budget_steps, points + 1)[1:]
+    stacked = []
+    for c in curves:
+        if not len(c.steps):
+            continue
+        idx = np.searchsorted(c.steps, grid, side="right") - 1
+        row = np.where(idx >= 0, c.values[metric][np.clip(idx, 0, None)], np.nan)
+        row[grid > c.last_step()] = np.nan
+        stacked.append(row)
+    if not stacked:
+        empty = np.full(grid.shape, np.nan)
+        return {"steps": grid, "median": empty, "q25": empty, "q75": empty}
+    arr = np.vstack(stacked)
+    with np.errstate(all="ignore"):
+        present = ~np.isnan(arr).all(axis=0)
+        q = np.full((3, grid.size), np.nan)
+        if present.any():
+            q[:, present] = np.nanpercentile(arr[:, present], [25, 50, 75], axis=0)
+    return {"steps": grid, "median": q[1], "q25": q[0], "q75": q[2]}
+
+
+@dataclass(frozen=True)
+class TransferResult:
+    """One zero-shot evaluation of a trained run on a larger scenario."""
+
+    run: RunSpec
+    target: str
+    win_rate: float
+    mean_return: float
+    episodes: int
+
+
+@dataclass
+class GridResults:
+    """Everything the results page needs, read from an output folder."""
+
+    grid: GridSpec
+    out: Path
+    curves: dict[str, Curve]
+    """run_id -> curve, for runs that completed."""
+    failed: dict[str, str]
+    """job_id -> reason, for jobs that ran and failed (from the grid status file)."""
+    transfer: list[TransferResult]
+    represent: dict[str, dict[str, object]]
+    """run_id -> the represent job's JSON (separation numbers) and its PNG path under ``represent_png``."""
+    durations_s: dict[str, float]
+    """job_id -> wall seconds of the job, from its completion marker."""
+
+    def score(self, run: RunSpec) -> float | None:
+        curve = self.curves.get(run.run_id)
+        if curve is None:
+            return None
+        return curve.at_budget(run.scenario.metric, run.scenario.budget_steps)
+
+    def summary(self, scenario: str, variant: Variant, metric: str | None = None) -> Summary:
+        spec = self.grid.scenarios[scenario]
+        m = metric if metric is not None else spec.metric
+        values = []
+        for seed in self.grid.seeds:
+            curve = self.curves.get(RunSpec(spec, variant, seed).run_id)
+            if curve is not None:
+                v = curve.at_budget(m, spec.budget_steps)
+                if v is not None:
+                    values.append(v)
+        return summarise(values)
+
+    def seed_curves(self, scenario: str, variant: Variant) -> list[Curve]:
+        spec = self.grid.scenarios[scenario]
+        return [
+            c for seed in self.grid.seeds if (c := self.curves.get(RunSpec(spec, variant, seed).run_id)) is not None
+        ]
+
+
+def _marker_duration(job: Job) -> float | None:
+    try:
+        return float(json.loads(job.marker_path.read_text())["duration_s"])
+    except (FileNotFoundError, KeyError, ValueError, TypeError):
+        return None
+
+
+def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
+    """Read every completed job of ``grid`` under ``out``; incomplete ones are simply absent."""
+    curves: dict[str, Curve] = {}
+    for run in grid_runs(grid):
+        run_dir = run_directory(out, run)
+        if (run_dir / "COMPLETE.json").is_file():
+            curves[run.run_id] = read_curve(run_dir)
+    failed: dict[str, str] = {}
+    status_path = out / "grid_status.json"
+    if status_path.is_file():
+        status = json.loads(status_path.read_text())
+        for job_id, result in status.get("results", {}).items():
+            if result.get("status") in ("failed", "skipped"):
+                failed[job_id] = str(result.get("message", ""))
+    transfer: list[TransferResult] = []
+    represent: dict[str, dict[str, object]] = {}
+    durations: dict[str, float] = {}
+    for job in jobs:
+        if not job.is_complete():
+            continue
+        if (d := _marker_duration(job)) is not None:
+            durations[job.job_id] = d
+        failed.pop(job.job_id, None)
+        if job.kind == "transfer" and job.run is not None:
+            data = json.loads(job.outputs[0].read_text())
+            transfer.append(
+                TransferResult(
+                    run=job.run,
+                    target=job.meta["target"],
+                    win_rate=float(data["win_rate"]),
+                    mean_return=float(data["mean_return"]),
+                    episodes=int(data["episodes"]),
+                )
+            )
+        elif job.kind == "represent" and job.run is not None:
+            info: dict[str, object] = json.loads(job.outputs[1].read_text())
+            info["represent_png"] = str(job.outputs[0])
+            represent[job.run.run_id] = info
+    return GridResults(grid, out, curves, failed, transfer, represent, durations)

@@ -1,0 +1,356 @@
+"""Running the jobs of a grid: one subprocess per job, on a local pool of workers or as Ray tasks.
+
+Each job runs as its own ``python -m stsr_train ...`` process with its own log file, so a crash (or a segfault in a
+native library) fails that job only. The scheduler in the driver process starts jobs whose requirements are complete,
+keeps as many running as there are workers, reports whole-grid progress (done, running, failed, ETA) and prints the
+tail of a failed job's log without stopping the others. The same ``execute_job`` function runs in a local worker
+thread and inside a Ray task, so both backends behave the same; on a Ray cluster the output folder must be on a file
+system that every node sees.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, TextIO
+
+from stsr_train._compare_grid import CompareError, Job
+
+__all__ = [
+    "GridProgress",
+    "JobResult",
+    "LocalBackend",
+    "RayBackend",
+    "execute_job",
+    "run_jobs",
+    "worker_env",
+]
+
+LOG_TAIL_LINES = 25
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class JobResult:
+    """How one job ended. ``status`` is ``done``, ``failed`` or ``skipped`` (a requirement failed)."""
+
+    job_id: str
+    status: str
+    returncode: int | None
+    duration_s: float
+    message: str = ""
+    log_tail: str = ""
+
+
+def worker_env(threads: int = 1) -> dict[str, str]:
+    """The environment of a job's process: one math thread each, so N workers on N cores do not oversubscribe."""
+    env = dict(os.environ)
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+        env[var] = str(threads)
+    env["STSR_TORCH_THREADS"] = str(threads)
+    env["PYTHONUNBUFFERED"] = "1"
+    # A Ray worker's working directory is not the project's: make `python -m stsr_train` importable from anywhere.
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PROJECT_ROOT), env.get("PYTHONPATH", "")) if p)
+    # The progress bar of a run goes to its log file; carriage-return redraws would make that file unreadable.
+    env["TQDM_DISABLE"] = "1"
+    return env
+
+
+def read_log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
+    try:
+        text = path.read_text(errors="replace")
+    except FileNotFoundError:
+        return "(no log was written)"
+    return "\n".join(text.splitlines()[-lines:])
+
+
+def execute_job(job: Job, threads: int = 1, timeout_s: float | None = None) -> JobResult:
+    """Run one job's command, log to its directory, and write its completion marker if it succeeded.
+
+    Never raises for a failing command: the failure is the returned ``JobResult``.
+    """
+    job.directory.mkdir(parents=True, exist_ok=True)
+    start = time.monotonic()
+    returncode: int | None
+    with job.log_path.open("a") as log:
+        log.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {job.job_id}\n$ {' '.join(job.argv)}\n")
+        log.flush()
+        try:
+            proc = subprocess.run(
+                job.argv,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=worker_env(threads),
+                timeout=timeout_s,
+                check=False,
+            )
+            returncode = proc.returncode
+            message = "" if returncode == 0 else f"exited with code {returncode}"
+        except subprocess.TimeoutExpired:
+            returncode = None
+            message = f"killed after its timeout of {timeout_s:.0f} s"
+        except OSError as exc:
+            returncode = None
+            message = f"could not start: {exc}"
+    duration = time.monotonic() - start
+    if returncode == 0:
+        missing = [str(p) for p in job.outputs if not p.exists()]
+        if missing:
+            message = f"exited 0 but did not write {missing!r}"
+        else:
+            marker = {
+                "job_id": job.job_id,
+                "argv": list(job.argv),
+                "duration_s": round(duration, 3),
+                "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                "threads": threads,
+            }
+            job.marker_path.write_text(json.dumps(marker, indent=2) + "\n")
+            return JobResult(job.job_id, "done", 0, duration)
+    return JobResult(job.job_id, "failed", returncode, duration, message, read_log_tail(job.log_path))
+
+
+class Backend(Protocol):
+    """Where jobs execute. ``submit`` starts one; ``wait`` returns the results of those that finished."""
+
+    workers: int
+
+    def submit(self, job: Job) -> None: ...
+
+    def wait(self, timeout_s: float) -> list[JobResult]: ...
+
+    def shutdown(self) -> None: ...
+
+
+class LocalBackend:
+    """A pool of worker threads, each waiting on one job's subprocess."""
+
+    def __init__(self, workers: int | None = None, timeout_s: float | None = None) -> None:
+        self.workers = workers if workers is not None else (os.cpu_count() or 1)
+        if self.workers < 1:
+            raise CompareError(f"workers={self.workers!r}; give at least 1")
+        self._timeout_s = timeout_s
+        self._pool = cf.ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="compare")
+        self._futures: set[cf.Future[JobResult]] = set()
+
+    def submit(self, job: Job) -> None:
+        self._futures.add(self._pool.submit(execute_job, job, 1, self._timeout_s))
+
+    def wait(self, timeout_s: float) -> list[JobResult]:
+        if not self._futures:
+            return []
+        finished, self._futures = cf.wait(self._futures, timeout=timeout_s, return_when=cf.FIRST_COMPLETED)
+        return [f.result() for f in finished]
+
+    def shutdown(self) -> None:
+        self._pool.shutdown(wait=True)
+
+
+class RayBackend:
+    """The same jobs as Ray tasks (one CPU each) on a local Ray instance (``"local"``) or a cluster address."""
+
+    def __init__(self, address: str, num_cpus: int | None = None, timeout_s: float | None = None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise CompareError(
+                f"--ray {address!r} needs the 'ray' package; install the project's ray extra (pip install -e '.[ray]')"
+            ) from None
+        self._ray = ray
+        if address == "local":
+            cpus = num_cpus if num_cpus is not None else (os.cpu_count() or 1)
+            ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        else:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))  # type: ignore[no-untyped-call]
+        # max_retries=0: a failed run is a result to report, not something to run twice behind the user's back.
+        self._remote: Any = ray.remote(num_cpus=1, max_retries=0)(execute_job)
+        self._timeout_s = timeout_s
+        self._pending: list[Any] = []
+
+    def submit(self, job: Job) -> None:
+        self._pending.append(self._remote.remote(job, 1, self._timeout_s))
+
+    def wait(self, timeout_s: float) -> list[JobResult]:
+        if not self._pending:
+            return []
+        ready, self._pending = self._ray.wait(self._pending, num_returns=1, timeout=timeout_s)
+        if ready:
+            more, self._pending = self._ray.wait(self._pending, num_returns=len(self._pending), timeout=0)
+            ready += more
+        return list(self._ray.get(ready))
+
+    def shutdown(self) -> None:
+        self._ray.shutdown()
+
+
+def _fmt_duration(seconds: float) -> str:
+    seconds = max(0, round(seconds))
+    return f"{seconds // 3600:d}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
+
+
+@dataclass
+class GridProgress:
+    """Whole-grid state: counts, an ETA learnt from finished jobs, and a status file others can read."""
+
+    jobs: Sequence[Job]
+    workers: int
+    status_path: Path | None = None
+    stream: TextIO = sys.stderr
+    clock: Callable[[], float] = time.monotonic
+    state: dict[str, str] = field(default_factory=dict)
+    results: dict[str, JobResult] = field(default_factory=dict)
+    started_at: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._t0 = self.clock()
+        self._by_id = {j.job_id: j for j in self.jobs}
+        for job in self.jobs:
+            self.state.setdefault(job.job_id, "pending")
+
+    def mark_cached(self, job: Job) -> None:
+        self.state[job.job_id] = "cached"
+
+    def mark_running(self, job: Job) -> None:
+        self.state[job.job_id] = "running"
+        self.started_at[job.job_id] = self.clock()
+
+    def record(self, result: JobResult) -> None:
+        self.state[result.job_id] = result.status
+        self.results[result.job_id] = result
+        if result.status == "failed":
+            job = self._by_id[result.job_id]
+            self.stream.write(
+                f"[compare] FAILED {result.job_id}: {result.message}\n  log: {job.log_path}\n"
+                + "".join(f"  | {line}\n" for line in result.log_tail.splitlines())
+            )
+        elif result.status == "skipped":
+            self.stream.write(f"[compare] skipped {result.job_id}: {result.message}\n")
+        self.stream.flush()
+
+    def counts(self) -> dict[str, int]:
+        out = {k: 0 for k in ("done", "cached", "running", "failed", "skipped", "pending")}
+        for s in self.state.values():
+            out[s] += 1
+        return out
+
+    def _rate(self, group: str) -> float | None:
+        """Seconds per unit of cost, from this run's finished jobs: the job's own group if known, else all."""
+        spans = [
+            (self._by_id[r.job_id].cost, r.duration_s, self._by_id[r.job_id].cost_group)
+            for r in self.results.values()
+            if r.status == "done" and self._by_id[r.job_id].cost > 0
+        ]
+        same = [(c, d) for c, d, g in spans if g == group]
+        chosen = same or [(c, d) for c, d, _ in spans]
+        if not chosen:
+            return None
+        return sum(d for _, d in chosen) / sum(c for c, _ in chosen)
+
+    def eta_s(self) -> float | None:
+        """Remaining seconds: outstanding cost times the learnt rate, spread over the workers."""
+        remaining = 0.0
+        now = self.clock()
+        for job in self.jobs:
+            s = self.state[job.job_id]
+            if s not in ("pending", "running") or job.cost <= 0:
+                continue
+            rate = self._rate(job.cost_group)
+            if rate is None:
+                return None
+            left = job.cost * rate
+            if s == "running":
+                left = max(0.0, left - (now - self.started_at[job.job_id]))
+            remaining += left
+        return remaining / max(1, self.workers)
+
+    def line(self) -> str:
+        c = self.counts()
+        total = len(self.jobs)
+        eta = self.eta_s()
+        return (
+            f"[compare] {c['done'] + c['cached']}/{total} done ({c['cached']} already complete), "
+            f"{c['running']} running, {c['failed']} failed, {c['skipped']} skipped, {c['pending']} pending; "
+            f"elapsed {_fmt_duration(self.clock() - self._t0)}, ETA {'?' if eta is None else _fmt_duration(eta)}"
+        )
+
+    def report(self) -> None:
+        self.stream.write(self.line() + "\n")
+        self.stream.flush()
+        if self.status_path is not None:
+            status = {
+                "counts": self.counts(),
+                "eta_s": self.eta_s(),
+                "elapsed_s": self.clock() - self._t0,
+                "jobs": {j: {"state": s} for j, s in self.state.items()},
+                "results": {j: asdict(r) for j, r in self.results.items()},
+            }
+            tmp = self.status_path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(status, indent=1) + "\n")
+            tmp.replace(self.status_path)
+
+
+def run_jobs(
+    jobs: Sequence[Job],
+    backend: Backend,
+    status_path: Path | None = None,
+    report_every_s: float = 30.0,
+    stream: TextIO = sys.stderr,
+) -> GridProgress:
+    """Run every job not yet complete, requirements first; failures are recorded and the rest go on."""
+    ids = [j.job_id for j in jobs]
+    if len(set(ids)) != len(ids):
+        raise CompareError("two jobs share an id; a grid names each (scenario, variant, seed) once")
+    known = set(ids)
+    for job in jobs:
+        for req in job.requires:
+            if req not in known:
+                raise CompareError(f"job {job.job_id!r} requires {req!r}, which is not in this grid")
+    progress = GridProgress(jobs, backend.workers, status_path=status_path, stream=stream)
+    waiting: list[Job] = []
+    for job in jobs:
+        if job.is_complete():
+            progress.mark_cached(job)
+        else:
+            waiting.append(job)
+    ok = {"done", "cached"}
+    running = 0
+    last_report = -float("inf")
+    try:
+        while waiting or running:
+            for job in list(waiting):
+                req_states = [progress.state[r] for r in job.requires]
+                if any(s in ("failed", "skipped") for s in req_states):
+                    waiting.remove(job)
+                    bad = [r for r in job.requires if progress.state[r] in ("failed", "skipped")]
+                    progress.record(JobResult(job.job_id, "skipped", None, 0.0, f"requirement {bad!r} failed"))
+                elif all(s in ok for s in req_states) and running < backend.workers:
+                    waiting.remove(job)
+                    progress.mark_running(job)
+                    backend.submit(job)
+                    running += 1
+            if running == 0:
+                if waiting:
+                    # Requirements outside ``waiting`` can only be complete or failed, so this cannot happen
+                    # unless a job requires itself through a cycle.
+                    raise CompareError(f"jobs {[j.job_id for j in waiting]!r} wait on each other; remove the cycle")
+                break
+            for result in backend.wait(timeout_s=min(report_every_s, 5.0)):
+                running -= 1
+                progress.record(result)
+                last_report = -float("inf")
+            if time.monotonic() - last_report >= report_every_s:
+                progress.report()
+                last_report = time.monotonic()
+    finally:
+        backend.shutdown()
+    progress.report()
+    return progress

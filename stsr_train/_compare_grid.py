@@ -1,0 +1,463 @@
+"""What a comparison runs: scenarios with fixed budgets, variants (method or ablation), seeds, and their jobs.
+
+A grid is data (``experiments/*.json``) loaded into frozen dataclasses and validated on load. Expanding a grid gives
+``Job`` values: one training run per (scenario, variant, seed), plus evaluation jobs (zero-shot transfer) and
+representation jobs that depend on a training run. A job knows its command line, its directory, its log file and the
+file that marks it complete; it knows nothing about how it is executed (``_compare_exec``).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from stsr_train.config import ABLATIONS as TRAINER_ABLATIONS
+from stsr_train.config import METHODS as TRAINER_METHODS
+from stsr_train.errors import StsrTrainError
+
+__all__ = [
+    "ABLATION_SWITCHES",
+    "COMPLETE_MARKER",
+    "METHODS",
+    "CompareError",
+    "EvalSpec",
+    "GridSpec",
+    "Job",
+    "RepresentSpec",
+    "RunSpec",
+    "ScenarioSpec",
+    "SectionSpec",
+    "Variant",
+    "expand_jobs",
+    "load_grid",
+    "parse_variant",
+]
+
+# The trainer's own lists, so a method or switch the trainer does not know cannot enter a grid.
+METHODS: tuple[str, ...] = TRAINER_METHODS
+ABLATION_SWITCHES: tuple[str, ...] = TRAINER_ABLATIONS
+
+COMPLETE_MARKER = "COMPLETE.json"
+"""Written into a job's directory once its command exited 0 and its outputs exist; a marked job is never rerun."""
+
+_NAME = re.compile(r"^[A-Za-z0-9_.]+$")
+
+
+class CompareError(StsrTrainError, ValueError):
+    """A comparison grid, its command line or its results are not usable; the message says what to change."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One line of a comparison: a trainer method, optionally with one STSR ablation switch turned on."""
+
+    method: str
+    ablation: str | None = None
+
+    @property
+    def name(self) -> str:
+        """``stsr``, ``qmix``, ... or ``stsr-no-re`` for an ablation; used in paths and tables."""
+        return self.method if self.ablation is None else f"{self.method}-{self.ablation}"
+
+
+def parse_variant(text: str) -> Variant:
+    """Read ``qmix`` or ``stsr-no-re`` (method, first dash, the trainer's ablation switch) into a ``Variant``."""
+    method, _, ablation = text.partition("-")
+    if method not in METHODS:
+        raise CompareError(f"unknown method {method!r} in variant {text!r}; methods are {METHODS!r}")
+    if not ablation:
+        return Variant(method)
+    if method != "stsr":
+        raise CompareError(f"variant {text!r}: ablation switches apply to stsr only; write stsr-{ablation}")
+    if ablation not in ABLATION_SWITCHES:
+        raise CompareError(f"unknown ablation {ablation!r} in variant {text!r}; switches are {ABLATION_SWITCHES!r}")
+    return Variant(method, ablation)
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A scenario of the grid with its fixed training budget."""
+
+    name: str
+    """Key used in paths and tables: a built-in simulator scenario (``3s5z``) or an alias for an external env."""
+    budget_steps: int
+    """Environment steps each training run gets; fixed before any run and never changed after seeing results."""
+    composition: Literal["heterogeneous", "homogeneous", "unstated"]
+    """Whether the controlled team mixes agent types (the paper's distinction in Table 1); ad-hoc grids say unstated."""
+    env: str | None = None
+    """``package.module:factory`` of an external PettingZoo ParallelEnv; ``None`` for a built-in scenario."""
+    metric: Literal["win_rate", "return"] = "win_rate"
+    """The headline number: test win rate, or test return for environments that have no win flag (mpe2)."""
+    paper_budget_steps: int | None = None
+    """The budget the paper trained with (SMAC: 2M steps for most maps), stated next to ours on the results page."""
+    eval_interval_steps: int | None = None
+    """Steps between greedy evaluations; ``None`` lets the trainer use its default."""
+    eval_episodes: int | None = None
+    """Greedy episodes per evaluation; ``None`` lets the trainer use its default."""
+    why: str = ""
+    """The reasoning behind the budget, quoted on the results page."""
+
+
+@dataclass(frozen=True)
+class SectionSpec:
+    """One table of the results page: the variants that are compared on some scenarios."""
+
+    name: str
+    title: str
+    scenarios: tuple[str, ...]
+    variants: tuple[Variant, ...]
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """Zero-shot transfer: each seed's run of ``source_variant`` on ``source_scenario`` evaluated on ``targets``."""
+
+    source_scenario: str
+    source_variant: Variant
+    targets: tuple[str, ...]
+    episodes: int
+
+
+@dataclass(frozen=True)
+class RepresentSpec:
+    """Representation plot (paper Fig. 8) of trained runs."""
+
+    scenario: str
+    variant: Variant
+    seeds: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """A whole comparison: scenarios with budgets, the tables, the seeds and the post-training jobs."""
+
+    name: str
+    seeds: tuple[int, ...]
+    scenarios: dict[str, ScenarioSpec]
+    sections: tuple[SectionSpec, ...]
+    transfer: EvalSpec | None = None
+    represent: RepresentSpec | None = None
+    notes: tuple[str, ...] = ()
+    """Free text (reasoning, the paper-scale budget, what was cut) quoted on the results page."""
+    source: Path | None = None
+    """The JSON file the grid was read from, if any."""
+
+    def __post_init__(self) -> None:
+        if not self.seeds:
+            raise CompareError(f"grid {self.name!r}: no seeds; give at least one (the results page wants 3 or more)")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise CompareError(f"grid {self.name!r}: seeds {self.seeds!r} repeat; give distinct seeds")
+        for section in self.sections:
+            for scenario in section.scenarios:
+                if scenario not in self.scenarios:
+                    raise CompareError(
+                        f"grid {self.name!r}, section {section.name!r}: scenario {scenario!r} has no budget; "
+                        f"declare it under 'scenarios' (declared: {sorted(self.scenarios)!r})"
+                    )
+        if self.transfer is not None and self.transfer.source_scenario not in self.scenarios:
+            raise CompareError(
+                f"grid {self.name!r}: transfer source {self.transfer.source_scenario!r} is not a grid scenario"
+            )
+        if self.represent is not None and self.represent.scenario not in self.scenarios:
+            raise CompareError(
+                f"grid {self.name!r}: represent scenario {self.represent.scenario!r} is not a grid scenario"
+            )
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run of the grid."""
+
+    scenario: ScenarioSpec
+    variant: Variant
+    seed: int
+
+    @property
+    def run_id(self) -> str:
+        return f"{self.scenario.name}/{self.variant.name}/seed{self.seed}"
+
+
+JobKind = Literal["train", "transfer", "represent"]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One command of the grid, with where it writes and what it waits for."""
+
+    job_id: str
+    kind: JobKind
+    argv: tuple[str, ...]
+    directory: Path
+    """The job's own directory; the log and the completion marker live here."""
+    outputs: tuple[Path, ...]
+    """Files that must exist after a zero exit for the job to count as complete."""
+    requires: tuple[str, ...] = ()
+    """Job ids that must complete first (a transfer evaluation needs its training run)."""
+    cost: float = 1.0
+    """Relative cost for the ETA (environment steps for a training run)."""
+    cost_group: str = ""
+    """Jobs of one group have similar cost per unit (one scenario); the ETA learns a rate per group."""
+    run: RunSpec | None = None
+    meta: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def log_path(self) -> Path:
+        return self.directory / "compare.log"
+
+    @property
+    def marker_path(self) -> Path:
+        return self.directory / COMPLETE_MARKER
+
+    def is_complete(self) -> bool:
+        return self.marker_path.is_file()
+
+
+def _require(obj: dict[str, Any], key: str, where: str) -> Any:
+    if key not in obj:
+        raise CompareError(f"{where}: missing field {key!r}; fields present: {sorted(obj)!r}")
+    return obj[key]
+
+
+def _check_keys(obj: dict[str, Any], allowed: set[str], where: str) -> None:
+    unknown = set(obj) - allowed
+    if unknown:
+        raise CompareError(f"{where}: unknown field(s) {sorted(unknown)!r}; allowed: {sorted(allowed)!r}")
+
+
+def _scenario_from_json(name: str, obj: dict[str, Any], where: str) -> ScenarioSpec:
+    allowed = {
+        "budget_steps",
+        "composition",
+        "env",
+        "metric",
+        "paper_budget_steps",
+        "eval_interval_steps",
+        "eval_episodes",
+        "why",
+    }
+    _check_keys(obj, allowed, where)
+    if not _NAME.match(name):
+        raise CompareError(f"{where}: scenario key {name!r} must be letters, digits, '_' or '.' (it names a folder)")
+    budget = _require(obj, "budget_steps", where)
+    if not isinstance(budget, int) or budget <= 0:
+        raise CompareError(f"{where}: budget_steps={budget!r} must be a positive integer number of env steps")
+    composition = _require(obj, "composition", where)
+    if composition not in ("heterogeneous", "homogeneous"):
+        raise CompareError(f"{where}: composition={composition!r}; use 'heterogeneous' or 'homogeneous'")
+    metric = obj.get("metric", "win_rate")
+    if metric not in ("win_rate", "return"):
+        raise CompareError(f"{where}: metric={metric!r}; use 'win_rate' or 'return'")
+    env = obj.get("env")
+    if env is not None and (not isinstance(env, str) or ":" not in env):
+        raise CompareError(f"{where}: env={env!r} must be 'package.module:factory'")
+    return ScenarioSpec(
+        name=name,
+        budget_steps=budget,
+        composition=composition,
+        env=env,
+        metric=metric,
+        paper_budget_steps=obj.get("paper_budget_steps"),
+        eval_interval_steps=obj.get("eval_interval_steps"),
+        eval_episodes=obj.get("eval_episodes"),
+        why=str(obj.get("why", "")),
+    )
+
+
+def grid_from_json(obj: dict[str, Any], source: Path | None = None) -> GridSpec:
+    """Build and validate a ``GridSpec`` from its JSON form (see ``experiments/paper_grid.json``)."""
+    where = str(source) if source is not None else "grid"
+    _check_keys(obj, {"name", "seeds", "scenarios", "sections", "transfer", "represent", "notes"}, where)
+    scenarios_obj = _require(obj, "scenarios", where)
+    scenarios = {
+        name: _scenario_from_json(name, spec, f"{where}: scenarios.{name}") for name, spec in scenarios_obj.items()
+    }
+    sections = []
+    for i, section in enumerate(_require(obj, "sections", where)):
+        swhere = f"{where}: sections[{i}]"
+        _check_keys(section, {"name", "title", "scenarios", "variants"}, swhere)
+        sections.append(
+            SectionSpec(
+                name=str(_require(section, "name", swhere)),
+                title=str(section.get("title", section["name"])),
+                scenarios=tuple(_require(section, "scenarios", swhere)),
+                variants=tuple(parse_variant(v) for v in _require(section, "variants", swhere)),
+            )
+        )
+    transfer = None
+    if obj.get("transfer") is not None:
+        t = obj["transfer"]
+        twhere = f"{where}: transfer"
+        _check_keys(t, {"source_scenario", "source_variant", "targets", "episodes"}, twhere)
+        transfer = EvalSpec(
+            source_scenario=str(_require(t, "source_scenario", twhere)),
+            source_variant=parse_variant(str(_require(t, "source_variant", twhere))),
+            targets=tuple(_require(t, "targets", twhere)),
+            episodes=int(_require(t, "episodes", twhere)),
+        )
+    represent = None
+    if obj.get("represent") is not None:
+        r = obj["represent"]
+        rwhere = f"{where}: represent"
+        _check_keys(r, {"scenario", "variant", "seeds"}, rwhere)
+        represent = RepresentSpec(
+            scenario=str(_require(r, "scenario", rwhere)),
+            variant=parse_variant(str(_require(r, "variant", rwhere))),
+            seeds=tuple(int(s) for s in _require(r, "seeds", rwhere)),
+        )
+    return GridSpec(
+        name=str(_require(obj, "name", where)),
+        seeds=tuple(int(s) for s in _require(obj, "seeds", where)),
+        scenarios=scenarios,
+        sections=tuple(sections),
+        transfer=transfer,
+        represent=represent,
+        notes=tuple(str(n) for n in obj.get("notes", ())),
+        source=source,
+    )
+
+
+def load_grid(path: Path) -> GridSpec:
+    """Read a grid file; errors name the file and the field."""
+    try:
+        obj = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CompareError(f"grid file {str(path)!r} does not exist; see experiments/ for the shipped grids") from None
+    except json.JSONDecodeError as exc:
+        raise CompareError(f"grid file {str(path)!r} is not valid JSON: {exc}") from None
+    if not isinstance(obj, dict):
+        raise CompareError(f"grid file {str(path)!r} must hold a JSON object, not {type(obj).__name__}")
+    return grid_from_json(obj, source=path)
+
+
+def grid_runs(grid: GridSpec) -> list[RunSpec]:
+    """Every training run of the grid, once each, in section order (the main table first), seed-major."""
+    runs: dict[str, RunSpec] = {}
+    for section in grid.sections:
+        for seed in grid.seeds:
+            for scenario in section.scenarios:
+                for variant in section.variants:
+                    run = RunSpec(grid.scenarios[scenario], variant, seed)
+                    runs.setdefault(run.run_id, run)
+    return list(runs.values())
+
+
+def _trainer(*args: str) -> tuple[str, ...]:
+    return (sys.executable, "-m", "stsr_train", *args)
+
+
+def train_argv(run: RunSpec, run_dir: Path) -> tuple[str, ...]:
+    """The trainer command line for one run (``python -m stsr_train train ...``)."""
+    scenario = run.scenario
+    argv = [
+        "train",
+        "--scenario",
+        scenario.env if scenario.env is not None else scenario.name,
+        "--method",
+        run.variant.method,
+        "--seed",
+        str(run.seed),
+        "--budget-steps",
+        str(scenario.budget_steps),
+        "--run-dir",
+        str(run_dir),
+    ]
+    if run.variant.ablation is not None:
+        argv += ["--ablations", run.variant.ablation]
+    if scenario.eval_interval_steps is not None:
+        argv += ["--eval-interval-steps", str(scenario.eval_interval_steps)]
+    if scenario.eval_episodes is not None:
+        argv += ["--eval-episodes", str(scenario.eval_episodes)]
+    return _trainer(*argv)
+
+
+def run_directory(out: Path, run: RunSpec) -> Path:
+    return out / "runs" / run.scenario.name / run.variant.name / f"seed{run.seed}"
+
+
+def expand_jobs(grid: GridSpec, out: Path) -> list[Job]:
+    """All jobs of the grid under ``out``: training runs, then transfer and representation jobs that need them."""
+    jobs: list[Job] = []
+    train_jobs: dict[str, Job] = {}
+    for run in grid_runs(grid):
+        run_dir = run_directory(out, run)
+        job = Job(
+            job_id=f"train:{run.run_id}",
+            kind="train",
+            argv=train_argv(run, run_dir),
+            directory=run_dir,
+            outputs=(run_dir / "metrics.csv",),
+            cost=float(run.scenario.budget_steps),
+            cost_group=run.scenario.name,
+            run=run,
+        )
+        jobs.append(job)
+        train_jobs[run.run_id] = job
+    if grid.transfer is not None:
+        t = grid.transfer
+        source = grid.scenarios[t.source_scenario]
+        for seed in grid.seeds:
+            run = RunSpec(source, t.source_variant, seed)
+            needed = train_jobs.get(run.run_id)
+            if needed is None:
+                raise CompareError(
+                    f"grid {grid.name!r}: transfer needs run {run.run_id!r}, which no section trains; "
+                    f"add {t.source_variant.name!r} on {t.source_scenario!r} to a section"
+                )
+            for target in t.targets:
+                directory = out / "transfer" / run.scenario.name / run.variant.name / f"seed{seed}" / target
+                result = directory / "eval.json"
+                jobs.append(
+                    Job(
+                        job_id=f"transfer:{run.run_id}->{target}",
+                        kind="transfer",
+                        argv=_trainer(
+                            "eval",
+                            "--run-dir",
+                            str(needed.directory),
+                            "--scenario",
+                            target,
+                            "--episodes",
+                            str(t.episodes),
+                            "--seed",
+                            str(10_000 + seed),
+                            "--out",
+                            str(result),
+                        ),
+                        directory=directory,
+                        outputs=(result,),
+                        requires=(needed.job_id,),
+                        cost=0.0,
+                        cost_group="transfer",
+                        run=run,
+                        meta={"target": target},
+                    )
+                )
+    if grid.represent is not None:
+        r = grid.represent
+        for seed in r.seeds:
+            run = RunSpec(grid.scenarios[r.scenario], r.variant, seed)
+            needed = train_jobs.get(run.run_id)
+            if needed is None:
+                raise CompareError(
+                    f"grid {grid.name!r}: represent needs run {run.run_id!r}, which no section trains; "
+                    f"add {r.variant.name!r} on {r.scenario!r} to a section"
+                )
+            directory = out / "represent" / run.scenario.name / run.variant.name / f"seed{seed}"
+            jobs.append(
+                Job(
+                    job_id=f"represent:{run.run_id}",
+                    kind="represent",
+                    argv=_trainer("represent", "--run-dir", str(needed.directory), "--out", str(directory)),
+                    directory=directory,
+                    outputs=(directory / "representation.png", directory / "representation.json"),
+                    requires=(needed.job_id,),
+                    cost=0.0,
+                    cost_group="represent",
+                    run=run,
+                )
+            )
+    return jobs

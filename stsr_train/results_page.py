@@ -1,0 +1,271 @@
+"""The results page (``docs/RESULTS.md``): generated from a comparison's output folder, never edited by hand.
+
+It states the commands that produced it, the budgets and why they were chosen, the main table (median and IQR over
+seeds at the fixed budget), learning curves, ablations, zero-shot transfer, the representation plot, a per-scenario
+verdict computed by a fixed rule, the runs that failed or were not run, and the hand-written reading (a Markdown file
+next to the grid, quoted verbatim).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import platform
+import shutil
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from stsr_train._compare_aggregate import GridResults, Summary, summarise
+from stsr_train._compare_grid import Job, RunSpec, SectionSpec, Variant, grid_runs
+from stsr_train._compare_plots import plot_section
+
+__all__ = ["verdict", "write_results_page"]
+
+
+def verdict(stsr: Summary, others: dict[str, Summary]) -> str:
+    """STSR against the best other variant by median, with a rule fixed before the runs.
+
+    ``wins``/``loses`` when STSR's interquartile range lies entirely above/below the best other's; otherwise ``ties``
+    (within seed noise), with the sign of the median difference.
+    """
+    ranked = [(name, s) for name, s in others.items() if s.n > 0]
+    if stsr.n == 0 or not ranked:
+        return "no data"
+    name, best = max(ranked, key=lambda item: item[1].median)
+    if stsr.q25 > best.q75:
+        return f"wins (IQR above the best baseline, {name})"
+    if stsr.q75 < best.q25:
+        return f"loses (IQR below the best baseline, {name})"
+    sign = "ahead of" if stsr.median > best.median else ("level with" if stsr.median == best.median else "behind")
+    return f"ties (IQRs overlap; median {sign} {name})"
+
+
+def _fmt_steps(steps: int | None) -> str:
+    if steps is None:
+        return "-"
+    if steps >= 1_000_000 and steps % 100_000 == 0:
+        return f"{steps / 1e6:g}M"
+    if steps >= 1000 and steps % 1000 == 0:
+        return f"{steps // 1000}k"
+    return str(steps)
+
+
+def _fmt_s(seconds: float) -> str:
+    minutes = seconds / 60
+    return f"{minutes:.1f} min" if minutes < 120 else f"{minutes / 60:.1f} h"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
+
+
+def _section_table(results: GridResults, section: SectionSpec, metric: str | None) -> list[str]:
+    header = ["scenario", *(v.name for v in section.variants)]
+    rows = []
+    for scenario in section.scenarios:
+        spec = results.grid.scenarios[scenario]
+        m = metric if metric is not None else spec.metric
+        cells = [f"{scenario} ({'win %' if m == 'win_rate' else 'return'})"]
+        for variant in section.variants:
+            s = results.summary(scenario, variant, m)
+            cells.append(f"{s.fmt(percent=m == 'win_rate')}" + (f" n={s.n}" if s.n else ""))
+        rows.append(cells)
+    return _table(header, rows)
+
+
+def _verdicts(results: GridResults, section: SectionSpec, reference: Variant) -> list[str]:
+    lines = []
+    for scenario in section.scenarios:
+        others = {v.name: results.summary(scenario, v) for v in section.variants if v != reference}
+        lines.append(f"- **{scenario}**: {reference.name} {verdict(results.summary(scenario, reference), others)}")
+    return lines
+
+
+def _runs_csv(results: GridResults, jobs: Sequence[Job], path: Path) -> None:
+    durations = results.durations_s
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "run_id",
+                "scenario",
+                "variant",
+                "seed",
+                "budget_steps",
+                "last_eval_step",
+                "test_win_rate",
+                "test_return",
+                "wall_s",
+            ]
+        )
+        for run in grid_runs(results.grid):
+            curve = results.curves.get(run.run_id)
+            budget = run.scenario.budget_steps
+            win = curve.at_budget("win_rate", budget) if curve is not None else None
+            ret = curve.at_budget("return", budget) if curve is not None else None
+            w.writerow(
+                [
+                    run.run_id,
+                    run.scenario.name,
+                    run.variant.name,
+                    run.seed,
+                    budget,
+                    curve.last_step() if curve is not None else "",
+                    "" if win is None else f"{win:.4f}",
+                    "" if ret is None else f"{ret:.4f}",
+                    f"{durations.get('train:' + run.run_id, math.nan):.1f}",
+                ]
+            )
+
+
+def _wall_time_lines(results: GridResults) -> list[str]:
+    per_scenario: dict[str, list[float]] = {}
+    for run in grid_runs(results.grid):
+        d = results.durations_s.get(f"train:{run.run_id}")
+        if d is not None:
+            per_scenario.setdefault(run.scenario.name, []).append(d)
+    rows = []
+    total = 0.0
+    for scenario, ds in per_scenario.items():
+        budget = results.grid.scenarios[scenario].budget_steps
+        med = float(np.median(ds))
+        total += sum(ds)
+        rows.append([scenario, _fmt_steps(budget), str(len(ds)), _fmt_s(med), f"{budget / med:,.0f}"])
+    lines = _table(["scenario", "budget", "runs done", "median wall time per run", "env steps/s per run"], rows)
+    lines.append("")
+    lines.append(f"Training time summed over runs: {_fmt_s(total)} (runs share the machine's cores, one thread each).")
+    return lines
+
+
+def write_results_page(
+    results: GridResults,
+    jobs: Sequence[Job],
+    path: Path,
+    commands: Sequence[str],
+    reading: Path | None = None,
+) -> Path:
+    """Write the page and its figures (into ``<page dir>/results/``); return the page's path."""
+    grid = results.grid
+    fig_dir = path.parent / "results"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    rel = os.path.relpath(fig_dir, path.parent)
+    lines: list[str] = [
+        "# Results",
+        "",
+        f"Generated by `stsr_train.results_page` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} from the "
+        f"output folder `{results.out}` of grid `{grid.name}`"
+        + (f" (`{grid.source}`)" if grid.source is not None else "")
+        + ". Do not edit by hand; rerun the commands below.",
+        "",
+        "## Commands that produced this page",
+        "",
+        "```bash",
+        *commands,
+        "```",
+        "",
+        f"Machine: {os.cpu_count()} cores ({platform.machine()}, {platform.python_implementation()} "
+        f"{platform.python_version()}), shared with other work while these runs ran; one torch thread per run.",
+        "",
+        "## Protocol",
+        "",
+        f"- Seeds: {len(grid.seeds)} per (scenario, variant): {', '.join(map(str, grid.seeds))}.",
+        "- A run's score is its last greedy evaluation at the scenario's fixed budget (the trainer evaluates at "
+        "intervals and at the end); tables give the median and, in brackets, the interquartile range (25th, 75th "
+        "percentile) over seeds, and `n` the number of seeds that finished.",
+        "- Win rate is the share of greedy test episodes won; for environments without a win flag (mpe2) the headline "
+        "is the test return (sum of the team reward over an episode).",
+        "- Budgets were fixed per scenario before any run and were not changed after seeing results:",
+        "",
+    ]
+    budget_rows = [
+        [
+            s.name,
+            s.composition,
+            s.metric,
+            _fmt_steps(s.budget_steps),
+            _fmt_steps(s.paper_budget_steps),
+            s.why or "-",
+        ]
+        for s in grid.scenarios.values()
+    ]
+    lines += _table(["scenario", "team", "headline", "budget (env steps)", "paper-scale budget", "why"], budget_rows)
+    if grid.notes:
+        lines += ["", *(f"- {note}" for note in grid.notes)]
+
+    for section in grid.sections:
+        png = plot_section(results, section, fig_dir / f"{grid.name}_{section.name}.png")
+        lines += ["", f"## {section.title}", ""]
+        lines += ["Headline metric (win rate in %, or return) at the budget, median [IQR] over seeds:", ""]
+        lines += _section_table(results, section, None)
+        if any(grid.scenarios[s].metric == "win_rate" for s in section.scenarios):
+            lines += ["", "Test return at the budget, median [IQR] over seeds:", ""]
+            lines += _section_table(results, section, "return")
+        reference = next((v for v in section.variants if v == Variant("stsr")), None)
+        if reference is not None:
+            lines += ["", "Verdict by the fixed rule (STSR against the best other line of this table):", ""]
+            lines += _verdicts(results, section, reference)
+        lines += ["", f"![{section.title}]({rel}/{png.name})"]
+
+    if grid.transfer is not None:
+        t = grid.transfer
+        lines += [
+            "",
+            "## Zero-shot transfer (paper Fig. 9)",
+            "",
+            f"Each seed's `{t.source_variant.name}` policy trained on `{t.source_scenario}` is evaluated without "
+            f"further training on the scenarios below ({t.episodes} greedy episodes each; type policies are copied to "
+            "the extra units of each type).",
+            "",
+        ]
+        rows = []
+        for target in t.targets:
+            found = [r for r in results.transfer if r.target == target]
+            win = summarise([r.win_rate for r in found])
+            ret = summarise([r.mean_return for r in found])
+            rows.append([target, win.fmt(percent=True), ret.fmt(percent=False), str(win.n)])
+        lines += _table(["evaluated on", "win % median [IQR]", "return median [IQR]", "seeds"], rows)
+
+    if grid.represent is not None:
+        r = grid.represent
+        lines += ["", f"## Representation of `{r.variant.name}` on {r.scenario} (paper Fig. 8)", ""]
+        for seed in r.seeds:
+            run_id = RunSpec(grid.scenarios[r.scenario], r.variant, seed).run_id
+            info = results.represent.get(run_id)
+            if info is None:
+                lines.append(f"- seed {seed}: not available (the job did not complete)")
+                continue
+            src = Path(str(info["represent_png"]))
+            dst = fig_dir / f"{grid.name}_represent_{r.scenario}_seed{seed}.png"
+            shutil.copyfile(src, dst)
+            numbers = ", ".join(
+                f"{k}={v}" for k, v in info.items() if k != "represent_png" and not isinstance(v, dict | list)
+            )
+            lines += [f"Seed {seed}: {numbers}", "", f"![representation seed {seed}]({rel}/{dst.name})", ""]
+
+    lines += ["", "## Wall time", ""]
+    lines += _wall_time_lines(results)
+
+    missing = [run.run_id for run in grid_runs(grid) if run.run_id not in results.curves]
+    lines += ["", "## Not run or failed", ""]
+    if not missing and not results.failed:
+        lines.append("Every job of the grid completed.")
+    for job_id, reason in sorted(results.failed.items()):
+        lines.append(f"- `{job_id}`: {reason}")
+    unexplained = [m for m in missing if f"train:{m}" not in results.failed]
+    if unexplained:
+        lines.append(f"- not run ({len(unexplained)}): " + ", ".join(f"`{m}`" for m in unexplained))
+
+    csv_path = fig_dir / f"{grid.name}_runs.csv"
+    _runs_csv(results, jobs, csv_path)
+    lines += ["", f"Per-run scores and wall times: [`{rel}/{csv_path.name}`]({rel}/{csv_path.name}).", ""]
+
+    if reading is not None and reading.is_file():
+        lines += ["## Reading", "", reading.read_text().strip(), ""]
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,146 @@
+"""Grid files: validation errors name the field, expansion gives one job per (scenario, variant, seed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from stsr_train._compare_grid import (
+    CompareError,
+    Variant,
+    expand_jobs,
+    grid_from_json,
+    grid_runs,
+    load_grid,
+    parse_variant,
+)
+from stsr_train.compare import adhoc_grid, select_sections
+
+
+def _grid(**over: Any) -> dict[str, Any]:
+    base: dict[str, Any] = {
+        "name": "g",
+        "seeds": [0, 1, 2],
+        "scenarios": {
+            "3s5z_vs_3s6z": {"budget_steps": 1000, "composition": "heterogeneous"},
+            "5m_vs_6m": {"budget_steps": 500, "composition": "homogeneous"},
+        },
+        "sections": [
+            {"name": "main", "scenarios": ["3s5z_vs_3s6z", "5m_vs_6m"], "variants": ["stsr", "qmix"]},
+            {"name": "ablation", "scenarios": ["3s5z_vs_3s6z"], "variants": ["stsr", "stsr-no-re"]},
+        ],
+        "transfer": {
+            "source_scenario": "3s5z_vs_3s6z",
+            "source_variant": "stsr",
+            "targets": ["4s5z_vs_4s6z"],
+            "episodes": 20,
+        },
+        "represent": {"scenario": "3s5z_vs_3s6z", "variant": "stsr", "seeds": [0]},
+    }
+    base.update(over)
+    return base
+
+
+def test_parse_variant_reads_method_and_trainer_ablation() -> None:
+    assert parse_variant("qmix") == Variant("qmix")
+    assert parse_variant("stsr-no-repr-update") == Variant("stsr", "no-repr-update")
+    assert parse_variant("stsr-no-re").name == "stsr-no-re"
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("qmax", r"unknown method 'qmax'"),
+        ("qmix-no-re", r"ablation switches apply to stsr only"),
+        ("stsr-no-everything", r"unknown ablation 'no-everything'"),
+    ],
+)
+def test_parse_variant_rejects_bad_names(text: str, match: str) -> None:
+    with pytest.raises(CompareError, match=match):
+        parse_variant(text)
+
+
+def test_runs_are_unique_and_shared_between_sections() -> None:
+    grid = grid_from_json(_grid())
+    ids = [r.run_id for r in grid_runs(grid)]
+    # main: 2 scenarios x 2 variants x 3 seeds = 12; ablation adds only stsr-no-re (stsr is shared): 3.
+    assert len(ids) == len(set(ids)) == 15
+    assert ids[0] == "3s5z_vs_3s6z/stsr/seed0"
+    # seed-major inside a section: every variant of seed 0 before seed 1
+    assert ids.index("5m_vs_6m/qmix/seed0") < ids.index("3s5z_vs_3s6z/stsr/seed1")
+
+
+def test_expand_jobs_builds_trainer_commands_and_dependencies(tmp_path: Path) -> None:
+    grid = grid_from_json(_grid())
+    jobs = {j.job_id: j for j in expand_jobs(grid, tmp_path)}
+    train = jobs["train:3s5z_vs_3s6z/stsr-no-re/seed1"]
+    argv = list(train.argv)
+    assert argv[1:4] == ["-m", "stsr_train", "train"]
+    assert argv[argv.index("--scenario") + 1] == "3s5z_vs_3s6z"
+    assert argv[argv.index("--budget-steps") + 1] == "1000"
+    assert argv[argv.index("--seed") + 1] == "1"
+    assert argv[argv.index("--ablations") + 1] == "no-re"
+    assert train.directory == tmp_path / "runs" / "3s5z_vs_3s6z" / "stsr-no-re" / "seed1"
+    transfer = jobs["transfer:3s5z_vs_3s6z/stsr/seed2->4s5z_vs_4s6z"]
+    assert transfer.requires == ("train:3s5z_vs_3s6z/stsr/seed2",)
+    assert str(jobs["train:3s5z_vs_3s6z/stsr/seed2"].directory) in transfer.argv
+    assert jobs["represent:3s5z_vs_3s6z/stsr/seed0"].requires == ("train:3s5z_vs_3s6z/stsr/seed0",)
+    assert len(jobs) == 15 + 3 + 1
+
+
+@pytest.mark.parametrize(
+    ("over", "match"),
+    [
+        ({"seeds": []}, r"no seeds"),
+        ({"seeds": [1, 1]}, r"seeds \(1, 1\) repeat"),
+        ({"colour": "red"}, r"unknown field\(s\) \['colour'\]"),
+        (
+            {"sections": [{"name": "main", "scenarios": ["MMM2"], "variants": ["stsr"]}]},
+            r"scenario 'MMM2' has no budget",
+        ),
+        ({"scenarios": {"3s5z_vs_3s6z": {"budget_steps": -5, "composition": "heterogeneous"}}}, r"budget_steps=-5"),
+        ({"scenarios": {"3s5z_vs_3s6z": {"budget_steps": 5, "composition": "mixed"}}}, r"composition='mixed'"),
+        ({"scenarios": {"a/b": {"budget_steps": 5, "composition": "homogeneous"}}}, r"scenario key 'a/b'"),
+    ],
+)
+def test_bad_grids_name_the_field(over: dict[str, Any], match: str) -> None:
+    with pytest.raises(CompareError, match=match):
+        grid_from_json(_grid(**over))
+
+
+def test_transfer_needs_a_trained_source(tmp_path: Path) -> None:
+    obj = _grid()
+    obj["transfer"]["source_variant"] = "vdn"
+    with pytest.raises(CompareError, match=r"transfer needs run '3s5z_vs_3s6z/vdn/seed0', which no section trains"):
+        expand_jobs(grid_from_json(obj), tmp_path)
+
+
+def test_load_grid_names_the_file(tmp_path: Path) -> None:
+    bad = tmp_path / "g.json"
+    bad.write_text("{nope")
+    with pytest.raises(CompareError, match=r"g.json' is not valid JSON"):
+        load_grid(bad)
+    with pytest.raises(CompareError, match=r"does not exist"):
+        load_grid(tmp_path / "missing.json")
+
+
+def test_select_sections_drops_jobs_whose_source_is_gone() -> None:
+    grid = grid_from_json(_grid())
+    only_ablation = select_sections(grid, ["ablation"])
+    assert [s.name for s in only_ablation.sections] == ["ablation"]
+    assert only_ablation.transfer is not None  # stsr on 3s5z_vs_3s6z is trained by the ablation section too
+    with pytest.raises(CompareError, match=r"sections \['extra'\] are not in grid 'g'"):
+        select_sections(grid, ["extra"])
+
+
+def test_adhoc_grid_aliases_external_envs_and_needs_a_budget() -> None:
+    grid = adhoc_grid(
+        "x", scenarios=["mpe2.simple_world_comm_v3:parallel_env"], methods=["stsr"], seeds=[0], budget_steps=10
+    )
+    spec = grid.scenarios["simple_world_comm_v3"]
+    assert spec.env == "mpe2.simple_world_comm_v3:parallel_env"
+    assert spec.metric == "return"
+    with pytest.raises(CompareError, match=r"scenario 'no_such_map' has no preset budget"):
+        adhoc_grid("x", scenarios=["no_such_map"], methods=["stsr"], seeds=[0], budget_steps=None)
