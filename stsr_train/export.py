@@ -1,0 +1,162 @@
+"""Export a trained run's type policies for robots: one ONNX graph per agent type plus ``manifest.json``.
+
+``python -m stsr_train export RUN_DIR [--out DIR] [--step N]`` writes, per type, a graph of the type policy with the
+recurrent state as explicit input and output and the action mask applied inside the graph (the interface is described
+in ``stsr_ros.export_manifest``), and a JSON manifest with sizes, action names, hidden size, opset, source run and step,
+scenario and the sha256 of every graph. Nothing is pickled. Each graph is checked against the torch policy on random
+inputs before the manifest is written, so a directory with a manifest is a verified export.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from sim_node.spec import TeamSpec
+from stsr_ros.export_manifest import (
+    INPUT_NAMES,
+    OUTPUT_NAMES,
+    ExportManifest,
+    TypePolicyManifest,
+    file_sha256,
+    safe_action_index,
+)
+from stsr_train.errors import PolicyInterfaceError
+
+__all__ = ["OPSET", "MaskedTypePolicy", "export_run", "export_type_policies", "main"]
+
+OPSET = 18
+"""ONNX opset of the exported graphs (the torch.export-based exporter's default in torch 2.13)."""
+_CHECK_TOLERANCE = 1e-5
+
+
+class MaskedTypePolicy(nn.Module):
+    """A type policy with the greedy decision inside: masked Q (-inf where forbidden), argmax, next hidden state.
+
+    ``argmax`` returns the first index of the largest value in torch, numpy and ONNX alike, which is what makes the
+    robot's choice identical to the trainer's greedy choice on ties.
+    """
+
+    def __init__(self, policy: nn.Module) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(
+        self, observation: torch.Tensor, last_action: torch.Tensor, action_mask: torch.Tensor, hidden: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        q, hidden_out = self.policy(observation, last_action, hidden)
+        masked_q = torch.where(action_mask, q, torch.full_like(q, -math.inf))
+        return masked_q, torch.argmax(masked_q, dim=-1), hidden_out
+
+
+def _example_inputs(
+    obs_size: int, n_actions: int, hidden_size: int, batch: int, generator: torch.Generator
+) -> tuple[torch.Tensor, ...]:
+    observation = torch.randn(batch, obs_size, generator=generator)
+    last_action = nn.functional.one_hot(
+        torch.randint(0, n_actions, (batch,), generator=generator), n_actions
+    ).to(torch.float32)
+    action_mask = torch.rand(batch, n_actions, generator=generator) < 0.7
+    action_mask[:, 0] = True  # at least one allowed action per row, as the simulator guarantees
+    hidden = torch.randn(batch, hidden_size, generator=generator)
+    return observation, last_action, action_mask, hidden
+
+
+def _export_graph(model: MaskedTypePolicy, example: tuple[torch.Tensor, ...], path: Path) -> None:
+    batch = torch.export.Dim("batch")
+    with warnings.catch_warnings():
+        # The exporter warns about torchvision ops and pytree internals that have nothing to do with this graph.
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            model,
+            example,
+            str(path),
+            input_names=list(INPUT_NAMES),
+            output_names=list(OUTPUT_NAMES),
+            opset_version=OPSET,
+            dynamo=True,
+            external_data=False,
+            dynamic_shapes={name: {0: batch} for name in INPUT_NAMES},
+            verbose=False,
+        )
+
+
+def _check_graph(model: MaskedTypePolicy, example: tuple[torch.Tensor, ...], path: Path, type_name: str) -> None:
+    import onnxruntime
+
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    feeds = {name: tensor.numpy() for name, tensor in zip(INPUT_NAMES, example, strict=True)}
+    q, action, hidden_out = session.run(None, feeds)
+    with torch.no_grad():
+        q_ref, action_ref, hidden_ref = (t.numpy() for t in model(*example))
+    finite = np.isfinite(q_ref)
+    error = max(float(np.abs(q[finite] - q_ref[finite]).max()), float(np.abs(hidden_out - hidden_ref).max()))
+    if error > _CHECK_TOLERANCE or not np.array_equal(action, action_ref) or not np.array_equal(finite, np.isfinite(q)):
+        raise PolicyInterfaceError(
+            f"exported graph of type {type_name!r} differs from the torch policy (max error {error:.3g}, tolerance "
+            f"{_CHECK_TOLERANCE}); the policy uses an operation that does not export faithfully: report it"
+        )
+
+
+def export_type_policies(
+    policies: Mapping[str, nn.Module],
+    spec: TeamSpec,
+    hidden_size: int,
+    out_dir: Path,
+    *,
+    source_run: str,
+    source_step: int,
+    scenario: str,
+    extras: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write one verified graph per type of ``spec`` and the manifest into ``out_dir``; returns ``out_dir``."""
+    missing = [t.name for t in spec.types if t.name not in policies]
+    if missing:
+        raise PolicyInterfaceError(
+            f"no policy for types {missing!r}; the run holds {sorted(policies)!r}: export a run trained on this team"
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stale = out_dir / "manifest.json"
+    stale.unlink(missing_ok=True)  # a manifest appears only once every graph is written and verified
+    generator = torch.Generator().manual_seed(0)
+    entries = []
+    for agent_type in spec.types:
+        model = MaskedTypePolicy(policies[agent_type.name]).eval()
+        example = _example_inputs(agent_type.obs_size, agent_type.n_actions, hidden_size, 4, generator)
+        graph_path = out_dir / f"{agent_type.name}.onnx"
+        _export_graph(model, example, graph_path)
+        _check_graph(model, _example_inputs(agent_type.obs_size, agent_type.n_actions, hidden_size, 7, generator),
+                     graph_path, agent_type.name)
+        entries.append(
+            TypePolicyManifest(
+                type_name=agent_type.name,
+                agent_names=agent_type.agent_names,
+                obs_size=agent_type.obs_size,
+                n_actions=agent_type.n_actions,
+                action_names=agent_type.action_names,
+                hidden_size=hidden_size,
+                safe_action=safe_action_index(agent_type.action_names),
+                graph_file=graph_path.name,
+                sha256=file_sha256(graph_path),
+            )
+        )
+    manifest = ExportManifest(
+        opset=OPSET,
+        source_run=source_run,
+        source_step=source_step,
+        scenario=scenario,
+        state_size=spec.state_size,
+        episode_limit=spec.episode_limit,
+        types=tuple(entries),
+        extras=dict(extras or {}),
+    )
+    manifest.write(out_dir)
+    return out_dir
