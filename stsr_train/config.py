@@ -1,0 +1,409 @@
+"""Typed configuration of a training run: defaults live here, presets only override them.
+
+One `TrainConfig` describes a run completely; it is written to the run directory as `config.json` and read back on
+resume. Every method (STSR, its ablations and the baselines) is a value of `method` and `ablations`, not a different
+code path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+from stsr_train.errors import ConfigError
+
+__all__ = [
+    "ABLATIONS",
+    "METHODS",
+    "PRESETS",
+    "ExplorationConfig",
+    "ForwardModelConfig",
+    "IntrinsicConfig",
+    "LearnerConfig",
+    "NetworkConfig",
+    "TrainConfig",
+    "apply_preset",
+    "config_from_dict",
+    "config_to_dict",
+    "load_config",
+    "save_config",
+]
+
+Method = Literal["stsr", "qmix", "vdn", "iql", "independent"]
+Ablation = Literal["no-repr-learning", "no-repr-update", "no-re", "no-rd", "no-hard-sharing"]
+MixerKind = Literal["qmix", "vdn", "none"]
+Layout = Literal["type", "shared", "agent"]
+
+METHODS: tuple[str, ...] = get_args(Method)
+ABLATIONS: tuple[str, ...] = get_args(Ablation)
+
+
+@dataclass
+class NetworkConfig:
+    """Sizes of the agent network (adapter -> shared layer -> GRU trunk -> Q head) and of the mixer."""
+
+    embed_size: int = 64
+    """Width of the shared observation/action space the per-type adapters map into."""
+    latent_size: int = 64
+    """Width of the shared representation layer (the layer copied from the forward model)."""
+    hidden_size: int = 64
+    """GRU hidden size; also the `hidden[B, H]` of the exported per-type policies."""
+    mixer_embed_size: int = 32
+    """QMIX mixing-network width."""
+    hypernet_embed_size: int = 64
+    """Hidden width of the QMIX hypernetworks that read the global state."""
+
+
+@dataclass
+class ForwardModelConfig:
+    """The forward model of paper Eq. 1 (STSR only): type-conditioned encoder, observation and reward decoders."""
+
+    z_size: int = 8
+    """Size of the Gaussian latent z given by the type (or identity) encoder."""
+    decoder_size: int = 128
+    """Hidden width of the observation/reward decoder."""
+    encoder_condition: Literal["type", "agent"] = "type"
+    """What the encoder sees: the agent's type (default, the paper's choice for STSR) or its identity."""
+    reward_loss_weight: float = 1.0
+    """lambda_e of Eq. 1: weight of the squared reward error against the next-observation error."""
+    kl_weight: float = 1e-3
+    """Weight of KL(q(z|type) || N(0, I))."""
+    lr: float = 1e-3
+    """Adam learning rate of the predictor branch."""
+    pretrain_episodes: int = 64
+    """Random-action episodes collected before RL; they go into the replay buffer and are reused by RL."""
+    pretrain_updates: int = 200
+    """Gradient steps on Eq. 1 before RL starts."""
+    batch_size: int = 32
+    """Episodes per forward-model update (during RL it trains on the RL batch)."""
+
+
+@dataclass
+class IntrinsicConfig:
+    """Intrinsic rewards of paper Eqs. 2-4 and their decaying, bounded coefficients (STSR only)."""
+
+    exploration_coef: float = 0.05
+    """lambda_e of Eq. 4 at the start of training: weight of the normalised novelty reward r_e."""
+    distinction_coef: float = 0.02
+    """lambda_d of Eq. 4 at the start of training: weight of the type-distinguishability reward r_d."""
+    other_type_weight: float = 1.0
+    """lambda_h of Eq. 3: weight of the other types' prediction error against the own type's."""
+    schedule: Literal["linear", "exponential"] = "linear"
+    """How the coefficients decay with env steps: linearly to zero, or halving every `decay_steps / 4`."""
+    decay_fraction: float = 0.5
+    """Fraction of the budget over which the coefficients decay (linear: reach zero there)."""
+    novelty_clip: float = 5.0
+    """r_e is divided by its running mean and clipped to [0, novelty_clip] so that it stays bounded."""
+    novelty_momentum: float = 0.99
+    """Momentum of the running mean that normalises r_e."""
+
+
+@dataclass
+class LearnerConfig:
+    """Value decomposition learner: TD targets, optimiser, target network, replay."""
+
+    gamma: float = 0.99
+    """Discount factor."""
+    td_lambda: float = 0.6
+    """lambda of TD(lambda) targets; 0 gives one-step targets."""
+    double_q: bool = True
+    """Pick the bootstrap action with the online network, evaluate it with the target network."""
+    optimizer: Literal["adam", "rmsprop"] = "adam"
+    """Optimiser of the RL branch (agent network + mixer)."""
+    lr: float = 1e-3
+    """Learning rate of the RL branch."""
+    grad_clip: float = 10.0
+    """Gradient-norm clip of the RL branch."""
+    target_update_interval: int = 200
+    """Copy online -> target every this many updates (used when target_tau is 0)."""
+    target_tau: float = 0.0
+    """Soft target update rate per learner update; 0 selects the periodic copy."""
+    batch_size: int = 32
+    """Episodes per learner update."""
+    buffer_episodes: int = 1000
+    """Replay capacity in episodes (oldest overwritten first)."""
+    updates_per_rollout: int = 1
+    """Learner updates after each batched rollout of `num_worlds` episodes."""
+    explode_threshold: float = 1e6
+    """A TD loss or gradient norm above this (or NaN) stops training with TrainingDivergedError."""
+
+
+@dataclass
+class ExplorationConfig:
+    """Epsilon-greedy exploration over the masked actions."""
+
+    epsilon_start: float = 1.0
+    """Epsilon at the first RL step."""
+    epsilon_finish: float = 0.05
+    """Epsilon after annealing."""
+    epsilon_anneal_steps: int = 50_000
+    """Env steps (summed over worlds) over which epsilon goes linearly from start to finish."""
+
+
+@dataclass
+class TrainConfig:
+    """A complete training run."""
+
+    scenario: str = "2s3z"
+    """Scenario name for `stsr_train.envs.make_env`, or an import path `module:factory` returning a TeamEnv."""
+    method: Method = "stsr"
+    """stsr | qmix | vdn | iql | independent."""
+    ablations: tuple[Ablation, ...] = ()
+    """STSR ablations: no-repr-learning, no-repr-update, no-re, no-rd, no-hard-sharing."""
+    budget_steps: int = 300_000
+    """Env steps to train for, summed over worlds (random-action pretraining steps included)."""
+    seed: int = 0
+    """Seed of torch, numpy and of every episode; the same seed on the same machine gives the same run."""
+    run_dir: str = ""
+    """Where the run writes; empty means runs/<scenario>-<method>-s<seed>."""
+    num_worlds: int = 32
+    """Worlds stepped in parallel by one batched env; one batched forward pass per step."""
+    eval_interval_steps: int = 20_000
+    """Greedy evaluation every this many env steps."""
+    eval_episodes: int = 32
+    """Greedy evaluation episodes (played as one batched rollout)."""
+    eval_seed: int = 1_000_000
+    """Base seed of evaluation episodes; the same episodes are played at every evaluation."""
+    checkpoint_interval_steps: int = 50_000
+    """Checkpoint every this many env steps (and at the end)."""
+    log_interval_steps: int = 5_000
+    """A metrics.csv row every this many env steps."""
+    torch_threads: int = 1
+    """torch intra-op threads; the env runs on the other core."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    """Agent network and mixer sizes."""
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    """TD learner."""
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    """Epsilon-greedy schedule."""
+    forward_model: ForwardModelConfig = field(default_factory=ForwardModelConfig)
+    """Forward model (STSR only)."""
+    intrinsic: IntrinsicConfig = field(default_factory=IntrinsicConfig)
+    """Intrinsic rewards (STSR only)."""
+
+    # ----- what the method means, derived from method + ablations -----
+    @property
+    def layout(self) -> Layout:
+        """How agents map to networks: one per type, one shared by all (padded + id), one per agent."""
+        if self.method == "stsr":
+            return "type"
+        if self.method == "independent":
+            return "agent"
+        return "shared"
+
+    @property
+    def share_trunk(self) -> bool:
+        """Hard parameter sharing of the shared layer + GRU across the network groups."""
+        return self.method == "stsr" and "no-hard-sharing" not in self.ablations
+
+    @property
+    def mixer(self) -> MixerKind:
+        if self.method == "vdn":
+            return "vdn"
+        if self.method == "iql":
+            return "none"
+        return "qmix"
+
+    @property
+    def uses_forward_model(self) -> bool:
+        return self.method == "stsr"
+
+    @property
+    def init_from_forward_model(self) -> bool:
+        return self.uses_forward_model and "no-repr-learning" not in self.ablations
+
+    @property
+    def update_representation(self) -> bool:
+        """False for no-repr-update: shared layers frozen at the pretrained values, forward model not trained in RL."""
+        return "no-repr-update" not in self.ablations
+
+    @property
+    def use_exploration_reward(self) -> bool:
+        return self.uses_forward_model and "no-re" not in self.ablations and self.intrinsic.exploration_coef > 0
+
+    @property
+    def use_distinction_reward(self) -> bool:
+        return self.uses_forward_model and "no-rd" not in self.ablations and self.intrinsic.distinction_coef > 0
+
+    def resolved_run_dir(self) -> Path:
+        if self.run_dir:
+            return Path(self.run_dir)
+        suffix = "".join(f"-{a}" for a in self.ablations)
+        name = self.scenario.replace(":", "_").replace("/", "_").replace(".", "_")
+        return Path("runs") / f"{name}-{self.method}{suffix}-s{self.seed}"
+
+    def validate(self) -> TrainConfig:
+        """Raise ConfigError naming the field, its value and the allowed values; return self when valid."""
+        _check_choice("method", self.method, METHODS)
+        for ablation in self.ablations:
+            _check_choice("ablations", ablation, ABLATIONS)
+        if self.ablations and self.method != "stsr":
+            raise ConfigError(
+                f"ablations={list(self.ablations)!r} given with method={self.method!r}; ablations switch off parts of "
+                "STSR, so use them only with method='stsr'"
+            )
+        if len(set(self.ablations)) != len(self.ablations):
+            raise ConfigError(f"ablations={list(self.ablations)!r} repeats a value; give each ablation once")
+        if not self.scenario:
+            raise ConfigError(
+                "scenario='' is empty; give a scenario name (e.g. '2s3z') or an import path 'module:factory'"
+            )
+        _check_choice("learner.optimizer", self.learner.optimizer, ("adam", "rmsprop"))
+        _check_choice("intrinsic.schedule", self.intrinsic.schedule, ("linear", "exponential"))
+        _check_choice("forward_model.encoder_condition", self.forward_model.encoder_condition, ("type", "agent"))
+        for name, value in (
+            ("budget_steps", self.budget_steps),
+            ("num_worlds", self.num_worlds),
+            ("eval_interval_steps", self.eval_interval_steps),
+            ("eval_episodes", self.eval_episodes),
+            ("checkpoint_interval_steps", self.checkpoint_interval_steps),
+            ("log_interval_steps", self.log_interval_steps),
+            ("torch_threads", self.torch_threads),
+            ("network.embed_size", self.network.embed_size),
+            ("network.latent_size", self.network.latent_size),
+            ("network.hidden_size", self.network.hidden_size),
+            ("network.mixer_embed_size", self.network.mixer_embed_size),
+            ("network.hypernet_embed_size", self.network.hypernet_embed_size),
+            ("learner.batch_size", self.learner.batch_size),
+            ("learner.buffer_episodes", self.learner.buffer_episodes),
+            ("learner.updates_per_rollout", self.learner.updates_per_rollout),
+            ("learner.target_update_interval", self.learner.target_update_interval),
+            ("forward_model.z_size", self.forward_model.z_size),
+            ("forward_model.decoder_size", self.forward_model.decoder_size),
+            ("forward_model.batch_size", self.forward_model.batch_size),
+        ):
+            if value <= 0:
+                raise ConfigError(f"{name}={value!r} must be a positive integer")
+        for name, fvalue, low, high in (
+            ("learner.gamma", self.learner.gamma, 0.0, 1.0),
+            ("learner.td_lambda", self.learner.td_lambda, 0.0, 1.0),
+            ("learner.target_tau", self.learner.target_tau, 0.0, 1.0),
+            ("exploration.epsilon_start", self.exploration.epsilon_start, 0.0, 1.0),
+            ("exploration.epsilon_finish", self.exploration.epsilon_finish, 0.0, 1.0),
+            ("intrinsic.decay_fraction", self.intrinsic.decay_fraction, 0.0, 1.0),
+            ("intrinsic.novelty_momentum", self.intrinsic.novelty_momentum, 0.0, 1.0),
+        ):
+            if not low <= fvalue <= high:
+                raise ConfigError(f"{name}={fvalue!r} must lie in [{low}, {high}]")
+        for name, fvalue in (
+            ("learner.lr", self.learner.lr),
+            ("forward_model.lr", self.forward_model.lr),
+            ("learner.grad_clip", self.learner.grad_clip),
+            ("learner.explode_threshold", self.learner.explode_threshold),
+            ("intrinsic.novelty_clip", self.intrinsic.novelty_clip),
+        ):
+            if not fvalue > 0:
+                raise ConfigError(f"{name}={fvalue!r} must be > 0")
+        for name, fvalue in (
+            ("intrinsic.exploration_coef", self.intrinsic.exploration_coef),
+            ("intrinsic.distinction_coef", self.intrinsic.distinction_coef),
+            ("intrinsic.other_type_weight", self.intrinsic.other_type_weight),
+            ("forward_model.reward_loss_weight", self.forward_model.reward_loss_weight),
+            ("forward_model.kl_weight", self.forward_model.kl_weight),
+        ):
+            if fvalue < 0:
+                raise ConfigError(f"{name}={fvalue!r} must be >= 0")
+        if self.exploration.epsilon_anneal_steps < 0:
+            raise ConfigError(
+                f"exploration.epsilon_anneal_steps={self.exploration.epsilon_anneal_steps!r} must be >= 0"
+            )
+        for name, ivalue in (
+            ("forward_model.pretrain_episodes", self.forward_model.pretrain_episodes),
+            ("forward_model.pretrain_updates", self.forward_model.pretrain_updates),
+        ):
+            if ivalue < 0:
+                raise ConfigError(f"{name}={ivalue!r} must be >= 0")
+        if self.learner.batch_size > self.learner.buffer_episodes:
+            raise ConfigError(
+                f"learner.batch_size={self.learner.batch_size!r} exceeds learner.buffer_episodes="
+                f"{self.learner.buffer_episodes!r}; the buffer must hold at least one batch"
+            )
+        return self
+
+
+def _check_choice(name: str, value: object, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ConfigError(f"{name}={value!r} is not allowed; choose one of {', '.join(allowed)}")
+
+
+# ----- presets: per-scenario overrides of the defaults above (never the only copy of a default) -----
+PRESETS: dict[str, dict[str, Any]] = {
+    "tiny_hetero": {
+        "budget_steps": 20_000,
+        "num_worlds": 16,
+        "eval_interval_steps": 5_000,
+        "eval_episodes": 16,
+        "log_interval_steps": 1_000,
+        "exploration.epsilon_anneal_steps": 10_000,
+    },
+    "2s3z": {"budget_steps": 300_000},
+    "3s5z": {"budget_steps": 300_000},
+    "3s5z_vs_3s6z": {"budget_steps": 1_000_000, "exploration.epsilon_anneal_steps": 100_000},
+}
+
+
+def apply_preset(config: TrainConfig, scenario: str | None = None) -> TrainConfig:
+    """Return a copy of `config` with the preset of `scenario` (default: config.scenario) applied, if one exists."""
+    overrides = PRESETS.get(scenario if scenario is not None else config.scenario, {})
+    data = config_to_dict(config)
+    for dotted, value in overrides.items():
+        _set_dotted(data, dotted, value)
+    return config_from_dict(data)
+
+
+def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
+    parts = dotted.split(".")
+    node = data
+    for part in parts[:-1]:
+        node = node[part]
+    node[parts[-1]] = value
+
+
+def config_to_dict(config: TrainConfig) -> dict[str, Any]:
+    data = dataclasses.asdict(config)
+    data["ablations"] = list(config.ablations)
+    return data
+
+
+def config_from_dict(data: dict[str, Any]) -> TrainConfig:
+    """Build a TrainConfig from a (possibly partial) nested dict, rejecting unknown keys by name."""
+    return typing.cast(TrainConfig, _build(TrainConfig, data, prefix=""))
+
+
+def _build(cls: type[Any], data: dict[str, Any], prefix: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(
+            f"unknown config field {prefix + unknown[0]!r}; known fields of {cls.__name__}: {', '.join(sorted(known))}"
+        )
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        value = data[f.name]
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{prefix + f.name}={value!r} must be a mapping of {hint.__name__} fields")
+            kwargs[f.name] = _build(hint, value, prefix=f"{prefix}{f.name}.")
+        elif f.name == "ablations":
+            kwargs[f.name] = tuple(value)
+        else:
+            kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+def save_config(config: TrainConfig, path: Path) -> None:
+    path.write_text(json.dumps(config_to_dict(config), indent=2, sort_keys=True) + "\n")
+
+
+def load_config(path: Path) -> TrainConfig:
+    return config_from_dict(json.loads(path.read_text()))

@@ -1,0 +1,161 @@
+"""The forward model of paper Eq. 1, whose representation layers seed the agents' shared layers.
+
+    z_i ~ q(z | k_i) = N(mu(k_i), sigma(k_i))          encoder sees only the type k_i (or the identity)
+    h_i = shared_layer(adapter_{k_i}(o_i, a_i))        the common observation-action representation
+    s_i = mean_{j != i} action_embed_{k_j}(a_j)         summary of the other agents' actions
+    o'_i ~ o_i + obs_head_{k_i}(dec(h_i, s_i, z_i)),  r ~ reward_head(dec(h_i, s_i, z_i))
+
+    L_e = E_D[ mean_i ||o'_i_hat - o'_i||^2 + lambda_e (r_hat_i - r)^2 ] + beta * KL(q(z|k) || N(0, I))   (Eq. 1)
+
+o and a bypass the encoder (unlike an autoencoder), so z can only carry what is particular to the type. The
+agent-wise mean (the paper writes a sum) keeps the loss scale independent of team size; r is the team reward.
+"""
+
+from __future__ import annotations
+
+import typing
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F  # noqa: N812 - the torch convention
+from torch import nn
+
+from sim_node.spec import TeamSpec
+from stsr_train._batch_ops import active_agents, concat_agents, onehot_actions
+from stsr_train.buffer import EpisodeBatch
+from stsr_train.config import ForwardModelConfig, NetworkConfig
+from stsr_train.networks import TypeAdapter
+
+__all__ = ["ForwardModel", "ForwardModelLoss", "Transitions"]
+
+
+@dataclass
+class Transitions:
+    """The (o, a, r, o') of every agent in a batch of episodes, with the mask of steps that count."""
+
+    obs: dict[str, torch.Tensor]
+    action_onehot: dict[str, torch.Tensor]
+    next_obs: dict[str, torch.Tensor]
+    reward: torch.Tensor
+    valid: torch.Tensor
+
+    @classmethod
+    def from_batch(cls, spec: TeamSpec, batch: EpisodeBatch) -> Transitions:
+        active = active_agents(spec, {k: v[:, :-1] for k, v in batch.avail.items()})
+        return cls(
+            obs={k: v[:, :-1] for k, v in batch.obs.items()},
+            action_onehot=onehot_actions(spec, batch.actions),
+            next_obs={k: v[:, 1:] for k, v in batch.obs.items()},
+            reward=batch.reward,
+            valid=active & batch.filled.unsqueeze(-1),
+        )
+
+
+@dataclass
+class ForwardModelLoss:
+    total: torch.Tensor
+    prediction: torch.Tensor
+    kl: torch.Tensor
+
+
+class ForwardModel(nn.Module):
+    """Type-conditioned encoder, common representation, observation and reward decoders (Eq. 1)."""
+
+    agent_identity: torch.Tensor
+    agent_type: torch.Tensor
+
+    def __init__(self, spec: TeamSpec, network: NetworkConfig, config: ForwardModelConfig) -> None:
+        super().__init__()
+        self.spec = spec
+        self.config = config
+        self.adapters = nn.ModuleDict(
+            {t.name: TypeAdapter(t.obs_size, t.n_actions, network.embed_size) for t in spec.types}
+        )
+        self.shared_layer = nn.Linear(network.embed_size, network.latent_size)
+        type_index = [i for i, t in enumerate(spec.types) for _ in range(t.n_agents)]
+        identity = type_index if config.encoder_condition == "type" else list(range(spec.n_agents))
+        self.n_identities = max(identity) + 1
+        self.register_buffer("agent_identity", torch.tensor(identity, dtype=torch.long), persistent=False)
+        self.register_buffer("agent_type", torch.tensor(type_index, dtype=torch.long), persistent=False)
+        self.encoder = nn.Sequential(nn.Linear(self.n_identities, 32), nn.ReLU(), nn.Linear(32, 2 * config.z_size))
+        in_size = network.latent_size + network.embed_size + config.z_size
+        self.decoder = nn.Sequential(
+            nn.Linear(in_size, config.decoder_size),
+            nn.ReLU(),
+            nn.Linear(config.decoder_size, config.decoder_size),
+            nn.ReLU(),
+        )
+        self.obs_heads = nn.ModuleDict({t.name: nn.Linear(config.decoder_size, t.obs_size) for t in spec.types})
+        self.reward_head = nn.Linear(config.decoder_size, 1)
+
+    def _adapter(self, type_name: str) -> TypeAdapter:
+        return typing.cast(TypeAdapter, self.adapters[type_name])
+
+    # ----- encoder -----
+    def encode(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """mu, log-variance of q(z | identity) for every identity: (n_identities, z)."""
+        stats = self.encoder(torch.eye(self.n_identities))
+        mu, log_var = stats.chunk(2, dim=-1)
+        return mu, log_var.clamp(-8.0, 4.0)
+
+    def type_latents(self) -> torch.Tensor:
+        """The mean z of each type: (K, z) (with identity conditioning, the mean over the type's agents)."""
+        mu, _ = self.encode()
+        per_agent = mu[self.agent_identity]
+        k = len(self.spec.types)
+        sums = torch.zeros(k, mu.shape[-1]).index_add_(0, self.agent_type, per_agent)
+        counts = torch.bincount(self.agent_type, minlength=k).clamp_min(1).unsqueeze(-1)
+        return sums / counts
+
+    def sample_z(self, leading: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised z of every agent (*leading, N, z) and KL(q(z|k) || N(0, I)), mean over identities."""
+        mu, log_var = self.encode()
+        kl = 0.5 * (mu.pow(2) + log_var.exp() - 1.0 - log_var).sum(dim=-1).mean()
+        mu_a, std_a = mu[self.agent_identity], (0.5 * log_var[self.agent_identity]).exp()
+        noise = torch.randn(*leading, *mu_a.shape)
+        return mu_a + std_a * noise, kl
+
+    # ----- representation and decoders -----
+    def representation(self, obs: dict[str, torch.Tensor], action_onehot: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The predictor branch of the common representation: (..., N, latent)."""
+        embed = concat_agents(self.spec, {n: self.adapters[n](obs[n], action_onehot[n]) for n in obs}, agent_dim=-2)
+        return F.relu(self.shared_layer(embed))
+
+    def predict(
+        self, obs: dict[str, torch.Tensor], action_onehot: dict[str, torch.Tensor], z: torch.Tensor
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """Predicted next observation per type (..., n_t, obs_t) and reward (..., N), given z (..., N, z)."""
+        h = self.representation(obs, action_onehot)
+        own_action = concat_agents(
+            self.spec,
+            {t.name: self._adapter(t.name).action_embed(action_onehot[t.name]) for t in self.spec.types},
+            agent_dim=-2,
+        )
+        n = self.spec.n_agents
+        others = (own_action.sum(dim=-2, keepdim=True) - own_action) / max(n - 1, 1)
+        decoded = self.decoder(torch.cat([h, others, z], dim=-1))
+        next_obs, offset = {}, 0
+        for t in self.spec.types:
+            part = decoded[..., offset : offset + t.n_agents, :]
+            next_obs[t.name] = obs[t.name] + self.obs_heads[t.name](part)
+            offset += t.n_agents
+        return next_obs, self.reward_head(decoded).squeeze(-1)
+
+    def prediction_errors(self, data: Transitions, z: torch.Tensor) -> torch.Tensor:
+        """Per-agent error ||o'_hat - o'||^2 + lambda_e (r_hat - r)^2, (M, T, N); the term inside Eqs. 1-3."""
+        predicted_obs, predicted_reward = self.predict(data.obs, data.action_onehot, z)
+        obs_error = concat_agents(
+            self.spec,
+            {t.name: (predicted_obs[t.name] - data.next_obs[t.name]).pow(2).sum(-1) for t in self.spec.types},
+            agent_dim=-1,
+        )
+        reward_error = (predicted_reward - data.reward.unsqueeze(-1)).pow(2)
+        return obs_error + self.config.reward_loss_weight * reward_error
+
+    def loss(self, data: Transitions) -> ForwardModelLoss:
+        """Eq. 1 with the KL term, averaged over the valid (agent, step) pairs."""
+        z, kl = self.sample_z(tuple(data.valid.shape[:-1]))
+        errors = self.prediction_errors(data, z)
+        valid = data.valid.float()
+        prediction = (errors * valid).sum() / valid.sum().clamp_min(1.0)
+        return ForwardModelLoss(prediction + self.config.kl_weight * kl, prediction, kl)

@@ -1,0 +1,127 @@
+"""Intrinsic rewards of paper Eqs. 2-4, computed by the predictor branch without gradient into the agents.
+
+With e_i(z) = ||f_o(z, o_i, a_-i) - o'_i||^2 + lambda_e (f_r(z, o_i, a_-i) - r)^2 (the Eq. 1 error of agent i when the
+forward model is given latent z) and p_i^m the mixer's per-agent weights:
+
+    r_e = sum_i p_i^m e_i(z_{k_i})                                                   (Eq. 2, novelty)
+    r_d = sum_i p_i^m (lambda_h ebar_i - e_i(z_{k_i})) / (lambda_h ebar_i + e_i(z_{k_i}) + eps),
+          ebar_i = mean over the other types k != k_i of e_i(z_k)                    (Eq. 3, type distinction)
+    r_tot = r + c_e(step) * clip(r_e / running_mean(r_e), 0, c_max) + c_d(step) * r_d   (Eq. 4)
+
+r_d is in [-1, 1] per agent: positive when the agent's transition is predicted better with its own type's z than with
+the other types' (docs/METHOD.md explains the sign and the normalisation). Dead agents and unplayed steps count zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from stsr_train.forward_model import ForwardModel, Transitions
+
+__all__ = [
+    "IntrinsicRewards",
+    "NoveltyNormalizer",
+    "compute_intrinsic_rewards",
+    "distinction_reward",
+    "exploration_reward",
+]
+
+_EPS = 1e-6
+
+
+def exploration_reward(own_errors: torch.Tensor, weights: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Eq. 2: (M, T, N) errors with the own type's z, mixer weights, valid mask -> (M, T)."""
+    return (weights * own_errors * valid).sum(dim=-1)
+
+
+def distinction_reward(
+    *,
+    errors_by_type: torch.Tensor,
+    agent_type: torch.Tensor,
+    weights: torch.Tensor,
+    valid: torch.Tensor,
+    other_type_weight: float,
+    own_errors: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Eq. 3: errors_by_type (K, M, T, N) = e_i(z_k) for every type k; agent_type (N,) -> (M, T).
+
+    `own_errors` defaults to errors_by_type at each agent's own type (identity conditioning passes its own z's errors).
+    A team with a single type has no other type to tell apart: r_d = 0.
+    """
+    k = errors_by_type.shape[0]
+    if k < 2:
+        return torch.zeros(weights.shape[:-1])
+    own_index = agent_type.view(1, 1, 1, -1).expand(1, *errors_by_type.shape[1:])
+    at_own_type = errors_by_type.gather(0, own_index).squeeze(0)
+    own = at_own_type if own_errors is None else own_errors
+    others = (errors_by_type.sum(dim=0) - at_own_type) / (k - 1)
+    scaled = other_type_weight * others
+    per_agent = (scaled - own) / (scaled + own + _EPS)
+    return (weights * per_agent * valid).sum(dim=-1)
+
+
+class NoveltyNormalizer:
+    """Divides r_e by its running mean over valid steps and clips it to [0, clip], so that it stays bounded."""
+
+    def __init__(self, momentum: float, clip: float) -> None:
+        self.momentum = momentum
+        self.clip = clip
+        self.mean = 0.0
+        self.initialised = False
+
+    def __call__(self, raw: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
+        batch_mean = float((raw * filled).sum() / filled.sum().clamp_min(1.0))
+        if not self.initialised:
+            self.mean, self.initialised = batch_mean, True
+        else:
+            self.mean = self.momentum * self.mean + (1.0 - self.momentum) * batch_mean
+        return (raw / (self.mean + _EPS)).clamp(0.0, self.clip) * filled
+
+    def state(self) -> dict[str, float]:
+        return {"mean": self.mean, "initialised": float(self.initialised)}
+
+    def load_state(self, state: dict[str, float]) -> None:
+        self.mean = float(state["mean"])
+        self.initialised = bool(state["initialised"])
+
+
+@dataclass
+class IntrinsicRewards:
+    """Per-step team intrinsic rewards (M, T): r_e raw (Eq. 2) and r_d (Eq. 3)."""
+
+    exploration: torch.Tensor
+    distinction: torch.Tensor
+
+
+@torch.no_grad()
+def compute_intrinsic_rewards(
+    forward_model: ForwardModel,
+    data: Transitions,
+    weights: torch.Tensor,
+    other_type_weight: float,
+    need_distinction: bool,
+) -> IntrinsicRewards:
+    """r_e and r_d of a batch from the predictor branch, using the mean z of each type (no sampling noise)."""
+    mu, _ = forward_model.encode()
+    leading = tuple(data.valid.shape)
+    own_z = mu[forward_model.agent_identity].expand(*leading, -1)
+    own_errors = forward_model.prediction_errors(data, own_z)
+    valid = data.valid.float()
+    r_e = exploration_reward(own_errors, weights, valid)
+    if not need_distinction or len(forward_model.spec.types) < 2:
+        return IntrinsicRewards(r_e, torch.zeros_like(r_e))
+    type_z = forward_model.type_latents()
+    errors_by_type = torch.stack(
+        [forward_model.prediction_errors(data, type_z[k].expand(*leading, -1)) for k in range(type_z.shape[0])]
+    )
+    r_d = distinction_reward(
+        errors_by_type=errors_by_type,
+        agent_type=forward_model.agent_type,
+        weights=weights,
+        valid=valid,
+        other_type_weight=other_type_weight,
+        own_errors=own_errors,
+    )
+    return IntrinsicRewards(r_e, r_d)

@@ -1,0 +1,285 @@
+"""The learner: every method's networks, and the STSR training step (`Learner.train_step`) in one function.
+
+Baselines are the same step with parts switched off by configuration: no forward model and no intrinsic rewards
+(QMIX, VDN, IQL, independent), a VDN sum or no mixer at all (IQL).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Iterator
+
+import numpy as np
+import torch
+from torch import nn
+
+from sim_node.spec import TeamSpec
+from stsr_train._batch_ops import concat_agents, last_action_onehot
+from stsr_train.buffer import EpisodeBatch, EpisodeBuffer
+from stsr_train.config import TrainConfig
+from stsr_train.errors import TrainingDivergedError
+from stsr_train.forward_model import ForwardModel, Transitions
+from stsr_train.intrinsic import NoveltyNormalizer, compute_intrinsic_rewards
+from stsr_train.mixers import Mixer, build_mixer
+from stsr_train.networks import AgentNetwork
+from stsr_train.schedules import intrinsic_coef_at
+
+__all__ = ["Learner", "td_lambda_targets"]
+
+_MASKED_Q = -1e9
+
+
+def td_lambda_targets(
+    *,
+    reward: torch.Tensor,
+    terminated: torch.Tensor,
+    filled: torch.Tensor,
+    next_values: torch.Tensor,
+    gamma: float,
+    td_lambda: float,
+) -> torch.Tensor:
+    """TD(lambda) returns G_t = r_t + gamma (1 - d_t) [(1 - lambda) V(s_{t+1}) + lambda G_{t+1}].
+
+    reward, terminated, filled: (M, T, 1) or broadcastable; next_values (M, T, X): V(s_{t+1}) from the target
+    network. G_{t+1} is replaced by V(s_{t+1}) when step t+1 was not played, so an episode cut by the time limit
+    bootstraps from its last observation, while `terminated` stops the bootstrap. lambda = 0 gives one-step targets.
+    """
+    steps = reward.shape[1]
+    done = terminated.float()
+    targets: list[torch.Tensor] = [torch.empty(0)] * steps
+    following = next_values[:, steps - 1]
+    for t in reversed(range(steps)):
+        value = next_values[:, t]
+        if t == steps - 1:
+            bootstrap = value
+        else:
+            played = filled[:, t + 1].bool()
+            bootstrap = (1.0 - td_lambda) * value + td_lambda * torch.where(played, following, value)
+        following = reward[:, t] + gamma * (1.0 - done[:, t]) * bootstrap
+        targets[t] = following
+    return torch.stack(targets, dim=1)
+
+
+class Learner:
+    """Agent network (RL branch), mixer, target copies, and for STSR the forward model (predictor branch)."""
+
+    def __init__(self, spec: TeamSpec, config: TrainConfig) -> None:
+        self.spec = spec
+        self.config = config
+        self.agent = AgentNetwork(spec, config.layout, config.share_trunk, config.network)
+        self.mixer: Mixer | None = build_mixer(
+            config.mixer,
+            spec.n_agents,
+            spec.state_size,
+            config.network.mixer_embed_size,
+            config.network.hypernet_embed_size,
+        )
+        self.forward_model = (
+            ForwardModel(spec, config.network, config.forward_model) if config.uses_forward_model else None
+        )
+        self.forward_model_optimizer = (
+            torch.optim.Adam(self.forward_model.parameters(), lr=config.forward_model.lr)
+            if self.forward_model is not None
+            else None
+        )
+        self.target_agent = copy.deepcopy(self.agent)
+        self.target_mixer = copy.deepcopy(self.mixer)
+        self.optimizer = self._make_optimizer()
+        self.novelty = NoveltyNormalizer(config.intrinsic.novelty_momentum, config.intrinsic.novelty_clip)
+        self.updates = 0
+
+    # ----- parameters -----
+    def representation_parameters(self) -> Iterator[nn.Parameter]:
+        """The agent's shared basis: adapters and shared layers (what the forward model initialises)."""
+        yield from self.agent.adapters.parameters()
+        for trunk in self.agent.trunks.values():
+            yield from trunk.shared_layer.parameters()  # type: ignore[union-attr]
+
+    def rl_parameters(self) -> list[nn.Parameter]:
+        params = [p for p in self.agent.parameters() if p.requires_grad]
+        if self.mixer is not None:
+            params += list(self.mixer.parameters())
+        return params
+
+    def _make_optimizer(self) -> torch.optim.Optimizer:
+        cfg = self.config.learner
+        if cfg.optimizer == "rmsprop":
+            return torch.optim.RMSprop(self.rl_parameters(), lr=cfg.lr, alpha=0.99, eps=1e-5)
+        return torch.optim.Adam(self.rl_parameters(), lr=cfg.lr)
+
+    def modules(self) -> dict[str, nn.Module]:
+        """Every module whose state a checkpoint holds."""
+        out: dict[str, nn.Module] = {"agent": self.agent, "target_agent": self.target_agent}
+        if self.mixer is not None and self.target_mixer is not None:
+            out["mixer"], out["target_mixer"] = self.mixer, self.target_mixer
+        if self.forward_model is not None:
+            out["forward_model"] = self.forward_model
+        return out
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        out = {"optimizer": self.optimizer}
+        if self.forward_model_optimizer is not None:
+            out["forward_model_optimizer"] = self.forward_model_optimizer
+        return out
+
+    # ----- STSR: representation learning before RL (section 4.1) -----
+    def forward_model_update(self, data: Transitions) -> float:
+        """One Adam step of the predictor branch on Eq. 1."""
+        if self.forward_model is None or self.forward_model_optimizer is None:
+            raise RuntimeError(f"method={self.config.method!r} has no forward model; only 'stsr' trains one")
+        loss = self.forward_model.loss(data)
+        self.forward_model_optimizer.zero_grad()
+        loss.total.backward()  # type: ignore[no-untyped-call]
+        nn.utils.clip_grad_norm_(self.forward_model.parameters(), self.config.learner.grad_clip)
+        self.forward_model_optimizer.step()
+        return float(loss.prediction.detach())
+
+    def pretrain_forward_model(self, buffer: EpisodeBuffer, rng: np.random.Generator) -> list[float]:
+        """Train Eq. 1 on the random-action episodes in the buffer, then seed the agent's shared basis from it."""
+        cfg = self.config.forward_model
+        losses = []
+        batch_size = min(cfg.batch_size, len(buffer))
+        for _ in range(cfg.pretrain_updates if batch_size else 0):
+            batch = buffer.sample(batch_size, rng)
+            losses.append(self.forward_model_update(Transitions.from_batch(self.spec, batch)))
+        if self.config.init_from_forward_model:
+            self.initialise_from_forward_model()
+        if not self.config.update_representation:
+            for p in self.representation_parameters():
+                p.requires_grad_(False)
+            self.optimizer = self._make_optimizer()
+        return losses
+
+    def initialise_from_forward_model(self) -> None:
+        """Copy the forward model's representation (adapters + shared layer) into the RL branch: two branches."""
+        assert self.forward_model is not None
+        for network in (self.agent, self.target_agent):
+            for t in self.spec.types:
+                network.adapters[t.name].load_state_dict(self.forward_model.adapters[t.name].state_dict())
+            for trunk in network.trunks.values():
+                trunk.shared_layer.load_state_dict(self.forward_model.shared_layer.state_dict())  # type: ignore[union-attr]
+
+    # ----- the training step -----
+    def train_step(self, batch: EpisodeBatch, env_step: int) -> dict[str, float]:
+        """One STSR update from a batch of episodes: predictor branch, intrinsic rewards, TD update of the RL branch."""
+        spec, cfg = self.spec, self.config
+        rows = batch.batch_size
+        data = Transitions.from_batch(spec, batch)
+        filled = batch.filled.float().unsqueeze(-1)  # (M, T, 1)
+        metrics: dict[str, float] = {}
+
+        # 1. Predictor branch keeps learning Eq. 1 during RL (unless the representation is frozen by ablation).
+        if self.forward_model is not None and cfg.update_representation:
+            metrics["forward_model_loss"] = self.forward_model_update(data)
+
+        # 2. Intrinsic rewards from the predictor branch, weighted by the mixer's p_i^m; Eq. 4 with decaying coefs.
+        reward = batch.reward
+        if self.forward_model is not None and (cfg.use_exploration_reward or cfg.use_distinction_reward):
+            with torch.no_grad():
+                mixer = self.mixer if self.mixer is not None else None
+                weights = (
+                    mixer.agent_weights(batch.state[:, :-1])
+                    if mixer is not None
+                    else torch.full(data.valid.shape, 1.0 / spec.n_agents)
+                )
+            intrinsic = compute_intrinsic_rewards(
+                self.forward_model, data, weights, cfg.intrinsic.other_type_weight, cfg.use_distinction_reward
+            )
+            decay_steps = cfg.intrinsic.decay_fraction * cfg.budget_steps
+            coef_e = intrinsic_coef_at(env_step, cfg.intrinsic.exploration_coef, decay_steps, cfg.intrinsic.schedule)
+            coef_d = intrinsic_coef_at(env_step, cfg.intrinsic.distinction_coef, decay_steps, cfg.intrinsic.schedule)
+            r_e = self.novelty(intrinsic.exploration, batch.filled.float())
+            r_d = intrinsic.distinction
+            reward = (
+                reward
+                + (coef_e * r_e if cfg.use_exploration_reward else 0.0)
+                + (coef_d * r_d if cfg.use_distinction_reward else 0.0)
+            )
+            played = batch.filled.float().sum().clamp_min(1.0)
+            metrics["r_e"] = float((intrinsic.exploration * batch.filled).sum() / played)
+            metrics["r_d"] = float((r_d * batch.filled).sum() / played)
+            metrics["coef_e"], metrics["coef_d"] = coef_e, coef_d
+
+        # 3. RL branch: Q of every agent over the whole episode, hidden state carried from step 0.
+        last_action = last_action_onehot(spec, batch.actions)
+        q_values, _ = self.agent(batch.obs, last_action, self.agent.initial_hidden(rows))
+        chosen = concat_agents(
+            spec,
+            {
+                t.name: q_values[t.name][:, :-1].gather(-1, batch.actions[t.name].unsqueeze(-1)).squeeze(-1)
+                for t in spec.types
+            },
+        )  # (M, T, N)
+
+        # 4. Double-Q bootstrap values V_i(s_{t+1}) over each agent's available actions.
+        with torch.no_grad():
+            target_q, _ = self.target_agent(batch.obs, last_action, self.target_agent.initial_hidden(rows))
+            next_values = {}
+            for t in spec.types:
+                avail = batch.avail[t.name]
+                selector = q_values[t.name] if cfg.learner.double_q else target_q[t.name]
+                best = selector.detach().masked_fill(~avail, _MASKED_Q).argmax(dim=-1, keepdim=True)
+                next_values[t.name] = target_q[t.name].gather(-1, best).squeeze(-1)
+            agent_next = concat_agents(spec, next_values)[:, 1:]  # (M, T, N): V_i at s_{t+1}
+
+            # 5. Mix into Q_tot (QMIX / VDN) or keep per-agent values (IQL).
+            if self.target_mixer is not None:
+                target_values = self.target_mixer(agent_next, batch.state[:, 1:])  # (M, T, 1)
+            else:
+                target_values = agent_next
+        q_taken = self.mixer(chosen, batch.state[:, :-1]) if self.mixer is not None else chosen
+
+        # 6. TD(lambda) targets: bootstrap through truncation, not through termination.
+        targets = td_lambda_targets(
+            reward=reward.unsqueeze(-1),
+            terminated=batch.terminated.unsqueeze(-1),
+            filled=filled,
+            next_values=target_values,
+            gamma=cfg.learner.gamma,
+            td_lambda=cfg.learner.td_lambda,
+        )
+
+        # 7. Masked TD loss and a clipped update of the RL branch; refuse to apply a diverged step.
+        td_error = (q_taken - targets) * filled
+        loss = td_error.pow(2).sum() / (filled.sum() * td_error.shape[-1]).clamp_min(1.0)
+        self.optimizer.zero_grad()
+        loss.backward()
+        grad_norm = float(nn.utils.clip_grad_norm_(self.rl_parameters(), cfg.learner.grad_clip))
+        loss_value = float(loss)
+        limit = cfg.learner.explode_threshold
+        if not (math.isfinite(loss_value) and math.isfinite(grad_norm)) or loss_value > limit or grad_norm > limit:
+            raise TrainingDivergedError(
+                f"TD loss={loss_value!r}, gradient norm={grad_norm!r} at update {self.updates} (env step {env_step}): "
+                f"NaN/inf or above learner.explode_threshold={limit!r}; the update was not applied. Lower learner.lr, "
+                "check the env rewards, or raise the threshold"
+            )
+        self.optimizer.step()
+        self.updates += 1
+
+        # 8. Target networks: periodic copy or soft update.
+        self._update_targets()
+
+        played = filled.sum().clamp_min(1.0)
+        metrics.update(
+            td_loss=loss_value,
+            grad_norm=grad_norm,
+            q_taken_mean=float((q_taken * filled).sum() / (played * q_taken.shape[-1])),
+            target_mean=float((targets * filled).sum() / (played * targets.shape[-1])),
+            reward_total_mean=float((reward * batch.filled).sum() / played),
+        )
+        return metrics
+
+    def _update_targets(self) -> None:
+        tau = self.config.learner.target_tau
+        pairs: list[tuple[nn.Module, nn.Module]] = [(self.agent, self.target_agent)]
+        if self.mixer is not None and self.target_mixer is not None:
+            pairs.append((self.mixer, self.target_mixer))
+        if tau > 0:
+            with torch.no_grad():
+                for online, target in pairs:
+                    for p, tp in zip(online.parameters(), target.parameters(), strict=True):
+                        tp.lerp_(p, tau)
+        elif self.updates % self.config.learner.target_update_interval == 0:
+            for online, target in pairs:
+                target.load_state_dict(online.state_dict())
