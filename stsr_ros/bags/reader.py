@@ -1,0 +1,412 @@
+"""Streaming reader of a team's topics in a rosbag2 bag, as numpy row tables.
+
+A bag is read in windows of a few thousand messages (never whole). Each window's messages are decoded per topic with
+the message definitions stored in the bag (checked against ``msg_schemas/`` first) and checked against the team:
+every observation has its type's size, every robot is in the team, every episode is of the expected scenario.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from rosbags.interfaces import Connection, MessageDefinitionFormat
+from rosbags.rosbag2 import Reader, ReaderError
+from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+from sim_node.spec import TeamSpec
+from stsr_ros import bag_schema
+from stsr_ros.bags._cdr import Columns, decode_columns
+from stsr_ros.bags.errors import BagContentError, BagFormatError, BagSchemaError
+
+__all__ = [
+    "ACTION_TYPE",
+    "EPISODE_TYPE",
+    "OBSERVATION_TYPE",
+    "ActionRows",
+    "EpisodeRows",
+    "ObservationRows",
+    "TeamBag",
+    "TeamTopics",
+    "Window",
+    "classify_topics",
+]
+
+OBSERVATION_TYPE = "stsr_msgs/msg/AgentObservation"
+ACTION_TYPE = "stsr_msgs/msg/AgentAction"
+EPISODE_TYPE = "stsr_msgs/msg/EpisodeStatus"
+DIAGNOSTICS_TYPE = "stsr_msgs/msg/AgentDiagnostics"
+
+_EXPECTED_TYPE = {"observation": OBSERVATION_TYPE, "action": ACTION_TYPE, "episode": EPISODE_TYPE,
+                  "diagnostics": DIAGNOSTICS_TYPE}
+
+
+@dataclass(frozen=True)
+class TeamTopics:
+    """The team's connections of one bag: robot name -> observation / action connection, and the episode topic."""
+
+    observation: dict[str, Connection]
+    action: dict[str, Connection]
+    episode: tuple[Connection, ...]
+    ignored: tuple[str, ...]
+
+
+def _topic_role(topic: str) -> tuple[str, str]:
+    """(role, robot) of a topic: ``/stalker_0/observation`` -> ("observation", "stalker_0"); robot "" for /episode."""
+    parts = [p for p in topic.split("/") if p]
+    if not parts:
+        return "", ""
+    last = parts[-1]
+    if last == "episode":
+        return "episode", ""
+    if last in ("observation", "action", "diagnostics") and len(parts) >= 2:
+        return last, parts[-2]
+    return "", ""
+
+
+def classify_topics(bag: Path, connections: Sequence[Connection]) -> TeamTopics:
+    """Sort a bag's connections into the team's roles; a team topic of the wrong type is a :class:`BagSchemaError`."""
+    observation: dict[str, Connection] = {}
+    action: dict[str, Connection] = {}
+    episode: list[Connection] = []
+    ignored: list[str] = []
+    for connection in connections:
+        role, robot = _topic_role(connection.topic)
+        if not role:
+            if connection.msgtype.startswith(f"{bag_schema.MSG_PACKAGE}/"):
+                role = {v: k for k, v in _EXPECTED_TYPE.items()}.get(connection.msgtype, "unknown")
+                if role != "unknown":
+                    raise BagSchemaError(
+                        f"bag {str(bag)!r}: topic {connection.topic!r} carries {connection.msgtype!r} but is not named "
+                        f"/<robot>/{role} (or /episode); rename the topic when recording (ros2 bag record --remap)"
+                    )
+            ignored.append(connection.topic)
+            continue
+        expected = _EXPECTED_TYPE[role]
+        if connection.msgtype != expected:
+            raise BagSchemaError(
+                f"bag {str(bag)!r}: topic {connection.topic!r} has message type {connection.msgtype!r}, a team's "
+                f"{role} topic must carry {expected!r}; record the team's own topics, or leave this one out"
+            )
+        table = {"observation": observation, "action": action}.get(role)
+        if table is not None:
+            if robot in table:
+                raise BagContentError(
+                    f"bag {str(bag)!r}: robot {robot!r} has two {role} topics ({table[robot].topic!r} and "
+                    f"{connection.topic!r}); record one team per bag"
+                )
+            table[robot] = connection
+        elif role == "episode":
+            episode.append(connection)
+        else:
+            ignored.append(connection.topic)
+    return TeamTopics(observation, action, tuple(episode), tuple(ignored))
+
+
+@dataclass
+class ObservationRows:
+    """Observations of the agents of one type, one row per message."""
+
+    agent: npt.NDArray[np.int64]  # index into TeamSpec.agent_names
+    episode_id: npt.NDArray[np.uint64]
+    step: npt.NDArray[np.int64]
+    observation: npt.NDArray[np.float32]  # (N, obs_size)
+    action_mask: npt.NDArray[np.bool_]  # (N, n_actions)
+    reward: npt.NDArray[np.float32]
+    terminated: npt.NDArray[np.bool_]
+    truncated: npt.NDArray[np.bool_]
+    timestamp: npt.NDArray[np.int64]
+
+
+@dataclass
+class ActionRows:
+    """Actions of all agents, one row per message."""
+
+    agent: npt.NDArray[np.int64]
+    episode_id: npt.NDArray[np.uint64]
+    step: npt.NDArray[np.int64]
+    action: npt.NDArray[np.int64]
+    fallback: npt.NDArray[np.bool_]
+    timestamp: npt.NDArray[np.int64]
+
+
+@dataclass
+class EpisodeRows:
+    """Episode status messages, one row per message."""
+
+    scenario: npt.NDArray[np.object_]
+    episode_id: npt.NDArray[np.uint64]
+    length: npt.NDArray[np.int64]
+    won: npt.NDArray[np.bool_]
+    episode_return: npt.NDArray[np.float32]
+    missing_actions: npt.NDArray[np.int64]
+    done: npt.NDArray[np.bool_]
+    timestamp: npt.NDArray[np.int64]
+
+
+@dataclass
+class Window:
+    """The decoded messages of one stretch of a bag; ``end_time`` is the last timestamp read (ns)."""
+
+    observations: dict[str, ObservationRows]
+    actions: ActionRows
+    episodes: EpisodeRows
+    end_time: int
+    message_count: int = 0
+
+
+def _bag_typestore(bag: Path, connections: Sequence[Connection]) -> Typestore:
+    """A typestore built from the definitions stored in the bag, after checking them against msg_schemas."""
+    try:
+        bag_schema.check_bag_definitions(connections)
+    except bag_schema.BagSchemaError as error:
+        raise BagSchemaError(f"bag {str(bag)!r}: {error}") from error
+    store = get_typestore(Stores.EMPTY)
+    reference = bag_schema.stsr_typestore()
+    for connection in connections:
+        definition = connection.msgdef
+        if definition.format == MessageDefinitionFormat.MSG and definition.data.strip():
+            try:
+                store.register(get_types_from_msg(definition.data, connection.msgtype))
+            except TypesysError as error:
+                raise BagSchemaError(
+                    f"bag {str(bag)!r}: topic {connection.topic!r}: stored definition of {connection.msgtype!r} "
+                    f"cannot be used ({error})"
+                ) from error
+        elif connection.msgtype not in store.fielddefs:
+            # No definition stored (IDL form, or an old bag): check_bag_definitions accepted its type hash.
+            store.register({connection.msgtype: reference.fielddefs[connection.msgtype]})
+            for name, desc in reference.fielddefs.items():
+                if name not in store.fielddefs and name.split("/")[0] in ("std_msgs", "builtin_interfaces"):
+                    store.register({name: desc})
+    return store
+
+
+def _empty_observations(obs_size: int, n_actions: int) -> ObservationRows:
+    return ObservationRows(
+        np.zeros(0, np.int64), np.zeros(0, np.uint64), np.zeros(0, np.int64), np.zeros((0, obs_size), np.float32),
+        np.zeros((0, n_actions), np.bool_), np.zeros(0, np.float32), np.zeros(0, np.bool_), np.zeros(0, np.bool_),
+        np.zeros(0, np.int64),
+    )
+
+
+def _empty_actions() -> ActionRows:
+    return ActionRows(np.zeros(0, np.int64), np.zeros(0, np.uint64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                      np.zeros(0, np.bool_), np.zeros(0, np.int64))
+
+
+def _empty_episodes() -> EpisodeRows:
+    return EpisodeRows(np.zeros(0, object), np.zeros(0, np.uint64), np.zeros(0, np.int64), np.zeros(0, np.bool_),
+                       np.zeros(0, np.float32), np.zeros(0, np.int64), np.zeros(0, np.bool_), np.zeros(0, np.int64))
+
+
+def _concat(parts: Sequence[Any], empty: Any) -> Any:
+    if not parts:
+        return empty
+    if len(parts) == 1:
+        return parts[0]
+    cls = type(parts[0])
+    return cls(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in parts[0].__dataclass_fields__})
+
+
+@dataclass
+class TeamBag:
+    """One bag opened for the team described by ``spec``; iterate :meth:`windows` to stream its messages.
+
+    ``scenario``, when given, is what every ``/episode`` message must name. ``require_episode_topic`` makes a bag
+    without ``/episode`` an error (the scenario cannot be checked without it).
+    """
+
+    path: Path
+    spec: TeamSpec
+    scenario: str | None = None
+    require_episode_topic: bool = True
+    topics: TeamTopics = field(init=False)
+    message_count: int = field(init=False, default=0)
+
+    def __post_init__(self) -> None:
+        self.path = Path(self.path)
+        reader = self._open()
+        try:
+            self.topics = classify_topics(self.path, reader.connections)
+            self.message_count = reader.message_count
+            self._typestore = _bag_typestore(self.path, reader.connections)
+        finally:
+            reader.close()
+        self._check_topics()
+
+    def _open(self) -> Reader:
+        if not self.path.exists():
+            raise BagFormatError(f"bag {str(self.path)!r} does not exist; give the bag's directory (or its .mcap/.db3)")
+        if self.path.is_dir() and not (self.path / "metadata.yaml").exists():
+            raise BagFormatError(
+                f"bag {str(self.path)!r} has no metadata.yaml: the recording was interrupted before it closed. "
+                f"Run `python -m stsr_ros.bags repair {self.path}` to recover the recorded part"
+            )
+        try:
+            reader = Reader(self.path)
+            reader.open()
+        except (ReaderError, FileNotFoundError, OSError) as error:
+            hint = (f"run `python -m stsr_ros.bags repair {self.path}` to recover the complete part"
+                    if "magic" in str(error) or "footer" in str(error).lower() else
+                    "the bag is truncated or corrupted; repair it or drop it")
+            raise BagFormatError(f"bag {str(self.path)!r} cannot be opened ({error}); {hint}") from error
+        return reader
+
+    def _check_topics(self) -> None:
+        bag = str(self.path)
+        team = set(self.spec.agent_names)
+        for role, table in (("observation", self.topics.observation), ("action", self.topics.action)):
+            for robot, connection in table.items():
+                if robot not in team:
+                    raise BagContentError(
+                        f"bag {bag!r}: topic {connection.topic!r} is robot {robot!r}, which is not in the run's team "
+                        f"{sorted(team)!r}; the bag is from another scenario, give a run trained on that team"
+                    )
+            missing = [a for a in self.spec.agent_names if a not in table]
+            if missing:
+                raise BagContentError(
+                    f"bag {bag!r}: no {role} topic for robots {missing!r} (expected /<robot>/{role}, field "
+                    f"{role!r}); record all of the team's topics (the recorder's default)"
+                )
+        if self.require_episode_topic and not self.topics.episode:
+            raise BagContentError(
+                f"bag {bag!r}: no /episode topic ({EPISODE_TYPE!r}); the scenario cannot be checked. Record /episode"
+            )
+
+    def windows(self, window_messages: int = 16384) -> Iterator[Window]:
+        """Stream the bag's team messages in timestamp order, ``window_messages`` at a time."""
+        connections = [*self.topics.observation.values(), *self.topics.action.values(), *self.topics.episode]
+        by_id: dict[int, list[bytes | memoryview]] = {c.id: [] for c in connections}
+        stamps: dict[int, list[int]] = {c.id: [] for c in connections}
+        pending = 0
+        last_time = 0
+        reader = self._open()
+        try:
+            try:
+                for connection, timestamp, data in reader.messages(connections=connections):
+                    by_id[connection.id].append(data)
+                    stamps[connection.id].append(timestamp)
+                    pending += 1
+                    if pending >= window_messages:
+                        last_time = timestamp
+                        yield self._decode(connections, by_id, stamps, last_time, pending)
+                        pending = 0
+                        for datas in by_id.values():
+                            datas.clear()
+                        for times in stamps.values():
+                            times.clear()
+            except (ReaderError, OSError) as error:
+                raise BagFormatError(
+                    f"bag {str(self.path)!r}: reading failed after timestamp {last_time} ({error}); the bag is "
+                    f"truncated or corrupted. Run `python -m stsr_ros.bags repair {self.path}` or drop it"
+                ) from error
+            except Exception as error:
+                if type(error).__module__.startswith("apsw") or "sqlite" in type(error).__module__:
+                    raise BagFormatError(
+                        f"bag {str(self.path)!r}: the database is damaged ({error}); run "
+                        f"`python -m stsr_ros.bags repair {self.path}` or drop it"
+                    ) from error
+                raise
+            if pending:
+                last_time = max((s[-1] for s in stamps.values() if s), default=last_time)
+                yield self._decode(connections, by_id, stamps, last_time, pending)
+        finally:
+            reader.close()
+
+    def _decode(
+        self,
+        connections: Sequence[Connection],
+        by_id: dict[int, list[bytes | memoryview]],
+        stamps: dict[int, list[int]],
+        end_time: int,
+        count: int,
+    ) -> Window:
+        agent_index = {name: i for i, name in enumerate(self.spec.agent_names)}
+        observations: dict[str, list[ObservationRows]] = {t.name: [] for t in self.spec.types}
+        actions: list[ActionRows] = []
+        episodes: list[EpisodeRows] = []
+        for connection in connections:
+            datas = by_id[connection.id]
+            if not datas:
+                continue
+            where = f"bag {str(self.path)!r}, topic {connection.topic!r}"
+            columns = decode_columns(self._typestore, connection.msgtype, datas, where)
+            timestamp = np.asarray(stamps[connection.id], dtype=np.int64)
+            role, robot = _topic_role(connection.topic)
+            if role == "observation":
+                agent_type = self.spec.type_of(robot)
+                self._check_strings(where, columns, "agent_id", robot)
+                self._check_strings(where, columns, "agent_type", agent_type.name)
+                observation = _matrix(where, columns, "observation", agent_type.obs_size, type_name=agent_type.name,
+                                      rule="obs_size")
+                mask = _matrix(where, columns, "action_mask", agent_type.n_actions, type_name=agent_type.name,
+                               rule="n_actions")
+                observations[agent_type.name].append(ObservationRows(
+                    np.full(len(datas), agent_index[robot], np.int64), columns["episode_id"].astype(np.uint64),
+                    columns["step"].astype(np.int64), observation.astype(np.float32, copy=False),
+                    mask.astype(np.bool_, copy=False), columns["reward"].astype(np.float32), columns["terminated"],
+                    columns["truncated"], timestamp,
+                ))
+            elif role == "action":
+                agent_type = self.spec.type_of(robot)
+                self._check_strings(where, columns, "agent_id", robot)
+                action = columns["action"].astype(np.int64)
+                bad = (action < 0) | (action >= agent_type.n_actions)
+                if np.any(bad):
+                    raise BagContentError(
+                        f"{where}, field 'action': value {int(action[bad][0])!r} is outside the {agent_type.n_actions} "
+                        f"actions of type {agent_type.name!r}; the bag is from another team or scenario"
+                    )
+                actions.append(ActionRows(
+                    np.full(len(datas), agent_index[robot], np.int64), columns["episode_id"].astype(np.uint64),
+                    columns["step"].astype(np.int64), action, columns["fallback"], timestamp,
+                ))
+            else:
+                if self.scenario is not None:
+                    self._check_strings(where, columns, "scenario", self.scenario)
+                episodes.append(EpisodeRows(
+                    columns["scenario"], columns["episode_id"].astype(np.uint64), columns["length"].astype(np.int64),
+                    columns["won"], columns["episode_return"].astype(np.float32),
+                    columns["missing_actions"].astype(np.int64), columns["done"], timestamp,
+                ))
+        return Window(
+            {t.name: _concat(observations[t.name], _empty_observations(t.obs_size, t.n_actions))
+             for t in self.spec.types},
+            _concat(actions, _empty_actions()),
+            _concat(episodes, _empty_episodes()),
+            end_time,
+            count,
+        )
+
+    @staticmethod
+    def _check_strings(where: str, columns: Columns, name: str, expected: str) -> None:
+        values = columns[name]
+        bad = values != expected
+        if np.any(bad):
+            found = values[bad][0]
+            hint = ("the bag is from another scenario; give a run trained on it (or --scenario)"
+                    if name in ("scenario", "agent_type") else "the topic and the message disagree; the bag is damaged")
+            raise BagContentError(f"{where}, field {name!r}: {found!r} where {expected!r} is expected; {hint}")
+
+
+def _matrix(where: str, columns: Columns, name: str, width: int, *, type_name: str, rule: str) -> npt.NDArray[Any]:
+    values = columns[name]
+    if values.dtype == object:
+        sizes = sorted({len(v) for v in values})
+        bad = next(s for s in sizes if s != width) if any(s != width for s in sizes) else sizes[0]
+        raise BagContentError(
+            f"{where}, field {name!r}: length {bad!r} where type {type_name!r} of the run has {rule}={width}; "
+            f"the bag is from another scenario or team"
+        )
+    if values.shape[1] != width:
+        raise BagContentError(
+            f"{where}, field {name!r}: length {values.shape[1]!r} where type {type_name!r} of the run has "
+            f"{rule}={width}; the bag is from another scenario or team"
+        )
+    return values

@@ -1,0 +1,126 @@
+"""Writing team bags with rosbags: the recorder's crash-tolerant storage, and a writer of serialized team messages.
+
+rosbags' writers keep everything needed to read a bag until ``close``: sqlite3 commits once at the end and mcap writes
+its index last. A recorder that is killed must leave the recorded part readable, so :class:`FlushingWriter` adds
+:meth:`FlushingWriter.flush`: sqlite3 commits the open transaction (the database file is then complete up to that
+point; only ``metadata.yaml`` is missing, which ``repair`` regenerates), mcap closes the open chunk and flushes the
+file (the chunks are complete; only the summary and footer are missing, which ``repair`` rebuilds).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from rosbags.interfaces import Connection, Qos
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+
+from sim_node.spec import TeamSpec
+from stsr_ros import bag_schema
+from stsr_ros.bags.reader import ACTION_TYPE, EPISODE_TYPE, OBSERVATION_TYPE
+
+__all__ = ["STORAGE_PLUGINS", "FlushingWriter", "TeamBagWriter"]
+
+STORAGE_PLUGINS = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+"""Storage names as ``ros2 bag record -s`` takes them."""
+
+
+class _FlushingSqlite3Writer(Sqlite3Writer):
+    def flush(self) -> None:
+        self.conn.commit()
+
+
+class _FlushingMcapWriter(McapWriter):
+    def flush(self) -> None:
+        if self.chunk.bio.tell():
+            self.close_chunk()
+        self.bio.flush()
+
+
+class FlushingWriter(Writer):
+    """rosbags' rosbag2 writer (always version 9) with :meth:`flush`, which makes what was written survive a kill."""
+
+    STORAGE_PLUGINS: Mapping[StoragePlugin, Any] = {
+        StoragePlugin.SQLITE3: _FlushingSqlite3Writer,
+        StoragePlugin.MCAP: _FlushingMcapWriter,
+    }
+
+    def __init__(self, path: Path | str, *, storage: str = "mcap") -> None:
+        if storage not in STORAGE_PLUGINS:
+            raise ValueError(f"storage {storage!r} is not one of {sorted(STORAGE_PLUGINS)!r}")
+        super().__init__(path, version=9, storage_plugin=STORAGE_PLUGINS[storage])
+
+    def flush(self) -> None:
+        if self.storage is not None:
+            self.storage.flush()  # type: ignore[attr-defined]
+
+
+class TeamBagWriter:
+    """Writes a team's observation, action and episode messages, serialized as the real stsr_msgs messages.
+
+    Used to turn simulator rollouts into bags without running ROS (tests, benchmarks, offline conversion). Topics are
+    the deployment's: ``/<robot>/observation``, ``/<robot>/action``, ``/episode``.
+    """
+
+    def __init__(self, path: Path | str, spec: TeamSpec, scenario: str, *, storage: str = "mcap",
+                 qos: Sequence[Qos] = ()) -> None:
+        self.spec = spec
+        self.scenario = scenario
+        self.typestore = bag_schema.stsr_typestore()
+        self.writer = FlushingWriter(path, storage=storage)
+        self.writer.open()
+        self._observation: dict[str, Connection] = {}
+        self._action: dict[str, Connection] = {}
+        for agent in spec.agent_names:
+            self._observation[agent] = self.writer.add_connection(
+                f"/{agent}/observation", OBSERVATION_TYPE, typestore=self.typestore, offered_qos_profiles=qos)
+            self._action[agent] = self.writer.add_connection(
+                f"/{agent}/action", ACTION_TYPE, typestore=self.typestore, offered_qos_profiles=qos)
+        self._episode = self.writer.add_connection("/episode", EPISODE_TYPE, typestore=self.typestore,
+                                                   offered_qos_profiles=qos)
+        types = self.typestore.types
+        self._Observation = types[OBSERVATION_TYPE]
+        self._Action = types[ACTION_TYPE]
+        self._Episode = types[EPISODE_TYPE]
+        self._Header = types["std_msgs/msg/Header"]
+        self._Time = types["builtin_interfaces/msg/Time"]
+
+    def _header(self, time_ns: int) -> Any:
+        return self._Header(self._Time(time_ns // 10**9, time_ns % 10**9), "")
+
+    def observation(self, time_ns: int, agent: str, *, episode_id: int, step: int, observation: npt.NDArray[np.float32],
+                    action_mask: npt.NDArray[np.bool_], reward: float, terminated: bool, truncated: bool) -> None:
+        message = self._Observation(
+            self._header(time_ns), agent, self.spec.type_of(agent).name, episode_id, step,
+            np.asarray(observation, np.float32), np.asarray(action_mask, np.bool_), float(reward), bool(terminated),
+            bool(truncated))
+        self.writer.write(self._observation[agent], time_ns, self.typestore.serialize_cdr(message, OBSERVATION_TYPE))
+
+    def action(
+        self, time_ns: int, agent: str, *, episode_id: int, step: int, action: int, fallback: bool = False
+    ) -> None:
+        message = self._Action(self._header(time_ns), agent, episode_id, step, int(action), bool(fallback))
+        self.writer.write(self._action[agent], time_ns, self.typestore.serialize_cdr(message, ACTION_TYPE))
+
+    def episode(self, time_ns: int, *, episode_id: int, length: int, won: bool, episode_return: float,
+                missing_actions: int, done: bool) -> None:
+        message = self._Episode(self._header(time_ns), self.scenario, episode_id, length, bool(won),
+                                float(episode_return), missing_actions, bool(done))
+        self.writer.write(self._episode, time_ns, self.typestore.serialize_cdr(message, EPISODE_TYPE))
+
+    def close(self) -> None:
+        self.writer.close()
+
+    def __enter__(self) -> TeamBagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if exc[0] is None:
+            self.close()
+        else:
+            self.writer.abort()
