@@ -1,0 +1,132 @@
+"""The exported ONNX graphs are the torch type policies: same Q values (1e-5), same greedy actions, same hidden state.
+
+The networks are the trainer's own classes (``AgentNetwork.type_policy``) for the tiny heterogeneous scenario; the
+weights are a seeded initialisation, which is all an equivalence check needs. The end-to-end test on a trained run is
+``tests/ros/test_deploy_dds_matches_offline.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import onnxruntime
+import pytest
+import torch
+
+from sim_node.core import SkirmishCore
+from sim_node.spec import TeamSpec
+from stsr_ros.export_manifest import INPUT_NAMES, OUTPUT_NAMES, ExportManifest, file_sha256
+from stsr_train.config import NetworkConfig
+from stsr_train.errors import PolicyInterfaceError
+from stsr_train.export import OPSET, MaskedTypePolicy, export_type_policies
+from stsr_train.networks import AgentNetwork
+
+SCENARIO = "tiny_hetero"
+
+
+@pytest.fixture(scope="module")
+def team() -> tuple[TeamSpec, AgentNetwork]:
+    spec = SkirmishCore(SCENARIO, num_worlds=1).spec
+    torch.manual_seed(7)
+    return spec, AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=32)).eval()
+
+
+@pytest.fixture(scope="module")
+def export_dir(team: tuple[TeamSpec, AgentNetwork], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    spec, network = team
+    policies = {t.name: network.type_policy(t.name) for t in spec.types}
+    return export_type_policies(
+        policies, spec, 32, tmp_path_factory.mktemp("export"), source_run="runs/x", source_step=123, scenario=SCENARIO
+    )
+
+
+def test_manifest_describes_every_type(team: tuple[TeamSpec, AgentNetwork], export_dir: Path) -> None:
+    spec, _ = team
+    manifest = ExportManifest.read(export_dir)
+    assert manifest.opset == OPSET
+    assert (manifest.source_run, manifest.source_step, manifest.scenario) == ("runs/x", 123, SCENARIO)
+    assert manifest.agent_names == spec.agent_names
+    for agent_type in spec.types:
+        entry = manifest.type_policy(agent_type.name)
+        assert (entry.obs_size, entry.n_actions, entry.hidden_size) == (agent_type.obs_size, agent_type.n_actions, 32)
+        assert entry.action_names == agent_type.action_names
+        assert entry.safe_action == agent_type.action_names.index("stop")
+        assert entry.sha256 == file_sha256(export_dir / entry.graph_file)
+    # Only data formats that cannot execute code: the graphs and the JSON manifest.
+    assert sorted(p.suffix for p in export_dir.iterdir()) == [".json"] + [".onnx"] * len(spec.types)
+    assert json.loads((export_dir / "manifest.json").read_text())["format"] == "stsr-type-policies"
+
+
+def test_graph_interface_names_and_opset(export_dir: Path) -> None:
+    import onnx
+
+    for graph_file in export_dir.glob("*.onnx"):
+        model = onnx.load(str(graph_file))
+        assert [i.name for i in model.graph.input] == list(INPUT_NAMES)
+        assert [o.name for o in model.graph.output] == list(OUTPUT_NAMES)
+        assert {o.domain: o.version for o in model.opset_import}[""] == OPSET
+
+
+def test_onnxruntime_matches_torch_on_random_sequences(team: tuple[TeamSpec, AgentNetwork], export_dir: Path) -> None:
+    spec, network = team
+    rng = np.random.default_rng(3)
+    batch, steps = 5, 25
+    for agent_type in spec.types:
+        torch_policy = MaskedTypePolicy(network.type_policy(agent_type.name)).eval()
+        session = onnxruntime.InferenceSession(str(export_dir / f"{agent_type.name}.onnx"))
+        hidden = np.zeros((batch, 32), np.float32)
+        last_action = np.zeros((batch, agent_type.n_actions), np.float32)
+        torch_hidden = torch.zeros(batch, 32)
+        torch_last = torch.zeros(batch, agent_type.n_actions)
+        for _ in range(steps):
+            obs = rng.normal(size=(batch, agent_type.obs_size)).astype(np.float32)
+            mask = rng.random((batch, agent_type.n_actions)) < 0.5
+            mask[np.arange(batch), rng.integers(0, agent_type.n_actions, batch)] = True
+            q, action, hidden = session.run(
+                None, {"observation": obs, "last_action": last_action, "action_mask": mask, "hidden": hidden}
+            )
+            with torch.no_grad():
+                q_ref, action_ref, torch_hidden = torch_policy(
+                    torch.from_numpy(obs), torch_last, torch.from_numpy(mask), torch_hidden
+                )
+            np.testing.assert_allclose(q[mask], q_ref.numpy()[mask], atol=1e-5, rtol=0)
+            assert np.all(q[~mask] == -math.inf)
+            np.testing.assert_array_equal(action, action_ref.numpy())
+            np.testing.assert_allclose(hidden, torch_hidden.numpy(), atol=1e-5, rtol=0)
+            assert mask[np.arange(batch), action].all()
+            last_action = np.eye(agent_type.n_actions, dtype=np.float32)[action]
+            torch_last = torch.from_numpy(last_action)
+
+
+def test_type_policy_matches_the_batched_team_network(team: tuple[TeamSpec, AgentNetwork]) -> None:
+    """The per-type policy that is exported computes what the trainer's team network computes for that type."""
+    spec, network = team
+    rng = np.random.default_rng(4)
+    worlds = 3
+    obs = {t.name: torch.from_numpy(rng.normal(size=(worlds, 1, t.n_agents, t.obs_size)).astype(np.float32))
+           for t in spec.types}  # fmt: skip
+    last = {t.name: torch.zeros(worlds, 1, t.n_agents, t.n_actions) for t in spec.types}
+    hidden = torch.from_numpy(rng.normal(size=(worlds, spec.n_agents, 32)).astype(np.float32))
+    with torch.no_grad():
+        q_team, hidden_team = network(obs, last, hidden)
+        offset = 0
+        for t in spec.types:
+            rows = obs[t.name][:, 0].reshape(worlds * t.n_agents, -1)
+            h = hidden[:, offset : offset + t.n_agents].reshape(worlds * t.n_agents, -1)
+            q, h_out = network.type_policy(t.name)(rows, last[t.name][:, 0].reshape(worlds * t.n_agents, -1), h)
+            np.testing.assert_allclose(q.numpy(), q_team[t.name][:, 0].reshape(worlds * t.n_agents, -1), atol=1e-5)
+            np.testing.assert_allclose(
+                h_out.numpy(), hidden_team[:, offset : offset + t.n_agents].reshape(worlds * t.n_agents, -1), atol=1e-5
+            )
+            offset += t.n_agents
+
+
+def test_missing_type_policy_is_refused(team: tuple[TeamSpec, AgentNetwork], tmp_path: Path) -> None:
+    spec, network = team
+    only_first = {spec.types[0].name: network.type_policy(spec.types[0].name)}
+    with pytest.raises(PolicyInterfaceError, match=r"no policy for types \['zealot'\]"):
+        export_type_policies(only_first, spec, 32, tmp_path, source_run="r", source_step=0, scenario=SCENARIO)
+    assert not (tmp_path / "manifest.json").exists()
