@@ -16,7 +16,7 @@ from collections.abc import Iterable
 from functools import cache
 from pathlib import Path
 
-from rosbags.highlevel import AnyReader
+from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection, MessageDefinitionFormat
 from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
@@ -162,5 +162,10 @@ def check_bag_definitions(connections: Iterable[Connection], typestore: Typestor
 
 def check_bag(path: Path | str) -> None:
     """Open the rosbag2 (or rosbag1) bag at ``path`` and run :func:`check_bag_definitions` on its connections."""
-    with AnyReader([Path(path)], default_typestore=stsr_typestore()) as reader:
-        check_bag_definitions(reader.connections)
+    try:
+        with AnyReader([Path(path)], default_typestore=stsr_typestore()) as reader:
+            check_bag_definitions(reader.connections)
+    except AnyReaderError as error:
+        # rosbags refuses, among others, a bag whose stored definitions and type hashes disagree.
+        msg = f"bag {str(path)!r} cannot be read: {error}. Check the path; a bag that fails this is damaged."
+        raise BagSchemaError(msg) from error
