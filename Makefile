@@ -1,0 +1,81 @@
+# STSR: set up, run, test. Needs python3.11 (with venv), gcc, g++ and cmake; nothing else, no ROS install, no sourcing.
+#
+#   make run    create .venv if needed, install everything, run the trainer on its default scenario
+#   make test   create .venv if needed, install everything, run ruff, mypy and the three pytest tiers
+#
+# Each install step leaves a stamp in .venv and is redone only when its inputs change.
+
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := help
+
+PYTHON ?= python3.11
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+
+# torch goes in first and by exact version: left to the resolver, a loose torch requirement pulls a CUDA build of
+# several GB. Where the CPU wheel is not on the pip index already, give the index, e.g.
+#   make install TORCH_PIP_ARGS='--index-url https://download.pytorch.org/whl/cpu'
+TORCH := torch==2.13.0
+TORCH_PIP_ARGS ?=
+PIP_VERSION := pip==26.3
+EXTRAS := train,ros,ray,dev
+
+PROJECT_INPUTS := pyproject.toml $(shell find ros_resources -type f 2>/dev/null)
+MSGS_INPUTS := $(wildcard msg_schemas/msg/*.msg) msg_schemas/CMakeLists.txt msg_schemas/package.xml msg_schemas/pyproject.toml
+
+# Every test and local run of ROS nodes keeps DDS discovery on loopback.
+TEST_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+
+.PHONY: help install run test lint typecheck pytest clean
+
+help:
+	@echo "make run     set up .venv (first time) and run python -m stsr_train"
+	@echo "make test    set up .venv (first time) and run ruff, mypy and pytest (unit, ros, smoke)"
+	@echo "make install set up or update .venv only"
+	@echo "make clean   remove .venv"
+
+$(VENV)/.stamp-venv:
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install -q $(PIP_VERSION)
+	touch $@
+
+$(VENV)/.stamp-torch: $(VENV)/.stamp-venv
+	$(PIP) install $(TORCH_PIP_ARGS) $(TORCH)
+	touch $@
+
+# Editable, so the checkout is what runs; hatchling's shared-data also puts the ROS index markers, package.xml
+# files and lib/<pkg>/<exe> shims under .venv (re-run when ros_resources/ changes: shared-data is copied).
+$(VENV)/.stamp-project: $(VENV)/.stamp-torch $(PROJECT_INPUTS)
+	$(PIP) install -e '.[$(EXTRAS)]'
+	touch $@
+
+# The ROS interface package stsr_msgs. Its build requirements (pinned in msg_schemas/pyproject.toml) go into the
+# venv first and the build runs without isolation: faster than pip re-creating a build environment each time.
+$(VENV)/.stamp-msgs: $(VENV)/.stamp-project $(MSGS_INPUTS)
+	$(PY) -c 'import subprocess, sys, tomllib; \
+	reqs = tomllib.load(open("msg_schemas/pyproject.toml", "rb"))["build-system"]["requires"]; \
+	subprocess.run([sys.executable, "-m", "pip", "install", "-q", *reqs], check=True)'
+	$(PIP) install --no-build-isolation --no-deps --force-reinstall ./msg_schemas
+	$(PY) -c 'import stsr_msgs.msg'
+	touch $@
+
+install: $(VENV)/.stamp-msgs
+
+run: install
+	$(PY) -m stsr_train
+
+lint: install
+	$(VENV)/bin/ruff check .
+
+typecheck: install
+	$(VENV)/bin/mypy sim_node stsr_train stsr_ros
+
+pytest: install
+	$(TEST_ENV) $(PY) -m pytest tests/unit tests/ros tests/smoke
+
+test: lint typecheck pytest
+
+clean:
+	rm -rf $(VENV)
