@@ -1,0 +1,202 @@
+"""The agent node over DDS, in its own process: bad input never crashes it, each fault gets a safe answer where
+one is owed, one rate-limited log line and a counter on diagnostics; a policy failing its sha256 leaves the robot in
+fallback mode instead of down."""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from stsr_ros._rclpy import rclpy
+
+import numpy as np
+import pytest
+import torch
+from rclpy.executors import SingleThreadedExecutor
+from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
+
+from sim_node.core import SkirmishCore
+from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS
+from stsr_train.config import NetworkConfig
+from stsr_train.export import export_type_policies
+from stsr_train.networks import AgentNetwork
+
+if TYPE_CHECKING:
+    from conftest import Processes, StartedProcess
+
+pytestmark = pytest.mark.ros
+
+ROBOT = "zealot_0"
+OBS_SIZE, N_ACTIONS, STOP = 62, 9, 1
+
+
+@pytest.fixture(scope="module")
+def export_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    spec = SkirmishCore("tiny_hetero", num_worlds=1).spec
+    torch.manual_seed(0)
+    network = AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=16)).eval()
+    policies = {t.name: network.type_policy(t.name) for t in spec.types}
+    out = tmp_path_factory.mktemp("export")
+    return export_type_policies(policies, spec, 16, out, source_run="r", source_step=0, scenario="tiny_hetero")
+
+
+class Probe:
+    """Plays the simulator for one robot: publishes observations, collects actions and diagnostics."""
+
+    def __init__(self) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.node.Node("probe", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.actions: list[AgentAction] = []
+        self.diagnostics: list[AgentDiagnostics] = []
+        self.publisher = self.node.create_publisher(AgentObservation, f"/{ROBOT}/observation", OBSERVATION_QOS)
+        self.node.create_subscription(AgentAction, f"/{ROBOT}/action", self.actions.append, ACTION_QOS)
+        self.node.create_subscription(
+            AgentDiagnostics, f"/{ROBOT}/diagnostics", self.diagnostics.append, DIAGNOSTICS_QOS
+        )
+
+    def spin_until(self, condition: object, timeout: float, what: str, agent: StartedProcess) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():  # type: ignore[operator]
+                return
+            self.executor.spin_once(timeout_sec=0.05)
+        pytest.fail(f"timed out waiting for {what}\n{agent.output()}")
+
+    def send(self, step: int, *, obs: np.ndarray | None = None, mask: list[bool] | None = None,
+             agent_id: str = ROBOT, episode: int = 7) -> None:  # fmt: skip
+        msg = AgentObservation()
+        msg.agent_id, msg.agent_type, msg.episode_id, msg.step = agent_id, "zealot", episode, step
+        msg.observation = (obs if obs is not None else np.full(OBS_SIZE, 0.1, np.float32)).tolist()
+        msg.action_mask = mask if mask is not None else [True] * N_ACTIONS
+        self.publisher.publish(msg)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+@pytest.fixture
+def probe() -> Iterator[Probe]:
+    started = Probe()
+    try:
+        yield started
+    finally:
+        started.close()
+
+
+def _start_agent(processes: Processes, export_dir: Path) -> StartedProcess:
+    return processes.start(
+        "agent",
+        [sys.executable, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{ROBOT}",
+         "-p", f"policy:={export_dir}", "-p", "agent_type:=zealot", "-p", f"agent_id:={ROBOT}",
+         "-p", "diagnostics_period_s:=0.2", "-p", "log_throttle_s:=60.0"],
+    )  # fmt: skip
+
+
+def _connect(probe: Probe, agent: StartedProcess) -> None:
+    probe.spin_until(
+        lambda: probe.publisher.get_subscription_count() > 0 and probe.node.count_publishers(f"/{ROBOT}/action") > 0,
+        30.0, "the agent to connect", agent,
+    )  # fmt: skip
+    probe.spin_until(lambda: probe.diagnostics, 30.0, "the first diagnostics", agent)
+
+
+def _answer(probe: Probe, agent: StartedProcess, step: int) -> AgentAction:
+    probe.spin_until(
+        lambda: probe.actions and probe.actions[-1].step == step, 10.0, f"the answer to step {step}", agent
+    )
+    return probe.actions[-1]
+
+
+def test_bad_input_gets_safe_answers_counters_and_one_log_line_per_kind(
+    processes: Processes, probe: Probe, export_dir: Path
+) -> None:
+    agent = _start_agent(processes, export_dir)
+    _connect(probe, agent)
+    probe.send(0)
+    first = _answer(probe, agent, 0)
+    assert (first.agent_id, first.episode_id, first.fallback) == (ROBOT, 7, False)
+    for step in (1, 2):  # twice: the second is counted but not logged again
+        probe.send(step, obs=np.zeros(5, np.float32))
+        assert (_answer(probe, agent, step).action, probe.actions[-1].fallback) == (STOP, True)
+    nan_obs = np.full(OBS_SIZE, 0.1, np.float32)
+    nan_obs[3] = np.nan
+    probe.send(3, obs=nan_obs)
+    assert (_answer(probe, agent, 3).action, probe.actions[-1].fallback) == (STOP, True)
+    probe.send(4, mask=[False] * N_ACTIONS)
+    assert (_answer(probe, agent, 4).action, probe.actions[-1].fallback) == (STOP, True)
+    probe.send(5, mask=[True] * 3)
+    assert (_answer(probe, agent, 5).action, probe.actions[-1].fallback) == (STOP, True)
+    probe.send(6)
+    sixth = _answer(probe, agent, 6)
+    assert not sixth.fallback
+    answers_before = len(probe.actions)
+    probe.send(7, agent_id="stalker_0")  # not ours: nothing owed
+    probe.send(6)  # repeated: the same answer again, state not advanced
+    probe.send(2)  # older than the last step: ignored
+    probe.send(9)  # a gap: answered, and counted
+    _answer(probe, agent, 9)
+    assert [(a.step, a.action, a.fallback) for a in probe.actions[answers_before:]] == [
+        (6, sixth.action, False),
+        (9, probe.actions[-1].action, False),
+    ]
+    expected = {
+        "bad_observation_size": 2, "non_finite_observation": 1, "empty_action_mask": 1, "bad_action_mask_size": 1,
+        "foreign_observations": 1, "repeated_steps": 1, "out_of_order_steps": 1, "skipped_steps": 1,
+        "fallbacks": 5, "actions_sent": 9, "episodes": 1,
+    }  # fmt: skip
+
+    def counters() -> dict[str, int]:
+        last = probe.diagnostics[-1]
+        return dict(zip(last.counter_names, (int(v) for v in last.counter_values), strict=True))
+
+    probe.spin_until(lambda: all(counters()[k] == v for k, v in expected.items()), 10.0, f"counters {expected}", agent)
+    assert agent.popen.poll() is None, agent.output()
+    log = agent.stderr() + agent.stdout()
+    assert log.count("[bad_observation_size] observation of length 5 for type 'zealot', which observes 62") == 1
+    assert log.count("[non_finite_observation]") == 1
+    assert "[foreign_observations] observation for agent 'stalker_0' arrived at agent 'zealot_0'" in log
+
+
+def test_new_episode_resets_the_recurrent_state(processes: Processes, probe: Probe, export_dir: Path) -> None:
+    agent = _start_agent(processes, export_dir)
+    _connect(probe, agent)
+    rng = np.random.default_rng(1)
+    observations = rng.normal(size=(6, OBS_SIZE)).astype(np.float32)
+    runs = []
+    for episode in (1, 2):
+        for step, obs in enumerate(observations):
+            probe.send(step, obs=obs, episode=episode)
+            _answer(probe, agent, step)
+        runs.append([a.action for a in probe.actions[-len(observations) :]])
+    assert runs[0] == runs[1]
+
+
+def test_policy_failing_its_sha256_leaves_the_robot_in_fallback_mode(
+    processes: Processes, probe: Probe, export_dir: Path, tmp_path: Path
+) -> None:
+    broken = tmp_path / "broken"
+    shutil.copytree(export_dir, broken)
+    graph = broken / "zealot.onnx"
+    graph.write_bytes(b"\x00" + graph.read_bytes()[1:])
+    agent = _start_agent(processes, broken)
+    _connect(probe, agent)
+    probe.send(0)
+    answer = _answer(probe, agent, 0)
+    assert (answer.action, answer.fallback) == (STOP, True)
+    probe.spin_until(
+        lambda: "sha256" in probe.diagnostics[-1].last_error
+        and dict(zip(probe.diagnostics[-1].counter_names, probe.diagnostics[-1].counter_values, strict=True))[
+            "policy_unavailable"
+        ] >= 1,
+        10.0, "policy_unavailable on diagnostics", agent,
+    )  # fmt: skip
+    assert agent.popen.poll() is None
+    assert "[policy_unavailable] graph" in agent.stderr() + agent.stdout()
