@@ -36,21 +36,6 @@ B8 = npt.NDArray[np.bool_]
 _READY = 1e-6  # a weapon is ready when its cooldown is at most this (float rounding)
 
 
-class _View:
-    """The egocentric views of one agent type, computed once per step and read by obs, masks and targets."""
-
-    __slots__ = ("ally_dist", "ally_unit", "enemy_dist", "enemy_unit", "mask", "obs", "targetable")
-
-    def __init__(self, ally_unit: I64, ally_dist: F32, enemy_unit: I64, enemy_dist: F32, targetable: B8) -> None:
-        self.ally_unit = ally_unit  # (B, n, K_allies) unit index, or U (the empty slot) where nothing is visible
-        self.ally_dist = ally_dist  # (B, n, K_allies) centre distance, inf where empty
-        self.enemy_unit = enemy_unit
-        self.enemy_dist = enemy_dist
-        self.targetable = targetable  # (B, n, n_targets) attack (fighters) / heal (healers) possible now
-        self.obs: F32 | None = None
-        self.mask: B8 | None = None
-
-
 def _nearest(key: F32, k: int, offset: int, empty: int) -> tuple[I64, F32]:
     """The k smallest keys along the last axis, sorted: (unit indices (+offset, `empty` where inf), keys)."""
     n = key.shape[-1]
@@ -62,6 +47,14 @@ def _nearest(key: F32, k: int, offset: int, empty: int) -> tuple[I64, F32]:
         unit = np.pad(unit, pad, constant_values=empty)
         dist = np.pad(dist, pad, constant_values=np.inf)
     return unit.astype(np.int64), dist.astype(np.float32)
+
+
+def _fit(values: npt.NDArray[np.generic], k: int, fill: float) -> npt.NDArray[np.generic]:
+    """The first k columns of the last axis, padded with `fill` where there are fewer."""
+    n = values.shape[-1]
+    if n >= k:
+        return values[..., :k]
+    return np.pad(values, [(0, 0)] * (values.ndim - 1) + [(0, k - n)], constant_values=fill)
 
 
 class SkirmishCore:
@@ -99,6 +92,22 @@ class SkirmishCore:
         self._row_offset = (np.arange(B, dtype=np.int64) * (U + 1))[:, None]
         self._ally_names = self.spec.agent_names
         self._radius_padded = np.append(u.radius, np.float32(0.0)).astype(np.float32)
+        self._radius_sum = u.radius[:, None] + u.radius[None, :]
+        self._inverse_max_shield = np.divide(1.0, u.max_shield, out=np.zeros_like(u.max_shield), where=u.max_shield > 0)
+        self._ally_sight = u.sight_range[:A]
+        self._inverse_ally_sight = (1.0 / u.sight_range[:A]).astype(np.float32)
+        self._ally_radius = u.radius[:A]
+        self._ally_is_healer = u.is_healer[:A]
+        self._has_healer = bool(self._ally_is_healer.any())
+        self._ally_reach = np.where(u.is_healer[:A], u.heal_range[:A], u.attack_range[:A]).astype(np.float32)
+        self._not_self = ~np.eye(A, dtype=np.bool_)
+        self._diagonal = np.arange(U)
+        self._tie_sign = np.sign(np.arange(U)[:, None] - np.arange(U)[None, :]).astype(np.float32)
+        self._movable = u.move_per_step > 0
+        self._k_allies = max(t.k_allies for t in self.layouts)
+        self._k_enemies = max(t.k_enemies for t in self.layouts)
+        n_targets = np.concatenate([np.full(t.n_agents, t.n_targets) for t in self.layouts])
+        self._slot_exists = np.arange(self._max_targets)[None, :] < n_targets[:, None]
         # world state
         self.positions = np.zeros((B, U, 2), dtype=np.float32)
         self.health = np.zeros((B, U), dtype=np.float32)
@@ -114,7 +123,8 @@ class SkirmishCore:
         self.last_attack = np.full((B, U), -1, dtype=np.int64)
         self.last_heal = np.full((B, U), -1, dtype=np.int64)
         self._has_reset = False
-        self._views: list[_View] = []
+        self._obs_cache: dict[str, F32] = {}
+        self._mask_cache: B8 | None = None
         self._distance = np.zeros((B, U, U), dtype=np.float32)
         self._edge = np.zeros((B, U, U), dtype=np.float32)
         self._unit_features: F32 | None = None
@@ -163,23 +173,25 @@ class SkirmishCore:
     def observations(self) -> dict[str, F32]:
         """type -> float32 (B, n_agents_of_type, obs_size); dead agents see zeros."""
         self._require_reset()
-        return {layout.name: self._observe(layout, view).copy() for layout, view in zip(self.layouts, self._views)}
+        return {layout.name: self._observe(layout).copy() for layout in self.layouts}
 
     def action_masks(self) -> dict[str, B8]:
         """type -> bool (B, n_agents_of_type, n_actions); dead agents and done worlds allow only no-op."""
         self._require_reset()
-        return {layout.name: self._mask(layout, view).copy() for layout, view in zip(self.layouts, self._views)}
+        mask = self._team_mask()
+        return {t.name: mask[:, t.start : t.stop, : t.n_actions].copy() for t in self.layouts}
 
     def state(self) -> F32:
         """float32 (B, state_size): every unit (allies then enemies): health, shield, cooldown, x, y, kind one-hot."""
         self._require_reset()
         u = self.units
         features = self._features()[:, : u.n_units]
-        relative = (self.positions - self._centre) / self._centre
-        per_unit = np.concatenate(
-            [features[..., :UNIT_FEATURES_BASE], relative * self.alive[..., None], features[..., UNIT_FEATURES_BASE:]],
-            axis=-1,
+        per_unit = np.empty((self.num_worlds, u.n_units, features.shape[-1]), dtype=np.float32)
+        per_unit[..., :UNIT_FEATURES_BASE] = features[..., 2 : 2 + UNIT_FEATURES_BASE]
+        per_unit[..., UNIT_FEATURES_BASE : UNIT_FEATURES_BASE + 2] = (
+            (self.positions - self._centre) / self._centre * self.alive[..., None]
         )
+        per_unit[..., UNIT_FEATURES_BASE + 2 :] = features[..., 2 + UNIT_FEATURES_BASE :]
         return per_unit.reshape(self.num_worlds, -1).astype(np.float32)
 
     def step(self, actions: Mapping[str, npt.ArrayLike]) -> StepOutput:
@@ -259,6 +271,7 @@ class SkirmishCore:
             ).reshape(B, U + 1)[:, :U]
             self.health = np.minimum(self.health + amount * self.alive, u.max_health).astype(np.float32)
         low = u.radius[:, None]
+        move = move + self._separation(live)
         self.positions = np.clip(self.positions + move * self.alive[..., None], low, self._bounds - low).astype(
             np.float32
         )
@@ -279,127 +292,163 @@ class SkirmishCore:
         reward = (dealt + s.kill_bonus * kills + s.win_bonus * won_now) * self._reward_norm
         return (reward * active).astype(np.float32)
 
+    def _separation(self, live: B8) -> F32:
+        """Soft unit collision: living units that overlapped at the start of the step move apart by half the overlap
+        each (stationary units do not move). Without it units stack on one point and splash hits whole armies."""
+        both = self.alive[:, :, None] & self.alive[:, None, :] & live[..., None]
+        overlap = np.maximum(-self._edge, 0.0) * both
+        overlap[:, self._diagonal, self._diagonal] = 0.0
+        if not overlap.any():
+            return np.zeros_like(self.positions)
+        distance = np.maximum(self._distance, 1e-6)
+        # coincident units separate along x, the lower index to the west (deterministic, no randomness)
+        coincident = self._distance < 1e-6
+        away_x = np.where(coincident, self._tie_sign, -self._dx / distance)
+        away_y = np.where(coincident, 0.0, -self._dy / distance)
+        weight = 0.5 * overlap
+        push = np.stack([(weight * away_x).sum(-1), (weight * away_y).sum(-1)], axis=-1)
+        return (push * self._movable[:, None]).astype(np.float32)
+
     # ------------------------------------------------------------------------------------------------ views
     def _refresh(self) -> None:
-        """Distances and per-type views of the current state; observations and masks are built from them lazily."""
+        """Distances and the egocentric views of all agents; observations and masks are built from them lazily.
+
+        The views of every ally are computed together at the largest slot counts of the team; a type reads the
+        first K of its own (sorting then truncating equals taking its own K nearest).
+        """
         u = self.units
         A, U = u.n_allies, u.n_units
-        delta = self.positions[:, :, None, :] - self.positions[:, None, :, :]
-        self._distance = np.sqrt((delta * delta).sum(-1))
-        self._edge = self._distance - u.radius[:, None] - u.radius[None, :]
+        x, y = self.positions[..., 0], self.positions[..., 1]
+        dx = x[:, None, :] - x[:, :, None]  # dx[b, i, j] = x_j - x_i
+        dy = y[:, None, :] - y[:, :, None]
+        self._dx, self._dy = dx, dy
+        self._distance = np.sqrt(dx * dx + dy * dy)
+        self._edge = self._distance - self._radius_sum
         self._unit_features = None
-        self._views = []
-        self._target_unit = np.full((self.num_worlds, A, self._max_targets), U, dtype=np.int64)
-        for layout in self.layouts:
-            rows = slice(layout.start, layout.stop)
-            sight = u.sight_range[rows][None, :, None]
-            dist_allies = self._distance[:, rows, :A]
-            seen = self.alive[:, None, :A] & (dist_allies <= sight)
-            seen[:, :, rows] &= ~np.eye(layout.n_agents, dtype=np.bool_)  # an agent is not its own ally slot
-            ally_unit, ally_dist = _nearest(np.where(seen, dist_allies, np.inf), layout.k_allies, 0, U)
-            dist_enemies = self._distance[:, rows, A:]
-            seen_enemies = self.alive[:, None, A:] & (dist_enemies <= sight)
-            enemy_unit, enemy_dist = _nearest(np.where(seen_enemies, dist_enemies, np.inf), layout.k_enemies, A, U)
-            archetype = layout.archetype
-            own_radius = u.radius[rows][None, :, None]
-            if archetype.is_healer:
-                k = layout.n_targets
-                patient = ally_unit[..., :k]
-                gap = ally_dist[..., :k] - own_radius - self._radius_padded[patient]
-                hurt = np.take_along_axis(self._missing_health_padded(), patient.reshape(self.num_worlds, -1), axis=1)
-                targetable = (gap <= archetype.heal_range) & (hurt.reshape(patient.shape) > 1e-3)
-                targets = patient
-            else:
-                k = layout.n_targets
-                targets = enemy_unit[..., :k]
-                gap = enemy_dist[..., :k] - own_radius - self._radius_padded[targets]
-                targetable = gap <= archetype.attack_range
-            targetable &= self.alive[:, rows, None]
-            self._target_unit[:, rows, :k] = targets
-            self._views.append(_View(ally_unit, ally_dist, enemy_unit, enemy_dist, targetable))
+        self._obs_cache: dict[str, F32] = {}
+        self._mask_cache = None
+        sight = self._ally_sight[None, :, None]
+        to_allies = self._distance[:, :A, :A]
+        seen = self.alive[:, None, :A] & (to_allies <= sight) & self._not_self
+        self._ally_unit, self._ally_dist = _nearest(np.where(seen, to_allies, np.inf), self._k_allies, 0, U)
+        to_enemies = self._distance[:, :A, A:]
+        seen = self.alive[:, None, A:] & (to_enemies <= sight)
+        self._enemy_unit, self._enemy_dist = _nearest(np.where(seen, to_enemies, np.inf), self._k_enemies, A, U)
+        # target slots: ally slots for healers, enemy slots for fighters, the first n_targets of each
+        T = self._max_targets
+        healer = self._ally_is_healer[None, :, None]
+        target = np.where(healer, _fit(self._ally_unit, T, U), _fit(self._enemy_unit, T, U))
+        target_dist = np.where(healer, _fit(self._ally_dist, T, np.inf), _fit(self._enemy_dist, T, np.inf))
+        target = np.where(self._slot_exists, target, U)
+        gap = target_dist - self._ally_radius[None, :, None] - self._radius_padded[target]
+        targetable = (gap <= self._ally_reach[None, :, None]) & self._slot_exists & self.alive[:, :A, None]
+        if self._has_healer:
+            hurt = np.take_along_axis(self._missing_health_padded(), target.reshape(self.num_worlds, -1), axis=1)
+            targetable &= ~healer | (hurt.reshape(target.shape) > 1e-3)
+        self._target_unit = target
+        self._targetable = targetable
 
     def _missing_health_padded(self) -> F32:
         missing = (self.units.max_health - self.health) * self.alive
         return np.concatenate([missing, np.zeros((self.num_worlds, 1), dtype=np.float32)], axis=1)
 
     def _features(self) -> F32:
-        """(B, U+1, 3 + n_kinds) health, shield, cooldown fractions and kind one-hot; row U is the empty slot."""
+        """(B, U+1, 2 + 3 + n_kinds): x, y, health, shield, cooldown fractions, kind one-hot; row U is empty."""
         if self._unit_features is None:
             u = self.units
             B, U = self.num_worlds, u.n_units
-            features = np.zeros((B, U + 1, UNIT_FEATURES_BASE + u.kind_one_hot.shape[1]), dtype=np.float32)
-            features[:, :U, 0] = self.health / u.max_health
-            features[:, :U, 1] = np.divide(self.shield, u.max_shield, out=np.zeros_like(self.shield),
-                                           where=u.max_shield > 0)  # fmt: skip
-            features[:, :U, 2] = np.maximum(self.cooldown, 0.0) / u.weapon_cooldown
-            features[:, :U, UNIT_FEATURES_BASE:] = u.kind_one_hot
-            features[:, :U] *= self.alive[..., None]
+            features = np.zeros((B, U + 1, 2 + UNIT_FEATURES_BASE + u.kind_one_hot.shape[1]), dtype=np.float32)
+            features[:, :U, :2] = self.positions
+            features[:, :U, 2] = self.health / u.max_health
+            features[:, :U, 3] = self.shield * self._inverse_max_shield
+            features[:, :U, 4] = np.maximum(self.cooldown, 0.0) / u.weapon_cooldown
+            features[:, :U, 2 + UNIT_FEATURES_BASE :] = u.kind_one_hot
+            features[:, :U, 2:] *= self.alive[..., None]
             self._unit_features = features
         return self._unit_features
 
-    def _slots(self, unit: I64, dist: F32, rows: slice) -> F32:
-        """(B, n, K, 4 + unit features) geometry and features of the units in the slots; empty slots are zero."""
-        u = self.units
-        B, U = self.num_worlds, u.n_units
-        features = self._features().reshape(B * (U + 1), -1)[(self._row_offset[:, :, None] + unit)]
-        padded_positions = np.concatenate([self.positions, np.zeros((B, 1, 2), dtype=np.float32)], axis=1)
-        where = padded_positions.reshape(B * (U + 1), 2)[(self._row_offset[:, :, None] + unit)]
+    def _slots(self, unit: I64, dist: F32, extras: int) -> F32:
+        """(B, A, K, 4 + unit features + extras): visible, distance, dx, dy (over sight) and the unit's features."""
+        B, U = self.num_worlds, self.units.n_units
+        table = self._features()
+        gathered = np.take(table.reshape(B * (U + 1), -1), self._row_offset[:, :, None] + unit, axis=0)
+        slots = np.zeros((*unit.shape, 4 + table.shape[-1] - 2 + extras), dtype=np.float32)
         visible = np.isfinite(dist)
-        sight = u.sight_range[rows][None, :, None]
-        relative = (where - self.positions[:, rows, None, :]) / sight[..., None] * visible[..., None]
-        geometry = np.stack([visible.astype(np.float32), np.where(visible, dist, 0.0) / sight], axis=-1)
-        return np.concatenate([geometry, relative, features], axis=-1).astype(np.float32)
+        inverse_sight = self._inverse_ally_sight[None, :, None]
+        slots[..., 0] = visible
+        slots[..., 1] = np.where(visible, dist, 0.0) * inverse_sight
+        own = self.positions[:, : self.units.n_allies, None, :]
+        slots[..., 2:4] = (gathered[..., :2] - own) * (inverse_sight * visible)[..., None]
+        slots[..., 4 : table.shape[-1] + 2] = gathered[..., 2:]
+        return slots
 
-    def _observe(self, layout: TypeLayout, view: _View) -> F32:
-        if view.obs is not None:
-            return view.obs
+    def _team_slots(self) -> tuple[F32, F32]:
+        """Slot arrays of all agents: ally slots (+ healable, missing health), enemy slots (+ attackable)."""
+        if "_slots" not in self._obs_cache:
+            B = self.num_worlds
+            allies = self._slots(self._ally_unit, self._ally_dist, 2)
+            enemies = self._slots(self._enemy_unit, self._enemy_dist, 1)
+            T = self._max_targets
+            healer = self._ally_is_healer[None, :, None]
+            k = min(T, self._k_allies)
+            allies[..., :k, -2] = self._targetable[..., :k] & healer
+            if self._has_healer:
+                missing = np.take_along_axis(self._missing_health_padded(), self._ally_unit.reshape(B, -1), axis=1)
+                allies[..., -1] = missing.reshape(self._ally_unit.shape) / MISSING_HEALTH_SCALE
+            k = min(T, self._k_enemies)
+            enemies[..., :k, -1] = self._targetable[..., :k] & ~healer
+            self._obs_cache["_slots"] = allies
+            self._obs_cache["_enemy_slots"] = enemies
+        return self._obs_cache["_slots"], self._obs_cache["_enemy_slots"]
+
+    def _observe(self, layout: TypeLayout) -> F32:
+        if layout.name in self._obs_cache:
+            return self._obs_cache[layout.name]
         u = self.units
-        B = self.num_worlds
+        B, n = self.num_worlds, layout.n_agents
         rows = slice(layout.start, layout.stop)
-        own_parts = [self.health[:, rows, None] / u.max_health[rows, None]]
+        allies, enemies = self._team_slots()
+        obs = np.empty((B, n, layout.obs_size), dtype=np.float32)
+        obs[..., 0] = self.health[:, rows] / u.max_health[rows]
+        i = 1
         if layout.has_shield:
-            own_parts.append(self.shield[:, rows, None] / u.max_shield[rows, None])
+            obs[..., i] = self.shield[:, rows] / u.max_shield[rows]
+            i += 1
         if not layout.archetype.is_healer:
-            own_parts.append(np.maximum(self.cooldown[:, rows, None], 0.0) / u.weapon_cooldown[rows, None])
-        own_parts.append((self.positions[:, rows] - self._centre) / self._centre)
-        allies = self._slots(view.ally_unit, view.ally_dist, rows)
-        enemies = self._slots(view.enemy_unit, view.enemy_dist, rows)
-        k = layout.n_targets
-        if layout.archetype.is_healer:
-            missing = np.take_along_axis(self._missing_health_padded(), view.ally_unit.reshape(B, -1), axis=1).reshape(
-                view.ally_unit.shape
-            )
-            healable = np.zeros(view.ally_unit.shape, dtype=np.float32)
-            healable[..., :k] = view.targetable
-            allies = np.concatenate([allies, healable[..., None], missing[..., None] / MISSING_HEALTH_SCALE], axis=-1)
-        else:
-            attackable = np.zeros(view.enemy_unit.shape, dtype=np.float32)
-            attackable[..., :k] = view.targetable
-            enemies = np.concatenate([enemies, attackable[..., None]], axis=-1)
-        n = layout.n_agents
-        obs = np.concatenate([*own_parts, allies.reshape(B, n, -1), enemies.reshape(B, n, -1)], axis=-1)
+            obs[..., i] = np.maximum(self.cooldown[:, rows], 0.0) / u.weapon_cooldown[rows]
+            i += 1
+        obs[..., i : i + 2] = (self.positions[:, rows] - self._centre) / self._centre
+        i += 2
+        width = layout.k_allies * layout.ally_slot_size
+        ally_channels = allies[:, rows, : layout.k_allies, : layout.ally_slot_size]
+        obs[..., i : i + width] = ally_channels.reshape(B, n, width)
+        i += width
+        width = layout.k_enemies * layout.enemy_slot_size
+        enemy_channels = enemies[:, rows, : layout.k_enemies, : layout.enemy_slot_size]
+        obs[..., i : i + width] = enemy_channels.reshape(B, n, width)
         obs *= self.alive[:, rows, None]
-        view.obs = obs.astype(np.float32)
-        return view.obs
+        self._obs_cache[layout.name] = obs
+        return obs
 
-    def _mask(self, layout: TypeLayout, view: _View) -> B8:
-        if view.mask is not None:
-            return view.mask
+    def _team_mask(self) -> B8:
+        """(B, A, max_actions) masks of all agents; a type reads its rows and its first n_actions columns."""
+        if self._mask_cache is not None:
+            return self._mask_cache
         u = self.units
-        rows = slice(layout.start, layout.stop)
-        alive = self.alive[:, rows] & ~self.done[:, None]
-        mask = np.zeros((self.num_worlds, layout.n_agents, layout.n_actions), dtype=np.bool_)
+        A = u.n_allies
+        alive = self.alive[:, :A] & ~self.done[:, None]
+        mask = np.zeros((self.num_worlds, A, self._max_actions), dtype=np.bool_)
         mask[..., 0] = ~alive
         mask[..., 1] = alive
-        step = u.move_per_step[rows]
-        x, y = self.positions[:, rows, 0], self.positions[:, rows, 1]
+        step = u.move_per_step[:A]
+        x, y = self.positions[:, :A, 0], self.positions[:, :A, 1]
         can_move = alive & (step > 0)
         mask[..., 2] = can_move & (y + step <= self._bounds[1])
         mask[..., 3] = can_move & (y - step >= 0)
         mask[..., 4] = can_move & (x + step <= self._bounds[0])
         mask[..., 5] = can_move & (x - step >= 0)
-        mask[..., N_BASE_ACTIONS:] = view.targetable & alive[..., None]
-        view.mask = mask
+        mask[..., N_BASE_ACTIONS:] = self._targetable[..., : self._max_actions - N_BASE_ACTIONS] & alive[..., None]
+        self._mask_cache = mask
         return mask
 
     # ------------------------------------------------------------------------------------------------ input
@@ -415,15 +464,14 @@ class SkirmishCore:
         if missing:
             raise InvalidActionError(f"actions lack types {missing!r}; give an int array (B, n_agents) for every "
                                      f"type of {self.spec.type_names!r}")  # fmt: skip
-        combined = np.zeros((B, A, self._max_actions), dtype=np.bool_)
-        for layout, view in zip(self.layouts, self._views):
+        combined = self._team_mask()
+        for layout in self.layouts:
             given = np.asarray(actions[layout.name])
             expected = (B, layout.n_agents)
             if given.shape != expected or not np.issubdtype(given.dtype, np.integer):
                 raise InvalidActionError(f"actions[{layout.name!r}] has shape {given.shape} dtype {given.dtype}; "
                                          f"give integers of shape {expected}")  # fmt: skip
             chosen[:, layout.start : layout.stop] = given
-            combined[:, layout.start : layout.stop, : layout.n_actions] = self._mask(layout, view)
         out_of_range = (chosen < 0) | (chosen >= self._n_actions)
         allowed = np.take_along_axis(combined, np.where(out_of_range, 0, chosen)[..., None], axis=-1)[..., 0]
         bad = ~allowed & ~out_of_range | out_of_range

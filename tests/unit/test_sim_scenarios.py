@@ -1,0 +1,85 @@
+"""Scenario files: every built-in one loads; malformed files and unknown names fail with clear messages."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from sim_node.core import SkirmishCore
+from sim_node.errors import ScenarioError, UnknownScenarioError
+from sim_node.scenarios import available_scenarios, load_scenario
+
+REQUIRED = (
+    "2s3z", "3s5z", "1c3s5z", "MMM2", "3s5z_vs_3s6z", "bane_vs_bane", "5m_vs_6m", "10m_vs_11m", "27m_vs_30m",
+    "3s_vs_5z", "2s_vs_1sc", "6h_vs_8z", "corridor", "4s5z_vs_4s6z", "3s6z_vs_3s7z", "1s1z_vs_1z",
+)  # fmt: skip
+
+
+def test_built_in_scenarios_are_all_there_and_load() -> None:
+    assert set(REQUIRED) <= set(available_scenarios())
+    for name in available_scenarios():
+        scenario = load_scenario(name)
+        assert scenario.name == name
+
+
+def test_transfer_variants_keep_every_type_size() -> None:
+    base = SkirmishCore("3s5z_vs_3s6z", 1).spec
+    for bigger in ("4s5z_vs_4s6z", "3s6z_vs_3s7z"):
+        spec = SkirmishCore(bigger, 1).spec
+        for t in base.types:
+            assert (spec[t.name].obs_size, spec[t.name].n_actions) == (t.obs_size, t.n_actions)
+        assert spec.n_agents == base.n_agents + 1
+
+
+def test_types_differ_in_observation_and_action_sizes() -> None:
+    spec = SkirmishCore("MMM2", 1).spec
+    assert len({t.obs_size for t in spec.types}) >= 2
+    assert spec["medivac"].action_names[-1] == f"heal_{spec['medivac'].n_actions - 7}"
+
+
+def test_unknown_scenario_lists_the_available_ones() -> None:
+    with pytest.raises(UnknownScenarioError, match=r"unknown scenario 'nope'; available scenarios are \(.*'MMM2'"):
+        load_scenario("nope")
+
+
+def _write(tmp_path: Path, change: dict[str, object]) -> Path:
+    data = json.loads(Path(load_scenario("2s3z").source).read_text())
+    data.update(change)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"episode_limit": 0}, r"field 'episode_limit' must be >= 1; got 0"),
+        ({"episode_limit": "long"}, r"field 'episode_limit' must be an integer; got 'long'"),
+        ({"allies": [{"archetype": "tank", "count": 2}]}, r"field 'allies\[0\].archetype' must name an archetype"),
+        ({"map": {"width": 32}}, r"field 'map.height' is required"),
+        ({"archetypes": {"stalker": {"from": "stalker", "speed": -1}, "zealot": {"from": "zealot"}}},
+         r"field 'archetypes.stalker.speed' must be >= 0.0; got -1"),
+        ({"archetypes": {"stalker": {"from": "drone"}}}, r"field 'archetypes.stalker.from' must name a catalogue"),
+        ({"spawn": {"allies": {"centre": [99, 1], "spread": [1, 1]}, "enemies": {"centre": [1, 1], "spread": [1, 1]}}},
+         r"field 'spawn.allies.centre' must lie on the map"),
+        ({"colour": "red"}, r"field 'colour' is not a known field"),
+    ],
+)  # fmt: skip
+def test_malformed_file_names_file_field_and_rule(tmp_path: Path, change: dict[str, object], message: str) -> None:
+    path = _write(tmp_path, change)
+    with pytest.raises(ScenarioError, match=rf"scenario file {path}: {message}"):
+        load_scenario(str(path))
+
+
+def test_invalid_json_names_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "broken.json"
+    path.write_text("{")
+    with pytest.raises(ScenarioError, match=rf"scenario file {path}: is not valid JSON"):
+        load_scenario(str(path))
+
+
+def test_missing_file_path_is_reported(tmp_path: Path) -> None:
+    with pytest.raises(UnknownScenarioError, match="does not exist"):
+        load_scenario(str(tmp_path / "gone.json"))
