@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from itertools import islice
+from operator import attrgetter, itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +44,7 @@ ACTION_TYPE = "stsr_msgs/msg/AgentAction"
 EPISODE_TYPE = "stsr_msgs/msg/EpisodeStatus"
 DIAGNOSTICS_TYPE = "stsr_msgs/msg/AgentDiagnostics"
 
+_FIRST, _SECOND, _THIRD, _ID = itemgetter(0), itemgetter(1), itemgetter(2), attrgetter("id")
 _EXPECTED_TYPE = {"observation": OBSERVATION_TYPE, "action": ACTION_TYPE, "episode": EPISODE_TYPE,
                   "diagnostics": DIAGNOSTICS_TYPE}
 
@@ -162,13 +165,17 @@ class Window:
 
 def _bag_typestore(bag: Path, connections: Sequence[Connection]) -> Typestore:
     """A typestore built from the definitions stored in the bag, after checking them against msg_schemas."""
+    # One connection per distinct (type, stored definition): a team bag has 2 x robots topics but three types.
+    distinct = list({(c.msgtype, c.msgdef.data, c.digest): c for c in connections}.values())
     try:
-        bag_schema.check_bag_definitions(connections)
+        bag_schema.check_bag_definitions(distinct)
     except bag_schema.BagSchemaError as error:
         raise BagSchemaError(f"bag {str(bag)!r}: {error}") from error
     store = get_typestore(Stores.EMPTY)
     reference = bag_schema.stsr_typestore()
-    for connection in connections:
+    for connection in distinct:
+        if connection.msgtype in store.fielddefs:
+            continue
         definition = connection.msgdef
         if definition.format == MessageDefinitionFormat.MSG and definition.data.strip():
             try:
@@ -236,9 +243,12 @@ class TeamBag:
             self.topics = classify_topics(self.path, reader.connections)
             self.message_count = reader.message_count
             self._typestore = _bag_typestore(self.path, reader.connections)
-        finally:
+            self._check_topics()
+        except BaseException:
             reader.close()
-        self._check_topics()
+            raise
+        # Kept open for the first windows() call: opening parses metadata.yaml, which costs as much as a small read.
+        self._reader: Reader | None = reader
 
     def _open(self) -> Reader:
         if not self.path.exists():
@@ -257,6 +267,12 @@ class TeamBag:
                     "the bag is truncated or corrupted; repair it or drop it")
             raise BagFormatError(f"bag {str(self.path)!r} cannot be opened ({error}); {hint}") from error
         return reader
+
+    def close(self) -> None:
+        """Close the reader kept open between construction and the first :meth:`windows` (also done by windows)."""
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
 
     def _check_topics(self) -> None:
         bag = str(self.path)
@@ -279,134 +295,140 @@ class TeamBag:
                 f"bag {bag!r}: no /episode topic ({EPISODE_TYPE!r}); the scenario cannot be checked. Record /episode"
             )
 
-    def windows(self, window_messages: int = 16384) -> Iterator[Window]:
+    def windows(self, window_messages: int = 65536) -> Iterator[Window]:
         """Stream the bag's team messages in timestamp order, ``window_messages`` at a time."""
         connections = [*self.topics.observation.values(), *self.topics.action.values(), *self.topics.episode]
-        by_id: dict[int, list[bytes | memoryview]] = {c.id: [] for c in connections}
-        stamps: dict[int, list[int]] = {c.id: [] for c in connections}
-        pending = 0
+        reader, self._reader = self._reader or self._open(), None
         last_time = 0
-        reader = self._open()
         try:
-            try:
-                for connection, timestamp, data in reader.messages(connections=connections):
-                    by_id[connection.id].append(data)
-                    stamps[connection.id].append(timestamp)
-                    pending += 1
-                    if pending >= window_messages:
-                        last_time = timestamp
-                        yield self._decode(connections, by_id, stamps, last_time, pending)
-                        pending = 0
-                        for datas in by_id.values():
-                            datas.clear()
-                        for times in stamps.values():
-                            times.clear()
-            except (ReaderError, OSError) as error:
-                raise BagFormatError(
-                    f"bag {str(self.path)!r}: reading failed after timestamp {last_time} ({error}); the bag is "
-                    f"truncated or corrupted. Run `python -m stsr_ros.bags repair {self.path}` or drop it"
-                ) from error
-            except Exception as error:
-                if type(error).__module__.startswith("apsw") or "sqlite" in type(error).__module__:
+            messages = reader.messages(connections=connections)
+            while True:
+                try:
+                    # islice + itemgetter keep the per-message work in C; everything after is per window.
+                    chunk = list(islice(messages, window_messages))
+                except (ReaderError, OSError, AssertionError) as error:
                     raise BagFormatError(
-                        f"bag {str(self.path)!r}: the database is damaged ({error}); run "
-                        f"`python -m stsr_ros.bags repair {self.path}` or drop it"
+                        f"bag {str(self.path)!r}: reading failed after timestamp {last_time} ({error}); the bag is "
+                        f"truncated or corrupted. Run `python -m stsr_ros.bags repair {self.path}` or drop it"
                     ) from error
-                raise
-            if pending:
-                last_time = max((s[-1] for s in stamps.values() if s), default=last_time)
-                yield self._decode(connections, by_id, stamps, last_time, pending)
+                except Exception as error:
+                    if type(error).__module__.startswith(("apsw", "sqlite")):
+                        raise BagFormatError(
+                            f"bag {str(self.path)!r}: the database is damaged ({error}); run "
+                            f"`python -m stsr_ros.bags repair {self.path}` or drop it"
+                        ) from error
+                    raise
+                if not chunk:
+                    return
+                ids = np.fromiter(map(_ID, map(_FIRST, chunk)), dtype=np.int64, count=len(chunk))
+                stamps = np.fromiter(map(_SECOND, chunk), dtype=np.int64, count=len(chunk))
+                datas = list(map(_THIRD, chunk))
+                last_time = int(stamps[-1])
+                yield self._decode(connections, ids, stamps, datas, last_time)
         finally:
             reader.close()
 
     def _decode(
         self,
         connections: Sequence[Connection],
-        by_id: dict[int, list[bytes | memoryview]],
-        stamps: dict[int, list[int]],
+        ids: npt.NDArray[np.int64],
+        stamps: npt.NDArray[np.int64],
+        datas: list[bytes],
         end_time: int,
-        count: int,
     ) -> Window:
+        # One decode per message type and agent type (not per topic): numpy's per-call cost is paid a few times per
+        # window instead of once per robot.
         agent_index = {name: i for i, name in enumerate(self.spec.agent_names)}
-        observations: dict[str, list[ObservationRows]] = {t.name: [] for t in self.spec.types}
-        actions: list[ActionRows] = []
-        episodes: list[EpisodeRows] = []
+        order = np.argsort(ids, kind="stable")
+        present, first, sizes_of = np.unique(ids[order], return_index=True, return_counts=True)
+        rows_of = {int(c): order[f : f + n] for c, f, n in zip(present, first, sizes_of, strict=True)}
+        groups: dict[tuple[str, str], list[Connection]] = {}
         for connection in connections:
-            datas = by_id[connection.id]
-            if not datas:
-                continue
-            where = f"bag {str(self.path)!r}, topic {connection.topic!r}"
-            columns = decode_columns(self._typestore, connection.msgtype, datas, where)
-            timestamp = np.asarray(stamps[connection.id], dtype=np.int64)
-            role, robot = _topic_role(connection.topic)
+            if connection.id in rows_of:
+                role, robot = _topic_role(connection.topic)
+                key = (role, self.spec.type_of(robot).name if robot else "")
+                groups.setdefault(key, []).append(connection)
+        observations: dict[str, ObservationRows] = {
+            t.name: _empty_observations(t.obs_size, t.n_actions) for t in self.spec.types}
+        actions: list[ActionRows] = []
+        episodes = _empty_episodes()
+        for (role, type_name), members in groups.items():
+            rows = np.concatenate([rows_of[c.id] for c in members])
+            sizes = [len(rows_of[c.id]) for c in members]
+            group_datas = [datas[r] for r in rows.tolist()]
+            topic = np.repeat(np.array([c.topic for c in members], dtype=object), sizes)
+            robots = np.repeat(np.array([_topic_role(c.topic)[1] for c in members], dtype=object), sizes)
+            timestamp = stamps[rows]
+            where = f"bag {str(self.path)!r}, topic {members[0].topic!r}" if len(members) == 1 else \
+                f"bag {str(self.path)!r}, topics {sorted({c.topic for c in members})!r}"
+            columns = decode_columns(self._typestore, members[0].msgtype, group_datas, where)
             if role == "observation":
-                agent_type = self.spec.type_of(robot)
-                self._check_strings(where, columns, "agent_id", robot)
-                self._check_strings(where, columns, "agent_type", agent_type.name)
-                observation = _matrix(where, columns, "observation", agent_type.obs_size, type_name=agent_type.name,
-                                      rule="obs_size")
-                mask = _matrix(where, columns, "action_mask", agent_type.n_actions, type_name=agent_type.name,
-                               rule="n_actions")
-                observations[agent_type.name].append(ObservationRows(
-                    np.full(len(datas), agent_index[robot], np.int64), columns["episode_id"].astype(np.uint64),
-                    columns["step"].astype(np.int64), observation.astype(np.float32, copy=False),
-                    mask.astype(np.bool_, copy=False), columns["reward"].astype(np.float32), columns["terminated"],
-                    columns["truncated"], timestamp,
-                ))
+                agent_type = self.spec[type_name]
+                self._check_strings(topic, columns, "agent_id", robots)
+                self._check_strings(topic, columns, "agent_type", agent_type.name)
+                observation = self._matrix(topic, columns, "observation", agent_type.obs_size,
+                                           type_name=agent_type.name, rule="obs_size")
+                mask = self._matrix(topic, columns, "action_mask", agent_type.n_actions, type_name=agent_type.name,
+                                    rule="n_actions")
+                agent = np.repeat(np.array([agent_index[_topic_role(c.topic)[1]] for c in members], np.int64), sizes)
+                observations[type_name] = ObservationRows(
+                    agent, columns["episode_id"].astype(np.uint64), columns["step"].astype(np.int64),
+                    observation.astype(np.float32, copy=False), mask.astype(np.bool_, copy=False),
+                    columns["reward"].astype(np.float32), columns["terminated"], columns["truncated"], timestamp,
+                )
             elif role == "action":
-                agent_type = self.spec.type_of(robot)
-                self._check_strings(where, columns, "agent_id", robot)
+                agent_type = self.spec[type_name]
+                self._check_strings(topic, columns, "agent_id", robots)
                 action = columns["action"].astype(np.int64)
                 bad = (action < 0) | (action >= agent_type.n_actions)
                 if np.any(bad):
+                    row = int(np.flatnonzero(bad)[0])
                     raise BagContentError(
-                        f"{where}, field 'action': value {int(action[bad][0])!r} is outside the {agent_type.n_actions} "
-                        f"actions of type {agent_type.name!r}; the bag is from another team or scenario"
+                        f"bag {str(self.path)!r}, topic {topic[row]!r}, field 'action': value {int(action[row])!r} is "
+                        f"outside the {agent_type.n_actions} actions of type {agent_type.name!r}; the bag is from "
+                        f"another team or scenario"
                     )
+                agent = np.repeat(np.array([agent_index[_topic_role(c.topic)[1]] for c in members], np.int64), sizes)
                 actions.append(ActionRows(
-                    np.full(len(datas), agent_index[robot], np.int64), columns["episode_id"].astype(np.uint64),
-                    columns["step"].astype(np.int64), action, columns["fallback"], timestamp,
+                    agent, columns["episode_id"].astype(np.uint64), columns["step"].astype(np.int64), action,
+                    columns["fallback"], timestamp,
                 ))
             else:
                 if self.scenario is not None:
-                    self._check_strings(where, columns, "scenario", self.scenario)
-                episodes.append(EpisodeRows(
+                    self._check_strings(topic, columns, "scenario", self.scenario)
+                episodes = EpisodeRows(
                     columns["scenario"], columns["episode_id"].astype(np.uint64), columns["length"].astype(np.int64),
                     columns["won"], columns["episode_return"].astype(np.float32),
                     columns["missing_actions"].astype(np.int64), columns["done"], timestamp,
-                ))
-        return Window(
-            {t.name: _concat(observations[t.name], _empty_observations(t.obs_size, t.n_actions))
-             for t in self.spec.types},
-            _concat(actions, _empty_actions()),
-            _concat(episodes, _empty_episodes()),
-            end_time,
-            count,
-        )
+                )
+        return Window(observations, _concat(actions, _empty_actions()), episodes, end_time, len(datas))
 
-    @staticmethod
-    def _check_strings(where: str, columns: Columns, name: str, expected: str) -> None:
+    def _check_strings(self, topic: npt.NDArray[np.object_], columns: Columns, name: str,
+                       expected: str | npt.NDArray[np.object_]) -> None:
         values = columns[name]
         bad = values != expected
         if np.any(bad):
-            found = values[bad][0]
-            hint = ("the bag is from another scenario; give a run trained on it (or --scenario)"
+            row = int(np.flatnonzero(bad)[0])
+            wanted = expected if isinstance(expected, str) else expected[row]
+            hint = ("the bag is from another scenario; give a run trained on it (or name its scenario)"
                     if name in ("scenario", "agent_type") else "the topic and the message disagree; the bag is damaged")
-            raise BagContentError(f"{where}, field {name!r}: {found!r} where {expected!r} is expected; {hint}")
+            raise BagContentError(
+                f"bag {str(self.path)!r}, topic {topic[row]!r}, field {name!r}: {values[row]!r} where {wanted!r} is "
+                f"expected; {hint}"
+            )
 
-
-def _matrix(where: str, columns: Columns, name: str, width: int, *, type_name: str, rule: str) -> npt.NDArray[Any]:
-    values = columns[name]
-    if values.dtype == object:
-        sizes = sorted({len(v) for v in values})
-        bad = next(s for s in sizes if s != width) if any(s != width for s in sizes) else sizes[0]
-        raise BagContentError(
-            f"{where}, field {name!r}: length {bad!r} where type {type_name!r} of the run has {rule}={width}; "
-            f"the bag is from another scenario or team"
-        )
-    if values.shape[1] != width:
-        raise BagContentError(
-            f"{where}, field {name!r}: length {values.shape[1]!r} where type {type_name!r} of the run has "
-            f"{rule}={width}; the bag is from another scenario or team"
-        )
-    return values
+    def _matrix(self, topic: npt.NDArray[np.object_], columns: Columns, name: str, width: int, *, type_name: str,
+                rule: str) -> npt.NDArray[Any]:
+        values = columns[name]
+        if values.dtype == object:
+            lengths = np.array([len(v) for v in values])
+        else:
+            lengths = np.full(len(values), values.shape[1])
+        bad = lengths != width
+        if np.any(bad):
+            row = int(np.flatnonzero(bad)[0])
+            raise BagContentError(
+                f"bag {str(self.path)!r}, topic {topic[row]!r}, field {name!r}: length {int(lengths[row])!r} where "
+                f"type {type_name!r} of the run has {rule}={width}; the bag is from another scenario or team"
+            )
+        return values

@@ -232,7 +232,7 @@ def iter_transitions(
     scenario: str | None = None,
     stats: TransitionStats | None = None,
     horizon_s: float = 5.0,
-    window_messages: int = 16384,
+    window_messages: int = 65536,
 ) -> Iterator[tuple[Path, TransitionBatch]]:
     """Stream the transitions of every bag as (bag, batch); counts go into ``stats`` when given.
 
