@@ -1,0 +1,288 @@
+"""Deployment benchmark: the agent node against a bare rclpy echo, its footprint, a 27-robot team at 10 Hz, and the
+win rate over DDS against offline evaluation.
+
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=77 python bench/bench_deploy.py \
+        --export runs/<run>/export [--team-export <export with a 'marine' type>] [--run runs/<run>] [--episodes 20]
+
+1. Round trip observation -> action between two processes: the agent node (policy included) against a bare rclpy
+   echo of the same messages with the same QoS (the floor), in alternating blocks in the same run; median and p99.
+2. Agent node resident memory after warm-up, and cold start: process start to the first action received.
+3. 27m_vs_30m: one agent process per robot plus the simulator stepping at 10 Hz (step timeout 0.1 s) on this
+   machine's cores; fraction of steps with at least one missing action.
+4. With ``--run``: DDS win rate (team launcher + simulator) against offline greedy evaluation on the same seeds.
+
+Writes bench/results/deploy.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from stsr_ros._rclpy import rclpy
+
+import numpy as np
+from rclpy.executors import SingleThreadedExecutor
+from stsr_msgs.msg import AgentAction, AgentObservation
+
+from stsr_ros.export_manifest import ExportManifest
+from stsr_ros.qos import ACTION_QOS, OBSERVATION_QOS
+
+RESULTS = Path(__file__).parent / "results" / "deploy.json"
+
+# The floor: the least a node can do with these messages (deserialize, build an answer, publish), no policy.
+ECHO = """
+import sys
+from stsr_ros._rclpy import rclpy
+from stsr_msgs.msg import AgentAction, AgentObservation
+from stsr_ros.qos import ACTION_QOS, OBSERVATION_QOS
+rclpy.init()
+node = rclpy.node.Node("echo", namespace="/" + sys.argv[1])
+pub = node.create_publisher(AgentAction, "action", ACTION_QOS)
+def answer(obs):
+    msg = AgentAction()
+    msg.header.stamp = node.get_clock().now().to_msg()
+    msg.agent_id, msg.episode_id, msg.step, msg.action = obs.agent_id, obs.episode_id, obs.step, 1
+    pub.publish(msg)
+node.create_subscription(AgentObservation, "observation", answer, OBSERVATION_QOS)
+try:
+    rclpy.spin(node)
+except KeyboardInterrupt:
+    pass
+"""
+
+
+class Driver:
+    """Plays the simulator for one robot and times each observation -> action."""
+
+    def __init__(self, robot: str, agent_type: str, obs_size: int, n_actions: int) -> None:
+        rclpy.init()
+        self.node = rclpy.node.Node("bench_driver")
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.publisher = self.node.create_publisher(AgentObservation, f"/{robot}/observation", OBSERVATION_QOS)
+        self.answers: list[tuple[int, int]] = []
+        self.node.create_subscription(
+            AgentAction, f"/{robot}/action", lambda m: self.answers.append((int(m.episode_id), int(m.step))), ACTION_QOS
+        )
+        self.robot, self.agent_type = robot, agent_type
+        rng = np.random.default_rng(0)
+        self.observation = rng.normal(size=obs_size).astype(np.float32).tolist()
+        self.mask = [True] * n_actions
+        self.episode = 0
+
+    def _message(self, step: int) -> AgentObservation:
+        msg = AgentObservation()
+        msg.agent_id, msg.agent_type, msg.episode_id, msg.step = self.robot, self.agent_type, self.episode, step
+        msg.observation, msg.action_mask = self.observation, self.mask
+        return msg
+
+    def round_trips(self, count: int, timeout: float = 1.0) -> list[float]:
+        """Milliseconds from publish to the matching answer, one outstanding observation at a time."""
+        self.episode += 1
+        times = []
+        for step in range(count):
+            msg = self._message(step)
+            key = (self.episode, step)
+            started = time.perf_counter()
+            self.publisher.publish(msg)
+            deadline = started + timeout
+            while key not in self.answers[-1:] and time.perf_counter() < deadline:
+                self.executor.spin_once(timeout_sec=deadline - time.perf_counter())
+            if key in self.answers[-1:]:
+                times.append((time.perf_counter() - started) * 1e3)
+        return times
+
+    def first_answer_after(self, started: float, timeout: float) -> float | None:
+        """Publish step 0 of a new episode every 10 ms until an answer comes; seconds since ``started``."""
+        self.episode += 1
+        deadline = time.monotonic() + timeout
+        step = 0
+        while time.monotonic() < deadline:
+            self.publisher.publish(self._message(step))
+            end = time.monotonic() + 0.01
+            while time.monotonic() < end:
+                self.executor.spin_once(timeout_sec=max(end - time.monotonic(), 0.0))
+                if self.answers and self.answers[-1][0] == self.episode:
+                    return time.monotonic() - started
+            step += 1
+        return None
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.shutdown()
+
+
+def _agent_argv(export_dir: Path, robot: str, agent_type: str) -> list[str]:
+    return [sys.executable, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{robot}",
+            "-p", f"policy:={export_dir}", "-p", f"agent_type:={agent_type}", "-p", f"agent_id:={robot}"]  # fmt: skip
+
+
+def _stop(process: subprocess.Popen[bytes]) -> None:
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError(f"no VmRSS for pid {pid}")
+
+
+def _stats(samples: list[float]) -> dict[str, float]:
+    values = np.asarray(samples)
+    return {
+        "samples": len(samples),
+        "median_ms": float(np.median(values)),
+        "p99_ms": float(np.percentile(values, 99)),
+        "max_ms": float(values.max()),
+    }
+
+
+def bench_round_trip(export_dir: Path, samples: int, blocks: int) -> dict[str, Any]:
+    manifest = ExportManifest.read(export_dir)
+    entry = manifest.types[0]
+    robot = entry.agent_names[0]
+    driver = Driver(robot, entry.type_name, entry.obs_size, entry.n_actions)
+    results: dict[str, list[float]] = {"echo": [], "agent": []}
+    footprint: dict[str, Any] = {}
+    try:
+        # The very first start of a process reads onnxruntime and rclpy from disk; it is reported on its own and the
+        # blocks below measure starts with a warm file cache (what a robot that restarts a node sees).
+        started = time.monotonic()
+        process = subprocess.Popen(_agent_argv(export_dir, robot, entry.type_name), stderr=subprocess.DEVNULL)
+        try:
+            footprint["agent_first_start_s"] = driver.first_answer_after(started, 60.0)
+        finally:
+            _stop(process)
+        for block in range(blocks):
+            # Alternate which process goes first, so that drift on a shared machine does not favour one.
+            for name in ("echo", "agent") if block % 2 == 0 else ("agent", "echo"):
+                argv = (
+                    [sys.executable, "-c", ECHO, robot]
+                    if name == "echo"
+                    else _agent_argv(export_dir, robot, entry.type_name)
+                )
+                started = time.monotonic()
+                process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                try:
+                    cold = driver.first_answer_after(started, 30.0)
+                    if cold is None:
+                        raise RuntimeError(f"{name} did not answer within 30 s of its start")
+                    driver.round_trips(200)  # warm-up
+                    results[name] += driver.round_trips(samples // blocks)
+                    footprint.setdefault(f"{name}_rss_mb", []).append(_rss_mb(process.pid))
+                    footprint.setdefault(f"{name}_cold_start_s", []).append(cold)
+                finally:
+                    _stop(process)
+                print(f"block {block} {name}: median {np.median(results[name]):.3f} ms", flush=True)
+    finally:
+        driver.close()
+    echo, agent = _stats(results["echo"]), _stats(results["agent"])
+    return {
+        "type": entry.type_name,
+        "obs_size": entry.obs_size,
+        "echo_floor": echo,
+        "agent_node": agent,
+        "median_ratio_to_floor": agent["median_ms"] / echo["median_ms"],
+        "p99_ratio_to_floor": agent["p99_ms"] / echo["p99_ms"],
+        "agent_rss_mb_median": float(np.median(footprint["agent_rss_mb"])),
+        "echo_rss_mb_median": float(np.median(footprint["echo_rss_mb"])),
+        "agent_cold_start_s_median": float(np.median(footprint["agent_cold_start_s"])),
+        "echo_cold_start_s_median": float(np.median(footprint["echo_cold_start_s"])),
+        "agent_first_start_s": footprint["agent_first_start_s"],
+    }
+
+
+def _team(export_dir: Path, scenario: str | None, episodes: int, seed: int, extra: list[str]) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmp:
+        summary = Path(tmp) / "summary.json"
+        argv = [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), "--with-sim",
+                "--episodes", str(episodes), "--seed", str(seed), "--summary-file", str(summary), *extra]  # fmt: skip
+        if scenario:
+            argv += ["--scenario", scenario]
+        subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
+        report: dict[str, Any] = json.loads(summary.read_text())
+        return report
+
+
+def bench_big_team(export_dir: Path, episodes: int) -> dict[str, Any]:
+    report = _team(export_dir, "27m_vs_30m", episodes, 0, ["--step-period-s", "0.1", "--step-timeout-s", "0.1"])
+    return {
+        "scenario": "27m_vs_30m",
+        "robots": 27,
+        "rate_hz": 10,
+        "cores": os.cpu_count(),
+        "episodes": report["episodes"],
+        "steps": report["steps"],
+        "missing_step_fraction": report["missing_step_fraction"],
+        "missing_actions": report["missing_actions"],
+        "agent_steps": report["agent_steps"],
+        "step_round_trip_ms_median": report["step_round_trip_ms_median"],
+        "step_round_trip_ms_p99": report["step_round_trip_ms_p99"],
+    }
+
+
+def bench_win_rate(run_dir: Path, export_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
+    from stsr_train.deploy_check import offline_greedy_episodes
+
+    offline = offline_greedy_episodes(run_dir, [seed + k for k in range(episodes)])
+    dds = _team(export_dir, None, episodes, seed, ["--step-timeout-s", "2.0"])
+    return {
+        "episodes": episodes,
+        "seed": seed,
+        "dds_win_rate": dds["win_rate"],
+        "offline_win_rate": float(np.mean([e.won for e in offline])),
+        "dds_returns": dds["returns"],
+        "offline_returns": [e.episode_return for e in offline],
+        "dds_missing_actions": dds["missing_actions"],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--export", type=Path, required=True, help="export used for round trip and footprint")
+    parser.add_argument("--team-export", type=Path, default=None, help="export with a 'marine' type for 27m_vs_30m")
+    parser.add_argument("--run", type=Path, default=None, help="run directory of --export, for the win-rate check")
+    parser.add_argument("--samples", type=int, default=4000)
+    parser.add_argument("--blocks", type=int, default=4)
+    parser.add_argument("--team-episodes", type=int, default=2)
+    parser.add_argument("--episodes", type=int, default=20)
+    args = parser.parse_args()
+    for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
+        if key not in os.environ:
+            parser.error(f"set {key} (e.g. ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=77)")
+    results: dict[str, Any] = {
+        "command": " ".join(sys.argv),
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "round_trip": bench_round_trip(args.export, args.samples, args.blocks),
+    }
+    print(json.dumps(results["round_trip"], indent=2), flush=True)
+    if args.team_export is not None:
+        results["team_27m_vs_30m_10hz"] = bench_big_team(args.team_export, args.team_episodes)
+        print(json.dumps(results["team_27m_vs_30m_10hz"], indent=2), flush=True)
+    if args.run is not None:
+        results["win_rate_dds_vs_offline"] = bench_win_rate(args.run, args.export, args.episodes, 1000)
+        print(json.dumps(results["win_rate_dds_vs_offline"], indent=2), flush=True)
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
