@@ -36,12 +36,12 @@ OBS_SIZE, N_ACTIONS, STOP = 62, 9, 1
 
 @pytest.fixture(scope="module")
 def export_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    spec = SkirmishCore("tiny_hetero", num_worlds=1).spec
+    spec = SkirmishCore("1s1z_vs_1z", num_worlds=1).spec
     torch.manual_seed(0)
     network = AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=16)).eval()
     policies = {t.name: network.type_policy(t.name) for t in spec.types}
     out = tmp_path_factory.mktemp("export")
-    return export_type_policies(policies, spec, 16, out, source_run="r", source_step=0, scenario="tiny_hetero")
+    return export_type_policies(policies, spec, 16, out, source_run="r", source_step=0, scenario="1s1z_vs_1z")
 
 
 class Probe:

@@ -1,6 +1,6 @@
 """The exported ONNX graphs are the torch type policies: same Q values (1e-5), same greedy actions, same hidden state.
 
-The networks are the trainer's own classes (``AgentNetwork.type_policy``) for the tiny heterogeneous scenario; the
+The networks are the trainer's own classes (``AgentNetwork.type_policy``) for the tiny heterogeneous scenario 1s1z_vs_1z; the
 weights are a seeded initialisation, which is all an equivalence check needs. The end-to-end test on a trained run is
 ``tests/ros/test_deploy_dds_matches_offline.py``.
 """
@@ -24,7 +24,7 @@ from stsr_train.errors import PolicyInterfaceError
 from stsr_train.export import OPSET, MaskedTypePolicy, export_type_policies
 from stsr_train.networks import AgentNetwork
 
-SCENARIO = "tiny_hetero"
+SCENARIO = "1s1z_vs_1z"
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,7 @@ from stsr_train.config import NetworkConfig
 from stsr_train.export import MaskedTypePolicy, export_type_policies
 from stsr_train.networks import AgentNetwork
 
-SCENARIO = "tiny_hetero"
+SCENARIO = "1s1z_vs_1z"
 HIDDEN = 16
 
 
