@@ -1,0 +1,273 @@
+"""Any PettingZoo `ParallelEnv` as a batched TeamEnv: B instances stepped one after another (numpy only).
+
+- Types: the explicit `agent_types` mapping, else the agent-name prefix (`adversary_0` -> `adversary`).
+  Agents of one type must share observation and action sizes.
+- Masks: `infos[agent]["action_mask"]`, else an observation dict's "action_mask", else all actions valid.
+- Global state: `env.state()` where it is implemented, else the team's observations concatenated.
+- Agents that leave `env.agents` mid-episode: zero observation, only action 0 valid, their action is ignored.
+- Team reward: the sum (or, with reward="mean", the mean) of the rewards the env gave this step.
+- `won` is True only where an agent's info says `won` (PettingZoo has no win notion).
+- A world is done when every agent has terminated or truncated, or `env.agents` is empty; it is truncated if no
+  agent terminated. Done worlds stay frozen until reset.
+- A masked or out-of-range action: in strict mode an error; otherwise the first valid action, counted.
+"""
+
+from __future__ import annotations
+
+import importlib
+import re
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from sim_node.spec import AgentTypeSpec, StepOutput, TeamSpec
+from stsr_train.envs.errors import EnvAdapterError
+
+__all__ = ["PettingZooBatch", "import_factory", "type_from_prefix"]
+
+F32 = npt.NDArray[np.float32]
+B8 = npt.NDArray[np.bool_]
+_NUMBERED = re.compile(r"^(?P<type>.+?)_\d+$")
+
+
+def import_factory(factory_path: str) -> Callable[..., Any]:
+    """`package.module:factory` -> the callable."""
+    module_name, sep, attribute = factory_path.partition(":")
+    if not sep or not module_name or not attribute:
+        raise EnvAdapterError(f"factory_path={factory_path!r} must look like 'package.module:factory'")
+    try:
+        factory = getattr(importlib.import_module(module_name), attribute)
+    except (ImportError, AttributeError) as error:
+        raise EnvAdapterError(f"factory_path={factory_path!r}: cannot import {attribute!r} from {module_name!r} "
+                              f"({error}); check the module and the name") from error  # fmt: skip
+    if not callable(factory):
+        raise EnvAdapterError(f"factory_path={factory_path!r} names {type(factory).__name__}, not a callable")
+    return factory  # type: ignore[no-any-return]
+
+
+def type_from_prefix(agent: str) -> str | None:
+    """The type of a numbered agent name (`adversary_0` -> `adversary`), or None if the name has no number."""
+    match = _NUMBERED.match(agent)
+    return match.group("type") if match else None
+
+
+def _space_sizes(env: Any, agent: str) -> tuple[int, int, bool]:
+    """(observation size, number of actions, observation is a dict with 'observation'/'action_mask')."""
+    obs_space, act_space = env.observation_space(agent), env.action_space(agent)
+    is_dict = hasattr(obs_space, "spaces") and "observation" in getattr(obs_space, "spaces", {})
+    inner = obs_space["observation"] if is_dict else obs_space
+    shape = getattr(inner, "shape", None)
+    if shape is None or len(shape) != 1:
+        raise EnvAdapterError(f"agent {agent!r}: observation space {inner!r} is not a flat Box; give a flat vector "
+                              "observation (wrap the env with a flattening wrapper)")  # fmt: skip
+    n = getattr(act_space, "n", None)
+    if n is None:
+        raise EnvAdapterError(f"agent {agent!r}: action space {act_space!r} is not Discrete; the trainer needs "
+                              "discrete actions")  # fmt: skip
+    return int(shape[0]), int(n), bool(is_dict)
+
+
+class PettingZooBatch:
+    """B instances of a PettingZoo ParallelEnv behind the TeamEnv contract of docs/ARCHITECTURE.md."""
+
+    def __init__(
+        self,
+        factory_path: str,
+        kwargs: Mapping[str, Any] | None = None,
+        num_worlds: int = 1,
+        agent_types: Mapping[str, Sequence[str]] | None = None,
+        episode_limit: int | None = None,
+        reward: str = "sum",
+        strict: bool = False,
+    ) -> None:
+        if reward not in ("sum", "mean"):
+            raise EnvAdapterError(f"reward={reward!r} must be 'sum' or 'mean' (how agents' rewards form the team's)")
+        if num_worlds < 1:
+            raise EnvAdapterError(f"num_worlds={num_worlds!r} must be a positive integer")
+        factory = import_factory(factory_path)
+        self.num_worlds = int(num_worlds)
+        self.strict = strict
+        self._reward_mode = reward
+        self.envs = [factory(**dict(kwargs or {})) for _ in range(self.num_worlds)]
+        first = self.envs[0]
+        agents = list(first.possible_agents)
+        types = self._types(agents, agent_types, factory_path)
+        self._sizes: dict[str, tuple[int, int, bool]] = {}
+        type_specs = []
+        for name, members in types.items():
+            sizes = {a: _space_sizes(first, a) for a in members}
+            distinct = {s[:2] for s in sizes.values()}
+            if len(distinct) > 1:
+                raise EnvAdapterError(f"agents of type {name!r} differ in (observation size, actions): {sizes!r}; "
+                                      "put agents with different sizes in different types")  # fmt: skip
+            self._sizes[name] = sizes[members[0]]
+            obs_size, n_actions, _ = self._sizes[name]
+            type_specs.append(AgentTypeSpec(name, tuple(members), obs_size, n_actions,
+                                            tuple(f"action_{i}" for i in range(n_actions))))  # fmt: skip
+        self._state_from_env = self._has_state(first)
+        state_size = (
+            int(np.asarray(first.state()).size)
+            if self._state_from_env
+            else sum(t.obs_size * t.n_agents for t in type_specs)
+        )
+        limit = episode_limit if episode_limit is not None else self._episode_limit(first, kwargs or {})
+        self.spec = TeamSpec(types=tuple(type_specs), state_size=state_size, episode_limit=limit)
+        B = self.num_worlds
+        self._obs = {t.name: np.zeros((B, t.n_agents, t.obs_size), dtype=np.float32) for t in type_specs}
+        self._masks = {t.name: np.zeros((B, t.n_agents, t.n_actions), dtype=np.bool_) for t in type_specs}
+        self._done = np.zeros(B, dtype=np.bool_)
+        self._terminated = np.zeros(B, dtype=np.bool_)
+        self._truncated = np.zeros(B, dtype=np.bool_)
+        self._won = np.zeros(B, dtype=np.bool_)
+        self._has_reset = False
+
+    # ------------------------------------------------------------------------------------------- construction
+    @staticmethod
+    def _types(agents: list[str], agent_types: Mapping[str, Sequence[str]] | None, source: str) -> dict[str, list[str]]:
+        if agent_types is not None:
+            mapped = [a for members in agent_types.values() for a in members]
+            unknown = sorted(set(mapped) - set(agents))
+            missing = [a for a in agents if a not in mapped]
+            if unknown or missing or len(mapped) != len(set(mapped)):
+                raise EnvAdapterError(f"agent_types={dict(agent_types)!r} must map every agent of {agents!r} to "
+                                      f"exactly one type (unknown: {unknown!r}, unmapped: {missing!r})")  # fmt: skip
+            return {name: list(members) for name, members in agent_types.items()}
+        types: dict[str, list[str]] = {}
+        untyped = []
+        for agent in agents:
+            name = type_from_prefix(agent)
+            if name is None:
+                untyped.append(agent)
+            else:
+                types.setdefault(name, []).append(agent)
+        if untyped:
+            raise EnvAdapterError(f"{source!r}: agents {untyped!r} have no type prefix ('<type>_<n>'); give "
+                                  "agent_types={'<type>': ['<agent>', ...], ...} mapping every agent of "
+                                  f"{agents!r} to a type")  # fmt: skip
+        return types
+
+    @staticmethod
+    def _has_state(env: Any) -> bool:
+        if not callable(getattr(env, "state", None)):
+            return False
+        env.reset(seed=0)
+        try:
+            env.state()
+        except NotImplementedError:
+            return False
+        return True
+
+    @staticmethod
+    def _episode_limit(env: Any, kwargs: Mapping[str, Any]) -> int:
+        for value in (kwargs.get("max_cycles"), getattr(env, "max_cycles", None),
+                      getattr(getattr(env, "unwrapped", None), "max_cycles", None)):  # fmt: skip
+            if isinstance(value, int) and value > 0:
+                return value
+        raise EnvAdapterError("cannot find the episode length of this env (no max_cycles); pass episode_limit=N")
+
+    # ---------------------------------------------------------------------------------------------- contract
+    def reset(self, seeds: Sequence[int]) -> None:
+        if len(seeds) != self.num_worlds:
+            raise EnvAdapterError(f"reset got {len(seeds)} seeds for {self.num_worlds} worlds; give one per world")
+        for b, (env, seed) in enumerate(zip(self.envs, seeds, strict=True)):
+            observations, infos = env.reset(seed=int(seed))
+            self._record(b, env, observations, infos)
+        self._done[:] = False
+        self._terminated[:] = False
+        self._truncated[:] = False
+        self._won[:] = False
+        self._has_reset = True
+
+    def observations(self) -> dict[str, F32]:
+        self._require_reset()
+        return {k: v.copy() for k, v in self._obs.items()}
+
+    def action_masks(self) -> dict[str, B8]:
+        self._require_reset()
+        return {k: v.copy() for k, v in self._masks.items()}
+
+    def state(self) -> F32:
+        self._require_reset()
+        if self._state_from_env:
+            return np.stack([np.asarray(env.state(), dtype=np.float32).ravel() for env in self.envs])
+        return np.concatenate([v.reshape(self.num_worlds, -1) for v in self._obs.values()], axis=1)
+
+    def step(self, actions: Mapping[str, npt.ArrayLike]) -> StepOutput:
+        self._require_reset()
+        B = self.num_worlds
+        given = {}
+        for t in self.spec.types:
+            if t.name not in actions:
+                raise EnvAdapterError(f"actions lack type {t.name!r}; give int arrays (B, n_agents) for "
+                                      f"{self.spec.type_names!r}")  # fmt: skip
+            array = np.asarray(actions[t.name])
+            if array.shape != (B, t.n_agents):
+                raise EnvAdapterError(f"actions[{t.name!r}] has shape {array.shape}; give {(B, t.n_agents)}")
+            given[t.name] = array
+        reward = np.zeros(B, dtype=np.float32)
+        invalid = np.zeros(B, dtype=np.int64)
+        stepped = ~self._done
+        for b in np.flatnonzero(stepped):
+            env = self.envs[b]
+            present = set(env.agents)
+            joint: dict[str, int] = {}
+            for t in self.spec.types:
+                mask = self._masks[t.name][b]
+                for i, agent in enumerate(t.agent_names):
+                    if agent not in present:
+                        continue
+                    action = int(given[t.name][b, i])
+                    if not (0 <= action < t.n_actions and mask[i, action]):
+                        if self.strict:
+                            raise EnvAdapterError(f"world {b}: agent {agent!r} chose action {action}, which its mask "
+                                                  f"forbids or is outside [0, {t.n_actions}); choose a valid one")  # fmt: skip
+                        invalid[b] += 1
+                        action = int(np.argmax(mask[i]))
+                    joint[agent] = action
+            observations, rewards, terminations, truncations, infos = env.step(joint)
+            values = [float(r) for r in rewards.values()]
+            if values:
+                reward[b] = sum(values) / (len(values) if self._reward_mode == "mean" else 1)
+            self._won[b] = any(bool(info.get("won", False)) for info in infos.values())
+            ended = {a for a in terminations if terminations[a] or truncations.get(a, False)}
+            if not env.agents or ended >= set(present):
+                self._done[b] = True
+                self._terminated[b] = any(terminations.get(a, False) for a in present)
+                self._truncated[b] = not self._terminated[b]
+            self._record(b, env, observations, infos)
+        return StepOutput(
+            reward=reward,
+            terminated=self._terminated.copy(),
+            truncated=self._truncated.copy(),
+            won=self._won.copy(),
+            invalid_actions=invalid,
+            extras={"stepped": stepped},
+        )
+
+    # ------------------------------------------------------------------------------------------------ helpers
+    def _require_reset(self) -> None:
+        if not self._has_reset:
+            raise EnvAdapterError("the batch has not been reset; call reset(seeds) with one seed per world first")
+
+    def _record(self, b: int, env: Any, observations: Mapping[str, Any], infos: Mapping[str, Any]) -> None:
+        present = set(env.agents) if not self._done[b] else set()
+        for t in self.spec.types:
+            obs, masks = self._obs[t.name][b], self._masks[t.name][b]
+            is_dict = self._sizes[t.name][2]
+            for i, agent in enumerate(t.agent_names):
+                masks[i] = False
+                if agent not in present or agent not in observations:
+                    obs[i] = 0.0 if agent not in present else obs[i]
+                    masks[i, 0] = True
+                    continue
+                raw = observations[agent]
+                obs[i] = np.asarray(raw["observation"] if is_dict else raw, dtype=np.float32).ravel()
+                info = infos.get(agent, {}) if isinstance(infos, Mapping) else {}
+                if "action_mask" in info:
+                    masks[i] = np.asarray(info["action_mask"]).astype(bool)
+                elif is_dict and "action_mask" in raw:
+                    masks[i] = np.asarray(raw["action_mask"]).astype(bool)
+                else:
+                    masks[i] = True
