@@ -25,7 +25,8 @@ EXTRAS := train,ros,ray,dev
 PROJECT_INPUTS := pyproject.toml $(shell find ros_resources -type f 2>/dev/null)
 MSGS_INPUTS := $(wildcard msg_schemas/msg/*.msg) msg_schemas/CMakeLists.txt msg_schemas/package.xml msg_schemas/pyproject.toml
 
-# Every test and local run of ROS nodes keeps DDS discovery on loopback.
+# Every test and local run of ROS nodes keeps DDS discovery on loopback. pytest collects the three tiers under
+# tests/ (unit, ros, smoke), which the markers `ros` and `smoke` select.
 TEST_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
 .PHONY: help install run test lint typecheck pytest clean
@@ -73,7 +74,7 @@ typecheck: install
 	$(VENV)/bin/mypy sim_node stsr_train stsr_ros
 
 pytest: install
-	$(TEST_ENV) $(PY) -m pytest tests/unit tests/ros tests/smoke
+	$(TEST_ENV) $(PY) -m pytest tests
 
 test: lint typecheck pytest
 
