@@ -10,9 +10,11 @@ inputs before the manifest is written, so a directory with a manifest is a verif
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import warnings
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,9 +31,23 @@ from stsr_ros.export_manifest import (
     file_sha256,
     safe_action_index,
 )
-from stsr_train.errors import PolicyInterfaceError
+from stsr_train.checkpoint import find_checkpoint, load_module_tensors, load_spec
+from stsr_train.config import TrainConfig, load_config
+from stsr_train.env_factory import build_env
+from stsr_train.errors import CheckpointError, PolicyInterfaceError
+from stsr_train.networks import AgentNetwork
+from stsr_train.rollout import run_episodes
 
-__all__ = ["OPSET", "MaskedTypePolicy", "export_run", "export_type_policies", "main"]
+__all__ = [
+    "OPSET",
+    "GreedyEpisode",
+    "MaskedTypePolicy",
+    "export_run",
+    "export_type_policies",
+    "greedy_reference",
+    "load_run_network",
+    "main",
+]
 
 OPSET = 18
 """ONNX opset of the exported graphs (the torch.export-based exporter's default in torch 2.13)."""
@@ -61,9 +77,9 @@ def _example_inputs(
     obs_size: int, n_actions: int, hidden_size: int, batch: int, generator: torch.Generator
 ) -> tuple[torch.Tensor, ...]:
     observation = torch.randn(batch, obs_size, generator=generator)
-    last_action = nn.functional.one_hot(
-        torch.randint(0, n_actions, (batch,), generator=generator), n_actions
-    ).to(torch.float32)
+    last_action = nn.functional.one_hot(torch.randint(0, n_actions, (batch,), generator=generator), n_actions).to(
+        torch.float32
+    )
     action_mask = torch.rand(batch, n_actions, generator=generator) < 0.7
     action_mask[:, 0] = True  # at least one allowed action per row, as the simulator guarantees
     hidden = torch.randn(batch, hidden_size, generator=generator)
@@ -133,8 +149,12 @@ def export_type_policies(
         example = _example_inputs(agent_type.obs_size, agent_type.n_actions, hidden_size, 4, generator)
         graph_path = out_dir / f"{agent_type.name}.onnx"
         _export_graph(model, example, graph_path)
-        _check_graph(model, _example_inputs(agent_type.obs_size, agent_type.n_actions, hidden_size, 7, generator),
-                     graph_path, agent_type.name)
+        _check_graph(
+            model,
+            _example_inputs(agent_type.obs_size, agent_type.n_actions, hidden_size, 7, generator),
+            graph_path,
+            agent_type.name,
+        )
         entries.append(
             TypePolicyManifest(
                 type_name=agent_type.name,
@@ -160,3 +180,101 @@ def export_type_policies(
     )
     manifest.write(out_dir)
     return out_dir
+
+
+@dataclass(frozen=True)
+class LoadedRun:
+    """A run's trained agent network at one checkpoint, with what describes it."""
+
+    config: TrainConfig
+    spec: TeamSpec
+    network: AgentNetwork
+    step: int
+
+
+def load_run_network(run_dir: Path, step: int | None = None) -> LoadedRun:
+    """The agent network of ``run_dir`` at checkpoint ``step`` (None: the latest), weights from safetensors."""
+    run_dir = Path(run_dir)
+    for needed in ("config.json", "spec.json"):
+        if not (run_dir / needed).is_file():
+            raise CheckpointError(
+                f"{str(run_dir)!r} has no {needed}; pass a run directory written by `stsr_train train`"
+            )
+    config = load_config(run_dir / "config.json")
+    spec = load_spec(run_dir / "spec.json")
+    directory = find_checkpoint(run_dir / "checkpoints", step)
+    network = AgentNetwork(spec, config.layout, config.share_trunk, config.network)
+    network.load_state_dict(load_module_tensors(directory, "agent"))
+    return LoadedRun(config, spec, network.eval(), int(directory.name.split("_")[1]))
+
+
+def export_run(run_dir: Path, out_dir: Path | None = None, *, step: int | None = None) -> Path:
+    """Export the type policies of a trained run (default ``RUN_DIR/export``); returns the export directory."""
+    run = load_run_network(Path(run_dir), step)
+    if run.config.layout != "type":
+        raise PolicyInterfaceError(
+            f"run {str(run_dir)!r} was trained with method={run.config.method!r}, which has no policy per agent type; "
+            "only STSR runs (with or without its ablations) export type policies"
+        )
+    policies = {t.name: run.network.type_policy(t.name) for t in run.spec.types}
+    return export_type_policies(
+        policies,
+        run.spec,
+        run.config.network.hidden_size,
+        Path(out_dir) if out_dir is not None else Path(run_dir) / "export",
+        source_run=str(Path(run_dir).resolve()),
+        source_step=run.step,
+        scenario=run.config.scenario,
+        extras={"method": run.config.method, "ablations": list(run.config.ablations), "seed": run.config.seed},
+    )
+
+
+@dataclass(frozen=True)
+class GreedyEpisode:
+    """One offline greedy episode: every agent's action at every step, and the outcome."""
+
+    seed: int
+    actions: list[dict[str, int]]
+    won: bool
+    episode_return: float
+    length: int
+
+
+def greedy_reference(run_dir: Path, seeds: Sequence[int], *, step: int | None = None) -> list[GreedyEpisode]:
+    """The offline greedy evaluation of a run on ``seeds`` (the trainer's own rollout, epsilon 0), with its actions.
+
+    This is what a deployment of the run's export must reproduce action for action.
+    """
+    run = load_run_network(Path(run_dir), step)
+    env = build_env(run.config.scenario, len(seeds))
+    result = run_episodes(env, run.network, list(seeds), 0.0, np.random.default_rng(0))
+    episodes = []
+    for world, seed in enumerate(seeds):
+        length = int(result.lengths[world])
+        actions = [
+            {agent: int(result.episodes.actions[t.name][world, k, i]) for t in run.spec.types
+             for i, agent in enumerate(t.agent_names)}
+            for k in range(length)
+        ]  # fmt: skip
+        episodes.append(GreedyEpisode(seed, actions, bool(result.won[world]), float(result.returns[world]), length))
+    return episodes
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    parser = parser or argparse.ArgumentParser(prog="python -m stsr_train export", description=__doc__.split("\n\n")[0])
+    parser.add_argument("run_dir", type=Path, help="run directory written by `python -m stsr_train train`")
+    parser.add_argument("--out", type=Path, default=None, help="export directory (default: RUN_DIR/export)")
+    parser.add_argument("--step", type=int, default=None, help="checkpoint step to export (default: the latest)")
+    return parser
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    out = export_run(args.run_dir, args.out, step=args.step)
+    manifest = ExportManifest.read(out)
+    print(json.dumps({"export": str(out), "step": manifest.source_step, "types": list(manifest.type_names)}))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m stsr_train export RUN_DIR [--out DIR] [--step N]``."""
+    return run_cli(build_parser().parse_args(argv))
