@@ -1,0 +1,115 @@
+"""The team launcher: one agent process per robot, supervision (a killed agent is restarted and rejoins at the next
+observation), and shutdown that leaves no process behind, on SIGTERM and even when the launcher is SIGKILLed."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import pytest
+import torch
+
+from sim_node.core import SkirmishCore
+from stsr_train.config import NetworkConfig
+from stsr_train.export import export_type_policies
+from stsr_train.networks import AgentNetwork
+
+if TYPE_CHECKING:
+    from conftest import Processes, StartedProcess
+
+pytestmark = pytest.mark.ros
+
+SCENARIO = "1s1z_vs_1z"
+
+
+@pytest.fixture(scope="module")
+def export_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    spec = SkirmishCore(SCENARIO, num_worlds=1).spec
+    torch.manual_seed(0)
+    network = AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=16)).eval()
+    policies = {t.name: network.type_policy(t.name) for t in spec.types}
+    out = tmp_path_factory.mktemp("export")
+    return export_type_policies(policies, spec, 16, out, source_run="r", source_step=0, scenario=SCENARIO)
+
+
+def _agent_pids(team: StartedProcess) -> dict[str, list[int]]:
+    pids: dict[str, list[int]] = {}
+    for name, pid in re.findall(r"\[team\] started agent (\S+) \(pid (\d+)\)", team.stderr()):
+        pids.setdefault(name, []).append(int(pid))
+    return pids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie that its parent has not reaped yet is gone for our purposes.
+    return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+
+
+def _wait_for(condition: object, timeout: float, what: str, team: StartedProcess) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():  # type: ignore[operator]
+            return
+        time.sleep(0.05)
+    pytest.fail(f"timed out waiting for {what}\n{team.output()}")
+
+
+def test_killed_agent_is_restarted_and_rejoins(processes: Processes, export_dir: Path, tmp_path: Path) -> None:
+    trace, summary = tmp_path / "trace.jsonl", tmp_path / "summary.json"
+    team = processes.start(
+        "team",
+        [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), "--with-sim", "--episodes", "4",
+         "--seed", "5", "--step-period-s", "0.04", "--step-timeout-s", "0.04", "--trace-file", str(trace),
+         "--summary-file", str(summary)],
+    )  # fmt: skip
+    _wait_for(lambda: trace.exists() and trace.stat().st_size > 0, 60.0, "the first steps", team)
+    victim = _agent_pids(team)["zealot_0"][0]
+    os.kill(victim, signal.SIGKILL)
+    _wait_for(lambda: len(_agent_pids(team).get("zealot_0", [])) == 2, 10.0, "the restart", team)
+    assert team.wait(120.0) == 0, team.output()
+    assert "agent zealot_0 exited with code -9; restart 1/5" in team.stderr()
+    steps = [json.loads(line) for line in trace.read_text().splitlines()]
+    steps = [s for s in steps if "actions" in s]
+    missing = [i for i, s in enumerate(steps) if "zealot_0" in s["missing"]]
+    assert missing, "the killed agent left no gap: the test did not test a restart"
+    rejoined = [s for s in steps[missing[-1] + 1 :] if "zealot_0" not in s["missing"]]
+    assert len(rejoined) >= 10, "the restarted agent did not answer the steps after its restart"
+    assert all("stalker_0" not in s["missing"] for s in steps[5:])  # the other robot never stopped answering
+    assert json.loads(summary.read_text())["episodes"] == 4
+
+
+def test_sigterm_stops_every_process(processes: Processes, export_dir: Path) -> None:
+    team = processes.start("team", [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir)])
+    _wait_for(lambda: len(_agent_pids(team)) == 2, 30.0, "both agents", team)
+    pids = [p[0] for p in _agent_pids(team).values()]
+    time.sleep(1.0)  # let the agents reach spin, so the shutdown is the clean path, not an interrupted import
+    team.popen.send_signal(signal.SIGTERM)
+    assert team.wait(20.0) == 130
+    assert not [p for p in pids if _alive(p)]
+    assert "pid" not in team.stderr().split("stop requested", 1)[1]  # no child needed SIGKILL
+
+
+def test_children_die_with_a_killed_launcher(processes: Processes, export_dir: Path) -> None:
+    team = processes.start("team", [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir)])
+    _wait_for(lambda: len(_agent_pids(team)) == 2, 30.0, "both agents", team)
+    pids = [p[0] for p in _agent_pids(team).values()]
+    os.kill(team.popen.pid, signal.SIGKILL)
+    team.popen.wait(10.0)
+    _wait_for(lambda: not [p for p in pids if _alive(p)], 20.0, "the orphaned agents to exit", team)
+
+
+def test_launch_file_compiles_and_uses_the_launcher_team() -> None:
+    source = (Path(__file__).parents[2] / "stsr_ros" / "launch" / "team.launch.py").read_text()
+    compile(source, "team.launch.py", "exec")
+    assert "team_members(export_dir, scenario)" in source
+    assert 'executable="agent"' in source
+    assert 'executable="sim"' in source
