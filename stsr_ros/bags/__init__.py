@@ -6,7 +6,14 @@ Nothing here imports rclpy or torch, so the trainer and offline tools use it on 
 from stsr_ros.bags.errors import BagContentError, BagError, BagFormatError, BagSchemaError
 from stsr_ros.bags.reader import TeamBag, TeamTopics, Window, classify_topics
 from stsr_ros.bags.repair import RepairReport, repair_bag
-from stsr_ros.bags.transitions import TransitionBatch, TransitionBuilder, TransitionStats, iter_transitions
+from stsr_ros.bags.transitions import (
+    TeamSteps,
+    TransitionBatch,
+    TransitionBuilder,
+    TransitionStats,
+    iter_team_steps,
+    iter_transitions,
+)
 from stsr_ros.bags.writer import FlushingWriter, TeamBagWriter
 
 __all__ = [
@@ -18,12 +25,14 @@ __all__ = [
     "RepairReport",
     "TeamBag",
     "TeamBagWriter",
+    "TeamSteps",
     "TeamTopics",
     "TransitionBatch",
     "TransitionBuilder",
     "TransitionStats",
     "Window",
     "classify_topics",
+    "iter_team_steps",
     "iter_transitions",
     "repair_bag",
 ]

@@ -24,7 +24,15 @@ from sim_node.spec import TeamSpec
 from stsr_ros.bags.errors import BagContentError
 from stsr_ros.bags.reader import ActionRows, ObservationRows, TeamBag, Window
 
-__all__ = ["DROP_REASONS", "TransitionBatch", "TransitionBuilder", "TransitionStats", "iter_transitions"]
+__all__ = [
+    "DROP_REASONS",
+    "TeamSteps",
+    "TransitionBatch",
+    "TransitionBuilder",
+    "TransitionStats",
+    "iter_team_steps",
+    "iter_transitions",
+]
 
 _AGENT_BITS = 12
 _STEP_BITS = 28
@@ -246,5 +254,95 @@ def iter_transitions(
                 yield bag.path, batch
         for batch in builder.finish():
             yield bag.path, batch
+        if stats is not None:
+            stats.merge(builder.stats)
+
+
+@dataclass
+class TeamSteps:
+    """Transitions grouped by team step (episode, step), the layout the forward model trains on.
+
+    ``valid[s, i]`` says whether agent i (team order) has a transition in row s; its observation rows are zeros
+    otherwise. ``actions`` holds every agent's action (a transition exists only when the whole team's are known).
+    """
+
+    episode_id: npt.NDArray[np.uint64]  # (S,)
+    step: npt.NDArray[np.int64]
+    obs: dict[str, npt.NDArray[np.float32]]  # type -> (S, n_t, obs_size)
+    action_mask: dict[str, npt.NDArray[np.bool_]]  # type -> (S, n_t, n_actions)
+    next_obs: dict[str, npt.NDArray[np.float32]]
+    actions: npt.NDArray[np.int64]  # (S, N)
+    reward: npt.NDArray[np.float32]  # (S,)
+    terminated: npt.NDArray[np.bool_]
+    valid: npt.NDArray[np.bool_]  # (S, N)
+
+    def __len__(self) -> int:
+        return len(self.step)
+
+    def take(self, rows: npt.NDArray[np.int64]) -> TeamSteps:
+        return TeamSteps(
+            self.episode_id[rows], self.step[rows], {k: v[rows] for k, v in self.obs.items()},
+            {k: v[rows] for k, v in self.action_mask.items()}, {k: v[rows] for k, v in self.next_obs.items()},
+            self.actions[rows], self.reward[rows], self.terminated[rows], self.valid[rows],
+        )
+
+
+def group_team_steps(spec: TeamSpec, batches: list[TransitionBatch]) -> TeamSteps | None:
+    """The per-type batches of one rebuild call as team-step rows (None when empty)."""
+    batches = [b for b in batches if len(b)]
+    if not batches:
+        return None
+    episode = np.concatenate([b.episode_id for b in batches])
+    step = np.concatenate([b.step for b in batches])
+    pairs, inverse = np.unique(np.stack([episode.astype(np.int64), step]), axis=1, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    rows = len(pairs[0])
+    offsets = {}
+    start = 0
+    for agent_type in spec.types:
+        offsets[agent_type.name] = start
+        start += agent_type.n_agents
+    obs = {t.name: np.zeros((rows, t.n_agents, t.obs_size), np.float32) for t in spec.types}
+    mask = {t.name: np.zeros((rows, t.n_agents, t.n_actions), np.bool_) for t in spec.types}
+    next_obs = {t.name: np.zeros((rows, t.n_agents, t.obs_size), np.float32) for t in spec.types}
+    actions = np.zeros((rows, spec.n_agents), np.int64)
+    reward = np.zeros(rows, np.float32)
+    terminated = np.zeros(rows, np.bool_)
+    valid = np.zeros((rows, spec.n_agents), np.bool_)
+    position = 0
+    for batch in batches:
+        row = inverse[position : position + len(batch)]
+        position += len(batch)
+        local = batch.agent - offsets[batch.type_name]
+        obs[batch.type_name][row, local] = batch.observation
+        mask[batch.type_name][row, local] = batch.action_mask
+        next_obs[batch.type_name][row, local] = batch.next_observation
+        actions[row] = batch.team_actions
+        reward[row] = batch.reward
+        terminated[row] = batch.terminated
+        valid[row, batch.agent] = True
+    return TeamSteps(pairs[0].astype(np.uint64), pairs[1], obs, mask, next_obs, actions, reward, terminated, valid)
+
+
+def iter_team_steps(
+    bags: Iterable[Path | str],
+    spec: TeamSpec,
+    *,
+    scenario: str | None = None,
+    stats: TransitionStats | None = None,
+    horizon_s: float = 5.0,
+    window_messages: int = 65536,
+) -> Iterator[tuple[Path, TeamSteps]]:
+    """Like :func:`iter_transitions`, grouped into team steps per window."""
+    for path in bags:
+        bag = TeamBag(Path(path), spec, scenario=scenario)
+        builder = TransitionBuilder(spec, horizon_s=horizon_s, where=f"bag {str(bag.path)!r}")
+        for window in bag.windows(window_messages):
+            grouped = group_team_steps(spec, builder.add(window))
+            if grouped is not None:
+                yield bag.path, grouped
+        grouped = group_team_steps(spec, builder.finish())
+        if grouped is not None:
+            yield bag.path, grouped
         if stats is not None:
             stats.merge(builder.stats)
