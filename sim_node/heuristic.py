@@ -38,7 +38,8 @@ class RandomPolicy:
 
 def _uniform_valid(mask: B8, rng: np.random.Generator) -> I64:
     scores = np.where(mask, rng.random(mask.shape), -1.0)
-    return np.argmax(scores, axis=-1).astype(np.int64)
+    chosen: I64 = np.argmax(scores, axis=-1).astype(np.int64)
+    return chosen
 
 
 def _move_toward(dx: F32, dy: F32, mask: B8) -> I64:
@@ -51,8 +52,9 @@ def _move_toward(dx: F32, dy: F32, mask: B8) -> I64:
 
 
 class HeuristicPolicy:
-    """Fighters focus fire on the weakest attackable enemy (least health + shield fraction), else walk toward the nearest seen enemy (else the map centre);
-    healers heal the most hurt ally in range, else keep close to the nearest ally. Dead agents no-op.
+    """Fighters focus fire on the weakest attackable enemy (least health + shield fraction), else walk toward the
+    nearest seen enemy (else the map centre); healers heal the most hurt ally in range, else keep close to the
+    nearest ally. Dead agents no-op.
     """
 
     def __init__(self, layouts: tuple[TypeLayout, ...]) -> None:

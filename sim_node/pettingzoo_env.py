@@ -8,7 +8,7 @@ all agents terminate or truncate together when the episode ends. `infos[agent]` 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -25,7 +25,11 @@ F32 = npt.NDArray[np.float32]
 
 
 class SkirmishParallelEnv(ParallelEnv[str, F32, int]):  # type: ignore[misc]
-    metadata = {"name": "stsr_skirmish_v0", "render_modes": ["rgb_array"], "is_parallelizable": True}
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "stsr_skirmish_v0",
+        "render_modes": ["rgb_array"],
+        "is_parallelizable": True,
+    }
 
     def __init__(self, scenario: Scenario | str | Path = "3s5z", strict: bool = False, render_mode: str | None = None):
         if render_mode not in (None, "rgb_array"):
@@ -92,7 +96,8 @@ class SkirmishParallelEnv(ParallelEnv[str, F32, int]):  # type: ignore[misc]
         )
 
     def state(self) -> F32:
-        return self.core.state()[0]
+        state: F32 = self.core.state()[0]
+        return state
 
     def render(self) -> npt.NDArray[np.uint8] | None:
         if self.render_mode is None:

@@ -23,7 +23,7 @@ APPROACH_MARGIN = 0.05
 HEALER_FOLLOW_DISTANCE = 1.0
 
 
-def _step_toward(positions: F32, own: slice, target: I64, edge_gap: F32, step: F32, gap_goal: F32 | float) -> F32:
+def _step_toward(positions: F32, own: slice, target: I64, *, edge_gap: F32, step: F32, gap_goal: F32 | float) -> F32:
     """Displacement (B, n, 2) moving units `own` toward unit indices `target` until the edge gap is `gap_goal`."""
     here = positions[:, own]
     there = np.take_along_axis(positions, target[..., None], axis=1)
@@ -34,7 +34,7 @@ def _step_toward(positions: F32, own: slice, target: I64, edge_gap: F32, step: F
     return (delta * scale[..., None]).astype(np.float32)
 
 
-def scripted_commands(
+def scripted_commands(  # noqa: PLR0917 - the per-unit command arrays are filled in place
     units: UnitTable,
     positions: F32,
     edge: F32,
@@ -59,7 +59,12 @@ def scripted_commands(
     safe_gap = np.where(chase, gap, 0.0).astype(np.float32)
     step = units.move_per_step[enemies] * chase
     move[:, enemies] = _step_toward(
-        positions, enemies, nearest, safe_gap, step, units.attack_range[enemies] - APPROACH_MARGIN
+        positions,
+        enemies,
+        nearest,
+        edge_gap=safe_gap,
+        step=step,
+        gap_goal=units.attack_range[enemies] - APPROACH_MARGIN,
     )
     if fighters.all():
         return
@@ -84,7 +89,7 @@ def scripted_commands(
             positions,
             one,
             (follow + n_allies)[:, None],
-            np.where(walks, follow_gap, 0.0).astype(np.float32)[:, None],
-            (units.move_per_step[h] * walks)[:, None].astype(np.float32),
-            HEALER_FOLLOW_DISTANCE,
+            edge_gap=np.where(walks, follow_gap, 0.0).astype(np.float32)[:, None],
+            step=(units.move_per_step[h] * walks)[:, None].astype(np.float32),
+            gap_goal=HEALER_FOLLOW_DISTANCE,
         )[:, 0]

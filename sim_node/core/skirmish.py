@@ -33,6 +33,7 @@ F32 = npt.NDArray[np.float32]
 I64 = npt.NDArray[np.int64]
 B8 = npt.NDArray[np.bool_]
 
+_CHOOSE = "choose an action whose mask is True"
 _READY = 1e-6  # a weapon is ready when its cooldown is at most this (float rounding)
 
 
@@ -289,8 +290,10 @@ class SkirmishCore:
         self.terminated |= ended
         self.truncated |= active & ~ended & (self.t >= s.episode_limit)
         self.won |= won_now
-        reward = (dealt + s.kill_bonus * kills + s.win_bonus * won_now) * self._reward_norm
-        return (reward * active).astype(np.float32)
+        reward: F32 = ((dealt + s.kill_bonus * kills + s.win_bonus * won_now) * self._reward_norm * active).astype(
+            np.float32
+        )
+        return reward
 
     def _separation(self, live: B8) -> F32:
         """Soft unit collision: living units that overlapped at the start of the step move apart by half the overlap
@@ -325,7 +328,7 @@ class SkirmishCore:
         self._distance = np.sqrt(dx * dx + dy * dy)
         self._edge = self._distance - self._radius_sum
         self._unit_features = None
-        self._obs_cache: dict[str, F32] = {}
+        self._obs_cache = {}
         self._mask_cache = None
         sight = self._ally_sight[None, :, None]
         to_allies = self._distance[:, :A, :A]
@@ -496,10 +499,10 @@ class SkirmishCore:
         if action == 0:
             return f"{head} ('no_op') but the agent is alive; no_op is only for dead agents, choose 'stop' (1)"
         if action < N_BASE_ACTIONS:
-            return f"{head} ({label!r}) which would leave the map or the unit cannot move; choose an action whose mask is True"
+            return f"{head} ({label!r}), a move that would leave the map (or the unit is stationary); {_CHOOSE}"
         word = (
             "healable (in heal range, visible, alive and hurt)"
             if layout.archetype.is_healer
             else ("attackable (visible, alive and in shooting range)")
         )
-        return f"{head} ({label!r}): target slot {action - N_BASE_ACTIONS} is not {word}; choose an action whose mask is True"
+        return f"{head} ({label!r}): target slot {action - N_BASE_ACTIONS} is not {word}; {_CHOOSE}"

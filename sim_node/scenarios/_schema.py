@@ -133,8 +133,8 @@ class _Reader:
     def only_keys(self, data: dict[str, Any], field: str, allowed: tuple[str, ...]) -> None:
         unknown = sorted(set(data) - set(allowed) - {"_comment"})
         if unknown:
-            raise self.fail(f"{field}.{unknown[0]}" if field else unknown[0], f"is not a known field (known: {allowed})",
-                            data[unknown[0]])  # fmt: skip
+            name = f"{field}.{unknown[0]}" if field else unknown[0]
+            raise self.fail(name, f"is not a known field (known: {allowed})", data[unknown[0]])
 
     def get(self, data: dict[str, Any], key: str, field: str) -> Any:
         if key not in data:

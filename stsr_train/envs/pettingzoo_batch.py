@@ -75,6 +75,7 @@ class PettingZooBatch:
     def __init__(
         self,
         factory_path: str,
+        *,
         kwargs: Mapping[str, Any] | None = None,
         num_worlds: int = 1,
         agent_types: Mapping[str, Sequence[str]] | None = None,
@@ -221,8 +222,10 @@ class PettingZooBatch:
                     action = int(given[t.name][b, i])
                     if not (0 <= action < t.n_actions and mask[i, action]):
                         if self.strict:
-                            raise EnvAdapterError(f"world {b}: agent {agent!r} chose action {action}, which its mask "
-                                                  f"forbids or is outside [0, {t.n_actions}); choose a valid one")  # fmt: skip
+                            raise EnvAdapterError(
+                                f"world {b}: agent {agent!r} chose action {action}, which its mask forbids or is "
+                                f"outside [0, {t.n_actions}); choose a valid one"
+                            )
                         invalid[b] += 1
                         action = int(np.argmax(mask[i]))
                     joint[agent] = action
@@ -236,7 +239,7 @@ class PettingZooBatch:
                 self._done[b] = True
                 self._terminated[b] = any(terminations.get(a, False) for a in present)
                 self._truncated[b] = not self._terminated[b]
-            self._record(b, env, observations, infos)
+            self._record(int(b), env, observations, infos)
         return StepOutput(
             reward=reward,
             terminated=self._terminated.copy(),

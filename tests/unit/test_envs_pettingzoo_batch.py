@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -26,7 +26,8 @@ def test_world_comm_has_three_types_of_different_sizes_and_matches_a_single_env(
                                   "adversary": ["adversary_0", "adversary_1", "adversary_2"],
                                   "agent": ["agent_0", "agent_1"]}  # fmt: skip
     assert [(t.obs_size, t.n_actions) for t in spec.types] == [(34, 20), (34, 5), (28, 5)]
-    assert spec.episode_limit == 10 and spec.state_size == 192
+    assert spec.episode_limit == 10
+    assert spec.state_size == 192
     batch.reset([1, 2, 3])
     from mpe2 import simple_world_comm_v3
 
@@ -41,7 +42,9 @@ def test_world_comm_has_three_types_of_different_sizes_and_matches_a_single_env(
         assert batch.state().shape == (3, 192)
         if (out.terminated | out.truncated).all():
             break
-    assert steps == 10 and out.truncated.all() and not out.won.any()
+    assert steps == 10
+    assert out.truncated.all()
+    assert not out.won.any()
 
 
 def test_speaker_listener_types_from_prefix_and_concatenated_state_where_needed() -> None:
@@ -62,7 +65,7 @@ def test_make_env_gives_the_skirmish_core_for_scenario_names() -> None:
 class _Dwindling(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
     """robot_0 leaves after step 1; masks from infos; team ends after 3 steps; robot_1 'wins'."""
 
-    metadata = {"name": "dwindling"}
+    metadata: ClassVar[dict[str, str]] = {"name": "dwindling"}
 
     def __init__(self, typed: bool = True) -> None:
         self.possible_agents = ["robot_0", "robot_1"] if typed else ["alice", "bob"]
@@ -111,11 +114,13 @@ def test_agents_that_leave_get_zero_obs_only_noop_and_their_actions_are_ignored(
     assert batch.envs[0].seen[-1] == {"robot_0": 2, "robot_1": 0}
     assert out.reward.tolist() == [2.0]
     masks, obs = batch.action_masks()["robot"][0], batch.observations()["robot"][0]
-    assert masks[0].tolist() == [True, False, False] and not obs[0].any()
+    assert masks[0].tolist() == [True, False, False]
+    assert not obs[0].any()
     batch.step({"robot": np.array([[2, 2]])})
     assert "robot_0" not in batch.envs[0].seen[-1]
     out = batch.step({"robot": np.array([[0, 2]])})
-    assert out.terminated.tolist() == [True] and out.won.tolist() == [True]
+    assert out.terminated.tolist() == [True]
+    assert out.won.tolist() == [True]
     assert batch.state().shape == (1, 4)  # no state(): concatenated observations
 
 

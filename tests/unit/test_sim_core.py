@@ -28,13 +28,16 @@ def test_every_scenario_steps_with_contract_shapes(name: str) -> None:
     obs, masks = core.observations(), core.action_masks()
     assert set(obs) == set(masks) == set(spec.type_names)
     for t in spec.types:
-        assert obs[t.name].shape == (3, t.n_agents, t.obs_size) and obs[t.name].dtype == np.float32
-        assert masks[t.name].shape == (3, t.n_agents, t.n_actions) and masks[t.name].dtype == np.bool_
+        assert obs[t.name].shape == (3, t.n_agents, t.obs_size)
+        assert obs[t.name].dtype == np.float32
+        assert masks[t.name].shape == (3, t.n_agents, t.n_actions)
+        assert masks[t.name].dtype == np.bool_
         assert t.agent_names[0] == f"{t.name}_0"
         assert t.action_names[:6] == ("no_op", "stop", "north", "south", "east", "west")
     assert core.state().shape == (3, spec.state_size)
     out = core.step(RandomPolicy(0)(obs, masks))
-    assert out.reward.shape == (3,) and out.reward.dtype == np.float32
+    assert out.reward.shape == (3,)
+    assert out.reward.dtype == np.float32
     assert out.invalid_actions.tolist() == [0, 0, 0]
 
 
@@ -66,10 +69,12 @@ def test_done_worlds_stay_frozen_until_reset() -> None:
     frozen_obs = {k: v[done].copy() for k, v in core.observations().items()}
     frozen_state = core.state()[done].copy()
     out = core.step(policy(core.observations(), core.action_masks()))
-    assert out.reward[done] == 0.0 and not out.extras["stepped"][done]
+    assert out.reward[done] == 0.0
+    assert not out.extras["stepped"][done]
     assert out.terminated[done] or out.truncated[done]
     for name, mask in core.action_masks().items():
-        assert mask[done, :, 0].all() and not mask[done, :, 1:].any()
+        assert mask[done, :, 0].all()
+        assert not mask[done, :, 1:].any()
         np.testing.assert_array_equal(core.observations()[name][done], frozen_obs[name])
     np.testing.assert_array_equal(core.state()[done], frozen_state)
     core.reset([99], worlds=[int(done)])
@@ -152,12 +157,14 @@ def test_targets_are_masked_by_range_and_sorted_by_distance() -> None:
     core._refresh()
     mask = core.action_masks()["stalker"][0, 0]
     # stalker_0 at (5,16): nearest visible enemies are at 6.5 (edge 5.375 <= range 6) then 8 (edge 6.875, too far)
-    assert mask[6] and not mask[7]
+    assert mask[6]
+    assert not mask[7]
     obs = core.observations()["stalker"][0, 0]
     layout = core.layouts[0]
     enemy0 = layout.own_size + layout.k_allies * layout.ally_slot_size
     slot = obs[enemy0 : enemy0 + layout.enemy_slot_size]
-    assert slot[0] == 1.0 and slot[-1] == 1.0  # visible, attackable
+    assert slot[0] == 1.0
+    assert slot[-1] == 1.0
     np.testing.assert_allclose(slot[1:4], [6.5 / 10, 6.5 / 10, 0.0], rtol=1e-6)
     assert not mask[8:].any()  # the two far enemies are outside sight 10
 
@@ -229,4 +236,7 @@ def test_moves_off_the_map_are_masked() -> None:
     core.positions[0, 0] = [0.7, 15.5]
     core._refresh()
     mask = core.action_masks()["stalker"][0, 0]
-    assert not mask[2] and mask[3] and mask[4] and not mask[5]  # north and west would leave the 16x16 map
+    assert not mask[2]
+    assert mask[3]
+    assert mask[4]
+    assert not mask[5]

@@ -30,7 +30,7 @@ def test_infos_spaces_state_and_sparse_win() -> None:
         batched = {t.name: np.stack([obs[a] for a in t.agent_names])[None] for t in env.spec.types}
         actions = policy(batched, masks)
         flat = {a: int(actions[t.name][0, i]) for t in env.spec.types for i, a in enumerate(t.agent_names)}
-        obs, rewards, terminations, truncations, infos = env.step(flat)
+        obs, _rewards, _terminations, _truncations, infos = env.step(flat)
         won = infos["stalker_0"]["won"]
     assert won
 
