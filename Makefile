@@ -54,7 +54,8 @@ $(VENV)/.stamp-project: $(VENV)/.stamp-torch $(PROJECT_INPUTS)
 
 # The ROS interface package stsr_msgs. Its build requirements (pinned in msg_schemas/pyproject.toml) go into the
 # venv first and the build runs without isolation: faster than pip re-creating a build environment each time.
-$(VENV)/.stamp-msgs: $(VENV)/.stamp-project $(MSGS_INPUTS)
+# Order-only on the project: a pyproject.toml edit does not rebuild the messages.
+$(VENV)/.stamp-msgs: $(MSGS_INPUTS) | $(VENV)/.stamp-project
 	$(PY) -c 'import subprocess, sys, tomllib; \
 	reqs = tomllib.load(open("msg_schemas/pyproject.toml", "rb"))["build-system"]["requires"]; \
 	subprocess.run([sys.executable, "-m", "pip", "install", "-q", *reqs], check=True)'
