@@ -121,8 +121,40 @@ def main() -> int:
     return 0
 
 
+def record_under_load(work: Path, name: str, rate_hz: float, seconds: float, storage: str = "mcap",
+                      domain: int = 61) -> dict[str, object]:
+    """Run recorder + load publisher (separate processes, loopback DDS); stop the recorder with SIGINT; count."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain),
+               PYTHONPATH=str(ROOT))  # fmt: skip
+    bag = work / name
+    count_file = work / f"{name}.json"
+    recorder = subprocess.Popen([sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", "-p",
+                                 f"output:={bag}", "-p", f"storage:={storage}"], env=env)  # fmt: skip
+    try:
+        publisher = subprocess.run(
+            [sys.executable, "-m", "stsr_ros.bags._load_publisher", "--scenario", SCENARIO, "--rate-hz",
+             str(rate_hz), "--seconds", str(seconds), "--count-file", str(count_file)],
+            env=env, timeout=seconds + 60, check=True)  # fmt: skip
+        _ = publisher
+    finally:
+        recorder.send_signal(signal.SIGINT)
+        recorder.wait(timeout=30)
+    sent = json.loads(count_file.read_text())
+    with Reader(bag) as reader:
+        recorded = reader.message_count
+    return {"rate_hz": rate_hz, "messages_per_s": round(sent["sent"] / sent["elapsed_s"]), "sent": sent["sent"],
+            "recorded": recorded, "loss": round(1.0 - recorded / sent["sent"], 5),
+            "recorder_exit_code": recorder.returncode}  # fmt: skip
+
+
 def bench_recorder(work: Path, seconds: float) -> dict[str, object]:
-    raise NotImplementedError
+    results: dict[str, object] = {}
+    for factor in (1, 2, 5):
+        result = record_under_load(work, f"load_{factor}x", TEAM_RATE_HZ * factor, seconds)
+        results[f"{factor}x"] = result
+        print(f"recorder at {factor}x ({result['messages_per_s']} msg/s): sent {result['sent']}, recorded "
+              f"{result['recorded']}, loss {result['loss']:.2%}", flush=True)
+    return results
 
 
 if __name__ == "__main__":

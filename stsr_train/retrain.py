@@ -310,8 +310,10 @@ def build_parser(parser: Any | None = None) -> Any:
     """The ``retrain-model`` arguments (on ``parser`` when the trainer CLI registers the subcommand)."""
     import argparse
 
-    parser = parser or argparse.ArgumentParser(prog="python -m stsr_train retrain-model",
-                                               description="Retrain the forward model of a run from rosbag2 bags.")  # fmt: skip
+    parser = parser or argparse.ArgumentParser(
+        prog="python -m stsr_train retrain-model",
+        description="Retrain the forward model of a run from rosbag2 bags.",
+    )
     defaults = RetrainConfig(run=Path(), bags=())
     parser.add_argument("--run", type=Path, required=True, help="run directory")
     parser.add_argument("--bags", type=Path, nargs="+", required=True, help="rosbag2 bag directories")

@@ -1,0 +1,123 @@
+"""The recorder: the team's topics into a rosbag2 bag (version 9), serialized bytes straight from the subscriptions.
+
+    ros2 run stsr_ros recorder --ros-args -p output:=bags/run1 -p storage:=mcap
+    python -m stsr_ros.recorder_node --ros-args -p output:=bags/run1 -p storage:=sqlite3 -p topics:="['/episode']"
+
+With ``topics`` empty (the default) the node discovers the team's topics, every topic whose type is one of stsr_msgs'
+(observation, action, episode, diagnostics), now and as robots join. Subscriptions are raw (``raw=True``): the CDR
+bytes go into the bag without being deserialized, stamped with the receive time, as ``ros2 bag record`` does.
+
+Crash tolerance: every ``flush_period_s`` the bag is flushed (sqlite3 commit, mcap chunk + file flush), so a kill -9
+loses at most that much; ``python -m stsr_ros.bags repair BAG`` then makes the rest readable. SIGINT and SIGTERM close
+the bag cleanly (metadata.yaml, mcap summary).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+
+from stsr_ros._rclpy import rclpy
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import HistoryPolicy, QoSProfile
+from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation, EpisodeStatus
+
+from stsr_ros import bag_schema
+from stsr_ros.bags.writer import STORAGE_PLUGINS, FlushingWriter
+from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, EPISODE_QOS, OBSERVATION_QOS
+
+__all__ = ["RecorderNode", "main"]
+
+_TYPES = {
+    "stsr_msgs/msg/AgentObservation": (AgentObservation, OBSERVATION_QOS),
+    "stsr_msgs/msg/AgentAction": (AgentAction, ACTION_QOS),
+    "stsr_msgs/msg/EpisodeStatus": (EpisodeStatus, EPISODE_QOS),
+    "stsr_msgs/msg/AgentDiagnostics": (AgentDiagnostics, DIAGNOSTICS_QOS),
+}
+# The recorder matches each topic's reliability and durability, but keeps a deep queue: a burst that arrives while the
+# executor is writing must wait in the subscription, not overwrite older samples (KEEP_LAST 4 would drop them).
+_RECORDER_DEPTH = 1000
+
+
+class RecorderNode(rclpy.node.Node):
+    """Records the team's topics into one bag; see the module doc."""
+
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        self.declare_parameter("output", "", ParameterDescriptor(description="Bag directory to create (not existing)."))
+        self.declare_parameter("storage", "mcap", ParameterDescriptor(description="mcap or sqlite3."))
+        self.declare_parameter("topics", [""], ParameterDescriptor(description="Topics to record; empty: discover."))
+        self.declare_parameter("discovery_period_s", 0.5, ParameterDescriptor(description="Topic discovery period."))
+        self.declare_parameter("flush_period_s", 1.0, ParameterDescriptor(description="Seconds between flushes."))
+        output = str(self.get_parameter("output").value)
+        storage = str(self.get_parameter("storage").value)
+        if not output:
+            raise ValueError("parameter output='' is empty; give the bag directory: --ros-args -p output:=bags/run1")
+        if storage not in STORAGE_PLUGINS:
+            raise ValueError(f"parameter storage={storage!r} is not one of {sorted(STORAGE_PLUGINS)!r}")
+        self.fixed_topics = [t for t in self.get_parameter("topics").value or [] if t]
+        self.typestore = bag_schema.stsr_typestore()
+        self.writer = FlushingWriter(output, storage=storage)
+        self.writer.open()
+        self.received = 0
+        self._recorded_topics: dict[str, object] = {}
+        self._closed = False
+        self.create_timer(float(self.get_parameter("flush_period_s").value), self.writer.flush)
+        self.create_timer(float(self.get_parameter("discovery_period_s").value), self.discover)
+        self.discover()
+        self.get_logger().info(f"recording into {output} ({storage})")
+
+    def discover(self) -> None:
+        """Subscribe to every (new) team topic: the fixed list, or every topic of an stsr_msgs type."""
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded_topics or (self.fixed_topics and topic not in self.fixed_topics):
+                continue
+            known = [t for t in types if t in _TYPES]
+            if not known:
+                continue
+            msgtype = known[0]
+            message_class, profile = _TYPES[msgtype]
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=_RECORDER_DEPTH, reliability=profile.reliability,
+                             durability=profile.durability)  # fmt: skip
+            connection = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
+
+            def write(data: bytes, connection: object = connection) -> None:
+                self.writer.write(connection, time.time_ns(), data)  # type: ignore[arg-type]
+                self.received += 1
+
+            self._recorded_topics[topic] = self.create_subscription(message_class, topic, write, qos, raw=True)
+            self.get_logger().info(f"recording {topic} ({msgtype})")
+
+    def close(self) -> None:
+        """Close the bag: metadata.yaml and the mcap summary are written. Safe to call twice."""
+        if not self._closed:
+            self._closed = True
+            self.writer.close()
+            self.get_logger().info(f"closed bag after {self.received} messages")
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run stsr_ros recorder`` and ``python -m stsr_ros.recorder_node``."""
+    rclpy.init(args=list(args) if args is not None else sys.argv)
+    try:
+        node = RecorderNode()
+    except ValueError as error:
+        print(f"recorder: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # Ctrl-C, or SIGTERM through rclpy's signal handler: close the bag below
+    finally:
+        node.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
