@@ -31,12 +31,11 @@ from stsr_ros.export_manifest import (
     file_sha256,
     safe_action_index,
 )
-from stsr_train.checkpoint import find_checkpoint, load_module_tensors, load_spec
-from stsr_train.config import TrainConfig, load_config
 from stsr_train.env_factory import build_env
-from stsr_train.errors import CheckpointError, PolicyInterfaceError
-from stsr_train.networks import AgentNetwork
+from stsr_train.errors import PolicyInterfaceError
+from stsr_train.policy import type_policies_of
 from stsr_train.rollout import run_episodes
+from stsr_train.runs import load_run
 
 __all__ = [
     "OPSET",
@@ -45,7 +44,6 @@ __all__ = [
     "export_run",
     "export_type_policies",
     "greedy_reference",
-    "load_run_network",
     "main",
 ]
 
@@ -182,41 +180,10 @@ def export_type_policies(
     return out_dir
 
 
-@dataclass(frozen=True)
-class LoadedRun:
-    """A run's trained agent network at one checkpoint, with what describes it."""
-
-    config: TrainConfig
-    spec: TeamSpec
-    network: AgentNetwork
-    step: int
-
-
-def load_run_network(run_dir: Path, step: int | None = None) -> LoadedRun:
-    """The agent network of ``run_dir`` at checkpoint ``step`` (None: the latest), weights from safetensors."""
-    run_dir = Path(run_dir)
-    for needed in ("config.json", "spec.json"):
-        if not (run_dir / needed).is_file():
-            raise CheckpointError(
-                f"{str(run_dir)!r} has no {needed}; pass a run directory written by `stsr_train train`"
-            )
-    config = load_config(run_dir / "config.json")
-    spec = load_spec(run_dir / "spec.json")
-    directory = find_checkpoint(run_dir / "checkpoints", step)
-    network = AgentNetwork(spec, config.layout, config.share_trunk, config.network)
-    network.load_state_dict(load_module_tensors(directory, "agent"))
-    return LoadedRun(config, spec, network.eval(), int(directory.name.split("_")[1]))
-
-
 def export_run(run_dir: Path, out_dir: Path | None = None, *, step: int | None = None) -> Path:
     """Export the type policies of a trained run (default ``RUN_DIR/export``); returns the export directory."""
-    run = load_run_network(Path(run_dir), step)
-    if run.config.layout != "type":
-        raise PolicyInterfaceError(
-            f"run {str(run_dir)!r} was trained with method={run.config.method!r}, which has no policy per agent type; "
-            "only STSR runs (with or without its ablations) export type policies"
-        )
-    policies = {t.name: run.network.type_policy(t.name) for t in run.spec.types}
+    run = load_run(run_dir, step)
+    policies = type_policies_of(run)  # refuses methods without one policy per type
     return export_type_policies(
         policies,
         run.spec,
@@ -245,9 +212,9 @@ def greedy_reference(run_dir: Path, seeds: Sequence[int], *, step: int | None = 
 
     This is what a deployment of the run's export must reproduce action for action.
     """
-    run = load_run_network(Path(run_dir), step)
+    run = load_run(run_dir, step)
     env = build_env(run.config.scenario, len(seeds))
-    result = run_episodes(env, run.network, list(seeds), 0.0, np.random.default_rng(0))
+    result = run_episodes(env, run.learner.agent, list(seeds), 0.0, np.random.default_rng(0))
     episodes = []
     for world, seed in enumerate(seeds):
         length = int(result.lengths[world])
