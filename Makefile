@@ -40,6 +40,8 @@ help:
 $(VENV)/.stamp-venv:
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install -q $(PIP_VERSION)
+	@# The venv's share/ holds package.xml files of every ROS wheel: keep `colcon build` in the checkout out of it.
+	touch $(VENV)/COLCON_IGNORE
 	touch $@
 
 $(VENV)/.stamp-torch: $(VENV)/.stamp-venv
