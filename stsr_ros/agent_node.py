@@ -27,7 +27,10 @@ from stsr_ros._rclpy import rclpy
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState, TransitionCallbackReturn
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
+from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
 
 from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyRuntimeError
@@ -105,10 +108,10 @@ class AgentNode(LifecycleNode):
         self._last_answer: tuple[int, bool] = (0, False)
         self._last_logged: dict[str, float] = {}
         self._suppressed: Counter[str] = Counter()
-        self._observation_subscription = None
-        self._action_publisher = None
-        self._diagnostics_publisher = None
-        self._diagnostics_timer = None
+        self._observation_subscription: Subscription | None = None
+        self._action_publisher: LifecyclePublisher | None = None
+        self._diagnostics_publisher: LifecyclePublisher | None = None
+        self._diagnostics_timer: Timer | None = None
 
     # --- lifecycle ------------------------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -288,7 +291,7 @@ def main(args: Sequence[str] | None = None) -> int:
         exit_code = 0  # Ctrl-C or SIGINT from the team launcher: a clean stop
     finally:
         node.destroy_node()
-        rclpy.try_shutdown()
+        try_shutdown()
     return exit_code
 
 

@@ -25,6 +25,7 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentObservation, EpisodeStatus
 
 from sim_node.core import SkirmishCore
@@ -271,7 +272,7 @@ def main(args: Sequence[str] | None = None) -> int:
         print("sim summary (interrupted): " + json.dumps(node.summary.report()), flush=True)
     finally:
         node.destroy_node()
-        rclpy.try_shutdown()
+        try_shutdown()
     return exit_code
 
 
