@@ -1,6 +1,6 @@
 """Reading finished runs and summarising them over seeds: median and interquartile range at the fixed budget.
 
-A run's score is its last greedy evaluation at or before the scenario's budget (the trainer evaluates at the budget).
+A run's score is the greedy evaluation the trainer makes when the run reaches the scenario's budget.
 Learning curves are the evaluations of each seed put on a common step grid (the value of the latest evaluation at
 each step), then summarised per step by median and IQR, as the paper's Fig. 6 and 7 draw them.
 """
@@ -18,6 +18,7 @@ import numpy as np
 from stsr_train._compare_grid import CompareError, GridSpec, Job, RunSpec, Variant, grid_runs, run_directory
 
 __all__ = [
+    "EVAL_FILE",
     "METRIC_COLUMNS",
     "STEP_COLUMN",
     "Curve",
@@ -29,10 +30,12 @@ __all__ = [
     "summarise",
 ]
 
-STEP_COLUMN = "env_steps"
-"""metrics.csv column holding environment steps (summed over worlds)."""
+EVAL_FILE = "eval.csv"
+"""The trainer's file of greedy evaluations in a run directory (one row per evaluation)."""
+STEP_COLUMN = "env_step"
+"""Column holding environment steps (summed over worlds)."""
 METRIC_COLUMNS = {"win_rate": "test_win_rate", "return": "test_return"}
-"""metrics.csv columns of the greedy evaluations; rows without an evaluation leave them empty."""
+"""Columns of the greedy evaluations; rows that leave them empty are skipped."""
 
 
 @dataclass(frozen=True)
@@ -43,19 +46,25 @@ class Curve:
     values: dict[str, np.ndarray]
 
     def at_budget(self, metric: str, budget_steps: int) -> float | None:
-        """The last evaluation at or before ``budget_steps``, or ``None`` if the run has none."""
-        keep = self.steps <= budget_steps
-        if not keep.any():
+        """The evaluation made when the run reached ``budget_steps``, or ``None`` if it never evaluated.
+
+        The trainer stops after the rollout that crosses the budget and evaluates there, so the first evaluation at
+        or past the budget is the run's score (it overshoots by less than one rollout); a run cut short is scored by
+        its last evaluation before the budget, which the page reports through ``last_eval_step``.
+        """
+        if not len(self.steps):
             return None
-        return float(self.values[metric][keep][-1])
+        past = np.flatnonzero(self.steps >= budget_steps)
+        index = int(past[0]) if len(past) else len(self.steps) - 1
+        return float(self.values[metric][index])
 
     def last_step(self) -> int:
         return int(self.steps[-1]) if len(self.steps) else 0
 
 
 def read_curve(run_dir: Path) -> Curve:
-    """Parse ``run_dir/metrics.csv`` into its evaluation rows; errors name the file and the missing column."""
-    path = run_dir / "metrics.csv"
+    """Parse ``run_dir/eval.csv`` into its evaluation rows; errors name the file and the missing column."""
+    path = run_dir / EVAL_FILE
     try:
         with path.open(newline="") as f:
             rows = list(csv.DictReader(f))
@@ -68,7 +77,7 @@ def read_curve(run_dir: Path) -> Curve:
     if rows and not needed <= columns:
         raise CompareError(
             f"{str(path)!r} lacks column(s) {sorted(needed - columns)!r}; it has {sorted(columns)!r}. "
-            "compare reads the trainer's metrics.csv format"
+            "compare reads the trainer's eval.csv format"
         )
     steps: list[int] = []
     values: dict[str, list[float]] = {m: [] for m in METRIC_COLUMNS}

@@ -364,6 +364,7 @@ def train_argv(run: RunSpec, run_dir: Path) -> tuple[str, ...]:
         str(scenario.budget_steps),
         "--run-dir",
         str(run_dir),
+        "--no-progress",
     ]
     if run.variant.ablation is not None:
         argv += ["--ablations", run.variant.ablation]
@@ -389,7 +390,7 @@ def expand_jobs(grid: GridSpec, out: Path) -> list[Job]:
             kind="train",
             argv=train_argv(run, run_dir),
             directory=run_dir,
-            outputs=(run_dir / "metrics.csv",),
+            outputs=(run_dir / "eval.csv", run_dir / "final_eval.json"),
             cost=float(run.scenario.budget_steps),
             cost_group=run.scenario.name,
             run=run,

@@ -15,10 +15,10 @@ from stsr_train.results_page import verdict, write_results_page
 
 def _metrics(run_dir: Path, rows: list[tuple[int, float | None, float | None]]) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
-    lines = ["env_steps,loss,test_win_rate,test_return"]
+    lines = ["env_step,episodes,test_win_rate,test_return"]
     for step, win, ret in rows:
         lines.append(f"{step},0.5,{'' if win is None else win},{'' if ret is None else ret}")
-    (run_dir / "metrics.csv").write_text("\n".join(lines) + "\n")
+    (run_dir / "eval.csv").write_text("\n".join(lines) + "\n")
     (run_dir / COMPLETE_MARKER).write_text(json.dumps({"duration_s": 60.0}))
 
 
@@ -27,13 +27,15 @@ def test_read_curve_keeps_evaluation_rows_only(tmp_path: Path) -> None:
     curve = read_curve(tmp_path)
     assert curve.steps.tolist() == [200, 400]
     assert curve.at_budget("win_rate", 400) == 0.5
-    assert curve.at_budget("win_rate", 399) == 0.25  # a later evaluation past the budget does not count
-    assert curve.at_budget("return", 100) is None
+    assert curve.at_budget("win_rate", 390) == 0.5  # the evaluation of the rollout that crossed the budget
+    assert curve.at_budget("win_rate", 200) == 0.25
+    assert curve.at_budget("win_rate", 150) == 0.25  # not an earlier, unevaluated point
+    assert curve.at_budget("return", 10_000) == 4.0  # cut short: the last evaluation there is
 
 
 def test_read_curve_names_missing_columns(tmp_path: Path) -> None:
-    (tmp_path / "metrics.csv").write_text("step,win\n1,0\n")
-    with pytest.raises(CompareError, match=r"lacks column\(s\) \['env_steps', 'test_return', 'test_win_rate'\]"):
+    (tmp_path / "eval.csv").write_text("step,win\n1,0\n")
+    with pytest.raises(CompareError, match=r"lacks column\(s\) \['env_step', 'test_return', 'test_win_rate'\]"):
         read_curve(tmp_path)
 
 
