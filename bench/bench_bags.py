@@ -121,7 +121,7 @@ def main() -> int:
     return 0
 
 
-def record_under_load(work: Path, name: str, rate_hz: float, seconds: float, storage: str = "mcap",
+def record_under_load(work: Path, name: str, rate_hz: float, seconds: float, *, storage: str = "mcap",
                       domain: int = 61) -> dict[str, object]:
     """Run recorder + load publisher (separate processes, loopback DDS); stop the recorder with SIGINT; count."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain),

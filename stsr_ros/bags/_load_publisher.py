@@ -69,7 +69,7 @@ def main() -> int:
     time.sleep(1.0)  # reliable delivery of the tail
     args.count_file.write_text(json.dumps({"sent": sent, "elapsed_s": elapsed, "steps": steps}))
     node.destroy_node()
-    rclpy.try_shutdown()
+    rclpy.try_shutdown()  # type: ignore[attr-defined]
     return 0
 
 
