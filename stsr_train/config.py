@@ -79,7 +79,9 @@ class ForwardModelConfig:
     pretrain_updates: int = 200
     """Gradient steps on Eq. 1 before RL starts."""
     batch_size: int = 32
-    """Episodes per forward-model update (during RL it trains on the RL batch)."""
+    """Episodes per forward-model pretraining update (during RL it trains on the RL batch)."""
+    steps_per_update: int = 512
+    """(episode, step) rows of all agents drawn from the batch for one Eq. 1 update (bounds its cost)."""
 
 
 @dataclass
@@ -158,6 +160,8 @@ class TrainConfig:
     """Env steps to train for, summed over worlds (random-action pretraining steps included)."""
     seed: int = 0
     """Seed of torch, numpy and of every episode; the same seed on the same machine gives the same run."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments of make_env, as JSON on the command line, e.g. {"agent_types": {"scout": ["a_0"]}}."""
     run_dir: str = ""
     """Where the run writes; empty means runs/<scenario>-<method>-s<seed>."""
     num_worlds: int = 32
@@ -277,6 +281,7 @@ class TrainConfig:
             ("forward_model.z_size", self.forward_model.z_size),
             ("forward_model.decoder_size", self.forward_model.decoder_size),
             ("forward_model.batch_size", self.forward_model.batch_size),
+            ("forward_model.steps_per_update", self.forward_model.steps_per_update),
         ):
             if value <= 0:
                 raise ConfigError(f"{name}={value!r} must be a positive integer")
@@ -334,7 +339,7 @@ def _check_choice(name: str, value: object, allowed: tuple[str, ...]) -> None:
 
 # ----- presets: per-scenario overrides of the defaults above (never the only copy of a default) -----
 PRESETS: dict[str, dict[str, Any]] = {
-    "tiny_hetero": {
+    "1s1z_vs_1z": {
         "budget_steps": 20_000,
         "num_worlds": 16,
         "eval_interval_steps": 5_000,
@@ -394,6 +399,8 @@ def _build(cls: type[Any], data: dict[str, Any], prefix: str) -> Any:
             if not isinstance(value, dict):
                 raise ConfigError(f"{prefix + f.name}={value!r} must be a mapping of {hint.__name__} fields")
             kwargs[f.name] = _build(hint, value, prefix=f"{prefix}{f.name}.")
+        elif f.name == "env_kwargs" and not isinstance(value, dict):
+            raise ConfigError(f"env_kwargs={value!r} must be a JSON object of make_env keyword arguments")
         elif f.name == "ablations":
             kwargs[f.name] = tuple(value)
         else:

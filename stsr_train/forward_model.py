@@ -50,6 +50,24 @@ class Transitions:
             valid=active & batch.filled.unsqueeze(-1),
         )
 
+    def sample_steps(self, count: int) -> Transitions:
+        """At most `count` random (episode, step) rows that hold a valid agent, as a (count, 1, ...) batch."""
+        flat_valid = self.valid.flatten(0, 1)  # (M*T, N)
+        rows = torch.nonzero(flat_valid.any(dim=-1)).squeeze(-1)
+        if rows.numel() > count:
+            rows = rows[torch.randperm(rows.numel())[:count]]
+
+        def pick(x: torch.Tensor) -> torch.Tensor:
+            return x.flatten(0, 1)[rows].unsqueeze(1)
+
+        return Transitions(
+            obs={k: pick(v) for k, v in self.obs.items()},
+            action_onehot={k: pick(v) for k, v in self.action_onehot.items()},
+            next_obs={k: pick(v) for k, v in self.next_obs.items()},
+            reward=pick(self.reward),
+            valid=pick(self.valid),
+        )
+
 
 @dataclass
 class ForwardModelLoss:
@@ -121,10 +139,8 @@ class ForwardModel(nn.Module):
         embed = concat_agents(self.spec, {n: self.adapters[n](obs[n], action_onehot[n]) for n in obs}, agent_dim=-2)
         return F.relu(self.shared_layer(embed))
 
-    def predict(
-        self, obs: dict[str, torch.Tensor], action_onehot: dict[str, torch.Tensor], z: torch.Tensor
-    ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """Predicted next observation per type (..., n_t, obs_t) and reward (..., N), given z (..., N, z)."""
+    def context(self, obs: dict[str, torch.Tensor], action_onehot: dict[str, torch.Tensor]) -> torch.Tensor:
+        """What the decoder sees besides z: [h_i, s_i] (..., N, latent + embed)."""
         h = self.representation(obs, action_onehot)
         own_action = concat_agents(
             self.spec,
@@ -133,7 +149,13 @@ class ForwardModel(nn.Module):
         )
         n = self.spec.n_agents
         others = (own_action.sum(dim=-2, keepdim=True) - own_action) / max(n - 1, 1)
-        decoded = self.decoder(torch.cat([h, others, z], dim=-1))
+        return torch.cat([h, others], dim=-1)
+
+    def predict(
+        self, obs: dict[str, torch.Tensor], context: torch.Tensor, z: torch.Tensor
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """Predicted next observation per type (..., n_t, obs_t) and reward (..., N), given z (..., N, z)."""
+        decoded = self.decoder(torch.cat([context, z], dim=-1))
         next_obs, offset = {}, 0
         for t in self.spec.types:
             part = decoded[..., offset : offset + t.n_agents, :]
@@ -141,9 +163,13 @@ class ForwardModel(nn.Module):
             offset += t.n_agents
         return next_obs, self.reward_head(decoded).squeeze(-1)
 
-    def prediction_errors(self, data: Transitions, z: torch.Tensor) -> torch.Tensor:
+    def prediction_errors(
+        self, data: Transitions, z: torch.Tensor, context: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Per-agent error ||o'_hat - o'||^2 + lambda_e (r_hat - r)^2, (M, T, N); the term inside Eqs. 1-3."""
-        predicted_obs, predicted_reward = self.predict(data.obs, data.action_onehot, z)
+        if context is None:
+            context = self.context(data.obs, data.action_onehot)
+        predicted_obs, predicted_reward = self.predict(data.obs, context, z)
         obs_error = concat_agents(
             self.spec,
             {t.name: (predicted_obs[t.name] - data.next_obs[t.name]).pow(2).sum(-1) for t in self.spec.types},

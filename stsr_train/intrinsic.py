@@ -104,18 +104,27 @@ def compute_intrinsic_rewards(
     need_distinction: bool,
 ) -> IntrinsicRewards:
     """r_e and r_d of a batch from the predictor branch, using the mean z of each type (no sampling noise)."""
-    mu, _ = forward_model.encode()
-    leading = tuple(data.valid.shape)
-    own_z = mu[forward_model.agent_identity].expand(*leading, -1)
-    own_errors = forward_model.prediction_errors(data, own_z)
     valid = data.valid.float()
-    r_e = exploration_reward(own_errors, weights, valid)
-    if not need_distinction or len(forward_model.spec.types) < 2:
-        return IntrinsicRewards(r_e, torch.zeros_like(r_e))
+    leading = tuple(data.valid.shape)
+    by_type = forward_model.config.encoder_condition == "type"
+    distinguish = need_distinction and len(forward_model.spec.types) > 1
+    own_errors: torch.Tensor | None = None
+    context = forward_model.context(data.obs, data.action_onehot)
+    if not by_type or not distinguish:
+        mu, _ = forward_model.encode()
+        own_z = mu[forward_model.agent_identity].expand(*leading, -1)
+        own_errors = forward_model.prediction_errors(data, own_z, context)
+        if not distinguish:
+            r_e = exploration_reward(own_errors, weights, valid)
+            return IntrinsicRewards(r_e, torch.zeros_like(r_e))
     type_z = forward_model.type_latents()
     errors_by_type = torch.stack(
-        [forward_model.prediction_errors(data, type_z[k].expand(*leading, -1)) for k in range(type_z.shape[0])]
+        [forward_model.prediction_errors(data, type_z[k].expand(*leading, -1), context) for k in range(len(type_z))]
     )
+    if own_errors is None:  # with type conditioning an agent's own z is its type's z
+        own_index = forward_model.agent_type.view(1, 1, 1, -1).expand(1, *errors_by_type.shape[1:])
+        own_errors = errors_by_type.gather(0, own_index).squeeze(0)
+    r_e = exploration_reward(own_errors, weights, valid)
     r_d = distinction_reward(
         errors_by_type=errors_by_type,
         agent_type=forward_model.agent_type,

@@ -128,7 +128,7 @@ class Learner:
         """One Adam step of the predictor branch on Eq. 1."""
         if self.forward_model is None or self.forward_model_optimizer is None:
             raise RuntimeError(f"method={self.config.method!r} has no forward model; only 'stsr' trains one")
-        loss = self.forward_model.loss(data)
+        loss = self.forward_model.loss(data.sample_steps(self.config.forward_model.steps_per_update))
         self.forward_model_optimizer.zero_grad()
         loss.total.backward()  # type: ignore[no-untyped-call]
         nn.utils.clip_grad_norm_(self.forward_model.parameters(), self.config.learner.grad_clip)
@@ -146,10 +146,14 @@ class Learner:
         if self.config.init_from_forward_model:
             self.initialise_from_forward_model()
         if not self.config.update_representation:
-            for p in self.representation_parameters():
-                p.requires_grad_(False)
-            self.optimizer = self._make_optimizer()
+            self.freeze_representation()
         return losses
+
+    def freeze_representation(self) -> None:
+        """Ablation no-repr-update: the shared basis keeps its initial values; the RL optimiser skips it."""
+        for p in self.representation_parameters():
+            p.requires_grad_(False)
+        self.optimizer = self._make_optimizer()
 
     def initialise_from_forward_model(self) -> None:
         """Copy the forward model's representation (adapters + shared layer) into the RL branch: two branches."""
@@ -246,7 +250,7 @@ class Learner:
         self.optimizer.zero_grad()
         loss.backward()
         grad_norm = float(nn.utils.clip_grad_norm_(self.rl_parameters(), cfg.learner.grad_clip))
-        loss_value = float(loss)
+        loss_value = float(loss.detach())
         limit = cfg.learner.explode_threshold
         if not (math.isfinite(loss_value) and math.isfinite(grad_norm)) or loss_value > limit or grad_norm > limit:
             raise TrainingDivergedError(
@@ -264,7 +268,7 @@ class Learner:
         metrics.update(
             td_loss=loss_value,
             grad_norm=grad_norm,
-            q_taken_mean=float((q_taken * filled).sum() / (played * q_taken.shape[-1])),
+            q_taken_mean=float((q_taken.detach() * filled).sum() / (played * q_taken.shape[-1])),
             target_mean=float((targets * filled).sum() / (played * targets.shape[-1])),
             reward_total_mean=float((reward * batch.filled).sum() / played),
         )

@@ -1,0 +1,167 @@
+"""Checkpoints without pickle: tensors in safetensors, everything else in JSON.
+
+    checkpoints/step_000123456/weights.safetensors   modules ("agent.", "mixer.", ...), optimiser tensors, torch RNG
+    checkpoints/step_000123456/state.json            counters, optimiser hyper-parameters, numpy RNG, normalisers
+    checkpoints/latest.json                          {"step": 123456, "dir": "step_000123456"}, written last
+
+`latest.json` is replaced atomically after both files are complete, so an interruption mid-write leaves the previous
+checkpoint as the one a resume loads; a diverged update never reaches a checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from sim_node.spec import AgentTypeSpec, TeamSpec
+from stsr_train.errors import CheckpointError
+
+__all__ = [
+    "latest_checkpoint",
+    "load_checkpoint",
+    "load_spec",
+    "save_checkpoint",
+    "save_spec",
+    "spec_from_dict",
+    "spec_to_dict",
+]
+
+WEIGHTS = "weights.safetensors"
+STATE = "state.json"
+LATEST = "latest.json"
+
+
+def save_checkpoint(
+    checkpoint_root: Path,
+    step: int,
+    modules: dict[str, nn.Module],
+    optimizers: dict[str, torch.optim.Optimizer],
+    state: dict[str, Any],
+    *,
+    extra_tensors: dict[str, torch.Tensor] | None = None,
+) -> Path:
+    """Write one checkpoint and point latest.json at it; returns its directory."""
+    directory = checkpoint_root / f"step_{step:09d}"
+    directory.mkdir(parents=True, exist_ok=True)
+    tensors: dict[str, torch.Tensor] = {}
+    for name, module in modules.items():
+        for key, value in module.state_dict().items():
+            tensors[f"{name}.{key}"] = value.detach().clone().contiguous()
+    optimizer_json: dict[str, Any] = {}
+    for name, optimizer in optimizers.items():
+        saved = optimizer.state_dict()
+        scalars: dict[str, dict[str, Any]] = {}
+        for index, per_param in saved["state"].items():
+            for key, value in per_param.items():
+                if isinstance(value, torch.Tensor):
+                    tensors[f"{name}.state.{index}.{key}"] = value.detach().clone().contiguous()
+                else:
+                    scalars.setdefault(str(index), {})[key] = value
+        optimizer_json[name] = {
+            "param_groups": saved["param_groups"],
+            "scalars": scalars,
+            "indices": sorted(int(i) for i in saved["state"]),
+        }
+    for key, value in (extra_tensors or {}).items():
+        tensors[f"extra.{key}"] = value.detach().clone().contiguous()
+    save_file(tensors, str(directory / WEIGHTS))
+    (directory / STATE).write_text(json.dumps({"step": step, "state": state, "optimizers": optimizer_json}, indent=1))
+    _write_atomic(checkpoint_root / LATEST, json.dumps({"step": step, "dir": directory.name}) + "\n")
+    return directory
+
+
+def latest_checkpoint(checkpoint_root: Path) -> Path | None:
+    """The directory latest.json names, or None when the run has no checkpoint yet."""
+    pointer = checkpoint_root / LATEST
+    if not pointer.exists():
+        return None
+    directory: Path = checkpoint_root / str(json.loads(pointer.read_text())["dir"])
+    if not (directory / WEIGHTS).exists() or not (directory / STATE).exists():
+        raise CheckpointError(
+            f"{pointer} names {directory.name!r} but {directory} lacks {WEIGHTS} or {STATE}; the run directory is "
+            "damaged: delete latest.json to start over or point it at a complete step_* directory"
+        )
+    return directory
+
+
+def find_checkpoint(checkpoint_root: Path, step: int | None) -> Path:
+    """The checkpoint of `step` (None: the latest), with an error naming the available steps."""
+    if step is None:
+        found = latest_checkpoint(checkpoint_root)
+        if found is None:
+            raise CheckpointError(f"{checkpoint_root} holds no checkpoint (no {LATEST}); train the run first")
+        return found
+    directory = checkpoint_root / f"step_{step:09d}"
+    if not (directory / WEIGHTS).exists():
+        steps = sorted(int(p.name.split("_")[1]) for p in checkpoint_root.glob("step_*") if (p / WEIGHTS).exists())
+        raise CheckpointError(f"no checkpoint at step={step!r} in {checkpoint_root}; available steps: {steps!r}")
+    return directory
+
+
+def load_checkpoint(
+    directory: Path,
+    modules: dict[str, nn.Module],
+    optimizers: dict[str, torch.optim.Optimizer] | None = None,
+) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """Load module (and optimiser) state in place; returns the JSON state and the extra tensors."""
+    tensors = load_file(str(directory / WEIGHTS))
+    saved = json.loads((directory / STATE).read_text())
+    for name, module in modules.items():
+        prefix = f"{name}."
+        own = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+        if not own:
+            raise CheckpointError(f"{directory} holds no weights for module {name!r}; it was written by another method")
+        module.load_state_dict(own)
+    for name, optimizer in (optimizers or {}).items():
+        record = saved["optimizers"][name]
+        state: dict[int, dict[str, Any]] = {}
+        for index in record["indices"]:
+            prefix = f"{name}.state.{index}."
+            entry: dict[str, Any] = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+            entry.update(record["scalars"].get(str(index), {}))
+            state[int(index)] = entry
+        optimizer.load_state_dict({"state": state, "param_groups": record["param_groups"]})
+    extras = {k[len("extra.") :]: v for k, v in tensors.items() if k.startswith("extra.")}
+    return saved["state"], extras
+
+
+def load_module_tensors(directory: Path, name: str) -> dict[str, torch.Tensor]:
+    """The state dict of one module from a checkpoint (for evaluation and export)."""
+    tensors = load_file(str(directory / WEIGHTS))
+    prefix = f"{name}."
+    return {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+
+
+def spec_to_dict(spec: TeamSpec) -> dict[str, Any]:
+    return asdict(spec)
+
+
+def spec_from_dict(data: dict[str, Any]) -> TeamSpec:
+    types = tuple(
+        AgentTypeSpec(
+            t["name"], tuple(t["agent_names"]), int(t["obs_size"]), int(t["n_actions"]), tuple(t["action_names"])
+        )
+        for t in data["types"]
+    )
+    return TeamSpec(types, int(data["state_size"]), int(data["episode_limit"]))
+
+
+def save_spec(spec: TeamSpec, path: Path) -> None:
+    path.write_text(json.dumps(spec_to_dict(spec), indent=1) + "\n")
+
+
+def load_spec(path: Path) -> TeamSpec:
+    return spec_from_dict(json.loads(path.read_text()))
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)

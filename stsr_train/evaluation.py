@@ -1,0 +1,79 @@
+"""Greedy evaluation of a saved run, on its own scenario or zero-shot on a scenario with more units (paper 5.3.1).
+
+Transfer copies type policies: the target team is built with the same per-type modules (adapters, trunk, heads are
+keyed by type name), so every new agent of a type runs that type's policy. This needs per-type policies (STSR); the
+baselines' single network takes an agent id of the trained team size and cannot be copied to a larger team.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from sim_node.spec import TeamSpec
+from stsr_train.env_factory import build_env
+from stsr_train.errors import PolicyInterfaceError
+from stsr_train.learner import Learner
+from stsr_train.runs import load_run
+from stsr_train.trainer import evaluate
+
+__all__ = ["evaluate_run"]
+
+
+def evaluate_run(
+    run_dir: Path | str,
+    *,
+    scenario: str | None = None,
+    episodes: int = 32,
+    seed: int = 1_000_000,
+    step: int | None = None,
+    num_worlds: int = 32,
+) -> dict[str, Any]:
+    """Win rate and mean return of greedy play over `episodes` seeds starting at `seed`."""
+    run = load_run(run_dir, step)
+    target = scenario or run.config.scenario
+    env = build_env(target, min(num_worlds, episodes), **run.config.env_kwargs)
+    learner = run.learner
+    transfer = env.spec != run.spec
+    if transfer:
+        _check_transferable(run.config.layout, run.config.method, run.spec, env.spec, target)
+        learner = Learner(env.spec, run.config)
+        learner.agent.load_state_dict(run.learner.agent.state_dict())
+        learner.agent.eval()
+    result = evaluate(env, learner, [seed + k for k in range(episodes)])
+    return {
+        **result.as_dict(),
+        "run_dir": str(run.run_dir),
+        "source_scenario": run.config.scenario,
+        "scenario": target,
+        "transfer": transfer,
+        "step": run.step,
+        "method": run.config.method,
+        "team": {t.name: t.n_agents for t in env.spec.types},
+    }
+
+
+def _check_transferable(layout: str, method: str, source: TeamSpec, target: TeamSpec, scenario: str) -> None:
+    if layout != "type":
+        raise PolicyInterfaceError(
+            f"method={method!r} has no per-type policies to copy onto the team of {scenario!r}; zero-shot transfer "
+            "to another team needs an STSR run (--method stsr)"
+        )
+    for t in target.types:
+        if t.name not in source.type_names:
+            raise PolicyInterfaceError(
+                f"scenario {scenario!r} has type {t.name!r}, which the run never trained (types {source.type_names!r})"
+            )
+        trained = source[t.name]
+        if (trained.obs_size, trained.n_actions) != (t.obs_size, t.n_actions):
+            raise PolicyInterfaceError(
+                f"type {t.name!r}: trained with obs_size={trained.obs_size}, n_actions={trained.n_actions}, but "
+                f"{scenario!r} has obs_size={t.obs_size}, n_actions={t.n_actions}; transfer needs equal sizes"
+            )
+
+
+def write_eval(result: dict[str, Any], out: Path) -> Path:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    return out

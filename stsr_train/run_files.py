@@ -1,0 +1,78 @@
+"""The files of a run directory other than checkpoints: CSV metrics and learning-curve plots."""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+__all__ = ["EVAL_COLUMNS", "TRAIN_COLUMNS", "CsvLog", "plot_learning_curves", "read_csv"]
+
+TRAIN_COLUMNS = (
+    "env_step", "episodes", "updates", "wall_s", "steps_per_s", "epsilon", "train_win_rate", "train_return",
+    "td_loss", "grad_norm", "q_taken_mean", "target_mean", "reward_total_mean", "forward_model_loss", "r_e", "r_d",
+    "coef_e", "coef_d",
+)  # fmt: skip
+EVAL_COLUMNS = ("env_step", "episodes", "wall_s", "test_win_rate", "test_return", "test_episodes", "eval_seed")
+
+
+class CsvLog:
+    """Append-only CSV with a fixed header; on resume, rows after the checkpoint step are dropped."""
+
+    def __init__(self, path: Path, columns: Sequence[str], resume_step: int | None) -> None:
+        self.path = path
+        self.columns = tuple(columns)
+        if resume_step is None or not path.exists():
+            with path.open("w", newline="") as f:
+                csv.writer(f).writerow(self.columns)
+        else:
+            kept = [row for row in read_csv(path) if float(row["env_step"]) <= resume_step]
+            with path.open("w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=self.columns)
+                writer.writeheader()
+                writer.writerows(kept)
+
+    def write(self, row: dict[str, float | int | str]) -> None:
+        unknown = set(row) - set(self.columns)
+        if unknown:
+            raise KeyError(f"columns {sorted(unknown)!r} are not in {self.path.name}'s header {self.columns!r}")
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=self.columns).writerow({k: _fmt(row.get(k, "")) for k in self.columns})
+
+
+def _fmt(value: float | int | str) -> str:
+    if isinstance(value, float):
+        return "" if math.isnan(value) else f"{value:.6g}"
+    return str(value)
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def plot_learning_curves(run_dirs: Sequence[Path], out_path: Path, labels: Sequence[str] | None = None) -> Path:
+    """Test win rate and test return against env steps, one line per run (reads each run's eval.csv)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_win, ax_return) = plt.subplots(1, 2, figsize=(11, 4))
+    for index, run_dir in enumerate(run_dirs):
+        rows = read_csv(run_dir / "eval.csv")
+        steps = [float(r["env_step"]) for r in rows]
+        label = labels[index] if labels else run_dir.name
+        ax_win.plot(steps, [float(r["test_win_rate"]) for r in rows], marker=".", label=label)
+        ax_return.plot(steps, [float(r["test_return"]) for r in rows], marker=".", label=label)
+    ax_win.set(xlabel="env steps", ylabel="test win rate", ylim=(-0.02, 1.02), title="greedy evaluation")
+    ax_return.set(xlabel="env steps", ylabel="test return", title="greedy evaluation")
+    for ax in (ax_win, ax_return):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return out_path

@@ -1,0 +1,44 @@
+"""Read a finished (or interrupted) run back: its config, team spec and networks at a checkpoint."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from sim_node.spec import TeamSpec
+from stsr_train.checkpoint import find_checkpoint, load_checkpoint, load_spec
+from stsr_train.config import TrainConfig, load_config
+from stsr_train.errors import CheckpointError
+from stsr_train.learner import Learner
+
+__all__ = ["LoadedRun", "load_run"]
+
+
+@dataclass
+class LoadedRun:
+    run_dir: Path
+    config: TrainConfig
+    spec: TeamSpec
+    learner: Learner
+    step: int
+    checkpoint_dir: Path
+
+
+def load_run(run_dir: Path | str, step: int | None = None) -> LoadedRun:
+    """Config, spec and every network of the run at checkpoint `step` (None: the latest)."""
+    run_dir = Path(run_dir)
+    for needed in ("config.json", "spec.json"):
+        if not (run_dir / needed).exists():
+            raise CheckpointError(f"{run_dir} has no {needed}; give the directory a `train` run wrote (--run-dir)")
+    config = load_config(run_dir / "config.json")
+    spec = load_spec(run_dir / "spec.json")
+    directory = find_checkpoint(run_dir / "checkpoints", step)
+    learner = Learner(spec, config)
+    if learner.forward_model is not None and not config.update_representation:
+        learner.freeze_representation()
+    load_checkpoint(directory, learner.modules())
+    saved_step = int(json.loads((directory / "state.json").read_text())["step"])
+    for module in learner.modules().values():
+        module.eval()
+    return LoadedRun(run_dir, config, spec, learner, saved_step, directory)

@@ -1,0 +1,360 @@
+"""The training loop: batched rollouts, learner updates, greedy evaluation, run directory, resume.
+
+    run = train(TrainConfig(scenario="2s3z", method="stsr"))
+
+Order of a run: (STSR) random-action episodes into the replay buffer and forward-model pretraining, then repeat
+{batched epsilon-greedy rollout of num_worlds episodes -> buffer -> updates_per_rollout learner updates}, with greedy
+evaluation, metrics rows and checkpoints at their intervals. See docs/ARCHITECTURE.md for the run directory layout.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from stsr_train.buffer import EpisodeBuffer
+from stsr_train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint, save_spec
+from stsr_train.config import TrainConfig, config_to_dict, load_config, save_config
+from stsr_train.env_factory import build_env
+from stsr_train.errors import CheckpointError, TrainingDivergedError
+from stsr_train.learner import Learner
+from stsr_train.rollout import TeamEnv, run_episodes
+from stsr_train.run_files import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, plot_learning_curves
+from stsr_train.schedules import epsilon_at
+
+__all__ = ["EvalResult", "TrainResult", "evaluate", "train"]
+
+# fields that may differ between an interrupted run and its resume
+_RESUMABLE_CHANGES = {"budget_steps", "progress", "run_dir", "torch_threads"}
+
+
+@dataclass
+class EvalResult:
+    """Greedy evaluation: one episode per seed."""
+
+    win_rate: float
+    mean_return: float
+    episodes: int
+    seeds: list[int]
+    mean_length: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "win_rate": self.win_rate,
+            "mean_return": self.mean_return,
+            "episodes": self.episodes,
+            "seed_first": self.seeds[0],
+            "seed_last": self.seeds[-1],
+            "mean_length": self.mean_length,
+        }
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    env_steps: int
+    final_eval: EvalResult
+    resumed_from: int | None
+
+
+@dataclass
+class _Progress:
+    """Counters saved in every checkpoint."""
+
+    env_step: int = 0
+    episodes: int = 0
+    rollouts: int = 0
+    wall_s: float = 0.0
+    next_eval: int = 0
+    next_log: int = 0
+    next_checkpoint: int = 0
+    last_test_win_rate: float = float("nan")
+    pretrain_loss_first: float = float("nan")
+    pretrain_loss_last: float = float("nan")
+    window: dict[str, list[float]] = field(default_factory=dict)
+
+
+def evaluate(env: TeamEnv, learner: Learner, seeds: list[int]) -> EvalResult:
+    """Greedy episodes (epsilon 0), played as one batched rollout per num_worlds seeds."""
+    rng = np.random.default_rng(0)  # unused by greedy play; keeps the training RNG stream untouched
+    wins, returns, lengths = [], [], []
+    for start in range(0, len(seeds), env.num_worlds):
+        chunk = seeds[start : start + env.num_worlds]
+        if len(chunk) < env.num_worlds:
+            chunk = chunk + [chunk[-1]] * (env.num_worlds - len(chunk))
+        result = run_episodes(env, learner.agent, chunk, 0.0, rng)
+        take = min(env.num_worlds, len(seeds) - start)
+        wins += result.won[:take].tolist()
+        returns += result.returns[:take].tolist()
+        lengths += result.lengths[:take].tolist()
+    return EvalResult(float(np.mean(wins)), float(np.mean(returns)), len(seeds), list(seeds), float(np.mean(lengths)))
+
+
+def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = None) -> TrainResult:
+    """Train (or resume) the run of `config`; returns the final greedy evaluation.
+
+    `env_factory(num_worlds)` replaces `make_env(config.scenario, ...)` (tests use it for in-process envs).
+    """
+    config.validate()
+    run_dir = config.resolved_run_dir()
+    checkpoints = run_dir / "checkpoints"
+    resume_dir = latest_checkpoint(checkpoints) if checkpoints.exists() else None
+    if resume_dir is not None:
+        _check_resumable(config, run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    save_config(config, run_dir / "config.json")
+
+    torch.set_num_threads(config.torch_threads)
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    if env_factory is None:
+        env = build_env(config.scenario, config.num_worlds, **config.env_kwargs)
+        eval_env = build_env(config.scenario, min(config.eval_episodes, 64), **config.env_kwargs)
+    else:
+        env, eval_env = env_factory(config.num_worlds), env_factory(min(config.eval_episodes, 64))
+    spec = env.spec
+    save_spec(spec, run_dir / "spec.json")
+    learner = Learner(spec, config)
+    buffer = EpisodeBuffer(spec, config.learner.buffer_episodes)
+    progress = _Progress()
+    eval_seeds = [config.eval_seed + k for k in range(config.eval_episodes)]
+
+    resumed_from: int | None = None
+    if resume_dir is not None:
+        if learner.forward_model is not None and not config.update_representation:
+            learner.freeze_representation()
+        state, extras = load_checkpoint(resume_dir, learner.modules(), learner.optimizers())
+        _restore(progress, learner, rng, state, extras)
+        resumed_from = progress.env_step
+    train_log = CsvLog(run_dir / "metrics.csv", TRAIN_COLUMNS, resumed_from)
+    eval_log = CsvLog(run_dir / "eval.csv", EVAL_COLUMNS, resumed_from)
+    writer = _tensorboard(run_dir, resumed_from)
+
+    def rollout(epsilon: float | None) -> None:
+        seeds = [(config.seed + 1) * 100_000_000 + progress.episodes + b for b in range(env.num_worlds)]
+        result = run_episodes(env, None if epsilon is None else learner.agent, seeds, epsilon or 0.0, rng)
+        buffer.insert(result.episodes)
+        progress.env_step += result.env_steps
+        progress.episodes += env.num_worlds
+        progress.rollouts += 1
+        _window(progress, "train_win_rate", float(result.won.mean()))
+        _window(progress, "train_return", float(result.returns.mean()))
+
+    started = time.perf_counter() - progress.wall_s
+    bar = _progress_bar(config, progress.env_step)
+    try:
+        if resumed_from is None:
+            # STSR: random-action data for Eq. 1, kept in the buffer so that RL reuses it (no extra samples)
+            if learner.forward_model is not None:
+                while progress.episodes < config.forward_model.pretrain_episodes:
+                    rollout(None)
+                losses = learner.pretrain_forward_model(buffer, rng)
+                if losses:
+                    progress.pretrain_loss_first, progress.pretrain_loss_last = losses[0], losses[-1]
+                    writer.add_scalar("forward_model/pretrain_loss_first", losses[0], 0)
+                    writer.add_scalar("forward_model/pretrain_loss_last", losses[-1], progress.env_step)
+        else:
+            # the replay buffer is not checkpointed: refill one batch with the current policy before updating
+            while len(buffer) < config.learner.batch_size:
+                rollout(epsilon_at(progress.env_step, **_eps(config)))
+
+        while progress.env_step < config.budget_steps:
+            if progress.env_step >= progress.next_eval:
+                _evaluate_and_log(
+                    config,
+                    eval_env,
+                    learner,
+                    eval_seeds,
+                    progress,
+                    log=eval_log,
+                    writer=writer,
+                    started=started,
+                    bar=bar,
+                )
+            epsilon = epsilon_at(progress.env_step, **_eps(config))
+            rollout(epsilon)
+            for _ in range(config.learner.updates_per_rollout):
+                if buffer.can_sample(config.learner.batch_size):
+                    metrics = learner.train_step(buffer.sample(config.learner.batch_size, rng), progress.env_step)
+                    for key, value in metrics.items():
+                        _window(progress, key, value)
+            bar.update(progress.env_step - bar.n)
+            if progress.env_step >= progress.next_log:
+                _log_train(progress, learner, epsilon, log=train_log, writer=writer, started=started)
+            if progress.env_step >= progress.next_checkpoint:
+                _checkpoint(run_dir, learner, progress, rng, started)
+        final = _evaluate_and_log(
+            config, eval_env, learner, eval_seeds, progress, log=eval_log, writer=writer, started=started, bar=bar
+        )
+        _log_train(
+            progress,
+            learner,
+            epsilon_at(progress.env_step, **_eps(config)),
+            log=train_log,
+            writer=writer,
+            started=started,
+        )
+        _checkpoint(run_dir, learner, progress, rng, started)
+    except TrainingDivergedError as error:
+        last = latest_checkpoint(checkpoints) if checkpoints.exists() else None
+        kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written before it"
+        (run_dir / "diverged.json").write_text(json.dumps({"env_step": progress.env_step, "error": str(error)}) + "\n")
+        raise TrainingDivergedError(f"training stopped at env step {progress.env_step}: {error}; {kept}") from error
+    finally:
+        bar.close()
+        writer.close()
+    plot_learning_curves([run_dir], run_dir / "learning_curve.png", labels=[_label(config)])
+    summary = {
+        "env_steps": progress.env_step,
+        "episodes": progress.episodes,
+        "updates": learner.updates,
+        "wall_s": round(time.perf_counter() - started, 2),
+        "final_eval": final.as_dict(),
+        "pretrain_loss_first": progress.pretrain_loss_first,
+        "pretrain_loss_last": progress.pretrain_loss_last,
+        "resumed_from": resumed_from,
+        "machine": platform.processor() or platform.machine(),
+    }
+    (run_dir / "final_eval.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return TrainResult(run_dir, progress.env_step, final, resumed_from)
+
+
+# ----- helpers of the loop -----
+def _eps(config: TrainConfig) -> dict[str, Any]:
+    e = config.exploration
+    return {"start": e.epsilon_start, "finish": e.epsilon_finish, "anneal_steps": e.epsilon_anneal_steps}
+
+
+def _label(config: TrainConfig) -> str:
+    return config.method + "".join(f" {a}" for a in config.ablations)
+
+
+def _window(progress: _Progress, key: str, value: float) -> None:
+    progress.window.setdefault(key, []).append(value)
+
+
+def _evaluate_and_log(
+    config: TrainConfig, eval_env: TeamEnv, learner: Learner, seeds: list[int], progress: _Progress, *,
+    log: CsvLog, writer: Any, started: float, bar: Any,
+) -> EvalResult:  # fmt: skip
+    result = evaluate(eval_env, learner, seeds)
+    progress.last_test_win_rate = result.win_rate
+    progress.next_eval = progress.env_step + config.eval_interval_steps
+    log.write(
+        {
+            "env_step": progress.env_step,
+            "episodes": progress.episodes,
+            "wall_s": time.perf_counter() - started,
+            "test_win_rate": result.win_rate,
+            "test_return": result.mean_return,
+            "test_episodes": result.episodes,
+            "eval_seed": config.eval_seed,
+        }
+    )
+    writer.add_scalar("test/win_rate", result.win_rate, progress.env_step)
+    writer.add_scalar("test/return", result.mean_return, progress.env_step)
+    bar.set_postfix(test_win=f"{result.win_rate:.2f}", test_ret=f"{result.mean_return:.2f}", refresh=False)
+    return result
+
+
+def _log_train(
+    progress: _Progress, learner: Learner, epsilon: float, *, log: CsvLog, writer: Any, started: float
+) -> None:
+    wall = time.perf_counter() - started
+    row: dict[str, float | int | str] = {
+        "env_step": progress.env_step, "episodes": progress.episodes, "updates": learner.updates,
+        "wall_s": wall, "steps_per_s": progress.env_step / max(wall, 1e-9), "epsilon": epsilon,
+    }  # fmt: skip
+    for key, values in progress.window.items():
+        row[key] = float(np.mean(values))
+        writer.add_scalar(f"train/{key}", row[key], progress.env_step)
+    writer.add_scalar("train/epsilon", epsilon, progress.env_step)
+    log.write(row)
+    progress.window = {}
+    progress.next_log = progress.env_step + learner.config.log_interval_steps
+
+
+def _checkpoint(run_dir: Path, learner: Learner, progress: _Progress, rng: np.random.Generator, started: float) -> None:
+    progress.wall_s = time.perf_counter() - started
+    progress.next_checkpoint = progress.env_step + learner.config.checkpoint_interval_steps
+    state = {
+        "progress": {k: v for k, v in progress.__dict__.items() if k != "window"},
+        "updates": learner.updates,
+        "novelty": learner.novelty.state(),
+        "numpy_rng": rng.bit_generator.state,
+    }
+    save_checkpoint(
+        run_dir / "checkpoints",
+        progress.env_step,
+        learner.modules(),
+        learner.optimizers(),
+        state,
+        extra_tensors={"torch_rng": torch.get_rng_state()},
+    )
+
+
+def _restore(
+    progress: _Progress, learner: Learner, rng: np.random.Generator, state: dict[str, Any],
+    extras: dict[str, torch.Tensor],
+) -> None:  # fmt: skip
+    for key, value in state["progress"].items():
+        setattr(progress, key, value)
+    progress.window = {}
+    learner.updates = int(state["updates"])
+    learner.novelty.load_state(state["novelty"])
+    rng.bit_generator.state = state["numpy_rng"]
+    torch.set_rng_state(extras["torch_rng"])
+
+
+def _check_resumable(config: TrainConfig, run_dir: Path) -> None:
+    saved_path = run_dir / "config.json"
+    if not saved_path.exists():
+        raise CheckpointError(f"{run_dir} has checkpoints but no config.json; it cannot be resumed safely")
+    saved, wanted = config_to_dict(load_config(saved_path)), config_to_dict(config)
+    differing = sorted(k for k in _flatten(wanted) if _flatten(wanted)[k] != _flatten(saved).get(k))
+    differing = [k for k in differing if k not in _RESUMABLE_CHANGES]
+    if differing:
+        k = differing[0]
+        raise CheckpointError(
+            f"run directory {run_dir} was trained with {k}={_flatten(saved).get(k)!r}, now {k}={_flatten(wanted)[k]!r}"
+            f" (differing: {differing!r}); resume with the same config or choose another --run-dir"
+        )
+
+
+def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
+def _tensorboard(run_dir: Path, resumed_from: int | None) -> Any:
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter(str(run_dir / "tb"), purge_step=resumed_from)
+
+
+def _progress_bar(config: TrainConfig, initial: int) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(
+        total=config.budget_steps,
+        initial=initial,
+        unit="step",
+        unit_scale=True,
+        disable=not config.progress,
+        dynamic_ncols=True,
+        smoothing=0.1,
+        desc=_label(config),
+    )

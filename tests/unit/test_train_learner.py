@@ -1,0 +1,130 @@
+"""TD(lambda) targets, the training step of every method, and the STSR ablation switches."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from stsr_train.buffer import EpisodeBatch, EpisodeBuffer
+from stsr_train.config import METHODS, TrainConfig
+from stsr_train.errors import TrainingDivergedError
+from stsr_train.learner import Learner, td_lambda_targets
+from stsr_train.rollout import run_episodes
+from stsr_train.toy_env import ToyTeamEnv
+
+
+def test_one_step_targets_bootstrap_on_truncation_not_on_termination() -> None:
+    reward = torch.tensor([[1.0, 2.0, 0.0]]).unsqueeze(-1)
+    next_values = torch.tensor([[10.0, 20.0, 30.0]]).unsqueeze(-1)
+    filled = torch.tensor([[1.0, 1.0, 0.0]]).unsqueeze(-1)
+    terminated = torch.tensor([[0.0, 1.0, 0.0]]).unsqueeze(-1)
+    out = td_lambda_targets(reward=reward, terminated=terminated, filled=filled, next_values=next_values, gamma=0.5,
+                            td_lambda=0.0)  # fmt: skip
+    assert out[0, 0, 0].item() == pytest.approx(1 + 0.5 * 10)
+    assert out[0, 1, 0].item() == pytest.approx(2.0)  # terminated: no bootstrap
+    truncated = td_lambda_targets(reward=reward, terminated=torch.zeros_like(terminated), filled=filled,
+                                  next_values=next_values, gamma=0.5, td_lambda=0.0)  # fmt: skip
+    assert truncated[0, 1, 0].item() == pytest.approx(2 + 0.5 * 20)  # cut by the time limit: bootstrap from s_T
+
+
+def test_lambda_returns_match_the_recursion() -> None:
+    gamma, lam = 0.9, 0.6
+    reward = torch.tensor([[1.0, 0.5, 2.0]]).unsqueeze(-1)
+    values = torch.tensor([[3.0, 4.0, 5.0]]).unsqueeze(-1)  # V(s_1), V(s_2), V(s_3)
+    filled = torch.ones(1, 3, 1)
+    out = td_lambda_targets(reward=reward, terminated=torch.zeros(1, 3, 1), filled=filled, next_values=values,
+                            gamma=gamma, td_lambda=lam)  # fmt: skip
+    g2 = 2.0 + gamma * 5.0
+    g1 = 0.5 + gamma * ((1 - lam) * 4.0 + lam * g2)
+    g0 = 1.0 + gamma * ((1 - lam) * 3.0 + lam * g1)
+    torch.testing.assert_close(out[0, :, 0], torch.tensor([g0, g1, g2]))
+
+
+def _batch(worlds: int = 8) -> tuple[ToyTeamEnv, EpisodeBuffer]:
+    env = ToyTeamEnv(worlds, episode_limit=6)
+    buffer = EpisodeBuffer(env.spec, 64)
+    buffer.insert(run_episodes(env, None, list(range(worlds)), 1.0, np.random.default_rng(0)).episodes)
+    return env, buffer
+
+
+def _config(method: str, *ablations: str) -> TrainConfig:
+    config = TrainConfig(method=method, ablations=ablations, budget_steps=1000)  # type: ignore[arg-type]
+    config.learner.batch_size = 8
+    config.forward_model.pretrain_updates = 3
+    return config.validate()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_train_step_changes_parameters_for_every_method(method: str) -> None:
+    torch.manual_seed(0)
+    env, buffer = _batch()
+    learner = Learner(env.spec, _config(method))
+    if learner.forward_model is not None:
+        learner.pretrain_forward_model(buffer, np.random.default_rng(0))
+    before = [p.detach().clone() for p in learner.agent.parameters()]
+    metrics = learner.train_step(buffer.sample(8, np.random.default_rng(1)), env_step=0)
+    assert np.isfinite(metrics["td_loss"])
+    assert any(not torch.equal(b, p) for b, p in zip(before, learner.agent.parameters(), strict=True))
+    assert ("r_e" in metrics) == (method == "stsr")
+    assert (learner.mixer is None) == (method == "iql")
+
+
+def test_representation_is_copied_into_the_rl_branch_then_diverges() -> None:
+    torch.manual_seed(0)
+    env, buffer = _batch()
+    learner = Learner(env.spec, _config("stsr"))
+    learner.pretrain_forward_model(buffer, np.random.default_rng(0))
+    fm, agent = learner.forward_model, learner.agent
+    assert fm is not None
+    torch.testing.assert_close(agent.adapters["scout"].obs_embed.weight, fm.adapters["scout"].obs_embed.weight)
+    torch.testing.assert_close(agent.trunks["shared"].shared_layer.weight, fm.shared_layer.weight)
+    learner.train_step(buffer.sample(8, np.random.default_rng(1)), env_step=0)
+    assert not torch.equal(agent.trunks["shared"].shared_layer.weight, fm.shared_layer.weight)  # two branches
+
+
+def test_no_repr_learning_keeps_a_random_basis() -> None:
+    torch.manual_seed(0)
+    env, buffer = _batch()
+    learner = Learner(env.spec, _config("stsr", "no-repr-learning"))
+    learner.pretrain_forward_model(buffer, np.random.default_rng(0))
+    assert learner.forward_model is not None
+    assert not torch.equal(
+        learner.agent.trunks["shared"].shared_layer.weight, learner.forward_model.shared_layer.weight
+    )
+
+
+def test_no_repr_update_freezes_the_basis_and_the_predictor() -> None:
+    torch.manual_seed(0)
+    env, buffer = _batch()
+    learner = Learner(env.spec, _config("stsr", "no-repr-update"))
+    learner.pretrain_forward_model(buffer, np.random.default_rng(0))
+    assert learner.forward_model is not None
+    basis = [p.detach().clone() for p in learner.representation_parameters()]
+    predictor = [p.detach().clone() for p in learner.forward_model.parameters()]
+    metrics = learner.train_step(buffer.sample(8, np.random.default_rng(1)), env_step=0)
+    assert "forward_model_loss" not in metrics
+    assert all(torch.equal(b, p) for b, p in zip(basis, learner.representation_parameters(), strict=True))
+    assert all(torch.equal(b, p) for b, p in zip(predictor, learner.forward_model.parameters(), strict=True))
+
+
+def test_reward_ablations_switch_off_their_term() -> None:
+    assert not _config("stsr", "no-re").use_exploration_reward
+    assert _config("stsr", "no-re").use_distinction_reward
+    assert not _config("stsr", "no-rd").use_distinction_reward
+    assert _config("stsr", "no-rd").use_exploration_reward
+    assert not _config("stsr", "no-hard-sharing").share_trunk
+    assert _config("stsr").share_trunk
+    assert not _config("qmix").uses_forward_model
+
+
+def test_diverged_update_is_refused_and_not_applied() -> None:
+    env, buffer = _batch()
+    learner = Learner(env.spec, _config("qmix"))
+    batch = buffer.sample(8, np.random.default_rng(1))
+    poisoned = EpisodeBatch(batch.obs, batch.avail, batch.actions, batch.state, batch.reward * float("nan"),
+                            batch.terminated, batch.filled)  # fmt: skip
+    before = [p.detach().clone() for p in learner.agent.parameters()]
+    with pytest.raises(TrainingDivergedError, match=r"TD loss=nan.*the update was not applied"):
+        learner.train_step(poisoned, env_step=5)
+    assert all(torch.equal(b, p) for b, p in zip(before, learner.agent.parameters(), strict=True))
