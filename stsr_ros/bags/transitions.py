@@ -241,13 +241,14 @@ def iter_transitions(
     stats: TransitionStats | None = None,
     horizon_s: float = 5.0,
     window_messages: int = 65536,
+    require_episode_topic: bool = True,
 ) -> Iterator[tuple[Path, TransitionBatch]]:
     """Stream the transitions of every bag as (bag, batch); counts go into ``stats`` when given.
 
     Each bag is checked (topics, definitions, sizes, scenario) before any of its transitions is yielded.
     """
     for path in bags:
-        bag = TeamBag(Path(path), spec, scenario=scenario)
+        bag = TeamBag(Path(path), spec, scenario=scenario, require_episode_topic=require_episode_topic)
         builder = TransitionBuilder(spec, horizon_s=horizon_s, where=f"bag {str(bag.path)!r}")
         for window in bag.windows(window_messages):
             for batch in builder.add(window):
