@@ -209,24 +209,30 @@ def bench_round_trip(export_dir: Path, samples: int, blocks: int) -> dict[str, A
     }
 
 
-def _team(export_dir: Path, scenario: str | None, episodes: int, seed: int, extra: list[str]) -> dict[str, Any]:
+def _team(
+    export_dir: Path, scenario: str | None, episodes: int, seed: int, extra: list[str]
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Run the team launcher with the simulator; its summary and its per-step trace."""
     with tempfile.TemporaryDirectory() as tmp:
-        summary = Path(tmp) / "summary.json"
+        summary, trace = Path(tmp) / "summary.json", Path(tmp) / "trace.jsonl"
         argv = [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), "--with-sim",
-                "--episodes", str(episodes), "--seed", str(seed), "--summary-file", str(summary), *extra]  # fmt: skip
+                "--episodes", str(episodes), "--seed", str(seed), "--summary-file", str(summary),
+                "--trace-file", str(trace), *extra]  # fmt: skip
         if scenario:
             argv += ["--scenario", scenario]
-        subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
-        report: dict[str, Any] = json.loads(summary.read_text())
-        return report
+        subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=900)
+        lines = [json.loads(line) for line in trace.read_text().splitlines()]
+        return json.loads(summary.read_text()), lines
 
 
 def bench_big_team(export_dir: Path, episodes: int) -> dict[str, Any]:
-    report = _team(export_dir, "27m_vs_30m", episodes, 0, ["--step-period-s", "0.1", "--step-timeout-s", "0.1"])
+    report, _ = _team(export_dir, "27m_vs_30m", episodes, 0, ["--step-period-s", "0.1", "--step-timeout-s", "0.1"])
     return {
         "scenario": "27m_vs_30m",
+        "export_source_scenario": ExportManifest.read(export_dir).scenario,
         "robots": 27,
         "rate_hz": 10,
+        "step_timeout_s": 0.1,
         "cores": os.cpu_count(),
         "episodes": report["episodes"],
         "steps": report["steps"],
@@ -239,17 +245,26 @@ def bench_big_team(export_dir: Path, episodes: int) -> dict[str, Any]:
 
 
 def bench_win_rate(run_dir: Path, export_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
-    from stsr_train.deploy_check import offline_greedy_episodes
+    from stsr_train.export import greedy_reference
 
-    offline = offline_greedy_episodes(run_dir, [seed + k for k in range(episodes)])
-    dds = _team(export_dir, None, episodes, seed, ["--step-timeout-s", "2.0"])
+    seeds = [seed + k for k in range(episodes)]
+    offline = greedy_reference(run_dir, seeds)
+    dds, trace = _team(export_dir, None, episodes, seed, ["--step-timeout-s", "2.0"])
+    steps = [line for line in trace if "actions" in line]
+    agreeing = sum(
+        line["actions"] == offline[line["episode"]].actions[line["step"]]
+        for line in steps
+        if line["step"] < offline[line["episode"]].length
+    )
     return {
         "episodes": episodes,
-        "seed": seed,
+        "seeds": [seeds[0], seeds[-1]],
         "dds_win_rate": dds["win_rate"],
         "offline_win_rate": float(np.mean([e.won for e in offline])),
-        "dds_returns": dds["returns"],
-        "offline_returns": [e.episode_return for e in offline],
+        "dds_mean_return": dds["mean_return"],
+        "offline_mean_return": float(np.mean([e.episode_return for e in offline])),
+        "steps_with_identical_actions": f"{agreeing}/{sum(e.length for e in offline)}",
+        "dds_steps": len(steps),
         "dds_missing_actions": dds["missing_actions"],
     }
 
