@@ -3,7 +3,9 @@
     python bench/bench_sim.py            # writes bench/results/sim.json
 
 Random valid actions on 3s5z_vs_3s6z. "full" timings include what a training rollout reads every step
-(observations, masks, state); "step+masks" only what a random player needs. Done worlds are reset as a batch.
+(observations, masks, state); "step_and_masks" only what a random player needs. Done worlds are reset as a batch.
+Each figure is given as wall-clock and as CPU time of this process (the machines are shared: CPU time is what one
+core delivers when it is not taken by others). The JIT compiles (or loads its cache) before timing starts.
 """
 
 from __future__ import annotations
@@ -22,35 +24,51 @@ from sim_node.core import SkirmishCore
 from sim_node.heuristic import RandomPolicy
 
 
-def _core_rate(scenario: str, num_worlds: int, steps: int, full: bool) -> float:
+def _timed(run: object, work: int) -> dict[str, float]:
+    wall, cpu = time.perf_counter(), time.process_time()
+    run()  # type: ignore[operator]
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    return {"wall": round(work / wall), "cpu": round(work / cpu)}
+
+
+def _core(scenario: str, num_worlds: int, steps: int, full: bool) -> dict[str, float]:
     core = SkirmishCore(scenario, num_worlds)
     policy = RandomPolicy(0)
-    episode = 0
-    core.reset(list(range(num_worlds)))
-    start = time.perf_counter()
-    for _ in range(steps):
-        masks = core.action_masks()
-        if full:
-            core.observations()
-            core.state()
-        core.step(policy({}, masks))
-        if core.done.all():
-            episode += 1
-            core.reset(list(range(episode * num_worlds, (episode + 1) * num_worlds)))
-    return num_worlds * steps / (time.perf_counter() - start)
+    episode = [0]
+
+    def run(n: int) -> None:
+        core.reset(list(range(num_worlds)))
+        for _ in range(n):
+            masks = core.action_masks()
+            if full:
+                core.observations()
+                core.state()
+            core.step(policy({}, masks))
+            if core.done.all():
+                episode[0] += 1
+                core.reset(list(range(episode[0] * num_worlds, (episode[0] + 1) * num_worlds)))
+
+    run(5)  # compile / load the kernels
+    return _timed(lambda: run(steps), num_worlds * steps)
 
 
-def _parallel_env_rate(scenario: str, steps: int) -> float:
+def _parallel_env(scenario: str, steps: int) -> dict[str, float]:
     env = sim_node.parallel_env(scenario=scenario)
     rng = np.random.default_rng(0)
-    _, infos = env.reset(seed=0)
-    start = time.perf_counter()
-    for i in range(steps):
-        actions = {a: int(rng.choice(np.flatnonzero(infos[a]["action_mask"]))) for a in env.agents}
-        _, _, _, _, infos = env.step(actions)
-        if not env.agents:
-            _, infos = env.reset(seed=i + 1)
-    return steps / (time.perf_counter() - start)
+
+    def run(n: int) -> None:
+        _, infos = env.reset(seed=0)
+        for i in range(n):
+            actions = {}
+            for agent in env.agents:
+                valid = np.flatnonzero(infos[agent]["action_mask"])
+                actions[agent] = int(valid[int(rng.integers(len(valid)))])
+            _, _, _, _, infos = env.step(actions)
+            if not env.agents:
+                _, infos = env.reset(seed=i + 1)
+
+    run(5)
+    return _timed(lambda: run(steps), steps)
 
 
 def main() -> None:
@@ -60,25 +78,23 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=400, help="batched steps per measurement")
     parser.add_argument("--out", type=Path, default=Path("bench/results/sim.json"))
     options = parser.parse_args()
-    B = options.worlds
-    batched_full = _core_rate(options.scenario, B, options.steps, full=True)
-    batched_step = _core_rate(options.scenario, B, options.steps, full=False)
-    # baseline: the same core with one world, stepped as many world-steps (what a per-env loop would do)
-    single_full = _core_rate(options.scenario, 1, options.steps * 4, full=True)
-    single_step = _core_rate(options.scenario, 1, options.steps * 4, full=False)
-    parallel_env = _parallel_env_rate(options.scenario, options.steps * 4)
+    B, steps = options.worlds, options.steps
+    batched_full = _core(options.scenario, B, steps, full=True)
+    batched_step = _core(options.scenario, B, steps, full=False)
+    # baseline: the same core with one world (what stepping B envs one by one gives per world-step)
+    single_full = _core(options.scenario, 1, steps * 10, full=True)
+    parallel_env = _parallel_env(options.scenario, steps * 10)
     results = {
         "scenario": options.scenario,
         "num_worlds": B,
-        "batched_world_steps_per_s_full": round(batched_full),
-        "batched_world_steps_per_s_step_and_masks": round(batched_step),
-        "baseline_one_world_core_steps_per_s_full": round(single_full),
-        "baseline_one_world_core_steps_per_s_step_and_masks": round(single_step),
-        "speedup_batched_vs_one_world_full": round(batched_full / single_full, 1),
-        "parallel_env_steps_per_s": round(parallel_env),
+        "batched_world_steps_per_s_full": batched_full,
+        "batched_world_steps_per_s_step_and_masks": batched_step,
+        "baseline_one_world_core_steps_per_s_full": single_full,
+        "speedup_batched_vs_one_world_full_cpu": round(batched_full["cpu"] / single_full["cpu"], 1),
+        "parallel_env_steps_per_s": parallel_env,
         "reference_jax_smax_batched_256_steps_per_s": 12600,
         "targets": {"batched_world_steps_per_s": 150000, "parallel_env_steps_per_s": 5000},
-        "machine": f"{platform.processor() or platform.machine()}, python {platform.python_version()}, "
+        "machine": f"{platform.machine()}, {os.cpu_count()} cpus, python {platform.python_version()}, "
         f"numpy {np.__version__}, one process",
         "load_average_1min_at_end": round(os.getloadavg()[0], 2),
         "command": "python bench/bench_sim.py",

@@ -22,13 +22,10 @@ B8 = npt.NDArray[np.bool_]
 
 MOVE_NAMES = ("north", "south", "east", "west")
 N_BASE_ACTIONS = 6  # no_op, stop, four moves
-# (dx, dy) of north, south, east, west: north is +y.
-MOVE_DIRECTIONS = np.array([[0.0, 1.0], [0.0, -1.0], [1.0, 0.0], [-1.0, 0.0]], dtype=np.float32)
 # Per-unit features every observer reads about another unit: health, shield, cooldown fractions + kind one-hot.
 UNIT_FEATURES_BASE = 3
 # Slot features before the unit features: visible, distance, dx, dy (the last three divided by the sight range).
 SLOT_GEOMETRY = 4
-MISSING_HEALTH_SCALE = 100.0  # healers see the missing health of an ally in units of 100 hit points
 
 
 @dataclass(frozen=True)

@@ -81,6 +81,22 @@ def test_done_worlds_stay_frozen_until_reset() -> None:
     assert not core.done[done]
 
 
+def test_a_truncated_world_ignores_every_action_and_its_opponents_stand_still() -> None:
+    core = SkirmishCore("3s5z", 2)
+    core.reset([0, 1])
+    core.t[:] = core.spec.episode_limit - 1
+    out = core.step(RandomPolicy(0)(core.observations(), core.action_masks()))
+    assert out.truncated.all()
+    assert not out.terminated.any()
+    frozen = core.positions.copy(), core.health.copy(), core.cooldown.copy()
+    moves = {t.name: np.full((2, t.n_agents), 4, dtype=np.int64) for t in core.spec.types}
+    out = core.step(moves)
+    assert out.invalid_actions.tolist() == [0, 0]  # actions in done worlds are not checked, only ignored
+    for before, after in zip(frozen, (core.positions, core.health, core.cooldown), strict=True):
+        np.testing.assert_array_equal(before, after)
+    assert core.t.tolist() == [core.spec.episode_limit] * 2
+
+
 def test_heuristic_wins_and_shaped_return_is_about_twenty_on_a_win() -> None:
     core = SkirmishCore("1s1z_vs_1z", 16)
     core.reset(list(range(16)))
