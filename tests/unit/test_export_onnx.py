@@ -1,8 +1,8 @@
 """The exported ONNX graphs are the torch type policies: same Q values (1e-5), same greedy actions, same hidden state.
 
 The networks are the trainer's own classes (``AgentNetwork.type_policy``) for the tiny heterogeneous scenario
-1s1z_vs_1z; the weights are a seeded initialisation, which is all an equivalence check needs. The end-to-end test on a trained run is
-``tests/ros/test_deploy_dds_matches_offline.py``.
+1s1z_vs_1z; the weights are a seeded initialisation, which is all an equivalence check needs. The end-to-end test
+on a trained run is ``tests/ros/test_deploy_dds_matches_offline.py``.
 """
 
 from __future__ import annotations
