@@ -11,7 +11,6 @@ from sim_node.calibrate import calibrate, calibration_markdown
 from sim_node.core import SkirmishCore
 from sim_node.errors import SimError
 from sim_node.heuristic import HeuristicPolicy, Policy, RandomPolicy
-from sim_node.render import record_episode, write_video
 
 __all__ = ["main"]
 
@@ -38,6 +37,8 @@ def main(args: Sequence[str] | None = None) -> int:
     options = _parser().parse_args(args)
     try:
         if options.command == "render":
+            from sim_node.render import record_episode, write_video  # needs pillow / imageio
+
             core = SkirmishCore(options.scenario, 1)
             policy: Policy = RandomPolicy(options.seed) if options.policy == "random" else HeuristicPolicy(core.layouts)
             frames = record_episode(core, policy, options.seed, options.max_steps)
