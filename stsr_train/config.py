@@ -120,16 +120,16 @@ class LearnerConfig:
     """Learning rate of the RL branch."""
     grad_clip: float = 10.0
     """Gradient-norm clip of the RL branch."""
-    target_update_interval: int = 200
-    """Copy online -> target every this many updates (used when target_tau is 0)."""
+    target_update_interval: int = 20
+    """Copy online -> target every this many updates (used when target_tau is 0); 20 updates = 160 episodes."""
     target_tau: float = 0.0
     """Soft target update rate per learner update; 0 selects the periodic copy."""
     batch_size: int = 32
     """Episodes per learner update."""
     buffer_episodes: int = 1000
     """Replay capacity in episodes (oldest overwritten first)."""
-    updates_per_rollout: int = 1
-    """Learner updates after each batched rollout of `num_worlds` episodes."""
+    updates_per_rollout: int = 2
+    """Learner updates after each batched rollout of `num_worlds` episodes (default: one per 8 episodes)."""
     explode_threshold: float = 1e6
     """A TD loss or gradient norm above this (or NaN) stops training with TrainingDivergedError."""
 
@@ -164,7 +164,7 @@ class TrainConfig:
     """Keyword arguments of make_env, as JSON on the command line, e.g. {"agent_types": {"scout": ["a_0"]}}."""
     run_dir: str = ""
     """Where the run writes; empty means runs/<scenario>-<method>-s<seed>."""
-    num_worlds: int = 32
+    num_worlds: int = 16
     """Worlds stepped in parallel by one batched env; one batched forward pass per step."""
     eval_interval_steps: int = 20_000
     """Greedy evaluation every this many env steps."""
@@ -347,7 +347,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "log_interval_steps": 1_000,
         "exploration.epsilon_anneal_steps": 10_000,
     },
-    "2s3z": {"budget_steps": 300_000},
+    "2s3z": {"budget_steps": 500_000},
     "3s5z": {"budget_steps": 300_000},
     "3s5z_vs_3s6z": {"budget_steps": 1_000_000, "exploration.epsilon_anneal_steps": 100_000},
 }

@@ -1,0 +1,62 @@
+"""Config validation and the CLI generated from the dataclasses."""
+
+from __future__ import annotations
+
+import pytest
+
+from stsr_train.cli import SUBCOMMANDS, config_from_args, main
+from stsr_train.config import TrainConfig, config_from_dict
+from stsr_train.env_factory import check_team_env
+from stsr_train.errors import ConfigError, TeamSpecError
+
+
+def test_validation_names_field_and_allowed_values() -> None:
+    with pytest.raises(ConfigError, match=r"method='ppo' is not allowed; choose one of stsr, qmix, vdn, iql"):
+        TrainConfig(method="ppo").validate()  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=r"ablations='no-mixer' is not allowed; choose one of no-repr-learning"):
+        TrainConfig(ablations=("no-mixer",)).validate()  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=r"only with method='stsr'"):
+        TrainConfig(method="qmix", ablations=("no-re",)).validate()
+    with pytest.raises(ConfigError, match=r"learner.gamma=1.5 must lie in \[0.0, 1.0\]"):
+        config_from_dict({"learner": {"gamma": 1.5}}).validate()
+    with pytest.raises(ConfigError, match=r"num_worlds=0 must be a positive integer"):
+        TrainConfig(num_worlds=0).validate()
+    with pytest.raises(ConfigError, match=r"learner.batch_size=64 exceeds learner.buffer_episodes=32"):
+        config_from_dict({"learner": {"batch_size": 64, "buffer_episodes": 32}}).validate()
+
+
+def test_unknown_config_field_is_named() -> None:
+    with pytest.raises(ConfigError, match=r"unknown config field 'learner.learning_rate'"):
+        config_from_dict({"learner": {"learning_rate": 1.0}})
+
+
+def test_flags_override_preset_which_overrides_defaults() -> None:
+    config = config_from_args(["--scenario", "1s1z_vs_1z", "--learner.lr", "0.01", "--ablation", "no-re", "no-rd"])
+    assert config.learner.lr == 0.01
+    assert config.ablations == ("no-re", "no-rd")
+    assert config.budget_steps == 20_000  # the preset of 1s1z_vs_1z
+    assert config_from_args(["--scenario", "1s1z_vs_1z", "--preset", "none"]).budget_steps == TrainConfig().budget_steps
+    explicit = config_from_args(["--scenario", "1s1z_vs_1z", "--budget-steps", "77", "--no-progress"])
+    assert explicit.budget_steps == 77
+    assert not explicit.progress
+
+
+def test_cli_rejects_bad_choices_with_allowed_values(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        config_from_args(["--method", "ppo"])
+    assert "invalid choice: 'ppo' (choose from 'stsr', 'qmix'" in capsys.readouterr().err
+    assert main(["train", "--method", "qmix", "--ablations", "no-re"]) == 2
+    assert "only with method='stsr'" in capsys.readouterr().err
+    assert main(["no-such-command"]) == 2
+
+
+def test_registry_lists_the_shared_subcommands() -> None:
+    assert {"train", "eval", "plot", "represent", "export", "compare"} <= set(SUBCOMMANDS)
+
+
+def test_untyped_external_env_is_refused_with_a_mapping_hint() -> None:
+    class Untyped:
+        possible_agents = ("robot_a", "robot_b")
+
+    with pytest.raises(TeamSpecError, match=r"agents \['robot_a', 'robot_b'\].*agent_types"):
+        check_team_env(Untyped(), "pkg.mod:env")

@@ -1,0 +1,119 @@
+"""The training loop in process on the toy TeamEnv: run directory, reproducibility, resume, divergence, policies."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from sim_node.spec import StepOutput
+from stsr_train.config import TrainConfig, load_config
+from stsr_train.errors import CheckpointError, PolicyInterfaceError, TrainingDivergedError
+from stsr_train.policy import load_policy_metadata, load_type_policies
+from stsr_train.run_files import read_csv
+from stsr_train.toy_env import ToyTeamEnv
+from stsr_train.trainer import train
+
+
+def _config(run_dir: Path, method: str = "stsr", budget: int = 1200, seed: int = 0) -> TrainConfig:
+    config = TrainConfig(scenario="toy", method=method, budget_steps=budget, seed=seed, run_dir=str(run_dir),  # type: ignore[arg-type]
+                         num_worlds=8, eval_interval_steps=400, eval_episodes=8, checkpoint_interval_steps=600,
+                         log_interval_steps=200, progress=False)  # fmt: skip
+    config.learner.batch_size = 8
+    config.forward_model.pretrain_episodes = 16
+    config.forward_model.pretrain_updates = 5
+    return config
+
+
+def _toy(num_worlds: int) -> ToyTeamEnv:
+    return ToyTeamEnv(num_worlds, episode_limit=8)
+
+
+def test_run_directory_layout(tmp_path: Path) -> None:
+    result = train(_config(tmp_path / "run"), env_factory=_toy)
+    run = tmp_path / "run"
+    for name in ("config.json", "spec.json", "metrics.csv", "eval.csv", "final_eval.json", "learning_curve.png"):
+        assert (run / name).is_file(), name
+    assert any((run / "tb").iterdir())
+    latest = json.loads((run / "checkpoints" / "latest.json").read_text())
+    assert latest["step"] == result.env_steps
+    weights = load_file(str(run / "checkpoints" / latest["dir"] / "weights.safetensors"))
+    assert any(k.startswith("agent.adapters.scout.") for k in weights)
+    assert any(k.startswith("forward_model.") for k in weights)
+    assert load_config(run / "config.json").method == "stsr"
+    rows = read_csv(run / "eval.csv")
+    assert rows[0]["env_step"] != ""
+    assert int(rows[-1]["test_episodes"]) == 8
+    final = json.loads((run / "final_eval.json").read_text())
+    assert final["final_eval"]["episodes"] == 8
+    assert final["pretrain_loss_last"] < final["pretrain_loss_first"]
+
+
+def test_same_seed_same_run(tmp_path: Path) -> None:
+    train(_config(tmp_path / "a", budget=800), env_factory=_toy)
+    train(_config(tmp_path / "b", budget=800), env_factory=_toy)
+    train(_config(tmp_path / "c", budget=800, seed=1), env_factory=_toy)
+
+    def weights(name: str) -> dict[str, torch.Tensor]:
+        latest = json.loads((tmp_path / name / "checkpoints" / "latest.json").read_text())["dir"]
+        return load_file(str(tmp_path / name / "checkpoints" / latest / "weights.safetensors"))
+
+    a, b, c = weights("a"), weights("b"), weights("c")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a if k in c and a[k].shape == c[k].shape)
+
+
+def test_resume_continues_from_the_last_checkpoint(tmp_path: Path) -> None:
+    first = train(_config(tmp_path / "run", budget=800), env_factory=_toy)
+    second = train(_config(tmp_path / "run", budget=1600), env_factory=_toy)
+    assert second.resumed_from == first.env_steps
+    assert second.env_steps >= 1600
+    steps = [float(r["env_step"]) for r in read_csv(tmp_path / "run" / "eval.csv")]
+    assert steps == sorted(steps)  # no duplicated rows after the resume point
+    with pytest.raises(CheckpointError, match=r"trained with method='stsr', now method='qmix'"):
+        train(_config(tmp_path / "run", method="qmix", budget=2400), env_factory=_toy)
+
+
+class _PoisonedToy(ToyTeamEnv):
+    """Rewards turn NaN after a number of steps, which must stop training at the first update that sees them."""
+
+    steps = 0
+
+    def step(self, actions: dict[str, np.ndarray]) -> StepOutput:  # type: ignore[override]
+        out = super().step(actions)
+        _PoisonedToy.steps += 1
+        if _PoisonedToy.steps > 150:
+            out.reward = out.reward * np.float32("nan")
+        return out
+
+
+def test_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> None:
+    _PoisonedToy.steps = 0
+    config = _config(tmp_path / "run", method="qmix", budget=5000)
+    config.checkpoint_interval_steps = 200
+    config.learner.buffer_episodes = 16  # poisoned episodes reach every batch quickly
+    with pytest.raises(TrainingDivergedError, match=r"TD loss=nan.*the last good checkpoint is .*step_"):
+        train(config, env_factory=lambda n: _PoisonedToy(n, episode_limit=8))
+    latest = json.loads((tmp_path / "run" / "checkpoints" / "latest.json").read_text())
+    weights = load_file(str(tmp_path / "run" / "checkpoints" / latest["dir"] / "weights.safetensors"))
+    assert all(torch.isfinite(v).all() for k, v in weights.items() if v.is_floating_point())
+    assert (tmp_path / "run" / "diverged.json").exists()
+
+
+def test_type_policies_of_an_stsr_run_and_refusal_for_baselines(tmp_path: Path) -> None:
+    train(_config(tmp_path / "stsr", budget=600), env_factory=_toy)
+    policies = load_type_policies(tmp_path / "stsr")
+    meta = load_policy_metadata(tmp_path / "stsr")
+    assert set(policies) == {"scout", "medic"}
+    assert meta.hidden_size == 64
+    assert meta.action_names["medic"] == ("no_op", "act_1", "act_2")
+    q, hidden = policies["medic"](torch.zeros(5, 4), torch.zeros(5, 3), torch.zeros(5, meta.hidden_size))
+    assert q.shape == (5, 3)
+    assert hidden.shape == (5, 64)
+    train(_config(tmp_path / "qmix", method="qmix", budget=600), env_factory=_toy)
+    with pytest.raises(PolicyInterfaceError, match=r"method='qmix', which has no per-type policy"):
+        load_type_policies(tmp_path / "qmix")
