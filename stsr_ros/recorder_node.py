@@ -23,6 +23,7 @@ from stsr_ros._rclpy import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation, EpisodeStatus
 
 from stsr_ros import bag_schema
@@ -106,7 +107,7 @@ def main(args: Sequence[str] | None = None) -> int:
         node = RecorderNode()
     except ValueError as error:
         print(f"recorder: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
+        try_shutdown()
         return 2
     try:
         rclpy.spin(node)
@@ -115,7 +116,7 @@ def main(args: Sequence[str] | None = None) -> int:
     finally:
         node.close()
         node.destroy_node()
-        rclpy.try_shutdown()
+        try_shutdown()
     return 0
 
 
