@@ -170,6 +170,8 @@ class GridResults:
     """run_id -> the represent job's JSON (separation numbers) and its PNG path under ``represent_png``."""
     durations_s: dict[str, float]
     """job_id -> wall seconds of the job, from its completion marker."""
+    code: dict[str, str]
+    """job_id -> digest of the frozen code the job ran (``working tree`` for live code), from its marker."""
 
     def score(self, run: RunSpec) -> float | None:
         curve = self.curves.get(run.run_id)
@@ -196,11 +198,12 @@ class GridResults:
         ]
 
 
-def _marker_duration(job: Job) -> float | None:
+def _marker(job: Job) -> dict[str, object]:
     try:
-        return float(json.loads(job.marker_path.read_text())["duration_s"])
-    except (FileNotFoundError, KeyError, ValueError, TypeError):
-        return None
+        data = json.loads(job.marker_path.read_text())
+    except (FileNotFoundError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
 
 
 def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
@@ -220,11 +223,14 @@ def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
     transfer: list[TransferResult] = []
     represent: dict[str, dict[str, object]] = {}
     durations: dict[str, float] = {}
+    code: dict[str, str] = {}
     for job in jobs:
         if not job.is_complete():
             continue
-        if (d := _marker_duration(job)) is not None:
-            durations[job.job_id] = d
+        marker = _marker(job)
+        if isinstance(marker.get("duration_s"), int | float):
+            durations[job.job_id] = float(marker["duration_s"])  # type: ignore[arg-type]
+        code[job.job_id] = str(marker.get("code", "unrecorded"))
         failed.pop(job.job_id, None)
         if job.kind == "transfer" and job.run is not None:
             data = json.loads(job.outputs[0].read_text())
@@ -241,4 +247,4 @@ def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
             info: dict[str, object] = json.loads(job.outputs[1].read_text())
             info["represent_png"] = str(job.outputs[0])
             represent[job.run.run_id] = info
-    return GridResults(grid, out, curves, failed, transfer, represent, durations)
+    return GridResults(grid, out, curves, failed, transfer, represent, durations, code)

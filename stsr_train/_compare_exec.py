@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TextIO
 
+from stsr_train._compare_code import CodeSnapshot
 from stsr_train._compare_grid import CompareError, Job
 
 __all__ = [
@@ -49,15 +50,20 @@ class JobResult:
     log_tail: str = ""
 
 
-def worker_env(threads: int = 1) -> dict[str, str]:
-    """The environment of a job's process: one math thread each, so N workers on N cores do not oversubscribe."""
+def worker_env(threads: int = 1, code: CodeSnapshot | None = None) -> dict[str, str]:
+    """The environment of a job's process: one math thread each, so N workers on N cores do not oversubscribe.
+
+    With a code snapshot, its folder comes first on ``PYTHONPATH`` so the job imports the frozen packages.
+    """
     env = dict(os.environ)
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
         env[var] = str(threads)
     env["STSR_TORCH_THREADS"] = str(threads)
     env["PYTHONUNBUFFERED"] = "1"
     # A Ray worker's working directory is not the project's: make `python -m stsr_train` importable from anywhere.
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PROJECT_ROOT), env.get("PYTHONPATH", "")) if p)
+    roots = [str(code.path)] if code is not None else []
+    roots += [str(PROJECT_ROOT), env.get("PYTHONPATH", "")]
+    env["PYTHONPATH"] = os.pathsep.join(p for p in roots if p)
     # The progress bar of a run goes to its log file; carriage-return redraws would make that file unreadable.
     env["TQDM_DISABLE"] = "1"
     return env
@@ -71,16 +77,21 @@ def read_log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
     return "\n".join(text.splitlines()[-lines:])
 
 
-def execute_job(job: Job, threads: int = 1, timeout_s: float | None = None) -> JobResult:
+def execute_job(
+    job: Job, threads: int = 1, timeout_s: float | None = None, code: CodeSnapshot | None = None
+) -> JobResult:
     """Run one job's command, log to its directory, and write its completion marker if it succeeded.
 
-    Never raises for a failing command: the failure is the returned ``JobResult``.
+    With a code snapshot the command runs inside its folder (``python -m`` puts the working directory first on
+    ``sys.path``), so the frozen packages, not the working tree's, are imported. Never raises for a failing command:
+    the failure is the returned ``JobResult``.
     """
     job.directory.mkdir(parents=True, exist_ok=True)
     start = time.monotonic()
     returncode: int | None
     with job.log_path.open("a") as log:
-        log.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {job.job_id}\n$ {' '.join(job.argv)}\n")
+        frozen = f" [code {code.digest}]" if code is not None else ""
+        log.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {job.job_id}{frozen}\n$ {' '.join(job.argv)}\n")
         log.flush()
         try:
             proc = subprocess.run(
@@ -88,7 +99,8 @@ def execute_job(job: Job, threads: int = 1, timeout_s: float | None = None) -> J
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
-                env=worker_env(threads),
+                env=worker_env(threads, code),
+                cwd=code.path if code is not None else None,
                 timeout=timeout_s,
                 check=False,
             )
@@ -112,6 +124,7 @@ def execute_job(job: Job, threads: int = 1, timeout_s: float | None = None) -> J
                 "duration_s": round(duration, 3),
                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
                 "threads": threads,
+                "code": code.digest if code is not None else "working tree",
             }
             job.marker_path.write_text(json.dumps(marker, indent=2) + "\n")
             return JobResult(job.job_id, "done", 0, duration)
@@ -133,7 +146,10 @@ class Backend(Protocol):
 class LocalBackend:
     """A pool of worker threads, each waiting on one job's subprocess."""
 
-    def __init__(self, workers: int | None = None, timeout_s: float | None = None) -> None:
+    def __init__(
+        self, workers: int | None = None, timeout_s: float | None = None, code: CodeSnapshot | None = None
+    ) -> None:
+        self._code = code
         self.workers = workers if workers is not None else (os.cpu_count() or 1)
         if self.workers < 1:
             raise CompareError(f"workers={self.workers!r}; give at least 1")
@@ -142,7 +158,7 @@ class LocalBackend:
         self._futures: set[cf.Future[JobResult]] = set()
 
     def submit(self, job: Job) -> None:
-        self._futures.add(self._pool.submit(execute_job, job, 1, self._timeout_s))
+        self._futures.add(self._pool.submit(execute_job, job, 1, self._timeout_s, self._code))
 
     def wait(self, timeout_s: float) -> list[JobResult]:
         if not self._futures:
@@ -157,7 +173,14 @@ class LocalBackend:
 class RayBackend:
     """The same jobs as Ray tasks (one CPU each) on a local Ray instance (``"local"``) or a cluster address."""
 
-    def __init__(self, address: str, num_cpus: int | None = None, timeout_s: float | None = None) -> None:
+    def __init__(
+        self,
+        address: str,
+        num_cpus: int | None = None,
+        timeout_s: float | None = None,
+        code: CodeSnapshot | None = None,
+    ) -> None:
+        self._code = code
         try:
             import ray
         except ImportError:
@@ -177,7 +200,7 @@ class RayBackend:
         self._pending: list[Any] = []
 
     def submit(self, job: Job) -> None:
-        self._pending.append(self._remote.remote(job, 1, self._timeout_s))
+        self._pending.append(self._remote.remote(job, 1, self._timeout_s, self._code))
 
     def wait(self, timeout_s: float) -> list[JobResult]:
         if not self._pending:
@@ -337,6 +360,9 @@ def run_jobs(
                     progress.mark_running(job)
                     backend.submit(job)
                     running += 1
+            if time.monotonic() - last_report >= report_every_s:
+                progress.report()
+                last_report = time.monotonic()
             if running == 0:
                 if waiting:
                     # Requirements outside ``waiting`` can only be complete or failed, so this cannot happen
@@ -346,10 +372,7 @@ def run_jobs(
             for result in backend.wait(timeout_s=min(report_every_s, 5.0)):
                 running -= 1
                 progress.record(result)
-                last_report = -float("inf")
-            if time.monotonic() - last_report >= report_every_s:
-                progress.report()
-                last_report = time.monotonic()
+                last_report = -float("inf")  # report once the freed worker has its next job
     finally:
         backend.shutdown()
     progress.report()

@@ -11,7 +11,9 @@ Two ways to say what to run::
 Runs execute as separate ``python -m stsr_train train`` processes, on a local pool of ``os.cpu_count()`` workers or,
 with ``--ray ADDRESS`` (``--ray local`` for a local instance), as Ray tasks. A run whose directory holds
 ``COMPLETE.json`` is never rerun, so rerunning the same command resumes a grid; an interrupted run resumes from its
-own checkpoint. Every invocation is appended to ``<out>/commands.txt``, and the results page quotes that file.
+own checkpoint. Runs import a copy of the project's packages frozen when the grid starts (``<out>/code/<digest>``), so
+edits to the working tree during a sweep do not leak into it. Every invocation is appended to ``<out>/commands.txt``,
+and the results page quotes that file.
 """
 
 from __future__ import annotations
@@ -23,7 +25,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from stsr_train._compare_aggregate import collect
-from stsr_train._compare_exec import LocalBackend, RayBackend, run_jobs
+from stsr_train._compare_code import freeze_code
+from stsr_train._compare_exec import PROJECT_ROOT, LocalBackend, RayBackend, run_jobs
 from stsr_train._compare_grid import (
     CompareError,
     GridSpec,
@@ -63,6 +66,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--ray", metavar="ADDRESS", help="run as Ray tasks: 'local' starts a local instance, else an address"
     )
     how.add_argument("--job-timeout", type=float, help="seconds after which one run is killed and counted as failed")
+    how.add_argument(
+        "--live-code",
+        action="store_true",
+        help="run the working tree's code as it is when each run starts, instead of a copy frozen at grid start",
+    )
     how.add_argument("--no-run", action="store_true", help="run nothing; aggregate what is complete")
     how.add_argument("--dry-run", action="store_true", help="print the jobs and their commands, run nothing")
     how.add_argument("--report-every", type=float, default=30.0, help="seconds between progress lines (default 30)")
@@ -185,7 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(args_list)
     try:
         grid = _resolve_grid(args)
-        out: Path = args.out if args.out is not None else Path("runs") / "compare" / grid.name
+        out: Path = (args.out if args.out is not None else Path("runs") / "compare" / grid.name).resolve()
         jobs = expand_jobs(grid, out)
         if args.dry_run:
             _print_jobs(jobs)
@@ -193,10 +201,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         commands = _record_command(out, args_list)
         failed = 0
         if not args.no_run:
+            code = None if args.live_code else freeze_code(PROJECT_ROOT, out)
+            if code is not None:
+                print(f"[compare] runs import the code frozen in {code.path}", file=sys.stderr)
             backend = (
-                RayBackend(args.ray, num_cpus=args.workers, timeout_s=args.job_timeout)
+                RayBackend(args.ray, num_cpus=args.workers, timeout_s=args.job_timeout, code=code)
                 if args.ray is not None
-                else LocalBackend(args.workers, timeout_s=args.job_timeout)
+                else LocalBackend(args.workers, timeout_s=args.job_timeout, code=code)
             )
             progress = run_jobs(jobs, backend, status_path=out / "grid_status.json", report_every_s=args.report_every)
             failed = progress.counts()["failed"] + progress.counts()["skipped"]

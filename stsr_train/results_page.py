@@ -9,6 +9,7 @@ next to the grid, quoted verbatim).
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import platform
@@ -143,6 +144,27 @@ def _wall_time_lines(results: GridResults) -> list[str]:
     return lines
 
 
+def _code_lines(results: GridResults) -> list[str]:
+    """Which frozen code snapshot(s) the jobs ran, with the git commit each was taken from."""
+    used: dict[str, int] = {}
+    for digest in results.code.values():
+        used[digest] = used.get(digest, 0) + 1
+    lines = []
+    for digest, count in sorted(used.items()):
+        info_path = results.out / "code" / digest / "SNAPSHOT.json"
+        info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+        where = (
+            f"git commit `{info['git_commit'][:10]}`"
+            + (" with uncommitted changes" if info.get("git_dirty") == "yes" else "")
+            if "git_commit" in info
+            else "no git information"
+        )
+        lines.append(f"- `{digest}`: {count} jobs ({where})")
+    if len(used) > 1:
+        lines.append("- Several snapshots: the grid was resumed after the code changed; compare runs with care.")
+    return lines or ["No job has completed."]
+
+
 def write_results_page(
     results: GridResults,
     jobs: Sequence[Job],
@@ -248,6 +270,8 @@ def write_results_page(
             )
             lines += [f"Seed {seed}: {numbers}", "", f"![representation seed {seed}]({rel}/{dst.name})", ""]
 
+    lines += ["", "## Code", ""]
+    lines += _code_lines(results)
     lines += ["", "## Wall time", ""]
     lines += _wall_time_lines(results)
 

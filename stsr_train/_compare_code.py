@@ -1,0 +1,93 @@
+"""A frozen copy of the project's Python packages for the runs of one sweep.
+
+A sweep runs for hours while the working tree may change under it (a checkout, an edit). Each run would otherwise
+import whatever code is on disk when it starts, and one table would mix trainer versions. ``freeze_code`` copies the
+packages into ``<out>/code/<digest>/`` once; the jobs run with that folder first on ``PYTHONPATH`` and as their working
+directory, and every completion marker records the digest, so the results page can say which code produced a run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["PACKAGES", "CodeSnapshot", "code_digest", "freeze_code"]
+
+PACKAGES: tuple[str, ...] = ("stsr_train", "sim_node", "stsr_ros")
+"""Top-level packages of the project that a run may import."""
+
+_SUFFIXES = (".py", ".json", ".typed")
+
+
+@dataclass(frozen=True)
+class CodeSnapshot:
+    """Where the frozen packages are and the digest of their contents."""
+
+    path: Path
+    digest: str
+
+
+def _files(root: Path) -> list[Path]:
+    found = []
+    for package in PACKAGES:
+        base = root / package
+        if base.is_dir():
+            found += [
+                p for p in base.rglob("*") if p.is_file() and p.suffix in _SUFFIXES and "__pycache__" not in p.parts
+            ]
+    return sorted(found)
+
+
+def code_digest(root: Path) -> str:
+    """SHA-256 (first 12 hex digits) over the relative paths and bytes of the packages' source and data files."""
+    h = hashlib.sha256()
+    for path in _files(root):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(b"\0")
+        h.update(path.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()[:12]
+
+
+def _git_state(root: Path) -> dict[str, str]:
+    """Commit and whether the packages differ from it; empty where git is not available."""
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", *PACKAGES],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    return {"git_commit": commit, "git_dirty": "yes" if dirty else "no"}
+
+
+def freeze_code(root: Path, out: Path) -> CodeSnapshot:
+    """Copy the packages under ``root`` into ``out/code/<digest>`` (once per digest) and return the snapshot."""
+    digest = code_digest(root)
+    dest = out / "code" / digest
+    if not (dest / "SNAPSHOT.json").is_file():
+        tmp = out / "code" / f".{digest}.tmp"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        for path in _files(root):
+            target = tmp / path.relative_to(root)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, target)
+        info = {"digest": digest, "frozen": time.strftime("%Y-%m-%dT%H:%M:%S"), "source": str(root), **_git_state(root)}
+        (tmp / "SNAPSHOT.json").write_text(json.dumps(info, indent=1) + "\n")
+        if dest.exists():
+            shutil.rmtree(dest)
+        tmp.replace(dest)
+    return CodeSnapshot(dest, digest)

@@ -1,0 +1,44 @@
+"""Frozen code: a sweep's jobs import the copy taken at grid start, not later edits of the working tree."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from stsr_train._compare_code import code_digest, freeze_code
+from stsr_train._compare_exec import execute_job
+from stsr_train._compare_grid import Job
+
+
+def _tree(root: Path, value: int) -> None:
+    package = root / "stsr_train"
+    package.mkdir(parents=True, exist_ok=True)
+    (package / "__init__.py").write_text("")
+    (package / "marker.py").write_text(f"VALUE = {value}\n")
+
+
+def test_jobs_import_the_frozen_copy(tmp_path: Path) -> None:
+    root, out = tmp_path / "repo", tmp_path / "out"
+    _tree(root, 1)
+    snapshot = freeze_code(root, out)
+    _tree(root, 2)  # an edit after the grid started
+    assert code_digest(root) != snapshot.digest
+    job_dir = out / "job"
+    code = (
+        f"import pathlib, stsr_train.marker as m; pathlib.Path({str(job_dir / 'value.txt')!r}).write_text(str(m.VALUE))"
+    )
+    job = Job("j", "train", (sys.executable, "-c", code), job_dir, (job_dir / "value.txt",))
+    assert execute_job(job, code=snapshot).status == "done"
+    assert (job_dir / "value.txt").read_text() == "1"
+    assert json.loads(job.marker_path.read_text())["code"] == snapshot.digest
+
+
+def test_freezing_twice_reuses_the_snapshot(tmp_path: Path) -> None:
+    root, out = tmp_path / "repo", tmp_path / "out"
+    _tree(root, 1)
+    first = freeze_code(root, out)
+    second = freeze_code(root, out)
+    assert first == second
+    assert (first.path / "stsr_train" / "marker.py").read_text() == "VALUE = 1\n"
+    assert json.loads((first.path / "SNAPSHOT.json").read_text())["digest"] == first.digest
