@@ -5,13 +5,15 @@
 1. End-to-end `train()` on 3s5z (STSR, default settings: 16 worlds, 2 updates per rollout, forward-model pretraining
    and greedy evaluation included) against the same harness run pymarl-style (one world, one update per episode),
    plus a throughput-oriented setting (32 worlds, one update per rollout). Env steps are summed over worlds.
-2. One learner update on 32 episodes of 3s5z_vs_3s6z for STSR and QMIX, with a cProfile breakdown of where it goes.
+2. One learner update on 32 episodes of 3s5z_vs_3s6z for STSR and QMIX (timed without the profiler), and a
+   cProfile breakdown of where it goes (profiled separately; cProfile adds overhead to the small calls).
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import inspect
 import json
 import platform
 import pstats
@@ -29,21 +31,29 @@ sys.path.insert(0, str(ROOT))
 from stsr_train.buffer import EpisodeBatch  # noqa: E402
 from stsr_train.config import TrainConfig  # noqa: E402
 from stsr_train.env_factory import build_env  # noqa: E402
-from stsr_train.learner import Learner  # noqa: E402
+from stsr_train.intrinsic import compute_intrinsic_rewards  # noqa: E402
+from stsr_train.learner import Learner, td_lambda_targets  # noqa: E402
+from stsr_train.mixers import QMixer  # noqa: E402
+from stsr_train.networks import AgentNetwork  # noqa: E402
 from stsr_train.rollout import run_episodes  # noqa: E402
 from stsr_train.trainer import train  # noqa: E402
 
-# (label, file suffix, function names): cumulative cProfile time of these functions makes up the update
+# (label, functions): cumulative cProfile time of exactly these functions (nested calls are inside, not added)
 PARTS = (
-    ("forward_model_update (Eq. 1, predictor branch)", "learner.py", ("forward_model_update",)),
-    ("compute_intrinsic_rewards (Eqs. 2-3)", "intrinsic.py", ("compute_intrinsic_rewards",)),
-    ("agent network forward (online + target unroll)", "networks.py", ("forward",)),
-    ("mixer (online + target + p_i^m)", "mixers.py", ("forward", "agent_weights")),
-    ("td_lambda_targets", "learner.py", ("td_lambda_targets",)),
-    ("backward of the TD loss", "_tensor.py", ("backward",)),
-    ("optimizer step", "adam.py", ("step",)),
-    ("clip_grad_norm_", "clip_grad.py", ("clip_grad_norm_",)),
+    ("forward_model_update (Eq. 1, predictor branch)", (Learner.forward_model_update,)),
+    ("compute_intrinsic_rewards (Eqs. 2-3)", (compute_intrinsic_rewards,)),
+    ("agent network unroll (online + target)", (AgentNetwork.forward,)),
+    ("QMIX mixer (online + target) and p_i^m", (QMixer.forward, QMixer.agent_weights)),
+    ("td_lambda_targets", (td_lambda_targets,)),
+    ("backward of the TD loss", (torch.Tensor.backward,)),
+    ("optimizer step (Adam)", (torch.optim.Adam.step,)),
+    ("clip_grad_norm_", (torch.nn.utils.clip_grad_norm_,)),
 )
+
+
+def _code_key(function: object) -> tuple[str, int, str]:
+    code = inspect.unwrap(function).__code__  # type: ignore[arg-type, attr-defined]
+    return (code.co_filename, code.co_firstlineno, code.co_name)
 
 
 def end_to_end(label: str, method: str, budget: int, **overrides: int) -> dict[str, object]:
@@ -79,21 +89,20 @@ def one_update(method: str, repeats: int) -> dict[str, object]:
     episodes = run_episodes(env, learner.agent, list(range(32)), 0.5, np.random.default_rng(0)).episodes
     batch = EpisodeBatch.from_arrays(episodes)
     learner.train_step(batch, 0)  # warm-up
-    profiler = cProfile.Profile()
     started = time.perf_counter()
+    for _ in range(repeats):
+        learner.train_step(batch, 0)
+    per_update = (time.perf_counter() - started) / repeats
+    profiler = cProfile.Profile()
     profiler.enable()
     for _ in range(repeats):
         learner.train_step(batch, 0)
     profiler.disable()
-    per_update = (time.perf_counter() - started) / repeats
     stats = pstats.Stats(profiler)
     breakdown = {}
-    for label, suffix, functions in PARTS:
-        total = sum(
-            cumulative
-            for (filename, _, function), (_, _, _, cumulative, _) in stats.stats.items()  # type: ignore[attr-defined]
-            if filename.endswith(suffix) and function in functions
-        )
+    for label, functions in PARTS:
+        keys = {_code_key(f) for f in functions}
+        total = sum(entry[3] for key, entry in stats.stats.items() if key in keys)  # type: ignore[attr-defined]
         breakdown[label] = round(1000 * total / repeats, 2)
     return {
         "method": method,
