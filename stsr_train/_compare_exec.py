@@ -324,11 +324,18 @@ class GridProgress:
 def run_jobs(
     jobs: Sequence[Job],
     backend: Backend,
+    *,
     status_path: Path | None = None,
     report_every_s: float = 30.0,
     stream: TextIO = sys.stderr,
+    start_deadline_s: float | None = None,
 ) -> GridProgress:
-    """Run every job not yet complete, requirements first; failures are recorded and the rest go on."""
+    """Run every job not yet complete, requirements first; failures are recorded and the rest go on.
+
+    With ``start_deadline_s``, no job starts later than that many seconds after the call: the ones still waiting
+    are recorded as ``skipped`` (not started), the running ones finish. A sweep that must end by a given time uses
+    this as its stated, pre-committed cut.
+    """
     ids = [j.job_id for j in jobs]
     if len(set(ids)) != len(ids):
         raise CompareError("two jobs share an id; a grid names each (scenario, variant, seed) once")
@@ -344,11 +351,23 @@ def run_jobs(
             progress.mark_cached(job)
         else:
             waiting.append(job)
+    # Jobs that wait on others (transfer, representation) go first once ready: they are short, and a start deadline
+    # should not cut the analysis of runs that already finished.
+    waiting.sort(key=lambda j: not j.requires)
     ok = {"done", "cached"}
     running = 0
     last_report = -float("inf")
+    started = time.monotonic()
     try:
         while waiting or running:
+            if start_deadline_s is not None and waiting and time.monotonic() - started > start_deadline_s:
+                for job in waiting:
+                    progress.record(
+                        JobResult(
+                            job.job_id, "skipped", None, 0.0, f"not started: start deadline {start_deadline_s:.0f} s"
+                        )
+                    )
+                waiting = []
             for job in list(waiting):
                 req_states = [progress.state[r] for r in job.requires]
                 if any(s in ("failed", "skipped") for s in req_states):

@@ -100,6 +100,8 @@ class ScenarioSpec:
     """Greedy episodes per evaluation; ``None`` lets the trainer use its default."""
     why: str = ""
     """The reasoning behind the budget, quoted on the results page."""
+    train_args: tuple[str, ...] = ()
+    """Extra trainer flags for every run of this scenario (every method alike), e.g. an exploration schedule."""
 
 
 @dataclass(frozen=True)
@@ -238,6 +240,7 @@ def _scenario_from_json(name: str, obj: dict[str, Any], where: str) -> ScenarioS
         "eval_interval_steps",
         "eval_episodes",
         "why",
+        "train_args",
     }
     _check_keys(obj, allowed, where)
     if not _NAME.match(name):
@@ -251,6 +254,9 @@ def _scenario_from_json(name: str, obj: dict[str, Any], where: str) -> ScenarioS
     metric = obj.get("metric", "win_rate")
     if metric not in ("win_rate", "return"):
         raise CompareError(f"{where}: metric={metric!r}; use 'win_rate' or 'return'")
+    train_args = obj.get("train_args", [])
+    if not isinstance(train_args, list) or not all(isinstance(a, str) for a in train_args):
+        raise CompareError(f"{where}: train_args={train_args!r} must be a list of strings (trainer flags)")
     env = obj.get("env")
     if env is not None and (not isinstance(env, str) or ":" not in env):
         raise CompareError(f"{where}: env={env!r} must be 'package.module:factory'")
@@ -264,6 +270,7 @@ def _scenario_from_json(name: str, obj: dict[str, Any], where: str) -> ScenarioS
         eval_interval_steps=obj.get("eval_interval_steps"),
         eval_episodes=obj.get("eval_episodes"),
         why=str(obj.get("why", "")),
+        train_args=tuple(train_args),
     )
 
 
@@ -372,6 +379,7 @@ def train_argv(run: RunSpec, run_dir: Path) -> tuple[str, ...]:
         argv += ["--eval-interval-steps", str(scenario.eval_interval_steps)]
     if scenario.eval_episodes is not None:
         argv += ["--eval-episodes", str(scenario.eval_episodes)]
+    argv += scenario.train_args
     return _trainer(*argv)
 
 

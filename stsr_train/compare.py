@@ -71,6 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run the working tree's code as it is when each run starts, instead of a copy frozen at grid start",
     )
+    how.add_argument(
+        "--start-deadline-min",
+        type=float,
+        help="start no job later than this many minutes after launch; jobs not started are listed as not run",
+    )
     how.add_argument("--no-run", action="store_true", help="run nothing; aggregate what is complete")
     how.add_argument("--dry-run", action="store_true", help="print the jobs and their commands, run nothing")
     how.add_argument("--report-every", type=float, default=30.0, help="seconds between progress lines (default 30)")
@@ -209,7 +214,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if args.ray is not None
                 else LocalBackend(args.workers, timeout_s=args.job_timeout, code=code)
             )
-            progress = run_jobs(jobs, backend, status_path=out / "grid_status.json", report_every_s=args.report_every)
+            progress = run_jobs(
+                jobs,
+                backend,
+                status_path=out / "grid_status.json",
+                report_every_s=args.report_every,
+                start_deadline_s=None if args.start_deadline_min is None else 60 * args.start_deadline_min,
+            )
             failed = progress.counts()["failed"] + progress.counts()["skipped"]
         if args.report is not None:
             reading = args.reading

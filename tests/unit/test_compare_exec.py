@@ -137,3 +137,13 @@ def test_ray_local_runs_the_same_jobs(tmp_path: Path) -> None:
     progress = run_jobs(jobs, RayBackend("local", num_cpus=2), stream=stream)
     assert progress.state == {"r1": "done", "r2": "failed", "r3": "done"}
     assert "ray job failed" in stream.getvalue()
+
+
+def test_start_deadline_leaves_later_jobs_not_run(tmp_path: Path) -> None:
+    slow = "import time; time.sleep(1.0); " + _writes(tmp_path, "a")
+    jobs = [_job(tmp_path, "a", slow), *(_job(tmp_path, n, _writes(tmp_path, n)) for n in ("b", "c"))]
+    stream = io.StringIO()
+    # one worker: a starts at once; when it ends (after 1 s) the 0.5 s deadline has passed, so b and c never start
+    progress = run_jobs(jobs, LocalBackend(workers=1), stream=stream, start_deadline_s=0.5)
+    assert progress.state == {"a": "done", "b": "skipped", "c": "skipped"}
+    assert "skipped b: not started: start deadline 0 s" in stream.getvalue()

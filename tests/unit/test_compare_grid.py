@@ -25,7 +25,11 @@ def _grid(**over: Any) -> dict[str, Any]:
         "seeds": [0, 1, 2],
         "scenarios": {
             "3s5z_vs_3s6z": {"budget_steps": 1000, "composition": "heterogeneous"},
-            "5m_vs_6m": {"budget_steps": 500, "composition": "homogeneous"},
+            "5m_vs_6m": {
+                "budget_steps": 500,
+                "composition": "homogeneous",
+                "train_args": ["--exploration.epsilon-anneal-steps", "100"],
+            },
         },
         "sections": [
             {"name": "main", "scenarios": ["3s5z_vs_3s6z", "5m_vs_6m"], "variants": ["stsr", "qmix"]},
@@ -88,6 +92,10 @@ def test_expand_jobs_builds_trainer_commands_and_dependencies(tmp_path: Path) ->
     assert str(jobs["train:3s5z_vs_3s6z/stsr/seed2"].directory) in transfer.argv
     assert jobs["represent:3s5z_vs_3s6z/stsr/seed0"].requires == ("train:3s5z_vs_3s6z/stsr/seed0",)
     assert len(jobs) == 15 + 3 + 1
+    assert jobs["train:5m_vs_6m/qmix/seed0"].argv[-2:] == (
+        "--exploration.epsilon-anneal-steps",
+        "100",
+    )
 
 
 @pytest.mark.parametrize(
@@ -144,3 +152,17 @@ def test_adhoc_grid_aliases_external_envs_and_needs_a_budget() -> None:
     assert spec.metric == "return"
     with pytest.raises(CompareError, match=r"scenario 'no_such_map' has no preset budget"):
         adhoc_grid("x", scenarios=["no_such_map"], methods=["stsr"], seeds=[0], budget_steps=None)
+
+
+def test_shipped_paper_grid_is_valid_and_meets_the_issue_minimum(tmp_path: Path) -> None:
+    grid = load_grid(Path(__file__).resolve().parents[2] / "experiments" / "paper_grid.json")
+    assert len(grid.seeds) >= 3
+    main = next(s for s in grid.sections if s.name == "main")
+    compositions = [grid.scenarios[s].composition for s in main.scenarios]
+    assert compositions.count("heterogeneous") >= 3
+    assert "homogeneous" in compositions
+    assert any(grid.scenarios[s].env is not None for s in main.scenarios)  # an external PettingZoo env
+    assert {v.name for v in main.variants} == {"stsr", "qmix", "vdn", "iql", "independent"}
+    ablation = next(s for s in grid.sections if s.name == "ablation")
+    assert len(ablation.variants) == 6
+    assert len(expand_jobs(grid, tmp_path)) == 120 + 9 + 3
