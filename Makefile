@@ -22,7 +22,7 @@ TORCH_PIP_ARGS ?=
 PIP_VERSION := pip==26.3
 EXTRAS := train,ros,ray,dev
 
-PROJECT_INPUTS := pyproject.toml $(shell find ros_resources -type f 2>/dev/null)
+PROJECT_INPUTS := pyproject.toml $(shell find ros_resources -type f 2>/dev/null) stsr_ros/launch/team.launch.py
 MSGS_INPUTS := $(wildcard msg_schemas/msg/*.msg) msg_schemas/CMakeLists.txt msg_schemas/package.xml msg_schemas/pyproject.toml
 
 # Every test and local run of ROS nodes keeps DDS discovery on loopback. pytest collects the three tiers under
@@ -49,7 +49,7 @@ $(VENV)/.stamp-torch: $(VENV)/.stamp-venv
 	touch $@
 
 # Editable, so the checkout is what runs; hatchling's shared-data also puts the ROS index markers, package.xml
-# files and lib/<pkg>/<exe> shims under .venv (re-run when ros_resources/ changes: shared-data is copied).
+# files, lib/<pkg>/<exe> shims and share/stsr_ros/launch/ under .venv (re-run when they change: shared-data is copied).
 $(VENV)/.stamp-project: $(VENV)/.stamp-torch $(PROJECT_INPUTS)
 	$(PIP) install -e '.[$(EXTRAS)]'
 	touch $@

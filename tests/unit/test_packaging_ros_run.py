@@ -1,8 +1,11 @@
-"""`ros2 run <pkg> <exe>` resolves for stsr_ros and sim_node, in the editable venv and in a regular install.
+"""`ros2 run <pkg> <exe>` and `ros2 launch stsr_ros team.launch.py` resolve, in the editable venv and in a regular
+install.
 
 There is no ros2cli here, so the test resolves executables the way ros2run does it
 (ros2run/api/__init__.py, Jazzy): ``ament_index_python.get_package_prefix(pkg)``, then every executable file under
 ``<prefix>/lib/<pkg>/`` (folders starting with '.' skipped) whose basename is the executable name, exactly one.
+Launch files the way ros2launch does it (``get_share_file_path_from_package``, Jazzy):
+``get_package_share_directory(pkg)``, then every file under it whose basename is the file name, exactly one.
 """
 
 from __future__ import annotations
@@ -11,11 +14,12 @@ import os
 import subprocess
 import sys
 import sysconfig
+from collections.abc import Callable
 from importlib.metadata import distribution
 from pathlib import Path
 
 import pytest
-from ament_index_python.packages import get_package_prefix
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -28,21 +32,38 @@ EXECUTABLES = [
 ]
 
 
+# (ROS package, launch file): what `ros2 launch <pkg> <file>` must find under share/<pkg>/, and its source.
+LAUNCH_FILES = [("stsr_ros", "team.launch.py", REPO / "stsr_ros" / "launch" / "team.launch.py")]
+
+
 class ResolutionError(Exception):
-    """ros2run would fail to pick one executable."""
+    """ros2run would fail to pick one executable, or ros2launch one launch file."""
 
 
-def resolve_like_ros2run(package: str, executable: str, ament_prefix_path: str) -> Path:
-    """The path `ros2 run package executable` would run with this AMENT_PREFIX_PATH."""
+def _with_ament_prefix_path(ament_prefix_path: str, lookup: Callable[[str], str], package: str) -> str:
     old = os.environ.get("AMENT_PREFIX_PATH")
     os.environ["AMENT_PREFIX_PATH"] = ament_prefix_path
     try:
-        prefix = get_package_prefix(package)
+        return lookup(package)
     finally:
         if old is None:
             del os.environ["AMENT_PREFIX_PATH"]
         else:
             os.environ["AMENT_PREFIX_PATH"] = old
+
+
+def resolve_launch_file_like_ros2launch(package: str, file_name: str, ament_prefix_path: str) -> Path:
+    """The file `ros2 launch package file_name` would load with this AMENT_PREFIX_PATH."""
+    share = _with_ament_prefix_path(ament_prefix_path, get_package_share_directory, package)
+    candidates = [os.path.join(root, name) for root, _, files in os.walk(share) for name in files if name == file_name]
+    if len(candidates) != 1:
+        raise ResolutionError(f"{package} {file_name}: {len(candidates)} candidates {candidates!r} under {share!r}")
+    return Path(candidates[0])
+
+
+def resolve_like_ros2run(package: str, executable: str, ament_prefix_path: str) -> Path:
+    """The path `ros2 run package executable` would run with this AMENT_PREFIX_PATH."""
+    prefix = _with_ament_prefix_path(ament_prefix_path, get_package_prefix, package)
     base = os.path.join(prefix, "lib", package)
     candidates: list[str] = []
     for dirpath, dirnames, filenames in os.walk(base):
@@ -133,3 +154,24 @@ def test_shim_names_the_fix_when_the_console_script_is_missing(tmp_path: Path) -
 def test_unknown_executable_does_not_resolve() -> None:
     with pytest.raises(ResolutionError, match=r"stsr_ros trainer: 0 candidates"):
         resolve_like_ros2run("stsr_ros", "trainer", sys.prefix)
+
+
+@pytest.mark.parametrize(("package", "file_name", "source"), LAUNCH_FILES)
+def test_editable_venv_resolves_the_launch_file(package: str, file_name: str, source: Path) -> None:
+    path = resolve_launch_file_like_ros2launch(package, file_name, sys.prefix)
+    assert path == Path(sys.prefix) / "share" / package / "launch" / file_name
+    assert path.read_bytes() == source.read_bytes(), "the installed launch file is stale: re-run `make install`"
+
+
+@pytest.mark.parametrize(("package", "file_name", "source"), LAUNCH_FILES)
+def test_regular_install_resolves_the_launch_file(
+    regular_prefix: Path, package: str, file_name: str, source: Path
+) -> None:
+    path = resolve_launch_file_like_ros2launch(package, file_name, f"{regular_prefix}{os.pathsep}{sys.prefix}")
+    assert path == regular_prefix / "share" / package / "launch" / file_name
+    assert path.read_bytes() == source.read_bytes()
+
+
+def test_unknown_launch_file_does_not_resolve() -> None:
+    with pytest.raises(ResolutionError, match=r"stsr_ros robots.launch.py: 0 candidates"):
+        resolve_launch_file_like_ros2launch("stsr_ros", "robots.launch.py", sys.prefix)
