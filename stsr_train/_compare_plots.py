@@ -17,27 +17,31 @@ __all__ = ["plot_section"]
 _LABELS = {"win_rate": "test win rate", "return": "test return"}
 
 
-def plot_section(results: GridResults, section: SectionSpec, path: Path) -> Path:
-    """One panel per scenario, one line (median over seeds) and band (IQR) per variant; writes a PNG."""
+def plot_section(results: GridResults, section: SectionSpec, path: Path, metric: str | None = None) -> Path:
+    """One panel per scenario, one line (median over seeds) and band (IQR) per variant; writes a PNG.
+
+    ``metric`` (``win_rate`` or ``return``) overrides each scenario's headline metric.
+    """
     n = len(section.scenarios)
     cols = min(3, n)
     rows = (n + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.4 * rows), squeeze=False)
     for ax, scenario in zip(axes.flat, section.scenarios, strict=False):
         spec = results.grid.scenarios[scenario]
+        shown = metric if metric is not None else spec.metric
         for variant in section.variants:
             curves = results.seed_curves(scenario, variant)
             if not curves:
                 continue
-            band = curve_band(curves, spec.metric, spec.budget_steps)
-            scale = 100.0 if spec.metric == "win_rate" else 1.0
+            band = curve_band(curves, shown, spec.budget_steps)
+            scale = 100.0 if shown == "win_rate" else 1.0
             (line,) = ax.plot(band["steps"], scale * band["median"], label=f"{variant.name} (n={len(curves)})")
             ax.fill_between(
                 band["steps"], scale * band["q25"], scale * band["q75"], color=line.get_color(), alpha=0.18, lw=0
             )
         ax.set_title(f"{scenario} ({spec.composition})", fontsize=10)
         ax.set_xlabel("env steps")
-        ax.set_ylabel(_LABELS[spec.metric] + (" (%)" if spec.metric == "win_rate" else ""))
+        ax.set_ylabel(_LABELS[shown] + (" (%)" if shown == "win_rate" else ""))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
     for ax in list(axes.flat)[n:]:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -48,7 +49,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run a grid of training runs (skipping complete ones), aggregate them and write a results page.",
     )
     what = p.add_argument_group("what to run (a grid file, or scenarios x methods x seeds)")
-    what.add_argument("--grid", type=Path, help="grid file with per-scenario budgets, e.g. experiments/paper_grid.json")
+    what.add_argument(
+        "--grid",
+        type=Path,
+        action="append",
+        help="grid file with per-scenario budgets, e.g. experiments/paper_grid.json; repeat to run/report several",
+    )
     what.add_argument("--sections", nargs="+", help="only these sections of the grid file (default: all)")
     what.add_argument("--scenarios", nargs="+", help="scenario names or external envs 'package.module:factory'")
     what.add_argument("--methods", nargs="+", help="methods or ablations: stsr qmix vdn iql independent stsr-no-re ...")
@@ -60,7 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     what.add_argument("--eval-episodes", type=int, help="greedy episodes per evaluation (ad-hoc grids)")
     what.add_argument("--name", default="compare", help="name of an ad-hoc grid (default: compare)")
     how = p.add_argument_group("how to run")
-    how.add_argument("--out", type=Path, help="output folder (default: runs/compare/<grid name>)")
+    how.add_argument(
+        "--out", type=Path, help="output folder (default: runs/compare/<grid name>); with several grids, their parent"
+    )
     how.add_argument("--workers", type=int, help="local worker processes (default: os.cpu_count())")
     how.add_argument(
         "--ray", metavar="ADDRESS", help="run as Ray tasks: 'local' starts a local instance, else an address"
@@ -74,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     how.add_argument(
         "--start-deadline-min",
         type=float,
-        help="start no job later than this many minutes after launch; jobs not started are listed as not run",
+        help="start no job later than this many minutes after launch (over all grids); jobs not started are listed",
     )
     how.add_argument("--no-run", action="store_true", help="run nothing; aggregate what is complete")
     how.add_argument("--dry-run", action="store_true", help="print the jobs and their commands, run nothing")
@@ -153,25 +161,30 @@ def select_sections(grid: GridSpec, names: Sequence[str]) -> GridSpec:
     return GridSpec(grid.name, grid.seeds, grid.scenarios, sections, transfer, represent, grid.notes, grid.source)
 
 
-def _resolve_grid(args: argparse.Namespace) -> GridSpec:
-    if args.grid is not None:
+def _resolve_grids(args: argparse.Namespace) -> list[GridSpec]:
+    if args.grid:
         if args.scenarios or args.methods or args.budget_steps is not None:
             raise CompareError("give either --grid FILE or --scenarios/--methods/--budget-steps, not both")
-        grid = load_grid(args.grid)
+        grids = [load_grid(path) for path in args.grid]
         if args.seeds:
-            raise CompareError(f"--seeds {args.seeds!r} with --grid: the grid file fixes its seeds {grid.seeds!r}")
-        return select_sections(grid, args.sections) if args.sections else grid
+            raise CompareError(f"--seeds {args.seeds!r} with --grid: a grid file fixes its own seeds")
+        names = [g.name for g in grids]
+        if len(set(names)) != len(names):
+            raise CompareError(f"grid names {names!r} repeat; each grid needs its own name (its output folder)")
+        return [select_sections(g, args.sections) if args.sections else g for g in grids]
     if not args.scenarios or not args.methods:
         raise CompareError("say what to run: --grid FILE, or --scenarios ... --methods ... [--seeds ...]")
-    return adhoc_grid(
-        args.name,
-        scenarios=args.scenarios,
-        methods=args.methods,
-        seeds=args.seeds or [0, 1, 2],
-        budget_steps=args.budget_steps,
-        eval_interval_steps=args.eval_interval_steps,
-        eval_episodes=args.eval_episodes,
-    )
+    return [
+        adhoc_grid(
+            args.name,
+            scenarios=args.scenarios,
+            methods=args.methods,
+            seeds=args.seeds or [0, 1, 2],
+            budget_steps=args.budget_steps,
+            eval_interval_steps=args.eval_interval_steps,
+            eval_episodes=args.eval_episodes,
+        )
+    ]
 
 
 def _record_command(out: Path, argv: Sequence[str]) -> list[str]:
@@ -193,41 +206,55 @@ def _print_jobs(jobs: Sequence[Job]) -> None:
         print(f"{job.job_id} [{state}]{needs}\n    {shlex.join(job.argv)}")
 
 
+def _out_folder(args: argparse.Namespace, grid: GridSpec, several: bool) -> Path:
+    """``--out`` itself for one grid, ``--out/<name>`` for several; default ``runs/compare/<name>``."""
+    base: Path | None = args.out
+    if base is None:
+        return (Path("runs") / "compare" / grid.name).resolve()
+    return (base / grid.name if several else base).resolve()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(args_list)
+    failed = 0
     try:
-        grid = _resolve_grid(args)
-        out: Path = (args.out if args.out is not None else Path("runs") / "compare" / grid.name).resolve()
-        jobs = expand_jobs(grid, out)
+        grids = _resolve_grids(args)
+        planned = [(grid, _out_folder(args, grid, len(grids) > 1)) for grid in grids]
+        expanded = [(grid, out, expand_jobs(grid, out)) for grid, out in planned]
         if args.dry_run:
-            _print_jobs(jobs)
+            for _, _, jobs in expanded:
+                _print_jobs(jobs)
             return 0
-        commands = _record_command(out, args_list)
-        failed = 0
+        commands: list[str] = []
+        for _, out, _ in expanded:
+            commands += [c for c in _record_command(out, args_list) if c not in commands]
         if not args.no_run:
-            code = None if args.live_code else freeze_code(PROJECT_ROOT, out)
-            if code is not None:
-                print(f"[compare] runs import the code frozen in {code.path}", file=sys.stderr)
-            backend = (
-                RayBackend(args.ray, num_cpus=args.workers, timeout_s=args.job_timeout, code=code)
-                if args.ray is not None
-                else LocalBackend(args.workers, timeout_s=args.job_timeout, code=code)
-            )
-            progress = run_jobs(
-                jobs,
-                backend,
-                status_path=out / "grid_status.json",
-                report_every_s=args.report_every,
-                start_deadline_s=None if args.start_deadline_min is None else 60 * args.start_deadline_min,
-            )
-            failed = progress.counts()["failed"] + progress.counts()["skipped"]
+            deadline = None if args.start_deadline_min is None else time.monotonic() + 60 * args.start_deadline_min
+            for grid, out, jobs in expanded:
+                code = None if args.live_code else freeze_code(PROJECT_ROOT, out)
+                if code is not None:
+                    print(f"[compare] grid {grid.name!r}: runs import the code frozen in {code.path}", file=sys.stderr)
+                backend = (
+                    RayBackend(args.ray, num_cpus=args.workers, timeout_s=args.job_timeout, code=code)
+                    if args.ray is not None
+                    else LocalBackend(args.workers, timeout_s=args.job_timeout, code=code)
+                )
+                progress = run_jobs(
+                    jobs,
+                    backend,
+                    status_path=out / "grid_status.json",
+                    report_every_s=args.report_every,
+                    start_deadline_s=None if deadline is None else max(0.0, deadline - time.monotonic()),
+                )
+                failed += progress.counts()["failed"] + progress.counts()["skipped"]
         if args.report is not None:
             reading = args.reading
-            if reading is None and grid.source is not None:
-                reading = grid.source.with_name(grid.source.stem + "_reading.md")
-            results = collect(grid, out, jobs)
-            page = write_results_page(results, jobs, args.report, commands, reading)
+            first = grids[0].source
+            if reading is None and first is not None:
+                reading = first.with_name(first.stem + "_reading.md")
+            collected = [(collect(grid, out, jobs), jobs) for grid, out, jobs in expanded]
+            page = write_results_page(collected, args.report, commands, reading)
             print(f"[compare] wrote {page}", file=sys.stderr)
     except CompareError as exc:
         print(f"compare: error: {exc}", file=sys.stderr)

@@ -110,13 +110,13 @@ def test_results_page_from_a_grid_folder(tmp_path: Path) -> None:
     )
     results = collect(grid, out, jobs)
     page = write_results_page(
-        results, jobs, tmp_path / "docs" / "RESULTS.md", ["python -m stsr_train compare --grid g.json"]
+        [(results, jobs)], tmp_path / "docs" / "RESULTS.md", ["python -m stsr_train compare --grid g.json"]
     )
     text = page.read_text()
     assert "python -m stsr_train compare --grid g.json" in text
     assert "| 3s5z_vs_3s6z (win %) | 90 [85, 95] n=3 | 20 [15, 25] n=3 |" in text
     assert "| swc (return) | -4.00 [-4.50, -3.50] n=3 | -4.50 [-4.75, -4.25] n=2 |" in text
-    assert "**3s5z_vs_3s6z**: stsr wins" in text
+    assert "**3s5z_vs_3s6z**: stsr win rate: wins (IQR above the best baseline, qmix); return: ties" in text
     assert "| 4s5z_vs_4s6z | 50 [50, 50] | 1.50 [1.50, 1.50] | 3 |" in text
     assert "`train:swc/qmix/seed2`: exited with code 1" in text
     assert "paper scale would be 2M steps" in text
