@@ -187,15 +187,23 @@ def _resolve_grids(args: argparse.Namespace) -> list[GridSpec]:
     ]
 
 
+def _command_line(argv: Sequence[str]) -> str:
+    return shlex.join(["python", "-m", "stsr_train", "compare", *argv])
+
+
+def _recorded_commands(out: Path) -> list[str]:
+    path = out / "commands.txt"
+    return path.read_text().splitlines() if path.is_file() else []
+
+
 def _record_command(out: Path, argv: Sequence[str]) -> list[str]:
     """Append this invocation to ``<out>/commands.txt`` and return every distinct command so far, in order."""
     out.mkdir(parents=True, exist_ok=True)
-    path = out / "commands.txt"
-    line = shlex.join(["python", "-m", "stsr_train", "compare", *argv])
-    previous = path.read_text().splitlines() if path.is_file() else []
+    line = _command_line(argv)
+    previous = _recorded_commands(out)
     if line not in previous:
         previous.append(line)
-        path.write_text("\n".join(previous) + "\n")
+        (out / "commands.txt").write_text("\n".join(previous) + "\n")
     return previous
 
 
@@ -226,9 +234,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             for _, _, jobs in expanded:
                 _print_jobs(jobs)
             return 0
+        # <out>/commands.txt keeps the invocations that ran jobs; a report-only invocation is quoted, not recorded.
         commands: list[str] = []
         for _, out, _ in expanded:
-            commands += [c for c in _record_command(out, args_list) if c not in commands]
+            recorded = _record_command(out, args_list) if not args.no_run else _recorded_commands(out)
+            commands += [c for c in recorded if c not in commands]
+        this = _command_line(args_list)
+        if this not in commands:
+            commands.append(this)
         if not args.no_run:
             deadline = None if args.start_deadline_min is None else time.monotonic() + 60 * args.start_deadline_min
             for grid, out, jobs in expanded:

@@ -96,20 +96,18 @@ def _verdicts(results: GridResults, section: SectionSpec, reference: Variant) ->
 
 
 def _ablation_verdicts(results: GridResults, section: SectionSpec, reference: Variant) -> list[str]:
-    """Per scenario and switch: does the full method beat the ablated one (same IQR rule, return and headline)?"""
+    """Per scenario and switch: full method against the ablated one by the same IQR rule, on return."""
     lines = []
     for scenario in section.scenarios:
-        spec = results.grid.scenarios[scenario]
+        full = results.summary(scenario, reference, "return")
         parts = []
         for variant in section.variants:
             if variant == reference:
                 continue
-            full = results.summary(scenario, reference, "return")
-            word = verdict(full, {variant.name: results.summary(scenario, variant, "return")}).split(" ", 1)[0]
-            parts.append(f"vs {variant.ablation}: {word}")
-        lines.append(
-            f"- **{scenario}** (full {reference.name} on return; {spec.metric} in the table): " + ", ".join(parts)
-        )
+            ablated = results.summary(scenario, variant, "return")
+            word = verdict(full, {variant.name: ablated})
+            parts.append(f"{variant.ablation}: {'no data' if word == 'no data' else word.split(' ', 1)[0]}")
+        lines.append(f"- **{scenario}**: full {reference.name} against " + ", ".join(parts))
     return lines
 
 
@@ -238,7 +236,11 @@ def _grid_part(results: GridResults, jobs: Sequence[Job], fig_dir: Path, rel: st
             lines += ["", "Verdict by the fixed rule (STSR against the best other line of this table):", ""]
             lines += _verdicts(results, section, reference)
         elif reference is not None:
-            lines += ["", "Verdict by the fixed rule (full STSR against each ablation, on return):", ""]
+            lines += [
+                "",
+                "Verdict by the fixed rule on test return (`wins` = full STSR's IQR above the ablation's):",
+                "",
+            ]
             lines += _ablation_verdicts(results, section, reference)
         lines += ["", f"![{section.title}]({rel}/{png.name})"]
         if has_wins:
