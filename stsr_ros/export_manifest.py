@@ -106,6 +106,9 @@ class ExportManifest:
     state_size: int
     episode_limit: int
     types: tuple[TypePolicyManifest, ...]
+    source_model_version: str = ""
+    """The run's model version the policies come from (``model_versions/vNNNN``, written by ``retrain-model``); empty:
+    the training checkpoint at ``source_step``."""
     format: str = MANIFEST_FORMAT
     format_version: int = MANIFEST_FORMAT_VERSION
     extras: dict[str, Any] = field(default_factory=dict)

@@ -7,22 +7,31 @@ With ``topics`` empty (the default) the node discovers the team's topics, every 
 (observation, action, episode, diagnostics), now and as robots join. Subscriptions are raw (``raw=True``): the CDR
 bytes go into the bag without being deserialized, stamped with the receive time, as ``ros2 bag record`` does.
 
+Start: ``/episode`` is subscribed last, once every robot's action topic has a matched writer (or once observations
+flow, or the topic list holds no action topic). The simulator (``-p recorders:=1``) counts its matched ``/episode``
+readers before step 0, so a recorder it counts records the whole loop from the first step. Nothing of ``/episode`` is
+lost by the wait: it is transient local.
+
 Crash tolerance: every ``flush_period_s`` the bag is flushed (sqlite3 commit, mcap chunk + file flush), so a kill -9
 loses at most that much; ``python -m stsr_ros.bags repair BAG`` then makes the rest readable. SIGINT and SIGTERM close
-the bag cleanly (metadata.yaml, mcap summary).
+the bag cleanly (metadata.yaml, mcap summary): the node handles them itself, so the context stays valid while it
+drains what is still queued in its subscriptions (up to ``drain_timeout_s``) and closes the bag.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 from collections.abc import Sequence
+from types import FrameType
 
 from stsr_ros._rclpy import rclpy
 
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation, EpisodeStatus
 
@@ -41,6 +50,11 @@ _TYPES = {
 # The recorder matches each topic's reliability and durability, but keeps a deep queue: a burst that arrives while the
 # executor is writing must wait in the subscription, not overwrite older samples (KEEP_LAST 4 would drop them).
 _RECORDER_DEPTH = 1000
+_EPISODE_TYPE = "stsr_msgs/msg/EpisodeStatus"
+_OBSERVATION_TYPE = "stsr_msgs/msg/AgentObservation"
+# A drain ends after this many consecutive executor turns in which no message arrived.
+_IDLE_TURNS = 3
+_TURN_S = 0.05
 
 
 class RecorderNode(rclpy.node.Node):
@@ -53,6 +67,11 @@ class RecorderNode(rclpy.node.Node):
         self.declare_parameter("topics", [""], ParameterDescriptor(description="Topics to record; empty: discover."))
         self.declare_parameter("discovery_period_s", 0.5, ParameterDescriptor(description="Topic discovery period."))
         self.declare_parameter("flush_period_s", 1.0, ParameterDescriptor(description="Seconds between flushes."))
+        self.declare_parameter(
+            "drain_timeout_s",
+            2.0,
+            ParameterDescriptor(description="At SIGINT/SIGTERM, at most this long to record what is still queued."),
+        )
         output = str(self.get_parameter("output").value)
         storage = str(self.get_parameter("storage").value)
         if not output:
@@ -63,8 +82,11 @@ class RecorderNode(rclpy.node.Node):
         self.typestore = bag_schema.stsr_typestore()
         self.writer = FlushingWriter(output, storage=storage)
         self.writer.open()
+        self.output = output
         self.received = 0
-        self._recorded_topics: dict[str, object] = {}
+        self.observations_received = 0
+        self._recorded_topics: dict[str, rclpy.subscription.Subscription] = {}
+        self._observation_topics: list[str] = []
         self._closed = False
         self.create_timer(float(self.get_parameter("flush_period_s").value), self.writer.flush)
         self.create_timer(float(self.get_parameter("discovery_period_s").value), self.discover)
@@ -72,49 +94,88 @@ class RecorderNode(rclpy.node.Node):
         self.get_logger().info(f"recording into {output} ({storage})")
 
     def discover(self) -> None:
-        """Subscribe to every (new) team topic: the fixed list, or every topic of an stsr_msgs type."""
+        """Subscribe to every (new) team topic: the fixed list, or every topic of an stsr_msgs type; /episode last."""
+        found = []
         for topic, types in self.get_topic_names_and_types():
             if topic in self._recorded_topics or (self.fixed_topics and topic not in self.fixed_topics):
                 continue
             known = [t for t in types if t in _TYPES]
-            if not known:
-                continue
-            msgtype = known[0]
-            message_class, profile = _TYPES[msgtype]
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=_RECORDER_DEPTH, reliability=profile.reliability,
-                             durability=profile.durability)  # fmt: skip
-            connection = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
+            if known:
+                found.append((topic, known[0]))
+        for topic, msgtype in sorted(found, key=lambda item: item[1] == _EPISODE_TYPE):
+            if msgtype == _EPISODE_TYPE and not self._loop_recorded():
+                continue  # the next discovery looks again
+            self._record(topic, msgtype)
 
-            def write(data: bytes, connection: object = connection) -> None:
-                self.writer.write(connection, time.time_ns(), data)  # type: ignore[arg-type]
-                self.received += 1
+    def _loop_recorded(self) -> bool:
+        """Every robot's action topic (of those to record) has a matched writer, or observations already flow."""
+        if self.observations_received:
+            return True  # the simulator did not wait for this recorder: take /episode's history now
+        actions = [topic.removesuffix("/observation") + "/action" for topic in self._observation_topics]
+        required = [topic for topic in actions if not self.fixed_topics or topic in self.fixed_topics]
+        return all(t in self._recorded_topics and self._recorded_topics[t].get_publisher_count() > 0 for t in required)
 
-            self._recorded_topics[topic] = self.create_subscription(message_class, topic, write, qos, raw=True)
-            self.get_logger().info(f"recording {topic} ({msgtype})")
+    def _record(self, topic: str, msgtype: str) -> None:
+        message_class, profile = _TYPES[msgtype]
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=_RECORDER_DEPTH, reliability=profile.reliability,
+                         durability=profile.durability)  # fmt: skip
+        connection = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
+        is_observation = msgtype == _OBSERVATION_TYPE
+
+        def write(data: bytes, connection: object = connection) -> None:
+            self.writer.write(connection, time.time_ns(), data)  # type: ignore[arg-type]
+            self.received += 1
+            self.observations_received += is_observation
+
+        self._recorded_topics[topic] = self.create_subscription(message_class, topic, write, qos, raw=True)
+        if is_observation:
+            self._observation_topics.append(topic)
+        self.get_logger().info(f"recording {topic} ({msgtype})")
+
+    def drain(self, executor: SingleThreadedExecutor) -> None:
+        """Record what is still queued in the subscriptions: spin until a few turns bring nothing, or the timeout."""
+        deadline = time.monotonic() + float(self.get_parameter("drain_timeout_s").value)
+        idle_turns = 0
+        while idle_turns < _IDLE_TURNS and time.monotonic() < deadline:
+            before = self.received
+            executor.spin_once(timeout_sec=_TURN_S)
+            idle_turns = idle_turns + 1 if self.received == before else 0
 
     def close(self) -> None:
         """Close the bag: metadata.yaml and the mcap summary are written. Safe to call twice."""
         if not self._closed:
             self._closed = True
             self.writer.close()
-            self.get_logger().info(f"closed bag after {self.received} messages")
+            self.get_logger().info(f"closed bag {self.output} after {self.received} messages")
 
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run stsr_ros recorder`` and ``python -m stsr_ros.recorder_node``."""
-    rclpy.init(args=list(args) if args is not None else sys.argv)
+    # Not rclpy's signal handlers: they shut the context down at once, which would drop what is still queued in the
+    # subscriptions and leave the closing log line no /rosout to go to ("Failed to publish log message to rosout").
+    rclpy.init(args=list(args) if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop_signals: list[int] = []
+
+    def request_stop(signum: int, frame: FrameType | None) -> None:
+        stop_signals.append(signum)
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
     try:
         node = RecorderNode()
     except ValueError as error:
         print(f"recorder: {error}", file=sys.stderr)
         try_shutdown()
         return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass  # Ctrl-C, or SIGTERM through rclpy's signal handler: close the bag below
+        while not stop_signals:
+            executor.spin_once(timeout_sec=2 * _TURN_S)  # a signal is seen at the next turn
+        node.drain(executor)
     finally:
         node.close()
+        executor.shutdown()
         node.destroy_node()
         try_shutdown()
     return 0

@@ -5,8 +5,9 @@
 on); each runs ``stsr_ros.agent_node`` in its own namespace with its type's policy. The launcher supervises them: an
 agent that exits is restarted (up to ``--max-restarts`` times) and rejoins at the next observation. With
 ``--with-sim`` the team ends when the simulator has run its episodes, and the launcher exits with the simulator's
-code. Ctrl-C or SIGTERM stops every child with SIGINT (a clean rclpy shutdown), then SIGKILL after ``--grace-s``;
-children also get SIGTERM from the kernel if the launcher itself is killed, so no process is left behind.
+code; with ``--with-recorder`` too, the simulator starts once the recorder has subscribed to every team topic.
+Ctrl-C or SIGTERM stops every child with SIGINT (a clean rclpy shutdown), then SIGKILL after ``--grace-s``; children
+also get SIGTERM from the kernel if the launcher itself is killed, so no process is left behind.
 
 ``stsr_ros/launch/team.launch.py`` builds the same processes from ``team_processes`` for ``ros2 launch``.
 """
@@ -115,6 +116,8 @@ def team_processes(args: argparse.Namespace) -> list[ProcessSpec]:
             "step_timeout_s": args.step_timeout_s,
             "step_period_s": args.step_period_s,
             "start_timeout_s": args.start_timeout_s,
+            # The simulator holds episode 0 until the recorder has subscribed, so the bag starts at step 0.
+            "recorders": 1 if args.with_recorder else 0,
         }
         if args.trace_file:
             params["trace_file"] = args.trace_file

@@ -1,10 +1,12 @@
 """Export a trained run's type policies for robots: one ONNX graph per agent type plus ``manifest.json``.
 
-``python -m stsr_train export RUN_DIR [--out DIR] [--step N]`` writes, per type, a graph of the type policy with the
-recurrent state as explicit input and output and the action mask applied inside the graph (the interface is described
-in ``stsr_ros.export_manifest``), and a JSON manifest with sizes, action names, hidden size, opset, source run and step,
-scenario and the sha256 of every graph. Nothing is pickled. Each graph is checked against the torch policy on random
-inputs before the manifest is written, so a directory with a manifest is a verified export.
+``python -m stsr_train export RUN_DIR [--out DIR] [--step N]`` exports the run's latest model version (written by
+``retrain-model``) or, without one or with ``--step``, a training checkpoint. It writes, per type, a graph of the type
+policy with the recurrent state as explicit input and output and the action mask applied inside the graph (the
+interface is described in ``stsr_ros.export_manifest``), and a JSON manifest with sizes, action names, hidden size,
+opset, source run, step and model version, scenario and the sha256 of every graph. Nothing is pickled. Each graph is
+checked against the torch policy on random inputs before the manifest is written, so a directory with a manifest is a
+verified export.
 """
 
 from __future__ import annotations
@@ -129,6 +131,7 @@ def export_type_policies(
     source_run: str,
     source_step: int,
     scenario: str,
+    source_model_version: str = "",
     extras: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write one verified graph per type of ``spec`` and the manifest into ``out_dir``; returns ``out_dir``."""
@@ -170,6 +173,7 @@ def export_type_policies(
         opset=OPSET,
         source_run=source_run,
         source_step=source_step,
+        source_model_version=source_model_version,
         scenario=scenario,
         state_size=spec.state_size,
         episode_limit=spec.episode_limit,
@@ -181,8 +185,12 @@ def export_type_policies(
 
 
 def export_run(run_dir: Path, out_dir: Path | None = None, *, step: int | None = None) -> Path:
-    """Export the type policies of a trained run (default ``RUN_DIR/export``); returns the export directory."""
-    run = load_run(run_dir, step)
+    """Export the type policies of a trained run (default ``RUN_DIR/export``); returns the export directory.
+
+    Without ``step`` the run's latest model version (``retrain-model``) is exported when it has one, else its latest
+    checkpoint; the manifest names the version in ``source_model_version``.
+    """
+    run = load_run(run_dir, step, model_versions=True)
     policies = type_policies_of(run)  # refuses methods without one policy per type
     return export_type_policies(
         policies,
@@ -192,6 +200,7 @@ def export_run(run_dir: Path, out_dir: Path | None = None, *, step: int | None =
         source_run=str(Path(run_dir).resolve()),
         source_step=run.step,
         scenario=run.config.scenario,
+        source_model_version=run.model_version,
         extras={"method": run.config.method, "ablations": list(run.config.ablations), "seed": run.config.seed},
     )
 
@@ -210,9 +219,10 @@ class GreedyEpisode:
 def greedy_reference(run_dir: Path, seeds: Sequence[int], *, step: int | None = None) -> list[GreedyEpisode]:
     """The offline greedy evaluation of a run on ``seeds`` (the trainer's own rollout, epsilon 0), with its actions.
 
-    This is what a deployment of the run's export must reproduce action for action.
+    This is what a deployment of the run's export must reproduce action for action (so, like the export, it plays
+    the latest model version when the run has one and ``step`` is None).
     """
-    run = load_run(run_dir, step)
+    run = load_run(run_dir, step, model_versions=True)
     env = build_env(run.config.scenario, len(seeds))
     result = run_episodes(env, run.learner.agent, list(seeds), 0.0, np.random.default_rng(0))
     episodes = []
@@ -231,14 +241,17 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser = parser or argparse.ArgumentParser(prog="python -m stsr_train export", description=__doc__.split("\n\n")[0])
     parser.add_argument("run_dir", type=Path, help="run directory written by `python -m stsr_train train`")
     parser.add_argument("--out", type=Path, default=None, help="export directory (default: RUN_DIR/export)")
-    parser.add_argument("--step", type=int, default=None, help="checkpoint step to export (default: the latest)")
+    parser.add_argument(
+        "--step", type=int, default=None, help="checkpoint step (default: the latest model version, else checkpoint)"
+    )
     return parser
 
 
 def run_cli(args: argparse.Namespace) -> int:
     out = export_run(args.run_dir, args.out, step=args.step)
     manifest = ExportManifest.read(out)
-    print(json.dumps({"export": str(out), "step": manifest.source_step, "types": list(manifest.type_names)}))
+    print(json.dumps({"export": str(out), "step": manifest.source_step, "model_version": manifest.source_model_version,
+                      "types": list(manifest.type_names)}))  # fmt: skip
     return 0
 
 

@@ -23,17 +23,28 @@ class LoadedRun:
     learner: Learner
     step: int
     checkpoint_dir: Path
+    model_version: str = ""
+    """The model version loaded (``model_versions/vNNNN``, written by ``retrain-model``); empty: a checkpoint."""
 
 
-def load_run(run_dir: Path | str, step: int | None = None) -> LoadedRun:
-    """Config, spec and every network of the run at checkpoint `step` (None: the latest)."""
+def load_run(run_dir: Path | str, step: int | None = None, *, model_versions: bool = False) -> LoadedRun:
+    """Config, spec and every network of the run at checkpoint `step` (None: the latest).
+
+    With ``model_versions`` and no ``step``, the latest model version (``model_versions/latest.json``) is loaded
+    instead of the latest checkpoint when the run has one: what ``retrain-model`` improved is what gets deployed.
+    """
     run_dir = Path(run_dir)
     for needed in ("config.json", "spec.json"):
         if not (run_dir / needed).exists():
             raise CheckpointError(f"{run_dir} has no {needed}; give the directory a `train` run wrote (--run-dir)")
     config = load_config(run_dir / "config.json")
     spec = load_spec(run_dir / "spec.json")
-    directory = find_checkpoint(run_dir / "checkpoints", step)
+    version = None
+    if model_versions and step is None:
+        from stsr_train.retrain import latest_model_version  # the bag reader behind it only loads when asked for
+
+        version = latest_model_version(run_dir)
+    directory = version or find_checkpoint(run_dir / "checkpoints", step)
     learner = Learner(spec, config)
     if learner.forward_model is not None and not config.update_representation:
         learner.freeze_representation()
@@ -41,4 +52,4 @@ def load_run(run_dir: Path | str, step: int | None = None) -> LoadedRun:
     saved_step = int(json.loads((directory / "state.json").read_text())["step"])
     for module in learner.modules().values():
         module.eval()
-    return LoadedRun(run_dir, config, spec, learner, saved_step, directory)
+    return LoadedRun(run_dir, config, spec, learner, saved_step, directory, version.name if version else "")

@@ -5,7 +5,8 @@ Each step the node publishes every robot's observation on ``/<robot>/observation
 actions), and steps the same ``SkirmishCore`` the trainer uses; no game rule lives here. At an episode's end it
 publishes the final observations (``terminated``/``truncated`` set, nothing owed) and an ``EpisodeStatus`` on
 ``/episode``. Episode ``e`` is reset with seed ``seed + e``. At exit it prints a summary (and writes it as JSON to
-``summary_file`` when given); ``trace_file`` records every step's actions as JSON lines.
+``summary_file`` when given); ``trace_file`` records every step's actions as JSON lines. Before episode 0 it waits
+(up to ``start_timeout_s``) for every robot's agent and for ``recorders`` recorders on every team topic.
 """
 
 from __future__ import annotations
@@ -91,6 +92,14 @@ class SimNode(Node):
             30.0,
             ParameterDescriptor(description="Seconds to wait for every robot's agent to connect before episode 0."),
         )
+        self.declare_parameter(
+            "recorders",
+            0,
+            ParameterDescriptor(
+                description="Recorders that must be subscribed to every robot's observation and action topic and to "
+                "/episode before episode 0, so a bag holds the first step (the team launcher sets 1 with a recorder)."
+            ),
+        )
         self.declare_parameter("trace_file", "", ParameterDescriptor(description="JSON-lines trace of every step."))
         self.declare_parameter("summary_file", "", ParameterDescriptor(description="Write the exit summary as JSON."))
         self.scenario_name = str(self.get_parameter("scenario").value)
@@ -120,18 +129,47 @@ class SimNode(Node):
             return
         self._pending[msg.agent_id] = msg
 
+    def _not_connected(self, recorders: int) -> tuple[list[str], list[str]]:
+        """The robots whose agent is not connected yet, and the topics that lack a recorder's subscription."""
+        agents = [
+            agent
+            for (agent, publisher), subscription in zip(
+                self._observation_publishers.items(), self._action_subscriptions, strict=True
+            )
+            if publisher.get_subscription_count() == 0 or subscription.get_publisher_count() == 0
+        ]
+        if recorders == 0:
+            return agents, []
+        # Readers beyond the robot's agent (observation), the simulator itself (action) and none (/episode).
+        readers = {f"/{agent}/observation": publisher.get_subscription_count() - 1
+                   for agent, publisher in self._observation_publishers.items()}  # fmt: skip
+        readers.update({f"/{agent}/action": self.count_subscribers(f"/{agent}/action") - 1
+                        for agent in self._observation_publishers})  # fmt: skip
+        readers["/episode"] = self._episode_publisher.get_subscription_count()
+        return agents, sorted(topic for topic, count in readers.items() if count < recorders)
+
     def wait_for_agents(self) -> bool:
-        """Spin until every robot's observation has a reader and its action a writer, or ``start_timeout_s``."""
+        """Spin until every robot's agent and the expected recorders are connected, or ``start_timeout_s``.
+
+        An agent is connected when its observation topic has a reader and its action topic a writer. With
+        ``recorders`` = n, every observation topic also needs n readers besides the agent, every action topic n besides
+        the simulator, and /episode n, so the bag starts at step 0 of episode 0.
+        """
+        recorders = int(self.get_parameter("recorders").value)
         deadline = time.monotonic() + float(self.get_parameter("start_timeout_s").value)
         while time.monotonic() < deadline:
-            connected = all(p.get_subscription_count() > 0 for p in self._observation_publishers.values()) and all(
-                s.get_publisher_count() > 0 for s in self._action_subscriptions
-            )
-            if connected:
+            agents, unrecorded = self._not_connected(recorders)
+            if not agents and not unrecorded:
                 return True
             self._executor.spin_once(timeout_sec=0.05)
-        missing = [a for a, p in self._observation_publishers.items() if p.get_subscription_count() == 0]
-        self.get_logger().warning(f"starting without agents for {missing!r}; their actions will be stop")
+        agents, unrecorded = self._not_connected(recorders)
+        if agents:
+            self.get_logger().warning(f"starting without agents for {agents!r}; their actions will be stop")
+        if unrecorded:
+            self.get_logger().warning(
+                f"starting with fewer than recorders={recorders} subscriptions on {unrecorded!r}; the bag may miss "
+                "the first steps (start the recorder before the simulator, or lower recorders)"
+            )
         return False
 
     def run(self) -> RunSummary:

@@ -1,11 +1,12 @@
 """``ros2 launch`` face of ``python -m stsr_ros.team``, for a full ROS 2 Jazzy install.
 
-    ros2 launch stsr_ros/launch/team.launch.py export:=<export dir> [scenario:=MMM2] [with_sim:=true] \
+    ros2 launch stsr_ros team.launch.py export:=<export dir> [scenario:=MMM2] [with_sim:=true] \
         [episodes:=10] [seed:=0] [step_timeout_s:=1.0] [step_period_s:=0.0] [with_recorder:=<bag dir>]
 
 The same processes as the launcher: the robots come from ``stsr_ros.team.team_members`` (one ``stsr_ros agent`` per
 robot in its namespace, respawned when it exits, like the launcher's supervision), plus the ``sim_node sim``
-simulator (its exit shuts the launch down) and the ``stsr_ros recorder`` when asked for.
+simulator (its exit shuts the launch down) and the ``stsr_ros recorder`` when asked for (the simulator then waits
+for its subscriptions before episode 0).
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ def _team(context: LaunchContext) -> list[object]:
                     "step_timeout_s": float(value["step_timeout_s"]),
                     "step_period_s": float(value["step_period_s"]),
                     "start_timeout_s": float(value["start_timeout_s"]),
+                    "recorders": 1 if value["with_recorder"] else 0,
                 }
             ],
         )

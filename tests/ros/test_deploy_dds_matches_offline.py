@@ -1,15 +1,15 @@
 """The proof that decentralised execution is the trained policy.
 
-A tiny STSR run is trained and exported with the real CLIs; then the simulator node and one agent process per robot
-play episodes over DDS (loopback, own domain) with greedy policies and fixed seeds. Every action of every robot at
-every step, and every episode's outcome, must equal the offline greedy evaluation of the same run on the same seeds
-(the trainer's own rollout code, recorded by ``stsr_train.export.greedy_reference``).
+A tiny STSR run on 1s1z_vs_1z is trained and exported with the real CLIs (the ``trained_run`` fixture of
+tests/ros/conftest.py); then the simulator node and one agent process per robot play episodes over DDS (loopback, own
+domain) with greedy policies and fixed seeds. Every action of every robot at every step, and every episode's outcome,
+must equal the offline greedy evaluation of the same run on the same seeds (the trainer's own rollout code, recorded
+by ``stsr_train.export.greedy_reference``).
 """
 
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -24,24 +24,7 @@ if TYPE_CHECKING:
 
 pytestmark = pytest.mark.ros
 
-SCENARIO = "1s1z_vs_1z"
 SEEDS = [2000, 2001, 2002]
-
-
-@pytest.fixture(scope="module")
-def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """A real run of the real trainer CLI on a tiny budget, exported by the real export CLI."""
-    run_dir = tmp_path_factory.mktemp("run") / "tiny"
-    train = [sys.executable, "-m", "stsr_train", "train", "--scenario", SCENARIO, "--budget-steps", "3000",
-             "--num-worlds", "8", "--eval-interval-steps", "1500", "--eval-episodes", "8", "--seed", "3",
-             "--run-dir", str(run_dir), "--no-progress", "--forward-model.pretrain-episodes", "8",
-             "--forward-model.pretrain-updates", "10"]  # fmt: skip
-    done = subprocess.run(train, capture_output=True, text=True, timeout=300, check=False)
-    assert done.returncode == 0, done.stdout + done.stderr
-    export = [sys.executable, "-m", "stsr_train", "export", str(run_dir), "--out", str(run_dir / "export")]
-    done = subprocess.run(export, capture_output=True, text=True, timeout=300, check=False)
-    assert done.returncode == 0, done.stdout + done.stderr
-    return run_dir, run_dir / "export"
 
 
 def test_dds_episodes_reproduce_offline_greedy_evaluation(

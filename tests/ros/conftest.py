@@ -1,0 +1,30 @@
+"""Fixtures of the ROS tier shared by several test modules."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+TINY_RUN_SCENARIO = "1s1z_vs_1z"
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A real run of the real trainer CLI on a tiny budget, exported by the real export CLI: (run dir, export dir).
+
+    Shared by the session, so a test that changes the run (retraining, re-exporting) works on a copy.
+    """
+    run_dir = tmp_path_factory.mktemp("run") / "tiny"
+    train = [sys.executable, "-m", "stsr_train", "train", "--scenario", TINY_RUN_SCENARIO, "--budget-steps", "3000",
+             "--num-worlds", "8", "--eval-interval-steps", "1500", "--eval-episodes", "8", "--seed", "3",
+             "--run-dir", str(run_dir), "--no-progress", "--forward-model.pretrain-episodes", "8",
+             "--forward-model.pretrain-updates", "10"]  # fmt: skip
+    done = subprocess.run(train, capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    export = [sys.executable, "-m", "stsr_train", "export", str(run_dir), "--out", str(run_dir / "export")]
+    done = subprocess.run(export, capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return run_dir, run_dir / "export"
