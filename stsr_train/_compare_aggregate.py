@@ -172,6 +172,8 @@ class GridResults:
     """job_id -> wall seconds of the job, from its completion marker."""
     code: dict[str, str]
     """job_id -> digest of the frozen code the job ran (``working tree`` for live code), from its marker."""
+    updates: dict[str, int]
+    """run_id -> learner updates the run made (the trainer's final_eval.json), where recorded."""
 
     def score(self, run: RunSpec) -> float | None:
         curve = self.curves.get(run.run_id)
@@ -209,10 +211,16 @@ def _marker(job: Job) -> dict[str, object]:
 def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
     """Read every completed job of ``grid`` under ``out``; incomplete ones are simply absent."""
     curves: dict[str, Curve] = {}
+    updates: dict[str, int] = {}
     for run in grid_runs(grid):
         run_dir = run_directory(out, run)
         if (run_dir / "COMPLETE.json").is_file():
             curves[run.run_id] = read_curve(run_dir)
+            summary_path = run_dir / "final_eval.json"
+            if summary_path.is_file():
+                made = json.loads(summary_path.read_text()).get("updates")
+                if isinstance(made, int):
+                    updates[run.run_id] = made
     failed: dict[str, str] = {}
     status_path = out / "grid_status.json"
     if status_path.is_file():
@@ -247,4 +255,4 @@ def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
             info: dict[str, object] = json.loads(job.outputs[1].read_text())
             info["represent_png"] = str(job.outputs[0])
             represent[job.run.run_id] = info
-    return GridResults(grid, out, curves, failed, transfer, represent, durations, code)
+    return GridResults(grid, out, curves, failed, transfer, represent, durations, code, updates)

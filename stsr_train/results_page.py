@@ -126,6 +126,7 @@ def _runs_csv(results: GridResults, jobs: Sequence[Job], path: Path) -> None:
                 "test_win_rate",
                 "test_return",
                 "wall_s",
+                "updates",
             ]
         )
         for run in grid_runs(results.grid):
@@ -144,24 +145,39 @@ def _runs_csv(results: GridResults, jobs: Sequence[Job], path: Path) -> None:
                     "" if win is None else f"{win:.4f}",
                     "" if ret is None else f"{ret:.4f}",
                     f"{durations.get('train:' + run.run_id, math.nan):.1f}",
+                    results.updates.get(run.run_id, ""),
                 ]
             )
 
 
 def _wall_time_lines(results: GridResults) -> list[str]:
     per_scenario: dict[str, list[float]] = {}
+    updates: dict[str, list[int]] = {}
     for run in grid_runs(results.grid):
         d = results.durations_s.get(f"train:{run.run_id}")
         if d is not None:
             per_scenario.setdefault(run.scenario.name, []).append(d)
+        if run.run_id in results.updates:
+            updates.setdefault(run.scenario.name, []).append(results.updates[run.run_id])
     rows = []
     total = 0.0
     for scenario, ds in per_scenario.items():
         budget = results.grid.scenarios[scenario].budget_steps
         med = float(np.median(ds))
         total += sum(ds)
-        rows.append([scenario, _fmt_steps(budget), str(len(ds)), _fmt_s(med), f"{budget / med:,.0f}"])
-    lines = _table(["scenario", "budget", "runs done", "median wall time per run", "env steps/s per run"], rows)
+        made = updates.get(scenario)
+        rows.append(
+            [
+                scenario,
+                _fmt_steps(budget),
+                str(len(ds)),
+                _fmt_s(med),
+                f"{budget / med:,.0f}",
+                f"{float(np.median(made)):.0f}" if made else "-",
+            ]
+        )
+    header = ["scenario", "budget", "runs done", "median wall time per run", "env steps/s per run", "learner updates"]
+    lines = _table(header, rows)
     lines.append("")
     lines.append(f"Training time summed over runs: {_fmt_s(total)} (runs share the machine's cores, one thread each).")
     scaled = 0.0
