@@ -52,10 +52,17 @@ class Transitions:
 
     def sample_steps(self, count: int) -> Transitions:
         """At most `count` random (episode, step) rows that hold a valid agent, as a (count, 1, ...) batch."""
-        flat_valid = self.valid.flatten(0, 1)  # (M*T, N)
-        rows = torch.nonzero(flat_valid.any(dim=-1)).squeeze(-1)
+        rows = self.valid_rows()
         if rows.numel() > count:
             rows = rows[torch.randperm(rows.numel())[:count]]
+        return self.select_rows(rows)
+
+    def valid_rows(self) -> torch.Tensor:
+        """Indices into the flattened (episode, step) axis of the rows that hold at least one valid agent."""
+        return torch.nonzero(self.valid.flatten(0, 1).any(dim=-1)).squeeze(-1)
+
+    def select_rows(self, rows: torch.Tensor) -> Transitions:
+        """The given flattened (episode, step) rows as a (len(rows), 1, ...) batch."""
 
         def pick(x: torch.Tensor) -> torch.Tensor:
             return x.flatten(0, 1)[rows].unsqueeze(1)
@@ -169,14 +176,40 @@ class ForwardModel(nn.Module):
         """Per-agent error ||o'_hat - o'||^2 + lambda_e (r_hat - r)^2, (M, T, N); the term inside Eqs. 1-3."""
         if context is None:
             context = self.context(data.obs, data.action_onehot)
-        predicted_obs, predicted_reward = self.predict(data.obs, context, z)
-        obs_error = concat_agents(
-            self.spec,
-            {t.name: (predicted_obs[t.name] - data.next_obs[t.name]).pow(2).sum(-1) for t in self.spec.types},
-            agent_dim=-1,
-        )
+        return self._errors(data, self.decoder(torch.cat([context, z], dim=-1)))
+
+    def prediction_errors_for_latents(
+        self, data: Transitions, latents: torch.Tensor, context: torch.Tensor
+    ) -> torch.Tensor:
+        """`prediction_errors` for K fixed latents at once: latents (K, N, z) -> errors (K, M, T, N).
+
+        latents[k, i] is the z given to agent i in the k-th evaluation. The decoder's first layer is linear in
+        [context, z], so its context part is computed once and each latent only adds a (N, D) shift: the same
+        function as K calls of `prediction_errors`, at about the cost of one first layer instead of K.
+        """
+        first = typing.cast(nn.Linear, self.decoder[0])
+        split = context.shape[-1]
+        base = F.linear(context, first.weight[:, :split])  # (M, T, N, D)
+        shift = F.linear(latents, first.weight[:, split:], first.bias)  # (K, N, D)
+        count = latents.shape[0]
+        shift = shift.view(count, *([1] * (context.dim() - 2)), *shift.shape[1:])
+        second = typing.cast(nn.Linear, self.decoder[2])  # decoder = Linear, ReLU, Linear, ReLU
+        hidden = (base.unsqueeze(0) + shift).relu_()  # in place: these tensors are large, allocation costs
+        decoded = F.linear(hidden, second.weight, second.bias).relu_()  # (K, M, T, N, D)
+        return self._errors(data, decoded)
+
+    def _errors(self, data: Transitions, decoded: torch.Tensor) -> torch.Tensor:
+        """Errors from the decoder output (..., N, D); leading dims beyond data's broadcast (K evaluations)."""
+        obs_error, offset = {}, 0
+        for t in self.spec.types:
+            part = decoded[..., offset : offset + t.n_agents, :]
+            predicted = data.obs[t.name] + self.obs_heads[t.name](part)
+            obs_error[t.name] = (predicted - data.next_obs[t.name]).pow(2).sum(-1)
+            offset += t.n_agents
+        predicted_reward: torch.Tensor = self.reward_head(decoded).squeeze(-1)
         reward_error = (predicted_reward - data.reward.unsqueeze(-1)).pow(2)
-        return obs_error + self.config.reward_loss_weight * reward_error
+        errors: torch.Tensor = concat_agents(self.spec, obs_error, agent_dim=-1)
+        return errors + self.config.reward_loss_weight * reward_error
 
     def loss(self, data: Transitions) -> ForwardModelLoss:
         """Eq. 1 with the KL term, averaged over the valid (agent, step) pairs."""

@@ -29,6 +29,9 @@ __all__ = [
 ]
 
 _EPS = 1e-6
+# (episode, step) rows per decoder pass: keeps the (L, rows, N, decoder_size) activations in a core's L2 cache,
+# measured ~20% faster than one pass over the whole batch on the 2-core training machine (bench/bench_train.py)
+_ROWS_PER_CHUNK = 512
 
 
 def exploration_reward(own_errors: torch.Tensor, weights: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -103,25 +106,38 @@ def compute_intrinsic_rewards(
     other_type_weight: float,
     need_distinction: bool,
 ) -> IntrinsicRewards:
-    """r_e and r_d of a batch from the predictor branch, using the mean z of each type (no sampling noise)."""
+    """r_e and r_d of a batch from the predictor branch, using the mean z of each type (no sampling noise).
+
+    Every latent the rewards need (each type's z for Eq. 3, and each agent's own z) goes through the decoder in one
+    pass per chunk of rows, and only the (episode, step) rows that hold a valid agent are computed: the others count
+    zero in Eqs. 2-3 anyway.
+    """
     valid = data.valid.float()
-    leading = tuple(data.valid.shape)
+    n = forward_model.spec.n_agents
     by_type = forward_model.config.encoder_condition == "type"
     distinguish = need_distinction and len(forward_model.spec.types) > 1
-    own_errors: torch.Tensor | None = None
-    context = forward_model.context(data.obs, data.action_onehot)
-    if not by_type or not distinguish:
+    latents: list[torch.Tensor] = []
+    if not by_type or not distinguish:  # each agent's own z, (1, N, z)
         mu, _ = forward_model.encode()
-        own_z = mu[forward_model.agent_identity].expand(*leading, -1)
-        own_errors = forward_model.prediction_errors(data, own_z, context)
-        if not distinguish:
-            r_e = exploration_reward(own_errors, weights, valid)
-            return IntrinsicRewards(r_e, torch.zeros_like(r_e))
-    type_z = forward_model.type_latents()
-    errors_by_type = torch.stack(
-        [forward_model.prediction_errors(data, type_z[k].expand(*leading, -1), context) for k in range(len(type_z))]
-    )
-    if own_errors is None:  # with type conditioning an agent's own z is its type's z
+        latents.append(mu[forward_model.agent_identity].unsqueeze(0))
+    if distinguish:  # every type's z given to every agent, (K, N, z)
+        type_z = forward_model.type_latents()
+        latents.append(type_z.unsqueeze(1).expand(-1, n, -1))
+    all_latents = torch.cat(latents)  # (L, N, z)
+    rows = data.valid_rows()
+    errors = valid.new_zeros(all_latents.shape[0], valid.shape[0] * valid.shape[1], n)
+    for start in range(0, rows.numel(), _ROWS_PER_CHUNK):
+        chunk = rows[start : start + _ROWS_PER_CHUNK]
+        played = data.select_rows(chunk)
+        context = forward_model.context(played.obs, played.action_onehot)
+        errors[:, chunk] = forward_model.prediction_errors_for_latents(played, all_latents, context).squeeze(2)
+    errors = errors.view(-1, *valid.shape)  # (L, M, T, N)
+    if not distinguish:
+        r_e = exploration_reward(errors[0], weights, valid)
+        return IntrinsicRewards(r_e, torch.zeros_like(r_e))
+    errors_by_type = errors if by_type else errors[1:]
+    own_errors = None if by_type else errors[0]  # with type conditioning an agent's own z is its type's z
+    if own_errors is None:
         own_index = forward_model.agent_type.view(1, 1, 1, -1).expand(1, *errors_by_type.shape[1:])
         own_errors = errors_by_type.gather(0, own_index).squeeze(0)
     r_e = exploration_reward(own_errors, weights, valid)

@@ -64,7 +64,7 @@ def select_actions(
     return np.where(explore, random_actions, greedy).astype(np.int64)
 
 
-@torch.no_grad()
+@torch.inference_mode()  # no autograd bookkeeping at all: what leaves this function is numpy
 def run_episodes(
     env: TeamEnv,
     agent: AgentNetwork | None,
