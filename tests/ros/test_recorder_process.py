@@ -4,12 +4,12 @@ SIGTERM, and a bag that `repair` makes readable after kill -9."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from rosbags.rosbag2 import Reader
@@ -21,9 +21,8 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(180)]
 
 
-def run_load(tmp_path: Path, domain: int, *, storage: str, stop: signal.Signals) -> tuple[Path, int]:
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain),
-               PYTHONPATH=str(ROOT))  # fmt: skip
+def run_load(tmp_path: Path, ros_env: dict[str, str], *, storage: str, stop: signal.Signals) -> tuple[Path, int]:
+    env = dict(ros_env, PYTHONPATH=str(ROOT))
     bag = tmp_path / "bag"
     recorder = subprocess.Popen([sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", "-p", f"output:={bag}",
                                  "-p", f"storage:={storage}", "-p", "flush_period_s:=0.2"], env=env)  # fmt: skip
@@ -41,8 +40,8 @@ def run_load(tmp_path: Path, domain: int, *, storage: str, stop: signal.Signals)
     return bag, int(json.loads((tmp_path / "sent.json").read_text())["sent"])
 
 
-def test_sigterm_closes_a_lossless_bag(tmp_path: Path) -> None:
-    bag, sent = run_load(tmp_path, 71, storage="mcap", stop=signal.SIGTERM)
+def test_sigterm_closes_a_lossless_bag(tmp_path: Path, ros_domain: Any) -> None:
+    bag, sent = run_load(tmp_path, ros_domain.env(), storage="mcap", stop=signal.SIGTERM)
     assert (bag / "metadata.yaml").exists()
     with Reader(bag) as reader:
         assert reader.message_count == sent == 2 * 27 * 40
@@ -54,8 +53,8 @@ def test_sigterm_closes_a_lossless_bag(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
-def test_kill_9_then_repair_recovers_every_flushed_message(tmp_path: Path, storage: str) -> None:
-    bag, sent = run_load(tmp_path, 72 if storage == "mcap" else 73, storage=storage, stop=signal.SIGKILL)
+def test_kill_9_then_repair_recovers_every_flushed_message(tmp_path: Path, storage: str, ros_domain: Any) -> None:
+    bag, sent = run_load(tmp_path, ros_domain.env(), storage=storage, stop=signal.SIGKILL)
     assert not (bag / "metadata.yaml").exists()
     report = repair_bag(bag)
     assert report.messages == sent
