@@ -4,17 +4,26 @@
 
 1. End-to-end `train()` on 3s5z (STSR, default settings: 16 worlds, 2 updates per rollout, forward-model pretraining
    and greedy evaluation included) against the same harness run pymarl-style (one world, one update per episode),
-   plus a throughput-oriented setting (32 worlds, one update per rollout). Env steps are summed over worlds.
-2. One learner update on 32 episodes of 3s5z_vs_3s6z for STSR and QMIX (timed without the profiler), and a
-   cProfile breakdown of where it goes (profiled separately; cProfile adds overhead to the small calls).
+   plus a throughput-oriented setting (32 worlds, one update per rollout). Env steps are summed over worlds. Besides
+   the end-to-end rate, the steady RL-phase rate is read from the run's metrics.csv (rows every 2000 env steps; the
+   logging interval changes nothing else), which leaves out the fixed costs (pretraining, imports, final evaluation).
+   The pymarl-style budget must exceed the pretraining episodes (64 x ~55 steps), or that run makes no update.
+2. One learner update on 32 episodes of 3s5z_vs_3s6z for STSR and QMIX (timed without the profiler: wall time and
+   the thread's CPU time, median of the repeats), and a cProfile breakdown of where it goes (profiled separately;
+   cProfile adds overhead to the small calls).
+
+The load average (os.getloadavg) is recorded before and after each measurement: on a shared machine the figures
+are only comparable between runs made under similar load.
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import csv
 import inspect
 import json
+import os
 import platform
 import pstats
 import sys
@@ -52,14 +61,31 @@ PARTS = (
 
 
 def _code_key(function: object) -> tuple[str, int, str]:
-    code = inspect.unwrap(function).__code__  # type: ignore[arg-type, attr-defined]
+    code = inspect.unwrap(function).__code__  # type: ignore[arg-type]
     return (code.co_filename, code.co_firstlineno, code.co_name)
 
 
+def _load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def _steady_rate(metrics_csv: Path) -> float | None:
+    """env steps/s between the first and the last metrics row (the RL phase, after pretraining)."""
+    with metrics_csv.open() as f:
+        rows = list(csv.DictReader(f))
+    if len(rows) < 2:
+        return None
+    first, last = rows[0], rows[-1]
+    wall = float(last["wall_s"]) - float(first["wall_s"])
+    return round((float(last["env_step"]) - float(first["env_step"])) / wall, 1) if wall > 0 else None
+
+
 def end_to_end(label: str, method: str, budget: int, **overrides: int) -> dict[str, object]:
+    load_before = _load()
     with tempfile.TemporaryDirectory() as tmp:
         config = TrainConfig(scenario="3s5z", method=method, budget_steps=budget, run_dir=tmp, progress=False,  # type: ignore[arg-type]
-                             eval_interval_steps=10**9, checkpoint_interval_steps=10**9, eval_episodes=8)  # fmt: skip
+                             eval_interval_steps=10**9, checkpoint_interval_steps=10**9, eval_episodes=8,
+                             log_interval_steps=2000)  # fmt: skip
         for key, value in overrides.items():
             if key == "num_worlds":
                 config.num_worlds = value
@@ -69,6 +95,7 @@ def end_to_end(label: str, method: str, budget: int, **overrides: int) -> dict[s
         result = train(config)
         wall = time.perf_counter() - started
         summary = json.loads((Path(tmp) / "final_eval.json").read_text())
+        steady = _steady_rate(Path(tmp) / "metrics.csv")
     return {
         "label": label,
         "method": method,
@@ -78,6 +105,9 @@ def end_to_end(label: str, method: str, budget: int, **overrides: int) -> dict[s
         "updates": summary["updates"],
         "wall_s": round(wall, 2),
         "env_steps_per_s": round(result.env_steps / wall, 1),
+        "rl_phase_env_steps_per_s": steady,
+        "load_average_1_5_15_before": load_before,
+        "load_average_1_5_15_after": _load(),
     }
 
 
@@ -88,11 +118,14 @@ def one_update(method: str, repeats: int) -> dict[str, object]:
     learner = Learner(env.spec, config)
     episodes = run_episodes(env, learner.agent, list(range(32)), 0.5, np.random.default_rng(0)).episodes
     batch = EpisodeBatch.from_arrays(episodes)
+    load_before = _load()
     learner.train_step(batch, 0)  # warm-up
-    started = time.perf_counter()
+    walls, cpus = [], []
     for _ in range(repeats):
+        started, cpu_started = time.perf_counter(), time.thread_time()
         learner.train_step(batch, 0)
-    per_update = (time.perf_counter() - started) / repeats
+        walls.append(time.perf_counter() - started)
+        cpus.append(time.thread_time() - cpu_started)
     profiler = cProfile.Profile()
     profiler.enable()
     for _ in range(repeats):
@@ -109,15 +142,19 @@ def one_update(method: str, repeats: int) -> dict[str, object]:
         "episodes": 32,
         "max_steps": batch.max_steps,
         "agents": env.spec.n_agents,
-        "ms_per_update": round(1000 * per_update, 1),
+        "ms_per_update": round(1000 * float(np.median(walls)), 1),
+        "cpu_ms_per_update": round(1000 * float(np.median(cpus)), 1),
         "breakdown_ms": breakdown,
+        "load_average_1_5_15_before": load_before,
+        "load_average_1_5_15_after": _load(),
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--budget", type=int, default=120_000, help="env steps of the batched runs")
-    parser.add_argument("--baseline-budget", type=int, default=4_000, help="env steps of the pymarl-style run")
+    parser.add_argument("--baseline-budget", type=int, default=12_000,
+                        help="env steps of the pymarl-style run (pretraining alone takes ~3.5k of them)")  # fmt: skip
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "train.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -140,11 +177,16 @@ def main() -> None:
         end_to_end("batched, default settings", "qmix", args.budget),
     ]
     baseline = float(runs[0]["env_steps_per_s"])  # type: ignore[arg-type]
+    baseline_rl = runs[0]["rl_phase_env_steps_per_s"]
     for run in runs:
         run["ratio_vs_pymarl_style"] = round(float(run["env_steps_per_s"]) / baseline, 2)  # type: ignore[arg-type]
-    updates = [one_update("stsr", 5), one_update("qmix", 5)]
+        rl = run["rl_phase_env_steps_per_s"]
+        run["rl_phase_ratio_vs_pymarl_style"] = (
+            round(float(rl) / float(baseline_rl), 2) if rl and baseline_rl else None  # type: ignore[arg-type]
+        )
+    updates = [one_update("stsr", 7), one_update("qmix", 7)]
     result = {
-        "command": "python bench/bench_train.py",
+        "command": " ".join(["python bench/bench_train.py", *sys.argv[1:]]),
         "machine": {
             "processor": platform.processor() or platform.machine(),
             "torch_threads": 1,
@@ -158,11 +200,12 @@ def main() -> None:
     for run in runs:
         print(
             f"{run['method']:5s} {run['label']:66s} {run['env_steps_per_s']:>9} steps/s"
-            f"  x{run['ratio_vs_pymarl_style']}"
+            f"  x{run['ratio_vs_pymarl_style']}  (RL phase {run['rl_phase_env_steps_per_s']} steps/s)"
         )
     for update in updates:
-        print(f"update {update['method']}: {update['ms_per_update']} ms for 32 episodes x {update['max_steps']} steps "
-              f"x {update['agents']} agents; {update['breakdown_ms']}")  # fmt: skip
+        print(f"update {update['method']}: {update['ms_per_update']} ms ({update['cpu_ms_per_update']} ms CPU) "
+              f"for 32 episodes x {update['max_steps']} steps x {update['agents']} agents; "
+              f"{update['breakdown_ms']}")  # fmt: skip
     print(f"written: {args.out}")
 
 
