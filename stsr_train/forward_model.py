@@ -75,6 +75,16 @@ class Transitions:
             valid=pick(self.valid),
         )
 
+    def episode_slice(self, start: int, stop: int) -> Transitions:
+        """Episodes (first axis) start..stop, as views."""
+        return Transitions(
+            obs={k: v[start:stop] for k, v in self.obs.items()},
+            action_onehot={k: v[start:stop] for k, v in self.action_onehot.items()},
+            next_obs={k: v[start:stop] for k, v in self.next_obs.items()},
+            reward=self.reward[start:stop],
+            valid=self.valid[start:stop],
+        )
+
 
 @dataclass
 class ForwardModelLoss:

@@ -29,9 +29,9 @@ __all__ = [
 ]
 
 _EPS = 1e-6
-# (episode, step) rows per decoder pass: keeps the (L, rows, N, decoder_size) activations in a core's L2 cache,
-# measured ~20% faster than one pass over the whole batch on the 2-core training machine (bench/bench_train.py)
-_ROWS_PER_CHUNK = 512
+# (episode, step) rows per decoder pass: keeps the (L, rows, N, decoder_size) activations in a core's L2 cache;
+# on the 2-core training machine 256 rows took ~37 ms per 3s5z_vs_3s6z batch, 512 ~40, 1024 ~53, the whole batch ~60
+_ROWS_PER_CHUNK = 256
 
 
 def exploration_reward(own_errors: torch.Tensor, weights: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -125,12 +125,14 @@ def compute_intrinsic_rewards(
         latents.append(type_z.unsqueeze(1).expand(-1, n, -1))
     all_latents = torch.cat(latents)  # (L, N, z)
     rows = data.valid_rows()
+    played = data.select_rows(rows)  # (R, 1, ...): one gather, then chunks are views
     errors = valid.new_zeros(all_latents.shape[0], valid.shape[0] * valid.shape[1], n)
     for start in range(0, rows.numel(), _ROWS_PER_CHUNK):
-        chunk = rows[start : start + _ROWS_PER_CHUNK]
-        played = data.select_rows(chunk)
-        context = forward_model.context(played.obs, played.action_onehot)
-        errors[:, chunk] = forward_model.prediction_errors_for_latents(played, all_latents, context).squeeze(2)
+        stop = start + _ROWS_PER_CHUNK
+        chunk = played.episode_slice(start, stop)
+        context = forward_model.context(chunk.obs, chunk.action_onehot)
+        chunk_errors = forward_model.prediction_errors_for_latents(chunk, all_latents, context)
+        errors[:, rows[start:stop]] = chunk_errors.squeeze(2)
     errors = errors.view(-1, *valid.shape)  # (L, M, T, N)
     if not distinguish:
         r_e = exploration_reward(errors[0], weights, valid)
