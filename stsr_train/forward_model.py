@@ -42,10 +42,12 @@ class Transitions:
     @classmethod
     def from_batch(cls, spec: TeamSpec, batch: EpisodeBatch) -> Transitions:
         active = active_agents(spec, {k: v[:, :-1] for k, v in batch.avail.items()})
+        # contiguous once here, so that every later row selection (sample_steps, select_rows) is a gather of the
+        # rows it needs rather than a copy of the whole strided slice first
         return cls(
-            obs={k: v[:, :-1] for k, v in batch.obs.items()},
+            obs={k: v[:, :-1].contiguous() for k, v in batch.obs.items()},
             action_onehot=onehot_actions(spec, batch.actions),
-            next_obs={k: v[:, 1:] for k, v in batch.obs.items()},
+            next_obs={k: v[:, 1:].contiguous() for k, v in batch.obs.items()},
             reward=batch.reward,
             valid=active & batch.filled.unsqueeze(-1),
         )
