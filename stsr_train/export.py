@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import warnings
 from collections.abc import Mapping, Sequence
@@ -88,21 +89,28 @@ def _example_inputs(
 
 def _export_graph(model: MaskedTypePolicy, example: tuple[torch.Tensor, ...], path: Path) -> None:
     batch = torch.export.Dim("batch")
-    with warnings.catch_warnings():
-        # The exporter warns about torchvision ops and pytree internals that have nothing to do with this graph.
-        warnings.simplefilter("ignore")
-        torch.onnx.export(
-            model,
-            example,
-            str(path),
-            input_names=list(INPUT_NAMES),
-            output_names=list(OUTPUT_NAMES),
-            opset_version=OPSET,
-            dynamo=True,
-            external_data=False,
-            dynamic_shapes={name: {0: batch} for name in INPUT_NAMES},
-            verbose=False,
-        )
+    # The exporter warns (through warnings and through its registration logger) about torchvision ops and pytree
+    # internals that have nothing to do with this graph; a real failure still raises.
+    registration_log = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = registration_log.level
+    registration_log.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(
+                model,
+                example,
+                str(path),
+                input_names=list(INPUT_NAMES),
+                output_names=list(OUTPUT_NAMES),
+                opset_version=OPSET,
+                dynamo=True,
+                external_data=False,
+                dynamic_shapes={name: {0: batch} for name in INPUT_NAMES},
+                verbose=False,
+            )
+    finally:
+        registration_log.setLevel(level)
 
 
 def _check_graph(model: MaskedTypePolicy, example: tuple[torch.Tensor, ...], path: Path, type_name: str) -> None:
