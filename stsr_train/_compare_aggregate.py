@@ -131,6 +131,11 @@ def curve_band(curves: list[Curve], metric: str, budget_steps: int, points: int 
         idx = np.searchsorted(c.steps, grid, side="right") - 1
         row = np.where(idx >= 0, c.values[metric][np.clip(idx, 0, None)], np.nan)
         row[grid > c.last_step()] = np.nan
+        # The final evaluation lands a little past the budget (the rollout that crosses it); the curve ends on it,
+        # so that its last point is the score the tables give.
+        final = c.at_budget(metric, budget_steps)
+        if c.last_step() >= budget_steps and final is not None:
+            row[-1] = final
         stacked.append(row)
     if not stacked:
         empty = np.full(grid.shape, np.nan)

@@ -46,6 +46,12 @@ def test_summarise_is_median_and_iqr() -> None:
     assert s.fmt(percent=True) == "38 [19, 62]"
 
 
+def test_curve_band_ends_on_the_final_evaluation_past_the_budget(tmp_path: Path) -> None:
+    _metrics(tmp_path, [(0, 0.0, 0.0), (80, 0.5, 1.0), (104, 0.25, 2.0)])  # budget 100, final evaluation at 104
+    band = curve_band([read_curve(tmp_path)], "win_rate", 100, points=5)
+    assert band["median"].tolist() == pytest.approx([0.0, 0.0, 0.0, 0.5, 0.25])
+
+
 def test_curve_band_holds_the_latest_evaluation(tmp_path: Path) -> None:
     for i, wins in enumerate(([0.0, 0.2], [0.2, 0.4], [0.4, 0.6])):
         _metrics(tmp_path / str(i), [(50, wins[0], 0.0), (100, wins[1], 0.0)])
