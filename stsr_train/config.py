@@ -177,7 +177,8 @@ class TrainConfig:
     log_interval_steps: int = 5_000
     """A metrics.csv row every this many env steps."""
     torch_threads: int = 1
-    """torch intra-op threads; the env runs on the other core."""
+    """torch intra-op threads. The env steps in the same thread between forward passes, so one run uses about one
+    core; 1 leaves the other core to a second run (compare grids run one per core)."""
     progress: bool = True
     """Show a tqdm progress bar."""
     network: NetworkConfig = field(default_factory=NetworkConfig)

@@ -181,10 +181,9 @@ class Learner:
         reward = batch.reward
         if self.forward_model is not None and (cfg.use_exploration_reward or cfg.use_distinction_reward):
             with torch.no_grad():
-                mixer = self.mixer if self.mixer is not None else None
                 weights = (
-                    mixer.agent_weights(batch.state[:, :-1])
-                    if mixer is not None
+                    self.mixer.agent_weights(batch.state[:, :-1])
+                    if self.mixer is not None
                     else torch.full(data.valid.shape, 1.0 / spec.n_agents)
                 )
             intrinsic = compute_intrinsic_rewards(
