@@ -2,10 +2,13 @@
 
     checkpoints/step_000123456/weights.safetensors   modules ("agent.", "mixer.", ...), optimiser tensors, torch RNG
     checkpoints/step_000123456/state.json            counters, optimiser hyper-parameters, numpy RNG, normalisers
+    checkpoints/step_000123456/replay.safetensors    the replay buffer (latest checkpoint of an unfinished run only)
     checkpoints/latest.json                          {"step": 123456, "dir": "step_000123456"}, written last
 
 `latest.json` is replaced atomically after both files are complete, so an interruption mid-write leaves the previous
-checkpoint as the one a resume loads; a diverged update never reaches a checkpoint.
+checkpoint as the one a resume loads; a diverged update never reaches a checkpoint. The replay snapshot makes a resumed
+run continue exactly as the uninterrupted one would; it is large (episodes x steps x agents x obs), so only the latest
+checkpoint keeps it and a finished run drops it (`drop_replay`).
 """
 
 from __future__ import annotations
@@ -24,8 +27,10 @@ from sim_node.spec import AgentTypeSpec, TeamSpec
 from stsr_train.errors import CheckpointError
 
 __all__ = [
+    "drop_replay",
     "latest_checkpoint",
     "load_checkpoint",
+    "load_replay",
     "load_spec",
     "save_checkpoint",
     "save_spec",
@@ -36,6 +41,7 @@ __all__ = [
 WEIGHTS = "weights.safetensors"
 STATE = "state.json"
 LATEST = "latest.json"
+REPLAY = "replay.safetensors"
 
 
 def save_checkpoint(
@@ -46,8 +52,13 @@ def save_checkpoint(
     state: dict[str, Any],
     *,
     extra_tensors: dict[str, torch.Tensor] | None = None,
+    replay: dict[str, torch.Tensor] | None = None,
 ) -> Path:
-    """Write one checkpoint and point latest.json at it; returns its directory."""
+    """Write one checkpoint and point latest.json at it; returns its directory.
+
+    With `replay`, the replay snapshot is written too and the older checkpoints' snapshots are removed once latest.json
+    names the new one.
+    """
     directory = checkpoint_root / f"step_{step:09d}"
     directory.mkdir(parents=True, exist_ok=True)
     tensors: dict[str, torch.Tensor] = {}
@@ -72,9 +83,27 @@ def save_checkpoint(
     for key, value in (extra_tensors or {}).items():
         tensors[f"extra.{key}"] = value.detach().clone().contiguous()
     save_file(tensors, str(directory / WEIGHTS))
+    if replay is not None:
+        save_file(replay, str(directory / REPLAY))
     (directory / STATE).write_text(json.dumps({"step": step, "state": state, "optimizers": optimizer_json}, indent=1))
     _write_atomic(checkpoint_root / LATEST, json.dumps({"step": step, "dir": directory.name}) + "\n")
+    if replay is not None:
+        for older in checkpoint_root.glob(f"step_*/{REPLAY}"):
+            if older.parent != directory:
+                older.unlink()
     return directory
+
+
+def load_replay(directory: Path) -> dict[str, torch.Tensor] | None:
+    """The replay snapshot of a checkpoint, or None when it has none."""
+    path = directory / REPLAY
+    return load_file(str(path)) if path.exists() else None
+
+
+def drop_replay(checkpoint_root: Path) -> None:
+    """Remove every replay snapshot of a run (it has finished; the snapshots only served an exact resume)."""
+    for path in checkpoint_root.glob(f"step_*/{REPLAY}"):
+        path.unlink()
 
 
 def latest_checkpoint(checkpoint_root: Path) -> Path | None:

@@ -176,6 +176,9 @@ class TrainConfig:
     """Checkpoint every this many env steps (and at the end)."""
     log_interval_steps: int = 5_000
     """A metrics.csv row every this many env steps."""
+    checkpoint_replay: bool = True
+    """Save the replay buffer with the latest checkpoint, so that an interrupted run resumes exactly as it would have
+    continued (about 0.2 GB for 3s5z's 1000 episodes; a finished run deletes it). Off: a resume refills one batch."""
     torch_threads: int = 1
     """torch intra-op threads. The env steps in the same thread between forward passes, so one run uses about one
     core; 1 leaves the other core to a second run (compare grids run one per core)."""

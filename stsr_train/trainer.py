@@ -21,7 +21,14 @@ import numpy as np
 import torch
 
 from stsr_train.buffer import EpisodeBuffer
-from stsr_train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint, save_spec
+from stsr_train.checkpoint import (
+    drop_replay,
+    latest_checkpoint,
+    load_checkpoint,
+    load_replay,
+    save_checkpoint,
+    save_spec,
+)
 from stsr_train.config import TrainConfig, config_to_dict, load_config, save_config
 from stsr_train.env_factory import build_env
 from stsr_train.errors import CheckpointError, TrainingDivergedError
@@ -33,7 +40,7 @@ from stsr_train.schedules import epsilon_at
 __all__ = ["EvalResult", "TrainResult", "evaluate", "train"]
 
 # fields that may differ between an interrupted run and its resume
-_RESUMABLE_CHANGES = {"budget_steps", "progress", "run_dir", "torch_threads"}
+_RESUMABLE_CHANGES = {"budget_steps", "checkpoint_replay", "progress", "run_dir", "torch_threads"}
 
 
 @dataclass
@@ -133,6 +140,12 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
             learner.freeze_representation()
         state, extras = load_checkpoint(resume_dir, learner.modules(), learner.optimizers())
         _restore(progress, learner, rng, state, extras)
+        replay = load_replay(resume_dir)
+        if replay is not None:
+            try:
+                buffer.load_state_tensors(replay)
+            except ValueError as error:
+                raise CheckpointError(f"{resume_dir}: {error}") from error
         resumed_from = progress.env_step
     train_log = CsvLog(run_dir / "metrics.csv", TRAIN_COLUMNS, resumed_from)
     eval_log = CsvLog(run_dir / "eval.csv", EVAL_COLUMNS, resumed_from)
@@ -162,7 +175,8 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
                     writer.add_scalar("forward_model/pretrain_loss_first", losses[0], 0)
                     writer.add_scalar("forward_model/pretrain_loss_last", losses[-1], progress.env_step)
         else:
-            # the replay buffer is not checkpointed: refill one batch with the current policy before updating
+            # a checkpoint without a replay snapshot (checkpoint_replay off, or a finished run extended): refill one
+            # batch with the current policy before updating; the run then differs from an uninterrupted one
             while len(buffer) < config.learner.batch_size:
                 rollout(epsilon_at(progress.env_step, **_eps(config)))
 
@@ -190,7 +204,9 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
             if progress.env_step >= progress.next_log:
                 _log_train(progress, learner, epsilon, log=train_log, writer=writer, started=started)
             if progress.env_step >= progress.next_checkpoint:
-                _checkpoint(run_dir, learner, progress, rng, started)
+                _checkpoint(
+                    run_dir, learner, progress, rng, started, buffer=buffer if config.checkpoint_replay else None
+                )
         final = _evaluate_and_log(
             config, eval_env, learner, eval_seeds, progress, log=eval_log, writer=writer, started=started, bar=bar
         )
@@ -202,7 +218,8 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
             writer=writer,
             started=started,
         )
-        _checkpoint(run_dir, learner, progress, rng, started)
+        _checkpoint(run_dir, learner, progress, rng, started, buffer=None)
+        drop_replay(checkpoints)  # finished: the snapshots only served an exact resume of an interrupted run
     except TrainingDivergedError as error:
         last = latest_checkpoint(checkpoints) if checkpoints.exists() else None
         kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written before it"
@@ -282,7 +299,10 @@ def _log_train(
     progress.next_log = progress.env_step + learner.config.log_interval_steps
 
 
-def _checkpoint(run_dir: Path, learner: Learner, progress: _Progress, rng: np.random.Generator, started: float) -> None:
+def _checkpoint(
+    run_dir: Path, learner: Learner, progress: _Progress, rng: np.random.Generator, started: float, *,
+    buffer: EpisodeBuffer | None,
+) -> None:  # fmt: skip
     progress.wall_s = time.perf_counter() - started
     progress.next_checkpoint = progress.env_step + learner.config.checkpoint_interval_steps
     state = {
@@ -298,6 +318,7 @@ def _checkpoint(run_dir: Path, learner: Learner, progress: _Progress, rng: np.ra
         learner.optimizers(),
         state,
         extra_tensors={"torch_rng": torch.get_rng_state()},
+        replay=buffer.state_tensors() if buffer is not None else None,
     )
 
 

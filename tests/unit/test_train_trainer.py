@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from safetensors.torch import load_file
+from safetensors.torch import load_file, save_file
 
 from sim_node.spec import StepOutput
 from stsr_train.config import TrainConfig, load_config
@@ -76,6 +76,58 @@ def test_resume_continues_from_the_last_checkpoint(tmp_path: Path) -> None:
     assert steps == sorted(steps)  # no duplicated rows after the resume point
     with pytest.raises(CheckpointError, match=r"trained with method='stsr', now method='qmix'"):
         train(_config(tmp_path / "run", method="qmix", budget=2400), env_factory=_toy)
+
+
+class _InterruptedToy(ToyTeamEnv):
+    """Raises KeyboardInterrupt (as Ctrl-C would) once the runs' envs have stepped a number of times in total."""
+
+    steps = 0
+    limit = 0
+
+    def step(self, actions: dict[str, np.ndarray]) -> StepOutput:  # type: ignore[override]
+        _InterruptedToy.steps += 1
+        if _InterruptedToy.steps == _InterruptedToy.limit:
+            raise KeyboardInterrupt
+        return super().step(actions)
+
+
+def _final_weights(run: Path) -> dict[str, torch.Tensor]:
+    latest = json.loads((run / "checkpoints" / "latest.json").read_text())["dir"]
+    return load_file(str(run / "checkpoints" / latest / "weights.safetensors"))
+
+
+def test_an_interrupted_run_resumes_exactly_as_it_would_have_continued(tmp_path: Path) -> None:
+    _InterruptedToy.steps, _InterruptedToy.limit = 0, -1
+    uninterrupted = train(
+        _config(tmp_path / "whole", budget=1600), env_factory=lambda n: _InterruptedToy(n, episode_limit=8)
+    )
+    # interrupt at 70 % of the env calls: past the checkpoint at 600 env steps, before the one at 1200
+    _InterruptedToy.steps, _InterruptedToy.limit = 0, int(0.7 * _InterruptedToy.steps)
+    with pytest.raises(KeyboardInterrupt):
+        train(_config(tmp_path / "cut", budget=1600), env_factory=lambda n: _InterruptedToy(n, episode_limit=8))
+    snapshots = list((tmp_path / "cut" / "checkpoints").glob("step_*/replay.safetensors"))
+    assert len(snapshots) == 1  # only the latest checkpoint keeps the replay buffer
+    resumed = train(_config(tmp_path / "cut", budget=1600), env_factory=_toy)
+    assert resumed.resumed_from is not None
+    assert 0 < resumed.resumed_from < 1600
+    assert resumed.env_steps == uninterrupted.env_steps
+    whole, cut = _final_weights(tmp_path / "whole"), _final_weights(tmp_path / "cut")
+    assert whole.keys() == cut.keys()
+    assert all(torch.equal(whole[k], cut[k]) for k in whole), [k for k in whole if not torch.equal(whole[k], cut[k])]
+    assert resumed.final_eval.as_dict() == uninterrupted.final_eval.as_dict()
+    assert not list((tmp_path / "cut" / "checkpoints").glob("step_*/replay.safetensors"))  # finished: dropped
+
+
+def test_a_replay_snapshot_of_another_capacity_is_refused(tmp_path: Path) -> None:
+    _InterruptedToy.steps, _InterruptedToy.limit = 0, 150
+    with pytest.raises(KeyboardInterrupt):
+        train(_config(tmp_path / "run", budget=1600), env_factory=lambda n: _InterruptedToy(n, episode_limit=8))
+    snapshot = next((tmp_path / "run" / "checkpoints").glob("step_*/replay.safetensors"))
+    tensors = load_file(str(snapshot))
+    tensors["size"][2] += 1  # capacity
+    save_file(tensors, str(snapshot))
+    with pytest.raises(CheckpointError, match=r"replay snapshot has capacity 1001, this buffer 1000"):
+        train(_config(tmp_path / "run", budget=1600), env_factory=_toy)
 
 
 class _PoisonedToy(ToyTeamEnv):
