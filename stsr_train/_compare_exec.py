@@ -58,7 +58,6 @@ def worker_env(threads: int = 1, code: CodeSnapshot | None = None) -> dict[str, 
     env = dict(os.environ)
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
         env[var] = str(threads)
-    env["STSR_TORCH_THREADS"] = str(threads)
     env["PYTHONUNBUFFERED"] = "1"
     # A Ray worker's working directory is not the project's: make `python -m stsr_train` importable from anywhere.
     roots = [str(code.path)] if code is not None else []

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +31,7 @@ __all__ = [
     "config_from_dict",
     "config_to_dict",
     "load_config",
+    "resolve_threads",
     "save_config",
 ]
 
@@ -179,9 +181,11 @@ class TrainConfig:
     checkpoint_replay: bool = True
     """Save the replay buffer with the latest checkpoint, so that an interrupted run resumes exactly as it would have
     continued (about 0.2 GB for 3s5z's 1000 episodes; a finished run deletes it). Off: a resume refills one batch."""
-    torch_threads: int = 1
-    """torch intra-op threads. The env steps in the same thread between forward passes, so one run uses about one
-    core; 1 leaves the other core to a second run (compare grids run one per core)."""
+    torch_threads: int = 0
+    """torch intra-op threads; 0 = $OMP_NUM_THREADS if set, else every core this process may use. The learner update
+    (most of a run's time) uses them; the env steps between forward passes in the calling thread. Runs sharing the
+    cores should take 1 each (compare grids do): oversubscribed math threads wait for each other and slow down many
+    times over (docs/TRAINING.md)."""
     progress: bool = True
     """Show a tqdm progress bar."""
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -272,7 +276,6 @@ class TrainConfig:
             ("eval_episodes", self.eval_episodes),
             ("checkpoint_interval_steps", self.checkpoint_interval_steps),
             ("log_interval_steps", self.log_interval_steps),
-            ("torch_threads", self.torch_threads),
             ("network.embed_size", self.network.embed_size),
             ("network.latent_size", self.network.latent_size),
             ("network.hidden_size", self.network.hidden_size),
@@ -289,6 +292,8 @@ class TrainConfig:
         ):
             if value <= 0:
                 raise ConfigError(f"{name}={value!r} must be a positive integer")
+        if self.torch_threads < 0:
+            raise ConfigError(f"torch_threads={self.torch_threads!r} must be 0 (automatic) or a positive integer")
         for name, fvalue, low, high in (
             ("learner.gamma", self.learner.gamma, 0.0, 1.0),
             ("learner.td_lambda", self.learner.td_lambda, 0.0, 1.0),
@@ -334,6 +339,16 @@ class TrainConfig:
                 f"{self.learner.buffer_episodes!r}; the buffer must hold at least one batch"
             )
         return self
+
+
+def resolve_threads(torch_threads: int) -> int:
+    """The thread count `torch_threads` stands for: itself, or for 0 $OMP_NUM_THREADS, else the usable cores."""
+    if torch_threads > 0:
+        return torch_threads
+    given = os.environ.get("OMP_NUM_THREADS", "")
+    if given.isdigit() and int(given) > 0:
+        return int(given)
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def _check_choice(name: str, value: object, allowed: tuple[str, ...]) -> None:

@@ -178,8 +178,13 @@ class Learner:
             metrics["forward_model_loss"] = self.forward_model_update(data)
 
         # 2. Intrinsic rewards from the predictor branch, weighted by the mixer's p_i^m; Eq. 4 with decaying coefs.
+        #    Once both coefficients have decayed to zero (linear schedule) the rewards weigh nothing: not computed.
         reward = batch.reward
-        if self.forward_model is not None and (cfg.use_exploration_reward or cfg.use_distinction_reward):
+        decay_steps = cfg.intrinsic.decay_fraction * cfg.budget_steps
+        coef_e = intrinsic_coef_at(env_step, cfg.intrinsic.exploration_coef, decay_steps, cfg.intrinsic.schedule)
+        coef_d = intrinsic_coef_at(env_step, cfg.intrinsic.distinction_coef, decay_steps, cfg.intrinsic.schedule)
+        weighed = (cfg.use_exploration_reward and coef_e > 0.0) or (cfg.use_distinction_reward and coef_d > 0.0)
+        if self.forward_model is not None and weighed:
             with torch.no_grad():
                 weights = (
                     self.mixer.agent_weights(batch.state[:, :-1])
@@ -189,9 +194,6 @@ class Learner:
             intrinsic = compute_intrinsic_rewards(
                 self.forward_model, data, weights, cfg.intrinsic.other_type_weight, cfg.use_distinction_reward
             )
-            decay_steps = cfg.intrinsic.decay_fraction * cfg.budget_steps
-            coef_e = intrinsic_coef_at(env_step, cfg.intrinsic.exploration_coef, decay_steps, cfg.intrinsic.schedule)
-            coef_d = intrinsic_coef_at(env_step, cfg.intrinsic.distinction_coef, decay_steps, cfg.intrinsic.schedule)
             r_e = self.novelty(intrinsic.exploration, batch.filled.float())
             r_d = intrinsic.distinction
             reward = (

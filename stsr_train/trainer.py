@@ -29,7 +29,7 @@ from stsr_train.checkpoint import (
     save_checkpoint,
     save_spec,
 )
-from stsr_train.config import TrainConfig, config_to_dict, load_config, save_config
+from stsr_train.config import TrainConfig, config_to_dict, load_config, resolve_threads, save_config
 from stsr_train.env_factory import build_env
 from stsr_train.errors import CheckpointError, TrainingDivergedError
 from stsr_train.learner import Learner
@@ -119,7 +119,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
     run_dir.mkdir(parents=True, exist_ok=True)
     save_config(config, run_dir / "config.json")
 
-    torch.set_num_threads(config.torch_threads)
+    torch.set_num_threads(resolve_threads(config.torch_threads))
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     if env_factory is None:

@@ -70,6 +70,24 @@ def test_train_step_changes_parameters_for_every_method(method: str) -> None:
     assert (learner.mixer is None) == (method == "iql")
 
 
+def test_intrinsic_rewards_are_skipped_once_their_coefficients_reach_zero() -> None:
+    """After the linear decay (half the budget by default) the update equals one without r_e and r_d at all."""
+    env, buffer = _batch()
+    updated = {}
+    for name, config in (("decayed", _config("stsr")), ("without", _config("stsr", "no-re", "no-rd"))):
+        torch.manual_seed(0)
+        learner = Learner(env.spec, config)
+        learner.pretrain_forward_model(buffer, np.random.default_rng(0))
+        metrics = learner.train_step(buffer.sample(8, np.random.default_rng(1)), env_step=config.budget_steps)
+        assert "r_e" not in metrics
+        updated[name] = [p.detach().clone() for p in learner.agent.parameters()]
+    assert all(torch.equal(a, b) for a, b in zip(updated["decayed"], updated["without"], strict=True))
+    torch.manual_seed(0)
+    early = Learner(env.spec, _config("stsr"))
+    early.pretrain_forward_model(buffer, np.random.default_rng(0))
+    assert "r_e" in early.train_step(buffer.sample(8, np.random.default_rng(1)), env_step=0)
+
+
 def test_representation_is_copied_into_the_rl_branch_then_diverges() -> None:
     torch.manual_seed(0)
     env, buffer = _batch()
