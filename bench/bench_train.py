@@ -2,15 +2,16 @@
 
     python bench/bench_train.py            # about 3-4 minutes on 2 cores; writes bench/results/train.json
 
-1. End-to-end `train()` on 3s5z (STSR, default settings: 16 worlds, 2 updates per rollout, forward-model pretraining
-   and greedy evaluation included) against the same harness run pymarl-style (one world, one update per episode),
-   plus a throughput-oriented setting (32 worlds, one update per rollout). Env steps are summed over worlds. Besides
+1. End-to-end `train()` on 3s5z (STSR, the config defaults: worlds, update ratio, torch threads, forward-model
+   pretraining, greedy evaluation every 20k steps and checkpoints every 50k; only the budget is the benchmark's)
+   against the same harness run pymarl-style (one world, one update per episode), plus the other update ratios of
+   experiments/update_ratio.py and QMIX at the defaults. Env steps are summed over worlds. Besides
    the end-to-end rate, the steady RL-phase rate is read from the run's metrics.csv (rows every 2000 env steps; the
    logging interval changes nothing else), which leaves out the fixed costs (pretraining, imports, final evaluation).
    The pymarl-style budget must exceed the pretraining episodes (64 x ~55 steps), or that run makes no update.
-2. One learner update on 32 episodes of 3s5z_vs_3s6z for STSR and QMIX (timed without the profiler: wall time and
-   the thread's CPU time, median of the repeats), and a cProfile breakdown of where it goes (profiled separately;
-   cProfile adds overhead to the small calls).
+2. One learner update on 32 episodes of 3s5z_vs_3s6z for STSR (default threads and 1 thread) and QMIX (timed without
+   the profiler: wall time and the process's CPU time over all threads, median of the repeats), and a cProfile
+   breakdown of where it goes (profiled separately; cProfile adds overhead to the small calls).
 
 The load average (os.getloadavg) is recorded before and after each measurement: on a shared machine the figures
 are only comparable between runs made under similar load.
@@ -38,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from stsr_train.buffer import EpisodeBatch  # noqa: E402
-from stsr_train.config import TrainConfig  # noqa: E402
+from stsr_train.config import TrainConfig, resolve_threads  # noqa: E402
 from stsr_train.env_factory import build_env  # noqa: E402
 from stsr_train.intrinsic import compute_intrinsic_rewards  # noqa: E402
 from stsr_train.learner import Learner, td_lambda_targets  # noqa: E402
@@ -80,12 +81,12 @@ def _steady_rate(metrics_csv: Path) -> float | None:
     return round((float(last["env_step"]) - float(first["env_step"])) / wall, 1) if wall > 0 else None
 
 
-def end_to_end(label: str, method: str, budget: int, **overrides: int) -> dict[str, object]:
+def end_to_end(label: str, method: str, budget: int, threads: int, **overrides: int) -> dict[str, object]:
+    """One `train()` of 3s5z with the config defaults (evaluation, checkpoints included) except `budget`."""
     load_before = _load()
     with tempfile.TemporaryDirectory() as tmp:
         config = TrainConfig(scenario="3s5z", method=method, budget_steps=budget, run_dir=tmp, progress=False,  # type: ignore[arg-type]
-                             eval_interval_steps=10**9, checkpoint_interval_steps=10**9, eval_episodes=8,
-                             log_interval_steps=2000)  # fmt: skip
+                             torch_threads=threads, log_interval_steps=2000)  # fmt: skip
         for key, value in overrides.items():
             if key == "num_worlds":
                 config.num_worlds = value
@@ -101,6 +102,7 @@ def end_to_end(label: str, method: str, budget: int, **overrides: int) -> dict[s
         "method": method,
         "num_worlds": config.num_worlds,
         "updates_per_rollout": config.learner.updates_per_rollout,
+        "torch_threads": resolve_threads(threads),
         "env_steps": result.env_steps,
         "updates": summary["updates"],
         "wall_s": round(wall, 2),
@@ -111,7 +113,8 @@ def end_to_end(label: str, method: str, budget: int, **overrides: int) -> dict[s
     }
 
 
-def one_update(method: str, repeats: int) -> dict[str, object]:
+def one_update(method: str, repeats: int, threads: int) -> dict[str, object]:
+    torch.set_num_threads(resolve_threads(threads))
     torch.manual_seed(0)
     env = build_env("3s5z_vs_3s6z", 32)
     config = TrainConfig(scenario="3s5z_vs_3s6z", method=method).validate()  # type: ignore[arg-type]
@@ -122,10 +125,10 @@ def one_update(method: str, repeats: int) -> dict[str, object]:
     learner.train_step(batch, 0)  # warm-up
     walls, cpus = [], []
     for _ in range(repeats):
-        started, cpu_started = time.perf_counter(), time.thread_time()
+        started, cpu_started = time.perf_counter(), time.process_time()
         learner.train_step(batch, 0)
         walls.append(time.perf_counter() - started)
-        cpus.append(time.thread_time() - cpu_started)
+        cpus.append(time.process_time() - cpu_started)
     profiler = cProfile.Profile()
     profiler.enable()
     for _ in range(repeats):
@@ -139,6 +142,7 @@ def one_update(method: str, repeats: int) -> dict[str, object]:
         breakdown[label] = round(1000 * total / repeats, 2)
     return {
         "method": method,
+        "torch_threads": resolve_threads(threads),
         "episodes": 32,
         "max_steps": batch.max_steps,
         "agents": env.spec.n_agents,
@@ -155,27 +159,24 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=120_000, help="env steps of the batched runs")
     parser.add_argument("--baseline-budget", type=int, default=12_000,
                         help="env steps of the pymarl-style run (pretraining alone takes ~3.5k of them)")  # fmt: skip
+    parser.add_argument("--threads", type=int, default=0, help="torch threads of every run (0: the default, automatic)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "train.json")
     args = parser.parse_args()
-    torch.set_num_threads(1)
+    defaults = TrainConfig()
+    default_setting = (defaults.num_worlds, defaults.learner.updates_per_rollout)
     runs = [
-        end_to_end(
-            "pymarl-style: 1 world, 1 update per episode",
-            "stsr",
-            args.baseline_budget,
-            num_worlds=1,
-            updates_per_rollout=1,
-        ),
-        end_to_end("batched, default settings", "stsr", args.budget),
-        end_to_end(
-            "batched, throughput settings (32 worlds, 1 update per rollout)",
-            "stsr",
-            args.budget,
-            num_worlds=32,
-            updates_per_rollout=1,
-        ),
-        end_to_end("batched, default settings", "qmix", args.budget),
-    ]
+        end_to_end("pymarl-style: 1 world, 1 update per episode", "stsr", args.baseline_budget, args.threads,
+                   num_worlds=1, updates_per_rollout=1),
+        end_to_end(f"batched, default settings ({default_setting[0]} worlds, {default_setting[1]} update(s) per "
+                   "rollout)", "stsr", args.budget, args.threads),
+    ]  # fmt: skip
+    for worlds, per_rollout, why in ((16, 2, "one update per 8 episodes, the default before experiments/update_ratio.py"),
+                                 (32, 1, "one update per 32 episodes")):  # fmt: skip
+        if (worlds, per_rollout) != default_setting:
+            label = f"batched, {worlds} worlds, {per_rollout} update(s) per rollout: {why}"
+            runs.append(end_to_end(label, "stsr", args.budget, args.threads, num_worlds=worlds,
+                                   updates_per_rollout=per_rollout))  # fmt: skip
+    runs.append(end_to_end("batched, default settings", "qmix", args.budget, args.threads))
     baseline = float(runs[0]["env_steps_per_s"])  # type: ignore[arg-type]
     baseline_rl = runs[0]["rl_phase_env_steps_per_s"]
     for run in runs:
@@ -184,12 +185,13 @@ def main() -> None:
         run["rl_phase_ratio_vs_pymarl_style"] = (
             round(float(rl) / float(baseline_rl), 2) if rl and baseline_rl else None  # type: ignore[arg-type]
         )
-    updates = [one_update("stsr", 7), one_update("qmix", 7)]
+    updates = [one_update("stsr", 7, args.threads), one_update("stsr", 7, 1), one_update("qmix", 7, args.threads)]
     result = {
         "command": " ".join(["python bench/bench_train.py", *sys.argv[1:]]),
         "machine": {
             "processor": platform.processor() or platform.machine(),
-            "torch_threads": 1,
+            "usable_cores": resolve_threads(0) if "OMP_NUM_THREADS" not in os.environ else os.cpu_count(),
+            "torch_threads": resolve_threads(args.threads),
             "torch": torch.__version__,
         },
         "end_to_end_3s5z": runs,
@@ -199,13 +201,13 @@ def main() -> None:
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     for run in runs:
         print(
-            f"{run['method']:5s} {run['label']:66s} {run['env_steps_per_s']:>9} steps/s"
+            f"{run['method']:5s} {run['label']:100s} {run['env_steps_per_s']:>9} steps/s"
             f"  x{run['ratio_vs_pymarl_style']}  (RL phase {run['rl_phase_env_steps_per_s']} steps/s)"
         )
     for update in updates:
-        print(f"update {update['method']}: {update['ms_per_update']} ms ({update['cpu_ms_per_update']} ms CPU) "
-              f"for 32 episodes x {update['max_steps']} steps x {update['agents']} agents; "
-              f"{update['breakdown_ms']}")  # fmt: skip
+        print(f"update {update['method']} ({update['torch_threads']} threads): {update['ms_per_update']} ms "
+              f"({update['cpu_ms_per_update']} ms CPU) for 32 episodes x {update['max_steps']} steps x "
+              f"{update['agents']} agents; {update['breakdown_ms']}")  # fmt: skip
     print(f"written: {args.out}")
 
 
