@@ -170,8 +170,9 @@ def main() -> None:
         end_to_end(f"batched, default settings ({default_setting[0]} worlds, {default_setting[1]} update(s) per "
                    "rollout)", "stsr", args.budget, args.threads),
     ]  # fmt: skip
-    for worlds, per_rollout, why in ((16, 2, "one update per 8 episodes, the default before experiments/update_ratio.py"),
-                                 (32, 1, "one update per 32 episodes")):  # fmt: skip
+    others = ((16, 2, "one update per 8 episodes, the default before experiments/update_ratio.py"),
+              (32, 1, "one update per 32 episodes"))  # fmt: skip
+    for worlds, per_rollout, why in others:
         if (worlds, per_rollout) != default_setting:
             label = f"batched, {worlds} worlds, {per_rollout} update(s) per rollout: {why}"
             runs.append(end_to_end(label, "stsr", args.budget, args.threads, num_worlds=worlds,
