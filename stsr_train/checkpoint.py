@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict
+import threading
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,15 +28,19 @@ from sim_node.spec import AgentTypeSpec, TeamSpec
 from stsr_train.errors import CheckpointError
 
 __all__ = [
+    "CheckpointWriter",
+    "PreparedCheckpoint",
     "drop_replay",
     "latest_checkpoint",
     "load_checkpoint",
     "load_replay",
     "load_spec",
+    "prepare_checkpoint",
     "save_checkpoint",
     "save_spec",
     "spec_from_dict",
     "spec_to_dict",
+    "write_checkpoint",
 ]
 
 WEIGHTS = "weights.safetensors"
@@ -44,7 +49,22 @@ LATEST = "latest.json"
 REPLAY = "replay.safetensors"
 
 
-def save_checkpoint(
+@dataclass
+class PreparedCheckpoint:
+    """Everything one checkpoint writes, copied out of the live modules: safe to write while training goes on."""
+
+    root: Path
+    step: int
+    tensors: dict[str, torch.Tensor]
+    state_json: str
+    replay: dict[str, torch.Tensor] | None
+
+    @property
+    def directory(self) -> Path:
+        return self.root / f"step_{self.step:09d}"
+
+
+def prepare_checkpoint(
     checkpoint_root: Path,
     step: int,
     modules: dict[str, nn.Module],
@@ -53,14 +73,8 @@ def save_checkpoint(
     *,
     extra_tensors: dict[str, torch.Tensor] | None = None,
     replay: dict[str, torch.Tensor] | None = None,
-) -> Path:
-    """Write one checkpoint and point latest.json at it; returns its directory.
-
-    With `replay`, the replay snapshot is written too and the older checkpoints' snapshots are removed once latest.json
-    names the new one.
-    """
-    directory = checkpoint_root / f"step_{step:09d}"
-    directory.mkdir(parents=True, exist_ok=True)
+) -> PreparedCheckpoint:
+    """Copy the modules, optimisers, state (and the replay snapshot, already a copy) for `write_checkpoint`."""
     tensors: dict[str, torch.Tensor] = {}
     for name, module in modules.items():
         for key, value in module.state_dict().items():
@@ -82,16 +96,78 @@ def save_checkpoint(
         }
     for key, value in (extra_tensors or {}).items():
         tensors[f"extra.{key}"] = value.detach().clone().contiguous()
-    save_file(tensors, str(directory / WEIGHTS))
-    if replay is not None:
-        save_file(replay, str(directory / REPLAY))
-    (directory / STATE).write_text(json.dumps({"step": step, "state": state, "optimizers": optimizer_json}, indent=1))
-    _write_atomic(checkpoint_root / LATEST, json.dumps({"step": step, "dir": directory.name}) + "\n")
-    if replay is not None:
-        for older in checkpoint_root.glob(f"step_*/{REPLAY}"):
+    state_json = json.dumps({"step": step, "state": state, "optimizers": optimizer_json}, indent=1)
+    return PreparedCheckpoint(checkpoint_root, step, tensors, state_json, replay)
+
+
+def write_checkpoint(prepared: PreparedCheckpoint) -> Path:
+    """Write a prepared checkpoint and point latest.json at it (last); returns its directory.
+
+    With a replay snapshot, the older checkpoints' snapshots are removed once latest.json names the new one.
+    """
+    directory = prepared.directory
+    directory.mkdir(parents=True, exist_ok=True)
+    save_file(prepared.tensors, str(directory / WEIGHTS))
+    if prepared.replay is not None:
+        save_file(prepared.replay, str(directory / REPLAY))
+    (directory / STATE).write_text(prepared.state_json)
+    _write_atomic(prepared.root / LATEST, json.dumps({"step": prepared.step, "dir": directory.name}) + "\n")
+    if prepared.replay is not None:
+        for older in prepared.root.glob(f"step_*/{REPLAY}"):
             if older.parent != directory:
                 older.unlink()
     return directory
+
+
+def save_checkpoint(
+    checkpoint_root: Path,
+    step: int,
+    modules: dict[str, nn.Module],
+    optimizers: dict[str, torch.optim.Optimizer],
+    state: dict[str, Any],
+    *,
+    extra_tensors: dict[str, torch.Tensor] | None = None,
+    replay: dict[str, torch.Tensor] | None = None,
+) -> Path:
+    """Prepare and write one checkpoint now; returns its directory."""
+    prepared = prepare_checkpoint(
+        checkpoint_root, step, modules, optimizers, state, extra_tensors=extra_tensors, replay=replay
+    )
+    return write_checkpoint(prepared)
+
+
+class CheckpointWriter:
+    """Writes prepared checkpoints on one background thread, one at a time, while training goes on.
+
+    A checkpoint with a replay snapshot is a few hundred MB; its write (which releases the GIL) overlaps the next
+    rollouts and updates. `submit` first waits for the previous write; `wait` re-raises a failed write.
+    """
+
+    def __init__(self) -> None:
+        self._thread: threading.Thread | None = None
+        self._pending: PreparedCheckpoint | None = None
+        self._error: BaseException | None = None
+
+    def submit(self, prepared: PreparedCheckpoint) -> None:
+        self.wait()
+        self._pending = prepared
+        self._thread = threading.Thread(target=self._write, args=(prepared,), name="checkpoint-writer")
+        self._thread.start()
+
+    def _write(self, prepared: PreparedCheckpoint) -> None:
+        try:
+            write_checkpoint(prepared)
+        except BaseException as error:  # handed to the training thread by wait()
+            self._error = error
+
+    def wait(self) -> None:
+        """Block until the submitted checkpoint is on disk; raises CheckpointError if writing it failed."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        error, self._error = self._error, None
+        if error is not None and self._pending is not None:
+            raise CheckpointError(f"writing checkpoint {self._pending.directory} failed: {error}") from error
 
 
 def load_replay(directory: Path) -> dict[str, torch.Tensor] | None:

@@ -22,11 +22,12 @@ import torch
 
 from stsr_train.buffer import EpisodeBuffer
 from stsr_train.checkpoint import (
+    CheckpointWriter,
     drop_replay,
     latest_checkpoint,
     load_checkpoint,
     load_replay,
-    save_checkpoint,
+    prepare_checkpoint,
     save_spec,
 )
 from stsr_train.config import TrainConfig, config_to_dict, load_config, resolve_threads, save_config
@@ -163,6 +164,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
 
     started = time.perf_counter() - progress.wall_s
     bar = _progress_bar(config, progress.env_step)
+    saver = CheckpointWriter()  # writes on a background thread; the next rollouts and updates go on meanwhile
     try:
         if resumed_from is None:
             # STSR: random-action data for Eq. 1, kept in the buffer so that RL reuses it (no extra samples)
@@ -204,9 +206,8 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
             if progress.env_step >= progress.next_log:
                 _log_train(progress, learner, epsilon, log=train_log, writer=writer, started=started)
             if progress.env_step >= progress.next_checkpoint:
-                _checkpoint(
-                    run_dir, learner, progress, rng, started, buffer=buffer if config.checkpoint_replay else None
-                )
+                snapshot = buffer if config.checkpoint_replay else None
+                _checkpoint(saver, run_dir, learner, progress, rng, started=started, buffer=snapshot)
         final = _evaluate_and_log(
             config, eval_env, learner, eval_seeds, progress, log=eval_log, writer=writer, started=started, bar=bar
         )
@@ -218,14 +219,17 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
             writer=writer,
             started=started,
         )
-        _checkpoint(run_dir, learner, progress, rng, started, buffer=None)
+        _checkpoint(saver, run_dir, learner, progress, rng, started=started, buffer=None)
+        saver.wait()
         drop_replay(checkpoints)  # finished: the snapshots only served an exact resume of an interrupted run
     except TrainingDivergedError as error:
+        saver.wait()
         last = latest_checkpoint(checkpoints) if checkpoints.exists() else None
         kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written before it"
         (run_dir / "diverged.json").write_text(json.dumps({"env_step": progress.env_step, "error": str(error)}) + "\n")
         raise TrainingDivergedError(f"training stopped at env step {progress.env_step}: {error}; {kept}") from error
     finally:
+        saver.wait()  # also on Ctrl-C: a checkpoint being written is completed, not left half-written
         bar.close()
         writer.close()
     plot_learning_curves([run_dir], run_dir / "learning_curve.png", labels=[_label(config)])
@@ -300,8 +304,8 @@ def _log_train(
 
 
 def _checkpoint(
-    run_dir: Path, learner: Learner, progress: _Progress, rng: np.random.Generator, started: float, *,
-    buffer: EpisodeBuffer | None,
+    saver: CheckpointWriter, run_dir: Path, learner: Learner, progress: _Progress, rng: np.random.Generator, *,
+    started: float, buffer: EpisodeBuffer | None,
 ) -> None:  # fmt: skip
     progress.wall_s = time.perf_counter() - started
     progress.next_checkpoint = progress.env_step + learner.config.checkpoint_interval_steps
@@ -311,7 +315,7 @@ def _checkpoint(
         "novelty": learner.novelty.state(),
         "numpy_rng": rng.bit_generator.state,
     }
-    save_checkpoint(
+    prepared = prepare_checkpoint(
         run_dir / "checkpoints",
         progress.env_step,
         learner.modules(),
@@ -320,6 +324,7 @@ def _checkpoint(
         extra_tensors={"torch_rng": torch.get_rng_state()},
         replay=buffer.state_tensors() if buffer is not None else None,
     )
+    saver.submit(prepared)
 
 
 def _restore(

@@ -11,6 +11,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from sim_node.spec import StepOutput
+from stsr_train.checkpoint import CheckpointWriter, prepare_checkpoint
 from stsr_train.config import TrainConfig, load_config
 from stsr_train.errors import CheckpointError, PolicyInterfaceError, TrainingDivergedError
 from stsr_train.policy import load_policy_metadata, load_type_policies
@@ -169,3 +170,13 @@ def test_type_policies_of_an_stsr_run_and_refusal_for_baselines(tmp_path: Path) 
     train(_config(tmp_path / "qmix", method="qmix", budget=600), env_factory=_toy)
     with pytest.raises(PolicyInterfaceError, match=r"method='qmix', which has no per-type policy"):
         load_type_policies(tmp_path / "qmix")
+
+
+def test_a_failed_background_checkpoint_write_is_reported(tmp_path: Path) -> None:
+    blocked = tmp_path / "not_a_dir"
+    blocked.write_text("a file where the checkpoint folder should go\n")
+    saver = CheckpointWriter()
+    saver.submit(prepare_checkpoint(blocked, 7, {"m": torch.nn.Linear(2, 2)}, {}, {"k": 1}))
+    with pytest.raises(CheckpointError, match=r"writing checkpoint .*not_a_dir/step_000000007 failed"):
+        saver.wait()
+    saver.wait()  # reported once; the writer is usable again
