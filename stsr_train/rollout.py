@@ -64,7 +64,6 @@ def select_actions(
     return np.where(explore, random_actions, greedy).astype(np.int64)
 
 
-@torch.inference_mode()  # no autograd bookkeeping at all: what leaves this function is numpy
 def run_episodes(
     env: TeamEnv,
     agent: AgentNetwork | None,
@@ -72,7 +71,27 @@ def run_episodes(
     epsilon: float,
     rng: np.random.Generator,
 ) -> RolloutResult:
-    """Play one episode per world; `agent=None` plays uniformly random available actions (pretraining data)."""
+    """Play one episode per world; `agent=None` plays uniformly random available actions (pretraining data).
+
+    Runs on one torch thread whatever the process uses for updates: a step's products are too small to split (16
+    worlds of 3s5z: ~16k env steps/s on one thread, ~10k on two); the previous thread count is restored after.
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _play(env, agent, seeds, epsilon, rng)
+    finally:
+        torch.set_num_threads(threads)
+
+
+@torch.inference_mode()  # no autograd bookkeeping at all: what leaves this function is numpy
+def _play(
+    env: TeamEnv,
+    agent: AgentNetwork | None,
+    seeds: list[int],
+    epsilon: float,
+    rng: np.random.Generator,
+) -> RolloutResult:
     spec = env.spec
     worlds = env.num_worlds
     episodes = EpisodeArrays.empty(spec, worlds)
