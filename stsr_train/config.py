@@ -182,10 +182,9 @@ class TrainConfig:
     """Save the replay buffer with the latest checkpoint, so that an interrupted run resumes exactly as it would have
     continued (about 0.2 GB for 3s5z's 1000 episodes; a finished run deletes it). Off: a resume refills one batch."""
     torch_threads: int = 0
-    """torch intra-op threads; 0 = $OMP_NUM_THREADS if set, else every core this process may use. The learner update
-    (most of a run's time) uses them; the env steps between forward passes in the calling thread. Runs sharing the
-    cores should take 1 each (compare grids do): oversubscribed math threads wait for each other and slow down many
-    times over (docs/TRAINING.md)."""
+    """torch threads of the learner updates; 0 = $OMP_NUM_THREADS if set, else the cores this process may use (at most
+    4). Rollouts always run on one thread (stsr_train.rollout). Runs sharing the cores should take 1 each (compare
+    grids do): oversubscribed math threads wait for each other and slow down many times over (docs/TRAINING.md)."""
     progress: bool = True
     """Show a tqdm progress bar."""
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -341,14 +340,20 @@ class TrainConfig:
         return self
 
 
+# Automatic thread count at most this: an update's products (a few hundred rows each) gain little from more threads.
+# Only 1 and 2 threads were measured (docs/TRAINING.md); 4 is a cap, not a measured optimum.
+AUTO_THREADS_CAP = 4
+
+
 def resolve_threads(torch_threads: int) -> int:
-    """The thread count `torch_threads` stands for: itself, or for 0 $OMP_NUM_THREADS, else the usable cores."""
+    """What `torch_threads` stands for: itself, or for 0 $OMP_NUM_THREADS, else the usable cores (capped)."""
     if torch_threads > 0:
         return torch_threads
     given = os.environ.get("OMP_NUM_THREADS", "")
     if given.isdigit() and int(given) > 0:
         return int(given)
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(usable, AUTO_THREADS_CAP))
 
 
 def _check_choice(name: str, value: object, allowed: tuple[str, ...]) -> None:

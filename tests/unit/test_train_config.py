@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from stsr_train.cli import SUBCOMMANDS, config_from_args, main
-from stsr_train.config import TrainConfig, config_from_dict
+from stsr_train.config import TrainConfig, config_from_dict, resolve_threads
 from stsr_train.env_factory import check_team_env
 from stsr_train.errors import ConfigError, TeamSpecError
 
@@ -60,3 +62,13 @@ def test_untyped_external_env_is_refused_with_a_mapping_hint() -> None:
 
     with pytest.raises(TeamSpecError, match=r"agents \['robot_a', 'robot_b'\].*agent_types"):
         check_team_env(Untyped(), "pkg.mod:env")
+
+
+def test_automatic_torch_threads(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert resolve_threads(3) == 3
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert resolve_threads(0) == 1  # compare workers set it: one thread per job
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    assert 1 <= resolve_threads(0) <= min(len(os.sched_getaffinity(0)), 4)
+    with pytest.raises(ConfigError, match=r"torch_threads=-1 must be 0 \(automatic\) or a positive integer"):
+        TrainConfig(torch_threads=-1).validate()
