@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
+import torch
 
 from stsr_train.buffer import EpisodeArrays, EpisodeBatch, EpisodeBuffer
+from stsr_train.config import NetworkConfig
+from stsr_train.networks import AgentNetwork
 from stsr_train.rollout import run_episodes, select_actions
 from stsr_train.toy_env import ToyTeamEnv
 
@@ -69,3 +74,46 @@ def test_batch_is_cut_to_longest_episode() -> None:
     episodes = _rollout(worlds=8)
     batch = EpisodeBatch.from_arrays(episodes)
     assert batch.max_steps == int(episodes.filled.sum(axis=1).max())
+
+
+def test_a_rollout_runs_on_one_thread_and_restores_the_update_threads() -> None:
+    env = ToyTeamEnv(4, episode_limit=6)
+    agent = AgentNetwork(env.spec, "type", True, NetworkConfig())
+    seen: list[int] = []
+    forward = agent.forward
+
+    def spy(*args: Any, **kwargs: Any) -> Any:
+        seen.append(torch.get_num_threads())
+        return forward(*args, **kwargs)
+
+    agent.forward = spy  # type: ignore[method-assign]
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        run_episodes(env, agent, [0, 1, 2, 3], 0.5, np.random.default_rng(0))
+        assert set(seen) == {1}
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_a_replay_snapshot_restores_the_buffer_exactly() -> None:
+    env = ToyTeamEnv(8, episode_limit=6)
+    buffer = EpisodeBuffer(env.spec, 20)
+    rng = np.random.default_rng(0)
+    for k in range(3):  # 24 episodes into 20 slots: wrapped, next slot 4
+        buffer.insert(run_episodes(env, None, list(range(8 * k, 8 * k + 8)), 1.0, rng).episodes)
+    restored = EpisodeBuffer(env.spec, 20)
+    restored.load_state_tensors(buffer.state_tensors())
+    a, b = buffer.sample(10, np.random.default_rng(5)), restored.sample(10, np.random.default_rng(5))
+    for name in a.obs:
+        assert torch.equal(a.obs[name], b.obs[name])
+        assert torch.equal(a.actions[name], b.actions[name])
+        assert torch.equal(a.avail[name], b.avail[name])
+    assert torch.equal(a.reward, b.reward)
+    assert torch.equal(a.filled, b.filled)
+    assert torch.equal(a.terminated, b.terminated)
+    assert torch.equal(a.state, b.state)
+    assert (len(restored), restored._next) == (20, 4)
+    with pytest.raises(ValueError, match=r"replay snapshot has capacity 20, this buffer 30"):
+        EpisodeBuffer(env.spec, 30).load_state_tensors(buffer.state_tensors())
