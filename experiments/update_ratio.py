@@ -96,7 +96,25 @@ def summarise() -> dict[str, object]:
                 "wall_s": walls,
                 "curves_env_step_win_rate_wall_s": curves,
             }
+    # learning per wall-clock second: each setting's win rate at the last evaluation before each setting's median wall
+    # time (the runs shared the machine two at a time, so these are rough)
+    for scenario in SCENARIOS:
+        walls = {st: table[f"{scenario} {st}"]["wall_s"] for st in SETTINGS}
+        marks = sorted({round(float(np.median(w))) for w in walls.values() if w})  # type: ignore[arg-type]
+        for setting in SETTINGS:
+            row = table[f"{scenario} {setting}"]
+            curves = row["curves_env_step_win_rate_wall_s"]
+            row["win_rate_at_wall_s"] = {
+                str(mark): [_last_before(curve, mark) for curve in curves]  # type: ignore[attr-defined]
+                for mark in marks
+            }
     return {"command": "python experiments/update_ratio.py", "budget_steps": BUDGET, "table": table}
+
+
+def _last_before(curve: list[list[float]], wall: float) -> float | None:
+    """Win rate of the last evaluation made at or before `wall` seconds (None if there is none)."""
+    earlier = [point[1] for point in curve if point[2] <= wall]
+    return earlier[-1] if earlier else None
 
 
 def main() -> None:
