@@ -36,7 +36,6 @@ __all__ = [
     "load_replay",
     "load_spec",
     "prepare_checkpoint",
-    "save_checkpoint",
     "save_spec",
     "spec_from_dict",
     "spec_to_dict",
@@ -117,23 +116,6 @@ def write_checkpoint(prepared: PreparedCheckpoint) -> Path:
             if older.parent != directory:
                 older.unlink()
     return directory
-
-
-def save_checkpoint(
-    checkpoint_root: Path,
-    step: int,
-    modules: dict[str, nn.Module],
-    optimizers: dict[str, torch.optim.Optimizer],
-    state: dict[str, Any],
-    *,
-    extra_tensors: dict[str, torch.Tensor] | None = None,
-    replay: dict[str, torch.Tensor] | None = None,
-) -> Path:
-    """Prepare and write one checkpoint now; returns its directory."""
-    prepared = prepare_checkpoint(
-        checkpoint_root, step, modules, optimizers, state, extra_tensors=extra_tensors, replay=replay
-    )
-    return write_checkpoint(prepared)
 
 
 class CheckpointWriter:

@@ -6,8 +6,10 @@ that finished early stays done (env contract) and its steps are not `filled`.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import ParamSpec, Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -19,6 +21,9 @@ from stsr_train.buffer import EpisodeArrays
 from stsr_train.networks import AgentNetwork
 
 __all__ = ["RolloutResult", "TeamEnv", "run_episodes", "select_actions"]
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 class TeamEnv(Protocol):
@@ -64,6 +69,27 @@ def select_actions(
     return np.where(explore, random_actions, greedy).astype(np.int64)
 
 
+def _on_one_thread(function: Callable[P, R]) -> Callable[P, R]:
+    """Run `function` on one torch thread, then restore the caller's thread count.
+
+    A rollout step's products are too small to split (16 worlds of 3s5z: ~16k env steps/s on one thread, ~10k on
+    two), while the learner's updates gain from more threads (TrainConfig.torch_threads).
+    """
+
+    @functools.wraps(function)
+    def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return function(*args, **kwargs)
+        finally:
+            torch.set_num_threads(threads)
+
+    return wrapper
+
+
+@_on_one_thread
+@torch.inference_mode()  # no autograd bookkeeping at all: what leaves this function is numpy
 def run_episodes(
     env: TeamEnv,
     agent: AgentNetwork | None,
@@ -71,27 +97,7 @@ def run_episodes(
     epsilon: float,
     rng: np.random.Generator,
 ) -> RolloutResult:
-    """Play one episode per world; `agent=None` plays uniformly random available actions (pretraining data).
-
-    Runs on one torch thread whatever the process uses for updates: a step's products are too small to split (16
-    worlds of 3s5z: ~16k env steps/s on one thread, ~10k on two); the previous thread count is restored after.
-    """
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return _play(env, agent, seeds, epsilon, rng)
-    finally:
-        torch.set_num_threads(threads)
-
-
-@torch.inference_mode()  # no autograd bookkeeping at all: what leaves this function is numpy
-def _play(
-    env: TeamEnv,
-    agent: AgentNetwork | None,
-    seeds: list[int],
-    epsilon: float,
-    rng: np.random.Generator,
-) -> RolloutResult:
+    """Play one episode per world; `agent=None` plays uniformly random available actions (pretraining data)."""
     spec = env.spec
     worlds = env.num_worlds
     episodes = EpisodeArrays.empty(spec, worlds)
