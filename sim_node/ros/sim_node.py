@@ -24,6 +24,7 @@ from stsr_ros._rclpy import rclpy
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.utilities import try_shutdown
@@ -181,7 +182,26 @@ class SimNode(Node):
             self.wait_for_agents()
             for episode in range(episodes):
                 self.run_episode(episode, seed + episode, trace)
+        self.wait_for_delivery()
         return self.summary
+
+    def wait_for_delivery(self, timeout_s: float = 5.0) -> bool:
+        """Block until every reader (agents, recorders) has acknowledged what this node published, or `timeout_s`.
+
+        A reliable sample that a slow reader (a recorder writing its bag) has not yet acknowledged is lost if the
+        process exits first: the last observations and the last /episode status would be missing from the bag.
+        """
+        deadline = time.monotonic() + timeout_s
+        publishers = [*self._observation_publishers.values(), self._episode_publisher]
+        for publisher in publishers:
+            left = max(deadline - time.monotonic(), 0.0)
+            if not publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                self.get_logger().warning(
+                    f"{publisher.topic_name}: not every reader acknowledged the last messages within {timeout_s} s; "
+                    "a recorder may miss the end of the run"
+                )
+                return False
+        return True
 
     def _publish_observations(
         self, episode_id: int, step: int, reward: float, terminated: bool, truncated: bool
