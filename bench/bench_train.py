@@ -9,7 +9,7 @@
    the end-to-end rate, the steady RL-phase rate is read from the run's metrics.csv (rows every 2000 env steps; the
    logging interval changes nothing else), which leaves out the fixed costs (pretraining, imports, final evaluation).
    The pymarl-style budget must exceed the pretraining episodes (64 x ~55 steps), or that run makes no update.
-2. One learner update on 32 episodes of 3s5z_vs_3s6z for STSR (default threads and 1 thread) and QMIX (timed without
+2. One learner update on 32 episodes of 3s5z_vs_3s6z for STSR (default threads and 2 threads) and QMIX (timed without
    the profiler: wall time and the process's CPU time over all threads, median of the repeats), and a cProfile
    breakdown of where it goes (profiled separately; cProfile adds overhead to the small calls).
 
@@ -159,7 +159,8 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=120_000, help="env steps of the batched runs")
     parser.add_argument("--baseline-budget", type=int, default=12_000,
                         help="env steps of the pymarl-style run (pretraining alone takes ~3.5k of them)")  # fmt: skip
-    parser.add_argument("--threads", type=int, default=0, help="torch threads of every run (0: the default, automatic)")
+    parser.add_argument("--threads", type=int, default=TrainConfig().torch_threads,
+                        help="torch threads of every run (default: the config default; 0: automatic)")  # fmt: skip
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "train.json")
     args = parser.parse_args()
     defaults = TrainConfig()
@@ -177,6 +178,9 @@ def main() -> None:
             label = f"batched, {worlds} worlds, {per_rollout} update(s) per rollout: {why}"
             runs.append(end_to_end(label, "stsr", args.budget, args.threads, num_worlds=worlds,
                                    updates_per_rollout=per_rollout))  # fmt: skip
+    runs.append(
+        end_to_end("batched, default settings but 2 torch threads (an idle machine only)", "stsr", args.budget, 2)
+    )
     runs.append(end_to_end("batched, default settings", "qmix", args.budget, args.threads))
     baseline = float(runs[0]["env_steps_per_s"])  # type: ignore[arg-type]
     baseline_rl = runs[0]["rl_phase_env_steps_per_s"]
@@ -186,7 +190,7 @@ def main() -> None:
         run["rl_phase_ratio_vs_pymarl_style"] = (
             round(float(rl) / float(baseline_rl), 2) if rl and baseline_rl else None  # type: ignore[arg-type]
         )
-    updates = [one_update("stsr", 7, args.threads), one_update("stsr", 7, 1), one_update("qmix", 7, args.threads)]
+    updates = [one_update("stsr", 7, args.threads), one_update("stsr", 7, 2), one_update("qmix", 7, args.threads)]
     result = {
         "command": " ".join(["python bench/bench_train.py", *sys.argv[1:]]),
         "machine": {

@@ -181,10 +181,10 @@ class TrainConfig:
     checkpoint_replay: bool = True
     """Save the replay buffer with the latest checkpoint, so that an interrupted run resumes exactly as it would have
     continued (about 0.2 GB for 3s5z's 1000 episodes; a finished run deletes it). Off: a resume refills one batch."""
-    torch_threads: int = 0
-    """torch threads of the learner updates; 0 = $OMP_NUM_THREADS if set, else the cores this process may use (at most
-    4). Rollouts always run on one thread (stsr_train.rollout). Runs sharing the cores should take 1 each (compare
-    grids do): oversubscribed math threads wait for each other and slow down many times over (docs/TRAINING.md)."""
+    torch_threads: int = 1
+    """torch threads of the learner updates (rollouts always run on one, stsr_train.rollout). 1 is robust; 2 made an
+    update 1.3-1.4x faster on an idle 2-core machine but 9x slower while one other busy process ran (threads spin
+    waiting for each other; docs/TRAINING.md#speed). 0 = $OMP_NUM_THREADS if set, else the usable cores (at most 4)."""
     progress: bool = True
     """Show a tqdm progress bar."""
     network: NetworkConfig = field(default_factory=NetworkConfig)

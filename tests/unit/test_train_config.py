@@ -65,6 +65,7 @@ def test_untyped_external_env_is_refused_with_a_mapping_hint() -> None:
 
 
 def test_automatic_torch_threads(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert TrainConfig().torch_threads == 1  # the robust default (docs/TRAINING.md#speed)
     assert resolve_threads(3) == 3
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     assert resolve_threads(0) == 1  # compare workers set it: one thread per job
