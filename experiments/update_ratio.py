@@ -13,6 +13,10 @@ Each setting trains STSR (all other settings at their defaults, batch 32 episode
 `python -m stsr_train`) and 3s5z (the scenario of the speed target), seeds 0, 1, 2, for 500k env steps, with a greedy
 evaluation of 32 episodes every 25k steps. Two runs at a time, one torch thread each (the two cores).
 
+Follow-up (declared 2026-12-12 10:25 UTC, after the table above, before these runs; reported, decides nothing):
+`--wall-matched` runs 16x1 for 1M env steps (label 16x1-1M), about the default's wall time at 500k, to compare
+learning at equal wall-clock time. The intrinsic-reward decay spans half the budget, so it is twice as long there.
+
 Decision rule (fixed before the runs): the cheapest setting becomes the default if, on both scenarios, its median final
 test win rate over the seeds is at most 0.05 below the 16x2 median, and its median mean test win rate over the last
 five evaluations (200k-500k) is at most 0.05 below too. Otherwise 16x2 stays. Learning per wall-clock second is
@@ -36,6 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "runs" / "update_ratio"
 RESULTS = ROOT / "experiments" / "update_ratio_results.json"
 SETTINGS = {"16x2": (16, 2), "16x1": (16, 1), "32x1": (32, 1)}
+WALL_MATCHED = {"16x1-1M": (16, 1, 1_000_000)}  # setting: (worlds, updates per rollout, budget)
 SCENARIOS = ("2s3z", "3s5z")
 SEEDS = (0, 1, 2)
 BUDGET = 500_000
@@ -48,10 +53,10 @@ def run_dir(scenario: str, setting: str, seed: int) -> Path:
 
 
 def command(scenario: str, setting: str, seed: int) -> list[str]:
-    worlds, updates = SETTINGS[setting]
+    worlds, updates, budget = WALL_MATCHED[setting] if setting in WALL_MATCHED else (*SETTINGS[setting], BUDGET)
     return [
         sys.executable, "-m", "stsr_train", "train", "--scenario", scenario, "--method", "stsr", "--seed", str(seed),
-        "--budget-steps", str(BUDGET), "--eval-interval-steps", str(EVAL_INTERVAL), "--eval-episodes", "32",
+        "--budget-steps", str(budget), "--eval-interval-steps", str(EVAL_INTERVAL), "--eval-episodes", "32",
         "--num-worlds", str(worlds), "--learner.updates-per-rollout", str(updates), "--torch-threads", "1",
         "--no-progress", "--run-dir", str(run_dir(scenario, setting, seed)),
     ]  # fmt: skip
@@ -71,7 +76,7 @@ def run_one(job: tuple[str, str, int]) -> str:
 def summarise() -> dict[str, object]:
     table: dict[str, dict[str, object]] = {}
     for scenario in SCENARIOS:
-        for setting in SETTINGS:
+        for setting in [*SETTINGS, *WALL_MATCHED]:
             finals, tails, walls, curves = [], [], [], []
             for seed in SEEDS:
                 out = run_dir(scenario, setting, seed)
@@ -99,9 +104,9 @@ def summarise() -> dict[str, object]:
     # learning per wall-clock second: each setting's win rate at the last evaluation before each setting's median wall
     # time (the runs shared the machine two at a time, so these are rough)
     for scenario in SCENARIOS:
-        walls = {st: table[f"{scenario} {st}"]["wall_s"] for st in SETTINGS}
+        walls = {st: table[f"{scenario} {st}"]["wall_s"] for st in [*SETTINGS, *WALL_MATCHED]}
         marks = sorted({round(float(np.median(w))) for w in walls.values() if w})  # type: ignore[arg-type]
-        for setting in SETTINGS:
+        for setting in [*SETTINGS, *WALL_MATCHED]:
             row = table[f"{scenario} {setting}"]
             curves = row["curves_env_step_win_rate_wall_s"]
             row["win_rate_at_wall_s"] = {
@@ -121,11 +126,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--report", action="store_true", help="only summarise the finished runs")
     parser.add_argument("--parallel", type=int, default=2, help="runs at a time (default 2: one per core)")
+    parser.add_argument("--wall-matched", action="store_true", help="run the follow-up (16x1 for 1M steps) only")
     args = parser.parse_args()
     if not args.report:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         # longest runs first so that the pool drains evenly
-        jobs = [(sc, st, seed) for st in SETTINGS for sc in reversed(SCENARIOS) for seed in SEEDS]
+        settings = list(WALL_MATCHED) if args.wall_matched else list(SETTINGS)
+        jobs = [(sc, st, seed) for st in settings for sc in reversed(SCENARIOS) for seed in SEEDS]
         with ThreadPoolExecutor(args.parallel) as pool:
             for line in pool.map(run_one, jobs):
                 print(line, flush=True)
