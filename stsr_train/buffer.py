@@ -160,6 +160,10 @@ class EpisodeBuffer:
 
     def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
         """Restore a snapshot of `state_tensors`; refuses one of another capacity or team (ValueError names it)."""
+        missing = sorted({"size", "filled", "won", "state", "reward", "terminated"} - set(tensors))
+        if missing or tensors["size"].numel() != 3:
+            what = missing or ["a 3-value size"]
+            raise ValueError(f"replay snapshot lacks {what!r}; it was not written by this trainer")
         size, next_slot, capacity = (int(x) for x in tensors["size"])
         if capacity != self.capacity:
             raise ValueError(

@@ -155,7 +155,15 @@ class CheckpointWriter:
 def load_replay(directory: Path) -> dict[str, torch.Tensor] | None:
     """The replay snapshot of a checkpoint, or None when it has none."""
     path = directory / REPLAY
-    return load_file(str(path)) if path.exists() else None
+    if not path.exists():
+        return None
+    try:
+        return load_file(str(path))
+    except Exception as error:  # safetensors raises its own SafetensorError (and OSError) for a damaged file
+        raise CheckpointError(
+            f"replay snapshot {path} cannot be read ({error}); delete it to resume without it (the run then refills "
+            "one batch with its current policy and is no longer bit-identical to an uninterrupted run)"
+        ) from error
 
 
 def drop_replay(checkpoint_root: Path) -> None:

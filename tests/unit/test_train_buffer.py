@@ -117,3 +117,6 @@ def test_a_replay_snapshot_restores_the_buffer_exactly() -> None:
     assert (len(restored), restored._next) == (20, 4)
     with pytest.raises(ValueError, match=r"replay snapshot has capacity 20, this buffer 30"):
         EpisodeBuffer(env.spec, 30).load_state_tensors(buffer.state_tensors())
+    partial = {k: v for k, v in buffer.state_tensors().items() if k != "reward"}
+    with pytest.raises(ValueError, match=r"replay snapshot lacks \['reward'\]"):
+        EpisodeBuffer(env.spec, 20).load_state_tensors(partial)

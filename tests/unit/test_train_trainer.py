@@ -131,6 +131,18 @@ def test_a_replay_snapshot_of_another_capacity_is_refused(tmp_path: Path) -> Non
         train(_config(tmp_path / "run", budget=1600), env_factory=_toy)
 
 
+def test_a_damaged_replay_snapshot_is_refused_with_what_to_do(tmp_path: Path) -> None:
+    _InterruptedToy.steps, _InterruptedToy.limit = 0, 150
+    with pytest.raises(KeyboardInterrupt):
+        train(_config(tmp_path / "run", budget=1600), env_factory=lambda n: _InterruptedToy(n, episode_limit=8))
+    snapshot = next((tmp_path / "run" / "checkpoints").glob("step_*/replay.safetensors"))
+    snapshot.write_bytes(snapshot.read_bytes()[:100])  # cut short, as a full disk would leave it
+    with pytest.raises(CheckpointError, match=r"replay snapshot .*replay.safetensors cannot be read .*delete it"):
+        train(_config(tmp_path / "run", budget=1600), env_factory=_toy)
+    snapshot.unlink()
+    assert train(_config(tmp_path / "run", budget=1600), env_factory=_toy).env_steps >= 1600
+
+
 class _PoisonedToy(ToyTeamEnv):
     """Rewards turn NaN after a number of steps, which must stop training at the first update that sees them."""
 
