@@ -32,8 +32,8 @@ sys.path.insert(0, str(ROOT))
 from rosbags.rosbag2 import Reader  # noqa: E402
 
 from sim_node.core import SkirmishCore  # noqa: E402
-from stsr_ros.bags.rollouts import write_rollout_bag  # noqa: E402
 from stsr_ros.bags.transitions import TransitionStats, iter_transitions  # noqa: E402
+from tests.helpers.bag_rollouts import write_rollout_bag  # noqa: E402
 
 SCENARIO = "27m_vs_30m"
 TEAM_RATE_HZ = 20.0
@@ -132,7 +132,7 @@ def record_under_load(work: Path, name: str, rate_hz: float, seconds: float, *, 
                                  f"output:={bag}", "-p", f"storage:={storage}"], env=env)  # fmt: skip
     try:
         publisher = subprocess.run(
-            [sys.executable, "-m", "stsr_ros.bags._load_publisher", "--scenario", SCENARIO, "--rate-hz",
+            [sys.executable, "-m", "tests.helpers.load_publisher", "--scenario", SCENARIO, "--rate-hz",
              str(rate_hz), "--seconds", str(seconds), "--count-file", str(count_file)],
             env=env, timeout=seconds + 60, check=True)  # fmt: skip
         _ = publisher

@@ -245,7 +245,7 @@ def bench_big_team(export_dir: Path, episodes: int) -> dict[str, Any]:
 
 
 def bench_win_rate(run_dir: Path, export_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
-    from stsr_train.export import greedy_reference
+    from stsr_train.robots.export import greedy_reference
 
     seeds = [seed + k for k in range(episodes)]
     offline = greedy_reference(run_dir, seeds)

@@ -38,15 +38,15 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from stsr_train.buffer import EpisodeBatch  # noqa: E402
 from stsr_train.config import TrainConfig, resolve_threads  # noqa: E402
-from stsr_train.env_factory import build_env  # noqa: E402
-from stsr_train.intrinsic import compute_intrinsic_rewards  # noqa: E402
-from stsr_train.learner import Learner, td_lambda_targets  # noqa: E402
-from stsr_train.mixers import QMixer  # noqa: E402
-from stsr_train.networks import AgentNetwork  # noqa: E402
-from stsr_train.rollout import run_episodes  # noqa: E402
-from stsr_train.trainer import train  # noqa: E402
+from stsr_train.envs import make_env  # noqa: E402
+from stsr_train.method.intrinsic import compute_intrinsic_rewards  # noqa: E402
+from stsr_train.method.learner import Learner, td_lambda_targets  # noqa: E402
+from stsr_train.method.mixers import QMixer  # noqa: E402
+from stsr_train.method.networks import AgentNetwork  # noqa: E402
+from stsr_train.method.replay_buffer import EpisodeBatch  # noqa: E402
+from stsr_train.running.rollout import run_episodes  # noqa: E402
+from stsr_train.running.trainer import train  # noqa: E402
 
 # (label, functions): cumulative cProfile time of exactly these functions (nested calls are inside, not added)
 PARTS = (
@@ -116,7 +116,7 @@ def end_to_end(label: str, method: str, budget: int, threads: int, **overrides: 
 def one_update(method: str, repeats: int, threads: int) -> dict[str, object]:
     torch.set_num_threads(resolve_threads(threads))
     torch.manual_seed(0)
-    env = build_env("3s5z_vs_3s6z", 32)
+    env = make_env("3s5z_vs_3s6z", 32)
     config = TrainConfig(scenario="3s5z_vs_3s6z", method=method).validate()  # type: ignore[arg-type]
     learner = Learner(env.spec, config)
     episodes = run_episodes(env, learner.agent, list(range(32)), 0.5, np.random.default_rng(0)).episodes

@@ -17,6 +17,8 @@ from __future__ import annotations
 import os
 import sys
 
+from stsr_ros.errors import RosNotInstalledError
+
 __all__ = ["INSTALL_HINT", "RosNotInstalledError", "msg", "rclpy"]
 
 INSTALL_HINT = (
@@ -25,9 +27,6 @@ INSTALL_HINT = (
     "build msg_schemas with colcon and source its install/setup.bash"
 )
 
-
-class RosNotInstalledError(ImportError):
-    """rclpy or the stsr_msgs interfaces cannot be imported in this Python environment."""
 
 
 def _missing(what: str, error: ImportError) -> RosNotInstalledError:

@@ -21,10 +21,11 @@ from rosbags.interfaces import Connection, MessageDefinitionFormat
 from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from stsr_ros.errors import MessageDefinitionError
+
 __all__ = [
     "MSG_PACKAGE",
     "MSG_TYPES",
-    "BagSchemaError",
     "check_bag",
     "check_bag_definitions",
     "msg_definition_dir",
@@ -39,9 +40,6 @@ MSG_TYPES = ("AgentObservation", "AgentAction", "EpisodeStatus", "AgentDiagnosti
 
 _SOURCE_MSG_DIR = Path(__file__).resolve().parents[1] / "msg_schemas" / "msg"
 
-
-class BagSchemaError(ValueError):
-    """The stsr_msgs definitions cannot be found, or a bag holds a definition that differs from ours."""
 
 
 def _ament_prefixes() -> list[Path]:
@@ -73,7 +71,7 @@ def msg_definition_dir() -> Path:
         f"{[str(p) for p in searched]!r}. Install the interface package (`make install`, or "
         f"`pip install ./msg_schemas`) or run from a source checkout that has msg_schemas/msg."
     )
-    raise BagSchemaError(msg)
+    raise MessageDefinitionError(msg)
 
 
 @cache
@@ -109,7 +107,7 @@ def _describe_difference(ours: list[tuple[str, object]], theirs: list[tuple[str,
 
 
 def check_bag_definitions(connections: Iterable[Connection], typestore: Typestore | None = None) -> None:
-    """Raise :class:`BagSchemaError` if a bag connection stores an stsr_msgs definition that differs from ours.
+    """Raise :class:`MessageDefinitionError` if a bag connection stores an stsr_msgs definition that differs from ours.
 
     Only ``stsr_msgs/...`` connections are checked. The stored text (``.msg`` format, with its ``MSG:`` blocks for
     nested types, as ``ros2 bag record`` and rosbags both write it) is parsed and its fields compared with the
@@ -127,7 +125,7 @@ def check_bag_definitions(connections: Iterable[Connection], typestore: Typestor
                 f"{[f'{MSG_PACKAGE}/msg/{n}' for n in MSG_TYPES]!r}; the bag was recorded with another version of "
                 f"stsr_msgs. Read it with the stsr_msgs version that wrote it."
             )
-            raise BagSchemaError(msg)
+            raise MessageDefinitionError(msg)
         definition = connection.msgdef
         if definition.format == MessageDefinitionFormat.MSG and definition.data.strip():
             try:
@@ -137,7 +135,7 @@ def check_bag_definitions(connections: Iterable[Connection], typestore: Typestor
                     f"topic {connection.topic!r}: the stored definition of {typename!r} cannot be parsed "
                     f"({error}); the bag is damaged or was not written by ROS 2."
                 )
-                raise BagSchemaError(msg) from error
+                raise MessageDefinitionError(msg) from error
             their_fields: list[tuple[str, object]] = [(name, desc) for name, desc in theirs[typename][1]]
             our_fields = _fields_of(ours_store, typename)
             if their_fields != our_fields:
@@ -147,7 +145,7 @@ def check_bag_definitions(connections: Iterable[Connection], typestore: Typestor
                     f"({difference}). The bag was recorded with another version of stsr_msgs; read it with that "
                     f"version, or convert it."
                 )
-                raise BagSchemaError(msg)
+                raise MessageDefinitionError(msg)
         stored_hash = connection.digest
         if stored_hash.startswith("RIHS01_"):
             our_hash = ours_store.hash_rihs01(typename)
@@ -157,7 +155,7 @@ def check_bag_definitions(connections: Iterable[Connection], typestore: Typestor
                     f"gives {our_hash!r}. The bag was recorded with another version of stsr_msgs; read it with that "
                     f"version, or convert it."
                 )
-                raise BagSchemaError(msg)
+                raise MessageDefinitionError(msg)
 
 
 def check_bag(path: Path | str) -> None:
@@ -168,4 +166,4 @@ def check_bag(path: Path | str) -> None:
     except AnyReaderError as error:
         # rosbags refuses, among others, a bag whose stored definitions and type hashes disagree.
         msg = f"bag {str(path)!r} cannot be read: {error}. Check the path; a bag that fails this is damaged."
-        raise BagSchemaError(msg) from error
+        raise MessageDefinitionError(msg) from error

@@ -12,10 +12,12 @@ __all__ = [
     "BadObservationError",
     "EmptyActionMaskError",
     "InputFaultError",
+    "MessageDefinitionError",
     "NonFiniteObservationError",
     "PolicyExportError",
     "PolicyIntegrityError",
     "PolicyRuntimeError",
+    "RosNotInstalledError",
     "StsrRosError",
     "TeamLaunchError",
 ]
@@ -69,3 +71,11 @@ class EmptyActionMaskError(InputFaultError):
     """The action mask allows no action at all."""
 
     counter = "empty_action_mask"
+
+
+class MessageDefinitionError(StsrRosError, ValueError):
+    """The stsr_msgs definitions cannot be found, or a bag holds a definition that differs from ours."""
+
+
+class RosNotInstalledError(StsrRosError, ImportError):
+    """rclpy or the stsr_msgs interfaces cannot be imported in this Python environment."""

@@ -1,8 +1,9 @@
 """The manifest of an exported policy directory: what the exporter writes and what a robot reads.
 
 An export directory holds one ONNX graph per agent type and ``manifest.json``. The manifest is plain JSON (nothing in
-it can execute code) and is the single description of the graphs' interface, so ``stsr_train.export`` writes it with
-these classes and ``stsr_ros.policy_runtime`` reads it with them. numpy and json only: no torch, no rclpy.
+it can execute code) and is the single description of the graphs' interface, so ``stsr_train.robots.export``
+writes it with these classes and ``stsr_ros.policy_runtime`` reads it with them. numpy and json only: no torch, no
+rclpy.
 
 Every graph has the same interface, with a batch axis B of any size:
 

@@ -40,10 +40,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("stsr_train.commands:eval_main", "greedy evaluation of a run, or zero-shot transfer to another team"),
     "plot": ("stsr_train.commands:plot_main", "learning curves of one or more runs"),
     "represent": ("stsr_train.commands:represent_main", "paper Fig. 8: both representation branches in 2D"),
-    "export": ("stsr_train.export:main", "per-type ONNX policies and manifest for the robots"),
-    "replay": ("stsr_train.replay:main", "replay recorded ROS bags: per-episode results, action statistics"),
-    "retrain-model": ("stsr_train.retrain:main", "retrain the forward model from recorded bags"),
-    "compare": ("stsr_train.compare:main", "experiment grids: methods x scenarios x seeds, results page"),
+    "export": ("stsr_train.robots.export:main", "per-type ONNX policies and manifest for the robots"),
+    "replay": ("stsr_train.robots.bag_report:main", "replay recorded ROS bags: per-episode results, action statistics"),
+    "retrain-model": ("stsr_train.robots.retrain:main", "retrain the forward model from recorded bags"),
+    "compare": ("stsr_train.experiments.compare:main", "experiment grids: methods x scenarios x seeds, results page"),
 }
 
 

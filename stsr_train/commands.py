@@ -15,7 +15,7 @@ __all__ = ["default_main", "eval_main", "plot_main", "represent_main", "train_ma
 
 
 def train_main(argv: Sequence[str]) -> int:
-    from stsr_train.trainer import train
+    from stsr_train.running.trainer import train
 
     config = config_from_args(argv)
     result = train(config)
@@ -29,7 +29,7 @@ def train_main(argv: Sequence[str]) -> int:
 
 def default_main(argv: Sequence[str]) -> int:
     """No subcommand: train STSR on the default scenario (its preset), evaluate, then export if the exporter exists."""
-    from stsr_train.trainer import train
+    from stsr_train.running.trainer import train
 
     config = config_from_args(["--scenario", DEFAULT_SCENARIO, "--method", "stsr", *argv])
     result = train(config)
@@ -38,13 +38,13 @@ def default_main(argv: Sequence[str]) -> int:
     print(f"test win rate {final.win_rate:.3f}, return {final.mean_return:.2f} ({final.episodes} episodes)")
     print(f"learning curve: {result.run_dir / 'learning_curve.png'}")
     try:
-        export = importlib.import_module("stsr_train.export")
+        export = importlib.import_module("stsr_train.robots.export")
     except ModuleNotFoundError:
-        print("export skipped: stsr_train.export is not installed")
+        print("export skipped: stsr_train.robots.export is not installed")
         return 0
     export_run = getattr(export, "export_run", None)
     if export_run is None:
-        print("export skipped: stsr_train.export has no export_run(run_dir, out_dir) yet")
+        print("export skipped: stsr_train.robots.export has no export_run(run_dir, out_dir) yet")
         return 0
     out = export_run(result.run_dir, result.run_dir / "export")
     print(f"exported policies: {out}")
@@ -66,7 +66,7 @@ def _one_run_dir(args: argparse.Namespace, parser: argparse.ArgumentParser) -> P
 
 
 def eval_main(argv: Sequence[str]) -> int:
-    from stsr_train.evaluation import evaluate_run, write_eval
+    from stsr_train.running.evaluation import evaluate_run, write_eval
 
     parser = argparse.ArgumentParser(prog="python -m stsr_train eval", description=(
         "Greedy evaluation of a trained run. With --scenario of a team with more units of the same types (e.g. "
@@ -93,7 +93,7 @@ def eval_main(argv: Sequence[str]) -> int:
 
 
 def plot_main(argv: Sequence[str]) -> int:
-    from stsr_train.run_files import plot_learning_curves
+    from stsr_train.running.run_logs import plot_learning_curves
 
     parser = argparse.ArgumentParser(prog="python -m stsr_train plot", description="Learning curves (test win rate "
                                      "and return against env steps) of one or more runs in one figure.")  # fmt: skip
@@ -116,7 +116,7 @@ def plot_main(argv: Sequence[str]) -> int:
 
 
 def represent_main(argv: Sequence[str]) -> int:
-    from stsr_train.represent import represent_run
+    from stsr_train.experiments.represent import represent_run
 
     parser = argparse.ArgumentParser(prog="python -m stsr_train represent", description=(
         "Paper Fig. 8: the RL and predictor branches of the common representation of an STSR run, projected to 2D "

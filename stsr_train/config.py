@@ -182,9 +182,10 @@ class TrainConfig:
     """Save the replay buffer with the latest checkpoint, so that an interrupted run resumes exactly as it would have
     continued (about 0.2 GB for 3s5z's 1000 episodes; a finished run deletes it). Off: a resume refills one batch."""
     torch_threads: int = 1
-    """torch threads of the learner updates (rollouts always run on one, stsr_train.rollout). 1 is robust; 2 made an
-    update 1.3-1.5x faster on an idle 2-core machine but 9x slower while one other busy process ran (threads spin
-    waiting for each other; docs/TRAINING.md#speed). 0 = $OMP_NUM_THREADS if set, else the usable cores (at most 4)."""
+    """torch threads of the learner updates (rollouts always run on one, stsr_train.running.rollout). 1 is robust; 2
+    made an update 1.3-1.5x faster on an idle 2-core machine but 9x slower while one other busy process ran (threads
+    spin waiting for each other; docs/TRAINING.md#speed). 0 = $OMP_NUM_THREADS if set, else the usable cores
+    (at most 4)."""
     progress: bool = True
     """Show a tqdm progress bar."""
     network: NetworkConfig = field(default_factory=NetworkConfig)

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 __all__ = [
+    "BagReportError",
     "CheckpointError",
+    "CompareError",
     "ConfigError",
     "PolicyInterfaceError",
+    "RetrainError",
     "StsrTrainError",
     "TeamSpecError",
     "TrainingDivergedError",
@@ -34,3 +37,15 @@ class CheckpointError(StsrTrainError, RuntimeError):
 
 class PolicyInterfaceError(StsrTrainError, ValueError):
     """A run cannot be served as per-type policies (its method does not learn one policy per type)."""
+
+
+class CompareError(StsrTrainError, ValueError):
+    """A comparison grid, its command line or its results are not usable; the message says what to change."""
+
+
+class BagReportError(StsrTrainError, ValueError):
+    """The bags cannot be reported on (bad bag, unknown team)."""
+
+
+class RetrainError(StsrTrainError, ValueError):
+    """The run or the bags cannot be retrained from; nothing was written."""

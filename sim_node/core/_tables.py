@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sim_node.scenarios import Archetype, Scenario
-from sim_node.spec import AgentTypeSpec, TeamSpec
+from stsr_ros.contract import AgentTypeSpec, TeamSpec
 
 __all__ = ["MOVE_NAMES", "N_BASE_ACTIONS", "TypeLayout", "UnitTable", "compile_scenario"]
 

@@ -18,7 +18,7 @@ from sim_node.core import _kernels as kernels
 from sim_node.core._tables import N_BASE_ACTIONS, TypeLayout, compile_scenario
 from sim_node.errors import InvalidActionError, SimError
 from sim_node.scenarios import Scenario, load_scenario
-from sim_node.spec import StepOutput
+from stsr_ros.contract import StepOutput
 
 __all__ = ["SkirmishCore"]
 

@@ -21,10 +21,11 @@ from rosbags.rosbag2 import Reader, ReaderError
 from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from sim_node.spec import TeamSpec
 from stsr_ros import bag_schema
 from stsr_ros.bags._cdr import Columns, decode_columns
 from stsr_ros.bags.errors import BagContentError, BagFormatError, BagSchemaError
+from stsr_ros.contract import TeamSpec
+from stsr_ros.errors import MessageDefinitionError
 
 __all__ = [
     "ACTION_TYPE",
@@ -169,7 +170,7 @@ def _bag_typestore(bag: Path, connections: Sequence[Connection]) -> Typestore:
     distinct = list({(c.msgtype, c.msgdef.data, c.digest): c for c in connections}.values())
     try:
         bag_schema.check_bag_definitions(distinct)
-    except bag_schema.BagSchemaError as error:
+    except MessageDefinitionError as error:
         raise BagSchemaError(f"bag {str(bag)!r}: {error}") from error
     store = get_typestore(Stores.EMPTY)
     reference = bag_schema.stsr_typestore()

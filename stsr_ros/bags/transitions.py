@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from sim_node.spec import TeamSpec
 from stsr_ros.bags.errors import BagContentError
 from stsr_ros.bags.reader import ActionRows, ObservationRows, TeamBag, Window
+from stsr_ros.contract import TeamSpec
 
 __all__ = [
     "DROP_REASONS",

@@ -20,9 +20,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 
-from sim_node.spec import TeamSpec
 from stsr_ros import bag_schema
 from stsr_ros.bags.reader import ACTION_TYPE, EPISODE_TYPE, OBSERVATION_TYPE
+from stsr_ros.contract import TeamSpec
 
 __all__ = ["STORAGE_PLUGINS", "FlushingWriter", "TeamBagWriter"]
 

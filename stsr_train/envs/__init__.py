@@ -1,30 +1,58 @@
-"""Batched team environments for the trainer: the skirmish core or any PettingZoo ParallelEnv (numpy only)."""
+"""Batched team environments for the trainer: the skirmish core or any PettingZoo ParallelEnv (numpy only).
+
+`make_env` is the one way a run gets its environment; it refuses environments whose agents carry no type.
+"""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
+from stsr_ros.contract import TeamEnv, TeamSpec
 from stsr_train.envs.errors import EnvAdapterError
 from stsr_train.envs.pettingzoo_batch import PettingZooBatch, import_factory, type_from_prefix
+from stsr_train.errors import TeamSpecError
 
-__all__ = ["EnvAdapterError", "PettingZooBatch", "import_factory", "make_env", "type_from_prefix"]
+__all__ = ["EnvAdapterError", "PettingZooBatch", "check_team_env", "import_factory", "make_env", "type_from_prefix"]
 
 
-def make_env(name_or_import_path: str, num_worlds: int, **kwargs: Any) -> Any:
+def make_env(name_or_import_path: str, num_worlds: int, **kwargs: Any) -> TeamEnv:
     """A TeamEnv: `SkirmishCore` for a scenario name or .json path, `PettingZooBatch` for `package.module:factory`.
 
     For a PettingZoo factory, `agent_types`, `episode_limit`, `reward` and `strict` go to the adapter and every
     other keyword argument to the factory.
     """
+    kwargs = dict(kwargs)
     if ":" in name_or_import_path:
         adapter_keys = ("agent_types", "episode_limit", "reward", "strict")
         adapter = {k: kwargs.pop(k) for k in adapter_keys if k in kwargs}
-        return PettingZooBatch(name_or_import_path, kwargs=kwargs, num_worlds=num_worlds, **adapter)
+        env = PettingZooBatch(name_or_import_path, kwargs=kwargs, num_worlds=num_worlds, **adapter)
+        return check_team_env(env, name_or_import_path)
     from sim_node.core import SkirmishCore
     from sim_node.errors import SimError
 
     try:
-        return SkirmishCore(name_or_import_path, num_worlds, **kwargs)
+        return SkirmishCore(name_or_import_path, num_worlds, **kwargs)  # implements TeamEnv
     except SimError as error:
         raise EnvAdapterError(f"{name_or_import_path!r} is not a skirmish scenario ({error}); give a scenario name, "
                               "a .json path or 'package.module:factory' for a PettingZoo env") from error  # fmt: skip
+
+
+def check_team_env(env: object, source: str) -> TeamEnv:
+    """Refuse environments whose agents carry no type, saying how to give the mapping."""
+    spec = getattr(env, "spec", None)
+    if not isinstance(spec, TeamSpec):
+        agents = getattr(env, "possible_agents", None)
+        hint = (
+            f"it looks like a PettingZoo ParallelEnv with agents {list(agents)!r}, whose agents have no type; "
+            "give 'package.module:factory' as the scenario and map every agent to a type with --env-kwargs "
+            '\'{"agent_types": {"<type>": ["<agent>", ...], ...}}\' (agents of a type share observation and '
+            "action sizes)"
+            if agents is not None
+            else "return an object with the TeamEnv interface of docs/ARCHITECTURE.md (spec, reset, observations, "
+            "action_masks, state, step)"
+        )
+        raise TeamSpecError(f"environment from {source!r} has no TeamSpec `spec` (got {type(spec).__name__}); {hint}")
+    for needed in ("reset", "observations", "action_masks", "state", "step"):
+        if not callable(getattr(env, needed, None)):
+            raise TeamSpecError(f"environment from {source!r} lacks method {needed!r} of the TeamEnv contract")
+    return cast(TeamEnv, env)

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from sim_node.spec import AgentTypeSpec, StepOutput, TeamSpec
+from stsr_ros.contract import AgentTypeSpec, StepOutput, TeamSpec
 from stsr_train.envs.errors import EnvAdapterError
 
 __all__ = ["PettingZooBatch", "import_factory", "type_from_prefix"]

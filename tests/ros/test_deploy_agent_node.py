@@ -22,8 +22,8 @@ from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
 from sim_node.core import SkirmishCore
 from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS
 from stsr_train.config import NetworkConfig
-from stsr_train.export import export_type_policies
-from stsr_train.networks import AgentNetwork
+from stsr_train.method.networks import AgentNetwork
+from stsr_train.robots.export import export_type_policies
 
 if TYPE_CHECKING:
     from conftest import Processes, StartedProcess

@@ -4,7 +4,7 @@ A tiny STSR run on 1s1z_vs_1z is trained and exported with the real CLIs (the ``
 tests/ros/conftest.py); then the simulator node and one agent process per robot play episodes over DDS (loopback, own
 domain) with greedy policies and fixed seeds. Every action of every robot at every step, and every episode's outcome,
 must equal the offline greedy evaluation of the same run on the same seeds (the trainer's own rollout code, recorded
-by ``stsr_train.export.greedy_reference``).
+by ``stsr_train.robots.export.greedy_reference``).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import pytest
 
 from stsr_ros.export_manifest import ExportManifest
-from stsr_train.export import greedy_reference
+from stsr_train.robots.export import greedy_reference
 
 if TYPE_CHECKING:
     from conftest import Processes

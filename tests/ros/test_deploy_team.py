@@ -17,8 +17,8 @@ import torch
 
 from sim_node.core import SkirmishCore
 from stsr_train.config import NetworkConfig
-from stsr_train.export import export_type_policies
-from stsr_train.networks import AgentNetwork
+from stsr_train.method.networks import AgentNetwork
+from stsr_train.robots.export import export_type_policies
 
 if TYPE_CHECKING:
     from conftest import Processes, StartedProcess

@@ -27,7 +27,7 @@ def run_load(tmp_path: Path, ros_env: dict[str, str], *, storage: str, stop: sig
     recorder = subprocess.Popen([sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", "-p", f"output:={bag}",
                                  "-p", f"storage:={storage}", "-p", "flush_period_s:=0.2"], env=env)  # fmt: skip
     try:
-        subprocess.run([sys.executable, "-m", "stsr_ros.bags._load_publisher", "--scenario", "27m_vs_30m",
+        subprocess.run([sys.executable, "-m", "tests.helpers.load_publisher", "--scenario", "27m_vs_30m",
                         "--rate-hz", "20", "--seconds", "2", "--count-file", str(tmp_path / "sent.json")],
                        env=env, timeout=90, check=True)  # fmt: skip
         time.sleep(0.6)  # three flush periods

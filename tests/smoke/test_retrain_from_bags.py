@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from safetensors.torch import load_file
 
-from stsr_ros.bags.rollouts import write_rollout_bag
+from tests.helpers.bag_rollouts import write_rollout_bag
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = "1s1z_vs_1z"
@@ -27,7 +27,7 @@ def cli(*args: str) -> subprocess.CompletedProcess[str]:
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from stsr_train.config import ForwardModelConfig, TrainConfig
-    from stsr_train.trainer import train
+    from stsr_train.running.trainer import train
 
     run = tmp_path_factory.mktemp("run") / "run"
     train(TrainConfig(scenario=BASE, method="stsr", budget_steps=2000, run_dir=str(run), num_worlds=8,

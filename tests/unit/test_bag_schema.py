@@ -14,7 +14,8 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from stsr_ros import bag_schema
-from stsr_ros.bag_schema import BagSchemaError, check_bag, check_bag_definitions, msg_definition_dir, stsr_typestore
+from stsr_ros.bag_schema import check_bag, check_bag_definitions, msg_definition_dir, stsr_typestore
+from stsr_ros.errors import MessageDefinitionError
 
 REPO = Path(__file__).resolve().parents[2]
 SOURCE_MSG_DIR = REPO / "msg_schemas" / "msg"
@@ -70,7 +71,7 @@ def test_no_definitions_anywhere_names_what_was_searched(tmp_path: Path, monkeyp
     monkeypatch.delenv("AMENT_PREFIX_PATH", raising=False)
     monkeypatch.setattr(sys, "prefix", str(tmp_path / "empty"))
     monkeypatch.setattr(bag_schema, "_SOURCE_MSG_DIR", tmp_path / "no_checkout")
-    with pytest.raises(BagSchemaError, match=r"AgentObservation\.msg.*no_checkout.*make install"):
+    with pytest.raises(MessageDefinitionError, match=r"AgentObservation\.msg.*no_checkout.*make install"):
         msg_definition_dir()
 
 
@@ -119,7 +120,7 @@ def test_a_bag_with_a_changed_field_type_is_refused(tmp_path: Path) -> None:
     old_store.register(get_types_from_msg(old_text, "stsr_msgs/msg/AgentAction"))
     msgdef, _ = old_store.generate_msgdef("stsr_msgs/msg/AgentAction", ros_version=2)
     write_action_bag(tmp_path / "bag", msgdef=msgdef, rihs01=old_store.hash_rihs01("stsr_msgs/msg/AgentAction"))
-    with pytest.raises(BagSchemaError, match=r"'/stalker_0/action'.*'stsr_msgs/msg/AgentAction'.*\['action'\]"):
+    with pytest.raises(MessageDefinitionError, match=r"'/stalker_0/action'.*'stsr_msgs/msg/AgentAction'.*\['action'\]"):
         check_bag(tmp_path / "bag")
 
 
@@ -129,7 +130,7 @@ def test_a_bag_with_a_renamed_field_is_refused(tmp_path: Path) -> None:
     old_store.register(get_types_from_msg(old_text, "stsr_msgs/msg/AgentAction"))
     msgdef, _ = old_store.generate_msgdef("stsr_msgs/msg/AgentAction", ros_version=2)
     write_action_bag(tmp_path / "bag", msgdef=msgdef, rihs01=old_store.hash_rihs01("stsr_msgs/msg/AgentAction"))
-    with pytest.raises(BagSchemaError, match=r"AgentAction.*'substituted'.*'fallback'"):
+    with pytest.raises(MessageDefinitionError, match=r"AgentAction.*'substituted'.*'fallback'"):
         check_bag(tmp_path / "bag")
 
 
@@ -146,7 +147,7 @@ def test_a_matching_definition_with_a_foreign_hash_is_refused() -> None:
         ext=ConnectionExtRosbag2("cdr", []),
         owner=None,
     )
-    with pytest.raises(BagSchemaError, match=r"type hash of 'stsr_msgs/msg/AgentAction' is 'RIHS01_0+'"):
+    with pytest.raises(MessageDefinitionError, match=r"type hash of 'stsr_msgs/msg/AgentAction' is 'RIHS01_0+'"):
         check_bag_definitions([connection], typestore)
     check_bag_definitions([connection._replace(digest=typestore.hash_rihs01(connection.msgtype))], typestore)
 
@@ -155,7 +156,7 @@ def test_an_inconsistent_bag_is_refused_on_open(tmp_path: Path) -> None:
     typestore = stsr_typestore(SOURCE_MSG_DIR)
     msgdef, _ = typestore.generate_msgdef("stsr_msgs/msg/AgentAction", ros_version=2)
     write_action_bag(tmp_path / "bag", msgdef=msgdef, rihs01="RIHS01_" + "0" * 64)
-    with pytest.raises(BagSchemaError, match=r"bag '.*bag' cannot be read: .*AgentAction.*hash mismatch"):
+    with pytest.raises(MessageDefinitionError, match=r"bag '.*bag' cannot be read: .*AgentAction.*hash mismatch"):
         check_bag(tmp_path / "bag")
 
 

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim_node.spec import AgentTypeSpec, TeamSpec
 from stsr_ros import bag_schema
 from stsr_ros.bags import (
     BagContentError,
@@ -25,6 +24,7 @@ from stsr_ros.bags import (
 )
 from stsr_ros.bags._cdr import _decode_with_rosbags, decode_columns
 from stsr_ros.bags.writer import FlushingWriter
+from stsr_ros.contract import AgentTypeSpec, TeamSpec
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEC = TeamSpec(
@@ -165,7 +165,7 @@ def test_corrupted_storage_is_a_format_error(tmp_path: Path) -> None:
 def test_repair_recovers_the_flushed_part_after_kill_9(tmp_path: Path, storage: str) -> None:
     script = textwrap.dedent(f"""
         import os, numpy as np
-        from sim_node.spec import AgentTypeSpec, TeamSpec
+        from stsr_ros.contract import AgentTypeSpec, TeamSpec
         from stsr_ros.bags import TeamBagWriter
         spec = TeamSpec((AgentTypeSpec("scout", ("scout_0",), 5, 3, ("no_op", "stop", "north")),), 10, 20)
         writer = TeamBagWriter({str(tmp_path / "bag")!r}, spec, "tiny", storage={storage!r})

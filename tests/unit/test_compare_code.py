@@ -6,9 +6,9 @@ import json
 import sys
 from pathlib import Path
 
-from stsr_train._compare_code import code_digest, freeze_code
-from stsr_train._compare_exec import execute_job
-from stsr_train._compare_grid import Job
+from stsr_train.experiments.code_snapshot import code_digest, freeze_code
+from stsr_train.experiments.execution import execute_job
+from stsr_train.experiments.grid import Job
 
 
 def _tree(root: Path, value: int) -> None:

@@ -7,7 +7,8 @@ from typing import Any
 
 import pytest
 
-from stsr_train._compare_grid import (
+from stsr_train.experiments.compare import adhoc_grid, select_sections
+from stsr_train.experiments.grid import (
     CompareError,
     Variant,
     expand_jobs,
@@ -16,7 +17,6 @@ from stsr_train._compare_grid import (
     load_grid,
     parse_variant,
 )
-from stsr_train.compare import adhoc_grid, select_sections
 
 
 def _grid(**over: Any) -> dict[str, Any]:

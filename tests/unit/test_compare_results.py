@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stsr_train._compare_aggregate import Summary, collect, curve_band, read_curve, summarise
-from stsr_train._compare_grid import COMPLETE_MARKER, CompareError, expand_jobs, grid_from_json
-from stsr_train.results_page import verdict, write_results_page
+from stsr_train.experiments.aggregate import Summary, collect, curve_band, read_curve, summarise
+from stsr_train.experiments.grid import COMPLETE_MARKER, CompareError, expand_jobs, grid_from_json
+from stsr_train.experiments.results_page import verdict, write_results_page
 
 
 def _metrics(run_dir: Path, rows: list[tuple[int, float | None, float | None]]) -> None:

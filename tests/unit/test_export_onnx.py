@@ -17,12 +17,12 @@ import pytest
 import torch
 
 from sim_node.core import SkirmishCore
-from sim_node.spec import TeamSpec
+from stsr_ros.contract import TeamSpec
 from stsr_ros.export_manifest import INPUT_NAMES, OUTPUT_NAMES, ExportManifest, file_sha256
 from stsr_train.config import NetworkConfig
 from stsr_train.errors import PolicyInterfaceError
-from stsr_train.export import OPSET, MaskedTypePolicy, export_type_policies
-from stsr_train.networks import AgentNetwork
+from stsr_train.method.networks import AgentNetwork
+from stsr_train.robots.export import OPSET, MaskedTypePolicy, export_type_policies
 
 SCENARIO = "1s1z_vs_1z"
 

@@ -26,7 +26,7 @@ def test_missing_ros_names_the_install_command(blocked: str, named: str) -> None
     )
     assert result.returncode == 1
     last_line = result.stderr.strip().splitlines()[-1]
-    assert last_line.startswith("stsr_ros._rclpy.RosNotInstalledError: stsr_ros needs ")
+    assert last_line.startswith("stsr_ros.errors.RosNotInstalledError: stsr_ros needs ")
 
     assert re.search(named, last_line)
     assert "`make install`" in last_line

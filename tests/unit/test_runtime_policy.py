@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from sim_node.core import SkirmishCore
-from sim_node.spec import TeamSpec
+from stsr_ros.contract import TeamSpec
 from stsr_ros.errors import (
     BadActionMaskError,
     BadObservationError,
@@ -25,8 +25,8 @@ from stsr_ros.errors import (
 )
 from stsr_ros.policy_runtime import TypePolicyRuntime
 from stsr_train.config import NetworkConfig
-from stsr_train.export import MaskedTypePolicy, export_type_policies
-from stsr_train.networks import AgentNetwork
+from stsr_train.method.networks import AgentNetwork
+from stsr_train.robots.export import MaskedTypePolicy, export_type_policies
 
 SCENARIO = "1s1z_vs_1z"
 HIDDEN = 16

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from stsr_train.buffer import EpisodeArrays, EpisodeBatch, EpisodeBuffer
 from stsr_train.config import NetworkConfig
-from stsr_train.networks import AgentNetwork
-from stsr_train.rollout import run_episodes, select_actions
-from stsr_train.toy_env import ToyTeamEnv
+from stsr_train.method.networks import AgentNetwork
+from stsr_train.method.replay_buffer import EpisodeArrays, EpisodeBatch, EpisodeBuffer
+from stsr_train.running.rollout import run_episodes, select_actions
+from tests.helpers.toy_env import ToyTeamEnv
 
 
 def _rollout(worlds: int = 6, seed: int = 0) -> EpisodeArrays:

@@ -8,7 +8,7 @@ import pytest
 
 from stsr_train.cli import SUBCOMMANDS, config_from_args, main
 from stsr_train.config import TrainConfig, config_from_dict, resolve_threads
-from stsr_train.env_factory import check_team_env
+from stsr_train.envs import check_team_env
 from stsr_train.errors import ConfigError, TeamSpecError
 
 

@@ -12,19 +12,19 @@ import numpy as np
 import pytest
 import torch
 
-from stsr_train import intrinsic
-from stsr_train.buffer import EpisodeBatch
 from stsr_train.config import TrainConfig
-from stsr_train.forward_model import ForwardModel, Transitions
-from stsr_train.intrinsic import (
+from stsr_train.method import intrinsic
+from stsr_train.method.forward_model import ForwardModel, Transitions
+from stsr_train.method.intrinsic import (
     IntrinsicRewards,
     compute_intrinsic_rewards,
     distinction_reward,
     exploration_reward,
 )
-from stsr_train.learner import Learner
-from stsr_train.rollout import run_episodes
-from stsr_train.toy_env import ToyTeamEnv
+from stsr_train.method.learner import Learner
+from stsr_train.method.replay_buffer import EpisodeBatch
+from stsr_train.running.rollout import run_episodes
+from tests.helpers.toy_env import ToyTeamEnv
 
 _TOLERANCE = {"atol": 1e-5, "rtol": 1e-5}
 
@@ -134,7 +134,7 @@ def test_train_step_equals_the_reference_formulation(monkeypatch: pytest.MonkeyP
     slow = copy.deepcopy(fast)
     steps = []
     for learner, rewards in ((fast, compute_intrinsic_rewards), (slow, _reference_intrinsic_rewards)):
-        monkeypatch.setattr("stsr_train.learner.compute_intrinsic_rewards", rewards)
+        monkeypatch.setattr("stsr_train.method.learner.compute_intrinsic_rewards", rewards)
         torch.manual_seed(5)  # the forward-model update samples rows and z noise
         steps.append([learner.train_step(batch, env_step=100) for _ in range(2)])
     for fast_metrics, slow_metrics in zip(*steps, strict=True):

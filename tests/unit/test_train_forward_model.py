@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from stsr_train.buffer import EpisodeBatch
 from stsr_train.config import ForwardModelConfig, NetworkConfig
-from stsr_train.forward_model import ForwardModel, Transitions
-from stsr_train.rollout import run_episodes
-from stsr_train.toy_env import ToyTeamEnv
+from stsr_train.method.forward_model import ForwardModel, Transitions
+from stsr_train.method.replay_buffer import EpisodeBatch
+from stsr_train.running.rollout import run_episodes
+from tests.helpers.toy_env import ToyTeamEnv
 
 
 def _data() -> tuple[ToyTeamEnv, Transitions]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from stsr_train.intrinsic import NoveltyNormalizer, distinction_reward, exploration_reward
+from stsr_train.method.intrinsic import NoveltyNormalizer, distinction_reward, exploration_reward
 
 
 def test_exploration_reward_is_mixer_weighted_error() -> None:

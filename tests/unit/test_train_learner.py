@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from stsr_train.buffer import EpisodeBatch, EpisodeBuffer
 from stsr_train.config import METHODS, TrainConfig
 from stsr_train.errors import TrainingDivergedError
-from stsr_train.learner import Learner, td_lambda_targets
-from stsr_train.rollout import run_episodes
-from stsr_train.toy_env import ToyTeamEnv
+from stsr_train.method.learner import Learner, td_lambda_targets
+from stsr_train.method.replay_buffer import EpisodeBatch, EpisodeBuffer
+from stsr_train.running.rollout import run_episodes
+from tests.helpers.toy_env import ToyTeamEnv
 
 
 def test_one_step_targets_bootstrap_on_truncation_not_on_termination() -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from stsr_train.mixers import QMixer, VDNMixer, build_mixer
+from stsr_train.method.mixers import QMixer, VDNMixer, build_mixer
 
 
 def test_vdn_is_the_sum() -> None:

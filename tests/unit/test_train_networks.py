@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from stsr_train.config import NetworkConfig
-from stsr_train.networks import AgentNetwork, build_groups
-from stsr_train.toy_env import ToyTeamEnv
+from stsr_train.method.networks import AgentNetwork, build_groups
+from tests.helpers.toy_env import ToyTeamEnv
 
 SPEC = ToyTeamEnv(1).spec  # scout: 2 agents, obs 5, 4 actions; medic: 1 agent, obs 4, 3 actions
 NET = NetworkConfig(embed_size=8, latent_size=8, hidden_size=6, mixer_embed_size=4, hypernet_embed_size=4)

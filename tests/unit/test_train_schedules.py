@@ -6,7 +6,7 @@ import itertools
 
 import pytest
 
-from stsr_train.schedules import epsilon_at, intrinsic_coef_at
+from stsr_train.method.schedules import epsilon_at, intrinsic_coef_at
 
 
 def test_epsilon_linear_then_constant() -> None:

@@ -10,14 +10,14 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
-from sim_node.spec import StepOutput
-from stsr_train.checkpoint import CheckpointWriter, prepare_checkpoint
+from stsr_ros.contract import StepOutput
 from stsr_train.config import TrainConfig, load_config
 from stsr_train.errors import CheckpointError, PolicyInterfaceError, TrainingDivergedError
-from stsr_train.policy import load_policy_metadata, load_type_policies
-from stsr_train.run_files import read_csv
-from stsr_train.toy_env import ToyTeamEnv
-from stsr_train.trainer import train
+from stsr_train.robots.type_policy import load_policy_metadata, load_type_policies
+from stsr_train.running.checkpoint import CheckpointWriter, prepare_checkpoint
+from stsr_train.running.run_logs import read_csv
+from stsr_train.running.trainer import train
+from tests.helpers.toy_env import ToyTeamEnv
 
 
 def _config(run_dir: Path, method: str = "stsr", budget: int = 1200, seed: int = 0) -> TrainConfig:

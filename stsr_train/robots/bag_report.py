@@ -24,16 +24,13 @@ import numpy as np
 from rosbags.rosbag2 import Reader
 
 from sim_node.core import SkirmishCore
-from sim_node.spec import TeamSpec
 from stsr_ros.bags import BagError, TeamBag
 from stsr_ros.bags.reader import classify_topics
-from stsr_train.errors import StsrTrainError
+from stsr_ros.contract import TeamSpec
+from stsr_train.errors import BagReportError, StsrTrainError
 
-__all__ = ["ReplayError", "ReplayReport", "replay_bags"]
+__all__ = ["BagReport", "BagReportError", "report_bags"]
 
-
-class ReplayError(StsrTrainError, ValueError):
-    """The bags cannot be replayed (bad bag, unknown team)."""
 
 
 @dataclass
@@ -47,7 +44,7 @@ class EpisodeResult:
 
 
 @dataclass
-class ReplayReport:
+class BagReport:
     scenario: str
     episodes: list[EpisodeResult] = field(default_factory=list)
     action_counts: dict[str, list[int]] = field(default_factory=dict)
@@ -75,16 +72,16 @@ def _bag_scenario(bag: Path) -> str:
     with Reader(bag) as reader:
         topics = classify_topics(bag, reader.connections)
         if not topics.episode:
-            raise ReplayError(f"bag {str(bag)!r} has no /episode topic; give --scenario or --run to name the team")
+            raise BagReportError(f"bag {str(bag)!r} has no /episode topic; give --scenario or --run to name the team")
         store = _bag_typestore(bag, reader.connections)
         for connection, _, data in reader.messages(connections=list(topics.episode)):
             return str(decode_columns(store, connection.msgtype, [data], f"bag {str(bag)!r}")["scenario"][0])
-    raise ReplayError(f"bag {str(bag)!r}: /episode holds no message; give --scenario or --run to name the team")
+    raise BagReportError(f"bag {str(bag)!r}: /episode holds no message; give --scenario or --run to name the team")
 
 
-def replay_bags(bags: Sequence[Path], spec: TeamSpec, scenario: str | None) -> ReplayReport:
+def report_bags(bags: Sequence[Path], spec: TeamSpec, scenario: str | None) -> BagReport:
     """Stream the bags and collect per-episode results and per-type action statistics."""
-    report = ReplayReport(scenario or "")
+    report = BagReport(scenario or "")
     agent_type = {a: t.name for t in spec.types for a in t.agent_names}
     type_of_index = np.array([spec.type_names.index(agent_type[a]) for a in spec.agent_names])
     for t in spec.types:
@@ -114,38 +111,38 @@ def replay_bags(bags: Sequence[Path], spec: TeamSpec, scenario: str | None) -> R
                     report.fallbacks[t.name] += int(fallback.sum())
                 seen.update(int(e) for e in np.unique(window.actions.episode_id))
         except BagError as error:
-            raise ReplayError(str(error)) from error
+            raise BagReportError(str(error)) from error
         report.episodes.extend(finals[e] for e in sorted(finals))
         report.incomplete_episodes += len(seen - set(finals))
     return report
 
 
 def _compare(run: Path, episodes: int) -> dict[str, Any]:
-    from stsr_train.checkpoint import load_checkpoint, load_spec
     from stsr_train.config import load_config
-    from stsr_train.env_factory import build_env
-    from stsr_train.learner import Learner
-    from stsr_train.retrain import latest_model_version
-    from stsr_train.trainer import evaluate
+    from stsr_train.envs import make_env
+    from stsr_train.method.learner import Learner
+    from stsr_train.robots.retrain import latest_model_version
+    from stsr_train.running.checkpoint import load_checkpoint, load_spec
+    from stsr_train.running.trainer import evaluate
 
     config = load_config(run / "config.json")
     spec = load_spec(run / "spec.json")
-    from stsr_train.checkpoint import latest_checkpoint
+    from stsr_train.running.checkpoint import latest_checkpoint
 
     base = latest_model_version(run) or latest_checkpoint(run / "checkpoints")
     if base is None:
-        raise ReplayError(f"run {str(run)!r} has no checkpoint to compare with; train it first")
+        raise BagReportError(f"run {str(run)!r} has no checkpoint to compare with; train it first")
     learner = Learner(spec, config)
     load_checkpoint(base, learner.modules())
-    env = build_env(config.scenario, num_worlds=min(max(episodes, 1), 32))
+    env = make_env(config.scenario, num_worlds=min(max(episodes, 1), 32))
     result = evaluate(env, learner, [config.eval_seed + i for i in range(max(episodes, 1))])
     return {"checkpoint": str(base), **result.as_dict()}
 
 
 def main(argv: Sequence[str] | None = None, args: Any | None = None) -> int:
     """Entry point of ``replay``."""
-    from stsr_train.checkpoint import load_spec
     from stsr_train.config import load_config
+    from stsr_train.running.checkpoint import load_spec
 
     parser = build_parser()
     args = args or parser.parse_args(argv)
@@ -157,7 +154,7 @@ def main(argv: Sequence[str] | None = None, args: Any | None = None) -> int:
         else:
             scenario = args.scenario or _bag_scenario(args.bags[0])
             spec = SkirmishCore(scenario, num_worlds=1).spec
-        report = replay_bags(args.bags, spec, scenario)
+        report = report_bags(args.bags, spec, scenario)
         output: dict[str, Any] = {"bags": report.summary(), "episodes": [vars(e) for e in report.episodes],
                                   "actions": {}}  # fmt: skip
         print(f"{'bag':40s} {'episode':>7s} {'won':>5s} {'return':>9s} {'length':>6s} {'missing':>7s}")
@@ -183,7 +180,7 @@ def main(argv: Sequence[str] | None = None, args: Any | None = None) -> int:
                   f"return {summary['mean_return'] - offline['mean_return']:+.3f}")  # fmt: skip
         if args.json is not None:
             Path(args.json).write_text(json.dumps(output, indent=1) + "\n")
-    except (ReplayError, BagError, StsrTrainError) as error:
+    except (BagReportError, BagError, StsrTrainError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     return 0

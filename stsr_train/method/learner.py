@@ -14,16 +14,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from sim_node.spec import TeamSpec
-from stsr_train._batch_ops import concat_agents, last_action_onehot
-from stsr_train.buffer import EpisodeBatch, EpisodeBuffer
+from stsr_ros.contract import TeamSpec
 from stsr_train.config import TrainConfig
 from stsr_train.errors import TrainingDivergedError
-from stsr_train.forward_model import ForwardModel, Transitions
-from stsr_train.intrinsic import NoveltyNormalizer, compute_intrinsic_rewards
-from stsr_train.mixers import Mixer, build_mixer
-from stsr_train.networks import AgentNetwork
-from stsr_train.schedules import intrinsic_coef_at
+from stsr_train.method._batch_ops import concat_agents, last_action_onehot
+from stsr_train.method.forward_model import ForwardModel, Transitions
+from stsr_train.method.intrinsic import NoveltyNormalizer, compute_intrinsic_rewards
+from stsr_train.method.mixers import Mixer, build_mixer
+from stsr_train.method.networks import AgentNetwork
+from stsr_train.method.replay_buffer import EpisodeBatch, EpisodeBuffer
+from stsr_train.method.schedules import intrinsic_coef_at
 
 __all__ = ["Learner", "td_lambda_targets"]
 

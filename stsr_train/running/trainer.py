@@ -20,8 +20,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from stsr_train.buffer import EpisodeBuffer
-from stsr_train.checkpoint import (
+from stsr_ros.contract import TeamEnv
+from stsr_train.config import TrainConfig, config_to_dict, load_config, resolve_threads, save_config
+from stsr_train.envs import make_env
+from stsr_train.errors import CheckpointError, TrainingDivergedError
+from stsr_train.method.learner import Learner
+from stsr_train.method.replay_buffer import EpisodeBuffer
+from stsr_train.method.schedules import epsilon_at
+from stsr_train.running.checkpoint import (
     CheckpointWriter,
     drop_replay,
     latest_checkpoint,
@@ -30,13 +36,8 @@ from stsr_train.checkpoint import (
     prepare_checkpoint,
     save_spec,
 )
-from stsr_train.config import TrainConfig, config_to_dict, load_config, resolve_threads, save_config
-from stsr_train.env_factory import build_env
-from stsr_train.errors import CheckpointError, TrainingDivergedError
-from stsr_train.learner import Learner
-from stsr_train.rollout import TeamEnv, run_episodes
-from stsr_train.run_files import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, plot_learning_curves
-from stsr_train.schedules import epsilon_at
+from stsr_train.running.rollout import run_episodes
+from stsr_train.running.run_logs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, plot_learning_curves
 
 __all__ = ["EvalResult", "TrainResult", "evaluate", "train"]
 
@@ -124,8 +125,8 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     if env_factory is None:
-        env = build_env(config.scenario, config.num_worlds, **config.env_kwargs)
-        eval_env = build_env(config.scenario, min(config.eval_episodes, 64), **config.env_kwargs)
+        env = make_env(config.scenario, config.num_worlds, **config.env_kwargs)
+        eval_env = make_env(config.scenario, min(config.eval_episodes, 64), **config.env_kwargs)
     else:
         env, eval_env = env_factory(config.num_worlds), env_factory(min(config.eval_episodes, 64))
     spec = env.spec

@@ -25,10 +25,10 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from stsr_train._compare_aggregate import collect
-from stsr_train._compare_code import freeze_code
-from stsr_train._compare_exec import PROJECT_ROOT, LocalBackend, RayBackend, run_jobs
-from stsr_train._compare_grid import (
+from stsr_train.experiments.aggregate import collect
+from stsr_train.experiments.code_snapshot import freeze_code
+from stsr_train.experiments.execution import PROJECT_ROOT, LocalBackend, RayBackend, run_jobs
+from stsr_train.experiments.grid import (
     CompareError,
     GridSpec,
     Job,
@@ -38,7 +38,7 @@ from stsr_train._compare_grid import (
     load_grid,
     parse_variant,
 )
-from stsr_train.results_page import write_results_page
+from stsr_train.experiments.results_page import write_results_page
 
 __all__ = ["CompareError", "adhoc_grid", "build_parser", "main", "select_sections"]
 

@@ -16,9 +16,9 @@ from pathlib import Path
 
 from torch import nn
 
-from sim_node.spec import TeamSpec
+from stsr_ros.contract import TeamSpec
 from stsr_train.errors import PolicyInterfaceError
-from stsr_train.runs import LoadedRun, load_run
+from stsr_train.running.run_dir import LoadedRun, load_run
 
 __all__ = ["PolicyMetadata", "load_policy_metadata", "load_type_policies", "type_policies_of"]
 

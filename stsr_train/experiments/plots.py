@@ -9,8 +9,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from stsr_train._compare_aggregate import GridResults, curve_band
-from stsr_train._compare_grid import SectionSpec
+from stsr_train.experiments.aggregate import GridResults, curve_band
+from stsr_train.experiments.grid import SectionSpec
 
 __all__ = ["plot_section"]
 

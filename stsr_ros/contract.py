@@ -1,4 +1,7 @@
-"""The description of a team of heterogeneous agents, shared by the simulator, the trainer and the ROS nodes.
+"""The contract every package shares: the team of heterogeneous agents and the batched team-environment protocol.
+
+The lowest layer of the tree (numpy only): the simulator implements `TeamEnv`, the trainer consumes it, the robots
+and the bag tools read `TeamSpec`.
 
 Heterogeneity is data: a team is a tuple of agent types, each with its own observation and action sizes.
 """
@@ -6,11 +9,12 @@ Heterogeneity is data: a team is a tuple of agent types, each with its own obser
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["AgentTypeSpec", "StepOutput", "TeamSpec"]
+__all__ = ["AgentTypeSpec", "StepOutput", "TeamEnv", "TeamSpec"]
 
 
 @dataclass(frozen=True)
@@ -88,3 +92,16 @@ class StepOutput:
     won: npt.NDArray[np.bool_]
     invalid_actions: npt.NDArray[np.int64]
     extras: dict[str, npt.NDArray[np.generic]] = field(default_factory=dict)
+
+
+class TeamEnv(Protocol):
+    """The team-environment contract of docs/ARCHITECTURE.md."""
+
+    spec: TeamSpec
+    num_worlds: int
+
+    def reset(self, seeds: list[int]) -> None: ...
+    def observations(self) -> dict[str, npt.NDArray[np.float32]]: ...
+    def action_masks(self) -> dict[str, npt.NDArray[np.bool_]]: ...
+    def state(self) -> npt.NDArray[np.float32]: ...
+    def step(self, actions: dict[str, npt.NDArray[np.int64]]) -> StepOutput: ...

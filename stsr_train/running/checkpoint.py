@@ -24,7 +24,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from sim_node.spec import AgentTypeSpec, TeamSpec
+from stsr_ros.contract import AgentTypeSpec, TeamSpec
 from stsr_train.errors import CheckpointError
 
 __all__ = [

@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from sim_node.spec import TeamSpec
+from stsr_ros.contract import TeamSpec
 
 __all__ = ["EpisodeArrays", "EpisodeBatch", "EpisodeBuffer"]
 

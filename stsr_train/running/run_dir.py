@@ -6,11 +6,11 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from sim_node.spec import TeamSpec
-from stsr_train.checkpoint import find_checkpoint, load_checkpoint, load_spec
+from stsr_ros.contract import TeamSpec
 from stsr_train.config import TrainConfig, load_config
 from stsr_train.errors import CheckpointError
-from stsr_train.learner import Learner
+from stsr_train.method.learner import Learner
+from stsr_train.running.checkpoint import find_checkpoint, load_checkpoint, load_spec
 
 __all__ = ["LoadedRun", "load_run"]
 
@@ -41,7 +41,7 @@ def load_run(run_dir: Path | str, step: int | None = None, *, model_versions: bo
     spec = load_spec(run_dir / "spec.json")
     version = None
     if model_versions and step is None:
-        from stsr_train.retrain import latest_model_version  # the bag reader behind it only loads when asked for
+        from stsr_train.robots.retrain import latest_model_version  # the bag reader behind it only loads when asked for
 
         version = latest_model_version(run_dir)
     directory = version or find_checkpoint(run_dir / "checkpoints", step)

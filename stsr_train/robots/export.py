@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from sim_node.spec import TeamSpec
+from stsr_ros.contract import TeamSpec
 from stsr_ros.export_manifest import (
     INPUT_NAMES,
     OUTPUT_NAMES,
@@ -34,11 +34,11 @@ from stsr_ros.export_manifest import (
     file_sha256,
     safe_action_index,
 )
-from stsr_train.env_factory import build_env
+from stsr_train.envs import make_env
 from stsr_train.errors import PolicyInterfaceError
-from stsr_train.policy import type_policies_of
-from stsr_train.rollout import run_episodes
-from stsr_train.runs import load_run
+from stsr_train.robots.type_policy import type_policies_of
+from stsr_train.running.rollout import run_episodes
+from stsr_train.running.run_dir import load_run
 
 __all__ = [
     "OPSET",
@@ -231,7 +231,7 @@ def greedy_reference(run_dir: Path, seeds: Sequence[int], *, step: int | None = 
     the latest model version when the run has one and ``step`` is None).
     """
     run = load_run(run_dir, step, model_versions=True)
-    env = build_env(run.config.scenario, len(seeds))
+    env = make_env(run.config.scenario, len(seeds))
     result = run_episodes(env, run.learner.agent, list(seeds), 0.0, np.random.default_rng(0))
     episodes = []
     for world, seed in enumerate(seeds):

@@ -20,11 +20,11 @@ import torch
 import torch.nn.functional as F  # noqa: N812 - the torch convention
 from torch import nn
 
-from sim_node.spec import TeamSpec
-from stsr_train._batch_ops import active_agents, concat_agents, onehot_actions
-from stsr_train.buffer import EpisodeBatch
+from stsr_ros.contract import TeamSpec
 from stsr_train.config import ForwardModelConfig, NetworkConfig
-from stsr_train.networks import TypeAdapter
+from stsr_train.method._batch_ops import active_agents, concat_agents, onehot_actions
+from stsr_train.method.networks import TypeAdapter
+from stsr_train.method.replay_buffer import EpisodeBatch
 
 __all__ = ["ForwardModel", "ForwardModelLoss", "Transitions"]
 

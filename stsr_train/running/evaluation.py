@@ -11,12 +11,12 @@ import json
 from pathlib import Path
 from typing import Any
 
-from sim_node.spec import TeamSpec
-from stsr_train.env_factory import build_env
+from stsr_ros.contract import TeamSpec
+from stsr_train.envs import make_env
 from stsr_train.errors import PolicyInterfaceError
-from stsr_train.learner import Learner
-from stsr_train.runs import load_run
-from stsr_train.trainer import evaluate
+from stsr_train.method.learner import Learner
+from stsr_train.running.run_dir import load_run
+from stsr_train.running.trainer import evaluate
 
 __all__ = ["evaluate_run"]
 
@@ -33,7 +33,7 @@ def evaluate_run(
     """Win rate and mean return of greedy play over `episodes` seeds starting at `seed`."""
     run = load_run(run_dir, step)
     target = scenario or run.config.scenario
-    env = build_env(target, min(num_worlds, episodes), **run.config.env_kwargs)
+    env = make_env(target, min(num_worlds, episodes), **run.config.env_kwargs)
     learner = run.learner
     transfer = env.spec != run.spec
     if transfer:

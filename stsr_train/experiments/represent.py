@@ -15,12 +15,12 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from stsr_train._batch_ops import active_agents, last_action_onehot, onehot_actions
-from stsr_train.buffer import EpisodeBatch
-from stsr_train.env_factory import build_env
+from stsr_train.envs import make_env
 from stsr_train.errors import ConfigError
-from stsr_train.rollout import run_episodes
-from stsr_train.runs import load_run
+from stsr_train.method._batch_ops import active_agents, last_action_onehot, onehot_actions
+from stsr_train.method.replay_buffer import EpisodeBatch
+from stsr_train.running.rollout import run_episodes
+from stsr_train.running.run_dir import load_run
 
 __all__ = ["RepresentationReport", "pca_2d", "represent_run", "silhouette_score"]
 
@@ -83,7 +83,7 @@ def represent_run(
             f"run {str(run_dir)!r} has method={run.config.method!r}, which has no forward model and so no predictor "
             "branch; the representation plot needs an STSR run (--method stsr)"
         )
-    env = build_env(run.config.scenario, episodes, **run.config.env_kwargs)
+    env = make_env(run.config.scenario, episodes, **run.config.env_kwargs)
     result = run_episodes(env, run.learner.agent, [run.config.eval_seed + k for k in range(episodes)], 0.0,
                           np.random.default_rng(seed))  # fmt: skip
     batch = EpisodeBatch.from_arrays(result.episodes)

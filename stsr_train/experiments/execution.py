@@ -21,8 +21,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TextIO
 
-from stsr_train._compare_code import CodeSnapshot
-from stsr_train._compare_grid import CompareError, Job
+from stsr_train.experiments.code_snapshot import CodeSnapshot
+from stsr_train.experiments.grid import CompareError, Job
 
 __all__ = [
     "GridProgress",

@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812 - the torch convention
 from torch import nn
 
-from sim_node.spec import TeamSpec
+from stsr_ros.contract import TeamSpec
 from stsr_train.config import Layout, NetworkConfig
 
 __all__ = [

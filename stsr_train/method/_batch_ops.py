@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F  # noqa: N812 - the torch convention
 
-from sim_node.spec import TeamSpec
+from stsr_ros.contract import TeamSpec
 
 __all__ = ["active_agents", "concat_agents", "last_action_onehot", "onehot_actions"]
 

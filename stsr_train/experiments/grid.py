@@ -17,7 +17,7 @@ from typing import Any, Literal
 
 from stsr_train.config import ABLATIONS as TRAINER_ABLATIONS
 from stsr_train.config import METHODS as TRAINER_METHODS
-from stsr_train.errors import StsrTrainError
+from stsr_train.errors import CompareError
 
 __all__ = [
     "ABLATION_SWITCHES",
@@ -46,9 +46,6 @@ COMPLETE_MARKER = "COMPLETE.json"
 
 _NAME = re.compile(r"^[A-Za-z0-9_.]+$")
 
-
-class CompareError(StsrTrainError, ValueError):
-    """A comparison grid, its command line or its results are not usable; the message says what to change."""
 
 
 @dataclass(frozen=True)

@@ -9,34 +9,21 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import ParamSpec, Protocol, TypeVar
+from typing import ParamSpec, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 import torch
 import torch.nn.functional as F  # noqa: N812 - the torch convention
 
-from sim_node.spec import StepOutput, TeamSpec
-from stsr_train.buffer import EpisodeArrays
-from stsr_train.networks import AgentNetwork
+from stsr_ros.contract import TeamEnv
+from stsr_train.method.networks import AgentNetwork
+from stsr_train.method.replay_buffer import EpisodeArrays
 
-__all__ = ["RolloutResult", "TeamEnv", "run_episodes", "select_actions"]
+__all__ = ["RolloutResult", "run_episodes", "select_actions"]
 
 P = ParamSpec("P")
 R = TypeVar("R")
-
-
-class TeamEnv(Protocol):
-    """The team-environment contract of docs/ARCHITECTURE.md."""
-
-    spec: TeamSpec
-    num_worlds: int
-
-    def reset(self, seeds: list[int]) -> None: ...
-    def observations(self) -> dict[str, npt.NDArray[np.float32]]: ...
-    def action_masks(self) -> dict[str, npt.NDArray[np.bool_]]: ...
-    def state(self) -> npt.NDArray[np.float32]: ...
-    def step(self, actions: dict[str, npt.NDArray[np.int64]]) -> StepOutput: ...
 
 
 @dataclass

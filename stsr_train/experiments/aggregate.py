@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stsr_train._compare_grid import CompareError, GridSpec, Job, RunSpec, Variant, grid_runs, run_directory
+from stsr_train.experiments.grid import CompareError, GridSpec, Job, RunSpec, Variant, grid_runs, run_directory
 
 __all__ = [
     "EVAL_FILE",

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import torch
 
-from stsr_train.forward_model import ForwardModel, Transitions
+from stsr_train.method.forward_model import ForwardModel, Transitions
 
 __all__ = [
     "IntrinsicRewards",

@@ -34,21 +34,18 @@ import numpy.typing as npt
 import torch
 from safetensors.torch import load_file, save_file
 
-from sim_node.spec import TeamSpec
 from stsr_ros.bags import BagError, TeamSteps, TransitionStats, iter_team_steps
-from stsr_train.checkpoint import LATEST, STATE, WEIGHTS, latest_checkpoint, load_checkpoint, load_spec
+from stsr_ros.contract import TeamSpec
 from stsr_train.config import TrainConfig, load_config
-from stsr_train.errors import StsrTrainError
-from stsr_train.forward_model import ForwardModel, Transitions
-from stsr_train.learner import Learner
+from stsr_train.errors import RetrainError
+from stsr_train.method.forward_model import ForwardModel, Transitions
+from stsr_train.method.learner import Learner
+from stsr_train.running.checkpoint import LATEST, STATE, WEIGHTS, latest_checkpoint, load_checkpoint, load_spec
 
 __all__ = ["RetrainConfig", "RetrainError", "RetrainResult", "latest_model_version", "retrain_model"]
 
 VERSIONS = "model_versions"
 
-
-class RetrainError(StsrTrainError, ValueError):
-    """The run or the bags cannot be retrained from; nothing was written."""
 
 
 @dataclass

@@ -3,7 +3,7 @@
 Two types with different observation and action sizes. Each agent sees a one-hot cue naming one of its actions
 (1..A-1) and the time; choosing the cued action scores. The next cue depends on the action taken, so a forward model
 has something to learn. The team wins (and the episode terminates) after `win_streak` consecutive all-correct steps;
-otherwise the episode is truncated at the limit. Use it as `--scenario stsr_train.toy_env:make_toy_env`.
+otherwise the episode is truncated at the limit. Use it as `--scenario tests.helpers.toy_env:make_toy_env`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from sim_node.spec import AgentTypeSpec, StepOutput, TeamSpec
+from stsr_ros.contract import AgentTypeSpec, StepOutput, TeamSpec
 
 __all__ = ["ToyTeamEnv", "make_toy_env"]
 

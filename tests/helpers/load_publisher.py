@@ -1,6 +1,6 @@
 """A load generator for recorder tests and benchmarks: a team's observation and action topics at a fixed rate.
 
-    python -m stsr_ros.bags._load_publisher --scenario 27m_vs_30m --rate-hz 20 --seconds 4 --count-file sent.json
+    python -m tests.helpers.load_publisher --scenario 27m_vs_30m --rate-hz 20 --seconds 4 --count-file sent.json
 
 Publishes per step one AgentObservation and one AgentAction per robot (with the team's QoS), then writes how many it
 sent. It waits until every topic has a subscriber (the recorder) before it starts.

@@ -1,0 +1,1 @@
+"""The bridge to the robots: per-type policies, ONNX export, reports on recorded bags, forward-model retraining."""
