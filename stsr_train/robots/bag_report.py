@@ -1,7 +1,7 @@
-"""Offline replay of deployment bags: per-episode results and per-type action statistics, optionally against an
-offline evaluation of the same policy.
+"""Reports on deployment bags: per-episode results and per-type action statistics, optionally against an offline
+evaluation of the same policy.
 
-    python -m stsr_train replay BAG [BAG ...] [--run RUN_DIR] [--scenario NAME] [--compare RUN_DIR] [--json OUT]
+    python -m stsr_train bag-report BAG [BAG ...] [--run RUN_DIR] [--scenario NAME] [--compare RUN_DIR] [--json OUT]
 
 Episodes come from the ``/episode`` status messages (win, return, length, missing actions); action statistics from
 the action topics (how often each type chose each action, and the fallback rate). The team is the run's when
@@ -12,9 +12,6 @@ prints both side by side: a gap in win rate that the bags show is what deploymen
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,11 +20,10 @@ from typing import Any
 import numpy as np
 from rosbags.rosbag2 import Reader
 
-from sim_node.core import SkirmishCore
 from stsr_ros.bags import BagError, TeamBag
 from stsr_ros.bags.reader import classify_topics
 from stsr_ros.contract import TeamSpec
-from stsr_train.errors import BagReportError, StsrTrainError
+from stsr_train.errors import BagReportError
 
 __all__ = ["BagReport", "BagReportError", "report_bags"]
 
@@ -64,7 +60,7 @@ class BagReport:
         }
 
 
-def _bag_scenario(bag: Path) -> str:
+def bag_scenario(bag: Path) -> str:
     """The scenario named by the first /episode message of a bag."""
     from stsr_ros.bags._cdr import decode_columns
     from stsr_ros.bags.reader import _bag_typestore
@@ -117,85 +113,14 @@ def report_bags(bags: Sequence[Path], spec: TeamSpec, scenario: str | None) -> B
     return report
 
 
-def _compare(run: Path, episodes: int) -> dict[str, Any]:
-    from stsr_train.config import load_config
+def offline_evaluation(run: Path, episodes: int) -> dict[str, Any]:
+    """The run's greedy policy (its latest model version, else checkpoint) played offline on ``episodes`` episodes."""
     from stsr_train.envs import make_env
-    from stsr_train.method.learner import Learner
-    from stsr_train.robots.retrain import latest_model_version
-    from stsr_train.running.checkpoint import load_checkpoint, load_spec
+    from stsr_train.running.run_dir import load_run
     from stsr_train.running.trainer import evaluate
 
-    config = load_config(run / "config.json")
-    spec = load_spec(run / "spec.json")
-    from stsr_train.running.checkpoint import latest_checkpoint
-
-    base = latest_model_version(run) or latest_checkpoint(run / "checkpoints")
-    if base is None:
-        raise BagReportError(f"run {str(run)!r} has no checkpoint to compare with; train it first")
-    learner = Learner(spec, config)
-    load_checkpoint(base, learner.modules())
+    loaded = load_run(run, model_versions=True)
+    config = loaded.config
     env = make_env(config.scenario, num_worlds=min(max(episodes, 1), 32))
-    result = evaluate(env, learner, [config.eval_seed + i for i in range(max(episodes, 1))])
-    return {"checkpoint": str(base), **result.as_dict()}
-
-
-def main(argv: Sequence[str] | None = None, args: Any | None = None) -> int:
-    """Entry point of ``replay``."""
-    from stsr_train.config import load_config
-    from stsr_train.running.checkpoint import load_spec
-
-    parser = build_parser()
-    args = args or parser.parse_args(argv)
-    try:
-        run = args.run or args.compare
-        if run is not None:
-            spec = load_spec(Path(run) / "spec.json")
-            scenario = args.scenario or load_config(Path(run) / "config.json").scenario
-        else:
-            scenario = args.scenario or _bag_scenario(args.bags[0])
-            spec = SkirmishCore(scenario, num_worlds=1).spec
-        report = report_bags(args.bags, spec, scenario)
-        output: dict[str, Any] = {"bags": report.summary(), "episodes": [vars(e) for e in report.episodes],
-                                  "actions": {}}  # fmt: skip
-        print(f"{'bag':40s} {'episode':>7s} {'won':>5s} {'return':>9s} {'length':>6s} {'missing':>7s}")
-        for e in report.episodes:
-            print(f"{Path(e.bag).name:40s} {e.episode_id:7d} {e.won!s:>5s} {e.episode_return:9.3f} {e.length:6d} "
-                  f"{e.missing_actions:7d}")  # fmt: skip
-        summary = report.summary()
-        print(f"episodes {summary['episodes']} (+{summary['incomplete_episodes']} incomplete), win rate "
-              f"{summary['win_rate']:.3f}, mean return {summary['mean_return']:.3f}, mean length "
-              f"{summary['mean_length']:.1f}, missing actions {summary['missing_actions']}")  # fmt: skip
-        for name, counts in report.action_counts.items():
-            total = max(sum(counts), 1)
-            share = {a: round(c / total, 4) for a, c in zip(report.action_names[name], counts, strict=True) if c}
-            output["actions"][name] = {"counts": dict(zip(report.action_names[name], counts, strict=True)),
-                                       "fallbacks": report.fallbacks[name]}  # fmt: skip
-            print(f"type {name}: {sum(counts)} actions, {report.fallbacks[name]} fallbacks; shares {share}")
-        if args.compare is not None:
-            offline = _compare(Path(args.compare), int(summary["episodes"]))
-            output["offline"] = offline
-            print(f"offline evaluation of {offline['checkpoint']}: win rate {offline['win_rate']:.3f}, mean return "
-                  f"{offline['mean_return']:.3f}, mean length {offline['mean_length']:.1f} ({offline['episodes']} "
-                  f"episodes); bags minus offline: win rate {summary['win_rate'] - offline['win_rate']:+.3f}, "
-                  f"return {summary['mean_return'] - offline['mean_return']:+.3f}")  # fmt: skip
-        if args.json is not None:
-            Path(args.json).write_text(json.dumps(output, indent=1) + "\n")
-    except (BagReportError, BagError, StsrTrainError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    return 0
-
-
-def build_parser(parser: Any | None = None) -> Any:
-    """The ``replay`` arguments (on ``parser`` when the trainer CLI registers the subcommand)."""
-    parser = parser or argparse.ArgumentParser(prog="python -m stsr_train replay", description=__doc__.split("\n")[0])
-    parser.add_argument("bags", type=Path, nargs="+", help="rosbag2 bag directories")
-    parser.add_argument("--run", type=Path, default=None, help="run whose team the bags are from")
-    parser.add_argument("--scenario", default=None, help="scenario the bags must be from")
-    parser.add_argument("--compare", type=Path, default=None, help="run to evaluate offline for comparison")
-    parser.add_argument("--json", type=Path, default=None, help="also write the report as JSON")
-    return parser
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    result = evaluate(env, loaded.learner, [config.eval_seed + i for i in range(max(episodes, 1))])
+    return {"checkpoint": str(loaded.checkpoint_dir), **result.as_dict()}

@@ -11,8 +11,6 @@ verified export.
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import math
 import warnings
@@ -47,7 +45,6 @@ __all__ = [
     "export_run",
     "export_type_policies",
     "greedy_reference",
-    "main",
 ]
 
 OPSET = 18
@@ -243,30 +240,3 @@ def greedy_reference(run_dir: Path, seeds: Sequence[int], *, step: int | None = 
         ]  # fmt: skip
         episodes.append(GreedyEpisode(seed, actions, bool(result.won[world]), float(result.returns[world]), length))
     return episodes
-
-
-def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
-    parser = parser or argparse.ArgumentParser(prog="python -m stsr_train export", description=__doc__.split("\n\n")[0])
-    parser.add_argument("run_dir", type=Path, help="run directory written by `python -m stsr_train train`")
-    parser.add_argument("--out", type=Path, default=None, help="export directory (default: RUN_DIR/export)")
-    parser.add_argument(
-        "--step", type=int, default=None, help="checkpoint step (default: the latest model version, else checkpoint)"
-    )
-    return parser
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    out = export_run(args.run_dir, args.out, step=args.step)
-    manifest = ExportManifest.read(out)
-    print(json.dumps({"export": str(out), "step": manifest.source_step, "model_version": manifest.source_model_version,
-                      "types": list(manifest.type_names)}))  # fmt: skip
-    return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m stsr_train export RUN_DIR [--out DIR] [--step N]``."""
-    return run_cli(build_parser().parse_args(argv))
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -3,7 +3,7 @@ export of the new model version.
 
 The tiny run is the ``trained_run`` fixture (tests/ros/conftest.py: the real ``train`` and ``export`` CLIs); each test
 works on a copy of it. Everything else is the real CLIs too: ``python -m stsr_ros.team --with-sim --with-recorder``,
-``python -m stsr_train replay --compare``, ``retrain-model`` and ``export``.
+``python -m stsr_train bag-report --compare``, ``retrain-model`` and ``export``.
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def test_recorded_team_replays_retrains_and_exports_the_new_version(
     _assert_bag_holds_every_step(bag, before.agent_names, summary)
 
     replay_file = tmp_path / "replay.json"
-    _cli("-m", "stsr_train", "replay", str(bag), "--compare", str(run), "--json", str(replay_file))
+    _cli("-m", "stsr_train", "bag-report", str(bag), "--compare", str(run), "--json", str(replay_file))
     replay = json.loads(replay_file.read_text())
     assert replay["bags"]["episodes"] == EPISODES
     assert (replay["bags"]["incomplete_episodes"], replay["bags"]["missing_actions"]) == (0, 0)

@@ -74,7 +74,7 @@ def test_retraining_on_variant_bags_lowers_held_out_error(trained: Path, tmp_pat
             next(k for k in weights if k.startswith("agent.") and "shared_layer.weight" in k)]
             == weights["forward_model.shared_layer.weight"]).all()  # fmt: skip
 
-    replay = cli("replay", str(bags[0]), "--run", str(trained), "--scenario", f"{BASE}_variant")
+    replay = cli("bag-report", str(bags[0]), "--run", str(trained), "--scenario", f"{BASE}_variant")
     assert replay.returncode == 0, replay.stderr
     assert "episodes 12 (+0 incomplete)" in replay.stdout
 

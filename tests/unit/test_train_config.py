@@ -6,7 +6,8 @@ import os
 
 import pytest
 
-from stsr_train.cli import SUBCOMMANDS, config_from_args, main
+from stsr_train.cli import SUBCOMMANDS, main
+from stsr_train.cli.train import config_from_args
 from stsr_train.config import TrainConfig, config_from_dict, resolve_threads
 from stsr_train.envs import check_team_env
 from stsr_train.errors import ConfigError, TeamSpecError

@@ -1,0 +1,206 @@
+"""``python -m stsr_train compare``: run a grid of (scenario, method or ablation, seed), aggregate it, write the page.
+
+Two ways to say what to run::
+
+    # a grid file with fixed budgets per scenario, tables, transfer and representation jobs
+    python -m stsr_train compare --grid experiments/paper_grid.json --report docs/RESULTS.md
+
+    # an ad-hoc grid: every scenario x method x seed, one budget (or each scenario's trainer preset)
+    python -m stsr_train compare --scenarios 3s5z MMM2 --methods stsr qmix --seeds 0 1 2 --budget-steps 200000
+
+Runs execute as separate ``python -m stsr_train train`` processes, on a local pool of ``os.cpu_count()`` workers or,
+with ``--ray ADDRESS`` (``--ray local`` for a local instance), as Ray tasks. A run whose directory holds
+``COMPLETE.json`` is never rerun, so rerunning the same command resumes a grid; an interrupted run resumes from its
+own checkpoint. Runs import a copy of the project's packages frozen when the grid starts (``<out>/code/<digest>``), so
+edits to the working tree during a sweep do not leak into it. Every invocation is appended to ``<out>/commands.txt``,
+and the results page quotes that file.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from stsr_train.cli._dataclass_args import Subcommand, invocation
+from stsr_train.errors import CompareError
+from stsr_train.experiments.aggregate import collect
+from stsr_train.experiments.code_snapshot import freeze_code
+from stsr_train.experiments.compare import adhoc_grid, select_sections
+from stsr_train.experiments.execution import PROJECT_ROOT, LocalBackend, RayBackend, run_jobs
+from stsr_train.experiments.grid import GridSpec, Job, expand_jobs, load_grid
+from stsr_train.experiments.results_page import write_results_page
+
+__all__ = ["COMMAND", "CompareArgs"]
+
+
+@dataclass
+class CompareArgs:
+    # what to run: a grid file, or scenarios x methods x seeds
+    grid: list[Path] | None = None
+    """Grid files with per-scenario budgets, e.g. experiments/paper_grid.json; several run/report together."""
+    sections: list[str] | None = None
+    """Only these sections of the grid file; default: all."""
+    scenarios: list[str] | None = None
+    """Scenario names or external envs 'package.module:factory' (an ad-hoc grid)."""
+    methods: list[str] | None = None
+    """Methods or ablations: stsr qmix vdn iql independent stsr-no-re ... (an ad-hoc grid)."""
+    seeds: list[int] | None = None
+    """Seeds of an ad-hoc grid; default: 0 1 2."""
+    budget_steps: int | None = None
+    """Env steps per run; without it each scenario's trainer preset budget is used (ad-hoc grids)."""
+    eval_interval_steps: int | None = None
+    """Steps between greedy evaluations (ad-hoc grids)."""
+    eval_episodes: int | None = None
+    """Greedy episodes per evaluation (ad-hoc grids)."""
+    name: str = "compare"
+    """Name of an ad-hoc grid."""
+    # how to run
+    out: Path | None = None
+    """Output folder; default: runs/compare/<grid name>; with several grids, their parent."""
+    workers: int | None = None
+    """Local worker processes; default: os.cpu_count()."""
+    ray: str | None = None
+    """Run as Ray tasks: 'local' starts a local instance, else an address HOST:PORT."""
+    job_timeout: float | None = None
+    """Seconds after which one run is killed and counted as failed."""
+    live_code: bool = False
+    """Run the working tree's code as it is when each run starts, instead of a copy frozen at grid start."""
+    start_deadline_min: float | None = None
+    """Start no job later than this many minutes after launch (over all grids); jobs not started are listed."""
+    run: bool = True
+    """Run the jobs not complete yet; --no-run only aggregates what is complete."""
+    dry_run: bool = False
+    """Print the jobs and their commands, run nothing."""
+    report_every: float = 30.0
+    """Seconds between progress lines."""
+    # results
+    report: Path | None = None
+    """Write the results page here, e.g. docs/RESULTS.md."""
+    reading: Path | None = None
+    """Hand-written reading quoted on the page; default: <grid file stem>_reading.md."""
+    invocation: tuple[str, ...] = invocation()
+
+
+def _resolve_grids(args: CompareArgs) -> list[GridSpec]:
+    if args.grid:
+        if args.scenarios or args.methods or args.budget_steps is not None:
+            raise CompareError("give either --grid FILE or --scenarios/--methods/--budget-steps, not both")
+        grids = [load_grid(path) for path in args.grid]
+        if args.seeds:
+            raise CompareError(f"--seeds {args.seeds!r} with --grid: a grid file fixes its own seeds")
+        names = [g.name for g in grids]
+        if len(set(names)) != len(names):
+            raise CompareError(f"grid names {names!r} repeat; each grid needs its own name (its output folder)")
+        return [select_sections(g, args.sections) if args.sections else g for g in grids]
+    if not args.scenarios or not args.methods:
+        raise CompareError("say what to run: --grid FILE, or --scenarios ... --methods ... [--seeds ...]")
+    return [
+        adhoc_grid(
+            args.name,
+            scenarios=args.scenarios,
+            methods=args.methods,
+            seeds=args.seeds or [0, 1, 2],
+            budget_steps=args.budget_steps,
+            eval_interval_steps=args.eval_interval_steps,
+            eval_episodes=args.eval_episodes,
+        )
+    ]
+
+
+def _command_line(argv: Sequence[str]) -> str:
+    return shlex.join(["python", "-m", "stsr_train", "compare", *argv])
+
+
+def _recorded_commands(out: Path) -> list[str]:
+    path = out / "commands.txt"
+    return path.read_text().splitlines() if path.is_file() else []
+
+
+def _record_command(out: Path, argv: Sequence[str]) -> list[str]:
+    """Append this invocation to ``<out>/commands.txt`` and return every distinct command so far, in order."""
+    out.mkdir(parents=True, exist_ok=True)
+    line = _command_line(argv)
+    previous = _recorded_commands(out)
+    if line not in previous:
+        previous.append(line)
+        (out / "commands.txt").write_text("\n".join(previous) + "\n")
+    return previous
+
+
+def _print_jobs(jobs: Sequence[Job]) -> None:
+    for job in jobs:
+        state = "complete" if job.is_complete() else "to run"
+        needs = f" (after {', '.join(job.requires)})" if job.requires else ""
+        print(f"{job.job_id} [{state}]{needs}\n    {shlex.join(job.argv)}")
+
+
+def _out_folder(args: CompareArgs, grid: GridSpec, several: bool) -> Path:
+    """``--out`` itself for one grid, ``--out/<name>`` for several; default ``runs/compare/<name>``."""
+    base: Path | None = args.out
+    if base is None:
+        return (Path("runs") / "compare" / grid.name).resolve()
+    return (base / grid.name if several else base).resolve()
+
+
+def compare(args: CompareArgs) -> int:
+    args_list = list(args.invocation)
+    failed = 0
+    try:
+        grids = _resolve_grids(args)
+        planned = [(grid, _out_folder(args, grid, len(grids) > 1)) for grid in grids]
+        expanded = [(grid, out, expand_jobs(grid, out)) for grid, out in planned]
+        if args.dry_run:
+            for _, _, jobs in expanded:
+                _print_jobs(jobs)
+            return 0
+        # <out>/commands.txt keeps the invocations that ran jobs; a report-only invocation is quoted, not recorded.
+        commands: list[str] = []
+        for _, out, _ in expanded:
+            recorded = _record_command(out, args_list) if args.run else _recorded_commands(out)
+            commands += [c for c in recorded if c not in commands]
+        this = _command_line(args_list)
+        if this not in commands:
+            commands.append(this)
+        if args.run:
+            deadline = None if args.start_deadline_min is None else time.monotonic() + 60 * args.start_deadline_min
+            for grid, out, jobs in expanded:
+                code = None if args.live_code else freeze_code(PROJECT_ROOT, out)
+                if code is not None:
+                    print(f"[compare] grid {grid.name!r}: runs import the code frozen in {code.path}", file=sys.stderr)
+                backend = (
+                    RayBackend(args.ray, num_cpus=args.workers, timeout_s=args.job_timeout, code=code)
+                    if args.ray is not None
+                    else LocalBackend(args.workers, timeout_s=args.job_timeout, code=code)
+                )
+                progress = run_jobs(
+                    jobs,
+                    backend,
+                    status_path=out / "grid_status.json",
+                    report_every_s=args.report_every,
+                    start_deadline_s=None if deadline is None else max(0.0, deadline - time.monotonic()),
+                )
+                failed += progress.counts()["failed"] + progress.counts()["skipped"]
+        if args.report is not None:
+            reading = args.reading
+            first = grids[0].source
+            if reading is None and first is not None:
+                reading = first.with_name(first.stem + "_reading.md")
+            collected = [(collect(grid, out, jobs), jobs) for grid, out, jobs in expanded]
+            page = write_results_page(collected, args.report, commands, reading)
+            print(f"[compare] wrote {page}", file=sys.stderr)
+    except CompareError as exc:
+        print(f"compare: error: {exc}", file=sys.stderr)
+        return 2
+    return 1 if failed else 0
+
+
+COMMAND = Subcommand(
+    args=CompareArgs,
+    run=compare,
+    description="Run a grid of training runs (skipping complete ones), aggregate them and write a results page.",
+)
+

@@ -1,0 +1,39 @@
+"""``python -m stsr_train represent``: paper Fig. 8 for an STSR run."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from stsr_train.cli._dataclass_args import Subcommand, positional
+
+__all__ = ["COMMAND", "RepresentArgs"]
+
+
+@dataclass
+class RepresentArgs:
+    run_dir: Path = positional(required=True)
+    """Run directory written by `train`."""
+    out: Path | None = None
+    """Output directory; default: RUN_DIR/represent."""
+    episodes: int = 8
+    """Greedy episodes to read representations from."""
+    step: int | None = None
+    """Checkpoint step; default: the latest."""
+
+
+def represent(args: RepresentArgs) -> int:
+    from stsr_train.experiments.represent import represent_run
+
+    report = represent_run(args.run_dir, args.out or args.run_dir / "represent", episodes=args.episodes, step=args.step)
+    print(json.dumps(report.__dict__, indent=1))
+    return 0
+
+
+COMMAND = Subcommand(
+    args=RepresentArgs,
+    run=represent,
+    description="Paper Fig. 8: the RL and predictor branches of the common representation of an STSR run, projected "
+    "to 2D by PCA and coloured by type, with silhouette scores of the type separation.",
+)

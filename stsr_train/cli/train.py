@@ -1,0 +1,64 @@
+"""``python -m stsr_train train``: train a method on a scenario (flags over the scenario's preset over the defaults)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from stsr_train.cli._dataclass_args import Subcommand, flatten
+from stsr_train.config import PRESETS, TrainConfig, apply_preset
+from stsr_train.errors import StsrTrainError
+
+__all__ = ["COMMAND", "TrainArgs", "config_from_args"]
+
+
+@dataclass
+class TrainArgs:
+    """The trainer's configuration, and the preset the flags start from."""
+
+    preset: str | None = None
+    """Preset to apply before the flags: a scenario name with a preset, or 'none'; default: the scenario's own preset
+    if it has one."""
+    config: TrainConfig = flatten(default_factory=TrainConfig)
+
+
+def preset_base(given: dict[str, Any]) -> TrainArgs:
+    """The defaults, then the preset of ``--preset`` (or of the scenario); the flags given go on top of this."""
+    preset = given.get("preset")
+    scenario = given.get("scenario", TrainConfig().scenario)
+    base = TrainConfig(scenario=scenario)
+    if preset != "none":
+        name = preset if preset is not None else scenario
+        if preset is not None and name not in PRESETS:
+            raise StsrTrainError(f"--preset {name!r} is not a preset; choose one of {', '.join(PRESETS)} or 'none'")
+        base = apply_preset(base, name)
+    return TrainArgs(preset=preset, config=base)
+
+
+def train(args: TrainArgs) -> int:
+    from stsr_train.running.trainer import train as run_training
+
+    result = run_training(args.config.validate())
+    final = result.final_eval
+    print(f"run directory: {result.run_dir}")
+    print(
+        f"final greedy evaluation at {result.env_steps} env steps: win rate {final.win_rate:.3f}, "
+        f"return {final.mean_return:.2f} over {final.episodes} episodes (seeds {final.seeds[0]}..{final.seeds[-1]})"
+    )
+    return 0
+
+
+COMMAND = Subcommand(
+    args=TrainArgs,
+    run=train,
+    description="Train STSR, one of its ablations or a baseline. Flags override the scenario's preset, which "
+    "overrides the defaults in stsr_train/config.py.",
+    base=preset_base,
+    flag_aliases={"ablations": ("--ablation",)},
+)
+
+
+def config_from_args(argv: Sequence[str]) -> TrainConfig:
+    """The validated configuration that ``train ARGV`` would run."""
+    return COMMAND.parse(argv, "python -m stsr_train train").config.validate()

@@ -1,0 +1,54 @@
+"""Every subcommand follows one convention: a dataclass of arguments and a function of it (stsr_train/cli/)."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from pathlib import Path
+
+import pytest
+
+from stsr_train.cli import SUBCOMMANDS, main
+from stsr_train.cli._dataclass_args import Subcommand
+from stsr_train.cli.compare import COMMAND as COMPARE
+from stsr_train.cli.evaluate import COMMAND as EVAL
+from stsr_train.cli.plot import COMMAND as PLOT
+
+
+@pytest.mark.parametrize("name", [*SUBCOMMANDS, None])
+def test_every_subcommand_is_a_dataclass_and_a_function_and_answers_help(
+    name: str | None, capsys: pytest.CaptureFixture[str]
+) -> None:
+    module = "stsr_train.cli.default" if name is None else SUBCOMMANDS[name][0]
+    command = importlib.import_module(module).COMMAND
+    assert isinstance(command, Subcommand)
+    assert dataclasses.is_dataclass(command.args)
+    with pytest.raises(SystemExit) as exit_info:
+        command.main(["--help"], f"python -m stsr_train {name or ''}")
+    assert exit_info.value.code == 0
+    assert "usage:" in capsys.readouterr().out
+
+
+def test_the_cli_lists_every_subcommand(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(name in out for name in SUBCOMMANDS)
+
+
+def test_positional_or_flag_and_required_arguments(capsys: pytest.CaptureFixture[str]) -> None:
+    assert EVAL.parse(["runs/a"]).run_dir == Path("runs/a")
+    assert EVAL.parse(["--run-dir", "runs/b", "--episodes", "4"]).episodes == 4
+    with pytest.raises(SystemExit):
+        EVAL.parse([])
+    assert "give RUN_DIR (or --run-dir)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        EVAL.parse(["runs/a", "--run-dir", "runs/b"])
+    assert "given twice" in capsys.readouterr().err
+    assert PLOT.parse(["a", "b", "--run-dir", "c"]).run_dirs == [Path("a"), Path("b"), Path("c")]
+
+
+def test_repeated_list_flags_accumulate_and_the_invocation_is_kept() -> None:
+    args = COMPARE.parse(["--grid", "a.json", "--grid", "b.json", "--no-run"])
+    assert args.grid == [Path("a.json"), Path("b.json")]
+    assert args.run is False
+    assert args.invocation == ("--grid", "a.json", "--grid", "b.json", "--no-run")
