@@ -1,8 +1,11 @@
-"""`python -m sim_node render ...` draws an episode; `python -m sim_node calibrate` writes docs/CALIBRATION.md."""
+"""`python -m sim_node render ...` draws an episode; `python -m sim_node calibrate` writes docs/CALIBRATION.md;
+`python -m sim_node spec SCENARIO` prints a scenario's team (the TeamSpec) as JSON, for tools that must not import
+the simulator (the robots' team launcher)."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,6 +28,8 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--seed", type=int, default=0, help="episode seed")
     render.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
     render.add_argument("--fps", type=float, default=8.0, help="frames per second of the output")
+    spec = commands.add_parser("spec", help="print the scenario's team (TeamSpec) as JSON")
+    spec.add_argument("scenario", help="built-in scenario name or path to a .json file")
     cal = commands.add_parser("calibrate", help="random and heuristic win rates on every scenario -> markdown")
     cal.add_argument("--episodes", type=int, default=200, help="episodes per scenario and policy")
     cal.add_argument("--scenarios", nargs="*", default=None, help="only these scenarios (default: all built in)")
@@ -44,6 +49,8 @@ def main(args: Sequence[str] | None = None) -> int:
             frames = record_episode(core, policy, options.seed, options.max_steps)
             out = write_video(frames, options.out, options.fps)
             print(f"wrote {out} ({len(frames)} frames, won={bool(core.won[0])})")
+        elif options.command == "spec":
+            print(json.dumps(SkirmishCore(options.scenario, 1).spec.to_dict()))
         else:
             results = calibrate(options.scenarios, options.episodes, options.seed)
             command = "python -m sim_node calibrate" + (

@@ -8,8 +8,8 @@ Heterogeneity is data: a team is a tuple of agent types, each with its own obser
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Protocol
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -74,6 +74,20 @@ class TeamSpec:
     def agent_types(self) -> dict[str, list[str]]:
         """The mapping type name -> agent names, as the trainer takes it."""
         return {t.name: list(t.agent_names) for t in self.types}
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON data (spec.json of a run, `python -m sim_node spec`)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TeamSpec:
+        types = tuple(
+            AgentTypeSpec(
+                t["name"], tuple(t["agent_names"]), int(t["obs_size"]), int(t["n_actions"]), tuple(t["action_names"])
+            )
+            for t in data["types"]
+        )
+        return cls(types, int(data["state_size"]), int(data["episode_limit"]))
 
     def __getitem__(self, type_name: str) -> AgentTypeSpec:
         for t in self.types:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import json
 import signal
 import subprocess
 import sys
@@ -25,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 
+from stsr_ros.contract import TeamSpec
 from stsr_ros.errors import PolicyExportError, TeamLaunchError
 from stsr_ros.export_manifest import ExportManifest
 
@@ -61,15 +63,13 @@ def team_members(export_dir: Path, scenario: str | None) -> list[Member]:
     """The robots of ``scenario`` (the export's own scenario when None), each with a type the export holds.
 
     A different scenario with the same types (a larger team, the transfer setting) takes its robots from the
-    simulator's scenario files, so that launch needs ``sim_node`` installed.
+    simulator (``python -m sim_node spec SCENARIO``, run as a program: the robot side never imports the simulator), so
+    that launch needs ``sim_node`` installed.
     """
     manifest = ExportManifest.read(export_dir)
     if scenario is None or scenario == manifest.scenario:
         return [Member(agent, t.type_name) for t in manifest.types for agent in t.agent_names]
-    from sim_node.core import SkirmishCore
-    from sim_node.scenarios import load_scenario
-
-    spec = SkirmishCore(load_scenario(scenario), num_worlds=1).spec
+    spec = _scenario_spec(scenario)
     unknown = sorted(set(spec.type_names) - set(manifest.type_names))
     if unknown:
         raise TeamLaunchError(
@@ -77,6 +77,21 @@ def team_members(export_dir: Path, scenario: str | None) -> list[Member]:
             f"(it holds {manifest.type_names!r}); export a run trained with these types"
         )
     return [Member(agent, t.name) for t in spec.types for agent in t.agent_names]
+
+
+def _scenario_spec(scenario: str) -> TeamSpec:
+    """The team of a simulator scenario, asked of the simulator's own command line."""
+    command = [sys.executable, "-m", "sim_node", "spec", scenario]
+    try:
+        done = subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+    except (OSError, subprocess.TimeoutExpired) as error:
+        raise TeamLaunchError(
+            f"cannot ask the simulator for scenario {scenario!r} ({error}); is sim_node installed?"
+        ) from error
+    if done.returncode != 0:
+        reason = (done.stderr.strip().splitlines() or ["no output"])[-1]
+        raise TeamLaunchError(f"the simulator does not know scenario {scenario!r}: {reason}")
+    return TeamSpec.from_dict(json.loads(done.stdout))
 
 
 def _ros_args(params: dict[str, object]) -> list[str]:

@@ -35,7 +35,7 @@ __all__ = [
 ]
 
 LOG_TAIL_LINES = 25
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclass(frozen=True)

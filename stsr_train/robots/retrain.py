@@ -41,10 +41,10 @@ from stsr_train.errors import RetrainError
 from stsr_train.method.forward_model import ForwardModel, Transitions
 from stsr_train.method.learner import Learner
 from stsr_train.running.checkpoint import LATEST, STATE, WEIGHTS, latest_checkpoint, load_checkpoint, load_spec
+from stsr_train.running.run_dir import VERSIONS, latest_model_version
 
-__all__ = ["RetrainConfig", "RetrainError", "RetrainResult", "latest_model_version", "retrain_model"]
+__all__ = ["RetrainConfig", "RetrainError", "RetrainResult", "retrain_model"]
 
-VERSIONS = "model_versions"
 
 
 
@@ -88,18 +88,6 @@ class RetrainResult:
         out = asdict(self)
         out["version_dir"] = str(self.version_dir)
         return out
-
-
-def latest_model_version(run: Path) -> Path | None:
-    """The directory ``model_versions/latest.json`` names, or None."""
-    pointer = run / VERSIONS / LATEST
-    if not pointer.exists():
-        return None
-    directory: Path = run / VERSIONS / str(json.loads(pointer.read_text())["dir"])
-    if not (directory / WEIGHTS).exists():
-        raise RetrainError(f"{pointer} names {directory.name!r}, which lacks {WEIGHTS}; delete {pointer} to fall back "
-                           f"to the latest checkpoint")  # fmt: skip
-    return directory
 
 
 def _load_run(run: Path) -> tuple[TrainConfig, TeamSpec, Path]:

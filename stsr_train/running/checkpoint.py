@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import os
 import threading
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +24,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from stsr_ros.contract import AgentTypeSpec, TeamSpec
+from stsr_ros.contract import TeamSpec
 from stsr_train.errors import CheckpointError
 
 __all__ = [
@@ -235,17 +235,11 @@ def load_module_tensors(directory: Path, name: str) -> dict[str, torch.Tensor]:
 
 
 def spec_to_dict(spec: TeamSpec) -> dict[str, Any]:
-    return asdict(spec)
+    return spec.to_dict()
 
 
 def spec_from_dict(data: dict[str, Any]) -> TeamSpec:
-    types = tuple(
-        AgentTypeSpec(
-            t["name"], tuple(t["agent_names"]), int(t["obs_size"]), int(t["n_actions"]), tuple(t["action_names"])
-        )
-        for t in data["types"]
-    )
-    return TeamSpec(types, int(data["state_size"]), int(data["episode_limit"]))
+    return TeamSpec.from_dict(data)
 
 
 def save_spec(spec: TeamSpec, path: Path) -> None:

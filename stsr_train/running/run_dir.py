@@ -8,11 +8,14 @@ from pathlib import Path
 
 from stsr_ros.contract import TeamSpec
 from stsr_train.config import TrainConfig, load_config
-from stsr_train.errors import CheckpointError
+from stsr_train.errors import CheckpointError, RetrainError
 from stsr_train.method.learner import Learner
-from stsr_train.running.checkpoint import find_checkpoint, load_checkpoint, load_spec
+from stsr_train.running.checkpoint import LATEST, WEIGHTS, find_checkpoint, load_checkpoint, load_spec
 
-__all__ = ["LoadedRun", "load_run"]
+__all__ = ["VERSIONS", "LoadedRun", "latest_model_version", "load_run"]
+
+VERSIONS = "model_versions"
+"""Folder of a run's retrained forward-model versions (``retrain-model``)."""
 
 
 @dataclass
@@ -41,8 +44,6 @@ def load_run(run_dir: Path | str, step: int | None = None, *, model_versions: bo
     spec = load_spec(run_dir / "spec.json")
     version = None
     if model_versions and step is None:
-        from stsr_train.robots.retrain import latest_model_version  # the bag reader behind it only loads when asked for
-
         version = latest_model_version(run_dir)
     directory = version or find_checkpoint(run_dir / "checkpoints", step)
     learner = Learner(spec, config)
@@ -53,3 +54,15 @@ def load_run(run_dir: Path | str, step: int | None = None, *, model_versions: bo
     for module in learner.modules().values():
         module.eval()
     return LoadedRun(run_dir, config, spec, learner, saved_step, directory, version.name if version else "")
+
+
+def latest_model_version(run: Path) -> Path | None:
+    """The directory ``model_versions/latest.json`` names, or None."""
+    pointer = run / VERSIONS / LATEST
+    if not pointer.exists():
+        return None
+    directory: Path = run / VERSIONS / str(json.loads(pointer.read_text())["dir"])
+    if not (directory / WEIGHTS).exists():
+        raise RetrainError(f"{pointer} names {directory.name!r}, which lacks {WEIGHTS}; delete {pointer} to fall back "
+                           f"to the latest checkpoint")  # fmt: skip
+    return directory
