@@ -93,12 +93,6 @@ def test_the_parts_of_the_tree_import_each_other_without_cycles() -> None:
 
     edges = component_edges(build_graph())
     reachable = {a: {b for x, b in edges if x == a} for a, _ in edges}
-    changed = True
-    while changed:
-        changed = False
-        for a, targets in reachable.items():
-            more = set().union(*(reachable.get(b, set()) for b in targets)) - targets
-            if more:
-                targets |= more
-                changed = True
-    assert sorted(a for a, targets in reachable.items() if a in targets) == []
+    for _ in reachable:  # enough rounds to close over every path
+        reachable = {a: set(bs).union(*(reachable.get(b, set()) for b in bs)) for a, bs in reachable.items()}
+    assert sorted(a for a, bs in reachable.items() if a in bs) == []
