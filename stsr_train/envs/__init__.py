@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, cast
 
 from stsr_ros.contract import TeamEnv, TeamSpec
@@ -15,13 +16,14 @@ from stsr_train.errors import TeamSpecError
 __all__ = ["EnvAdapterError", "PettingZooBatch", "check_team_env", "import_factory", "make_env", "type_from_prefix"]
 
 
-def make_env(name_or_import_path: str, num_worlds: int, **kwargs: Any) -> TeamEnv:
+def make_env(name_or_import_path: str, num_worlds: int, env_kwargs: Mapping[str, Any] | None = None) -> TeamEnv:
     """A TeamEnv: `SkirmishCore` for a scenario name or .json path, `PettingZooBatch` for `package.module:factory`.
 
-    For a PettingZoo factory, `agent_types`, `episode_limit`, `reward` and `strict` go to the adapter and every
-    other keyword argument to the factory.
+    ``env_kwargs`` (``--env-kwargs`` of train) is a mapping, never keyword arguments of this function, so an env
+    whose own arguments are called ``scenario`` or ``num_worlds`` cannot collide with ours. For a PettingZoo factory,
+    `agent_types`, `episode_limit`, `reward` and `strict` go to the adapter and every other key to the factory.
     """
-    kwargs = dict(kwargs)
+    kwargs = dict(env_kwargs or {})
     if ":" in name_or_import_path:
         adapter_keys = ("agent_types", "episode_limit", "reward", "strict")
         adapter = {k: kwargs.pop(k) for k in adapter_keys if k in kwargs}

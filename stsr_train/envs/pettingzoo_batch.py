@@ -1,11 +1,14 @@
 """Any PettingZoo `ParallelEnv` as a batched TeamEnv: B instances stepped one after another (numpy only).
 
-- Types: the explicit `agent_types` mapping, else the agent-name prefix (`adversary_0` -> `adversary`).
-  Agents of one type must share observation and action sizes.
+- Types: the explicit `agent_types` mapping, else what the env says in its reset infos (`infos[agent]["agent_type"]`
+  or `["unit_type"]`), else the agent-name prefix (`adversary_0` -> `adversary`). Agents of one type must share
+  observation and action sizes. A team that lands in one type is trained as homogeneous: a warning says so.
 - Masks: `infos[agent]["action_mask"]`, else an observation dict's "action_mask", else all actions valid.
 - Global state: `env.state()` where it is implemented, else the team's observations concatenated.
 - Agents that leave `env.agents` mid-episode: zero observation, only action 0 valid, their action is ignored.
-- Team reward: the sum (or, with reward="mean", the mean) of the rewards the env gave this step.
+- Team reward (`reward`): "auto" (default) looks at the first step with two live agents: equal rewards are a team
+  reward the env hands to each agent and count once ("shared", their mean) from then on; differing ones are individual
+  rewards and are summed ("sum"); a warning says which. "sum", "mean" and "shared" force one rule.
 - `won` is True only where an agent's info says `won` (PettingZoo has no win notion).
 - A world is done when every agent has terminated or truncated, or `env.agents` is empty; it is truncated if no
   agent terminated. Done worlds stay frozen until reset.
@@ -15,7 +18,9 @@
 from __future__ import annotations
 
 import importlib
+import logging
 import re
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -30,6 +35,9 @@ __all__ = ["PettingZooBatch", "import_factory", "type_from_prefix"]
 F32 = npt.NDArray[np.float32]
 B8 = npt.NDArray[np.bool_]
 _NUMBERED = re.compile(r"^(?P<type>.+?)_\d+$")
+_TYPE_INFO_KEYS = ("agent_type", "unit_type")
+REWARD_MODES = ("auto", "sum", "mean", "shared")
+log = logging.getLogger(__name__)
 
 
 def import_factory(factory_path: str) -> Callable[..., Any]:
@@ -80,21 +88,25 @@ class PettingZooBatch:
         num_worlds: int = 1,
         agent_types: Mapping[str, Sequence[str]] | None = None,
         episode_limit: int | None = None,
-        reward: str = "sum",
+        reward: str = "auto",
         strict: bool = False,
     ) -> None:
-        if reward not in ("sum", "mean"):
-            raise EnvAdapterError(f"reward={reward!r} must be 'sum' or 'mean' (how agents' rewards form the team's)")
+        if reward not in REWARD_MODES:
+            raise EnvAdapterError(
+                f"reward={reward!r} must be one of {REWARD_MODES!r} (how agents' rewards form the team's); give it "
+                'with --env-kwargs \'{"reward": "shared"}\''
+            )
         if num_worlds < 1:
             raise EnvAdapterError(f"num_worlds={num_worlds!r} must be a positive integer")
         factory = import_factory(factory_path)
         self.num_worlds = int(num_worlds)
         self.strict = strict
         self._reward_mode = reward
+        self._reward_seen: set[str] = set()
         self.envs = [factory(**dict(kwargs or {})) for _ in range(self.num_worlds)]
         first = self.envs[0]
         agents = list(first.possible_agents)
-        types = self._types(agents, agent_types, factory_path)
+        types = self._types(agents, agent_types, factory_path, self._declared_types(first, agents))
         self._sizes: dict[str, tuple[int, int, bool]] = {}
         type_specs = []
         for name, members in types.items():
@@ -126,7 +138,40 @@ class PettingZooBatch:
 
     # ------------------------------------------------------------------------------------------- construction
     @staticmethod
-    def _types(agents: list[str], agent_types: Mapping[str, Sequence[str]] | None, source: str) -> dict[str, list[str]]:
+    def _declared_types(env: Any, agents: list[str]) -> dict[str, str]:
+        """agent -> type, as the env's reset infos say it (`agent_type` / `unit_type`); empty if they do not."""
+        _, infos = env.reset(seed=0)
+        declared = {}
+        for agent in agents:
+            info = infos.get(agent, {}) if isinstance(infos, Mapping) else {}
+            value = next((info[k] for k in _TYPE_INFO_KEYS if isinstance(info, Mapping) and k in info), None)
+            if value is not None:
+                declared[agent] = str(value)
+        return declared if len(declared) == len(agents) else {}
+
+    @staticmethod
+    def _types(
+        agents: list[str], agent_types: Mapping[str, Sequence[str]] | None, source: str, declared: Mapping[str, str]
+    ) -> dict[str, list[str]]:
+        types = PettingZooBatch._mapped_types(agents, agent_types, source, declared)
+        if len(types) == 1 and len(agents) > 1:
+            warnings.warn(
+                f"{source!r}: every agent ({agents!r}) is of one type {next(iter(types))!r}, so the team is trained "
+                "as homogeneous; if the agents differ, map them with --env-kwargs "
+                '\'{"agent_types": {"<type>": ["<agent>", ...], ...}}\' or report agent_type in the reset infos',
+                stacklevel=3,
+            )
+        return types
+
+    @staticmethod
+    def _mapped_types(
+        agents: list[str], agent_types: Mapping[str, Sequence[str]] | None, source: str, declared: Mapping[str, str]
+    ) -> dict[str, list[str]]:
+        if agent_types is None and declared:
+            by_info: dict[str, list[str]] = {}
+            for agent in agents:
+                by_info.setdefault(declared[agent], []).append(agent)
+            return by_info
         if agent_types is not None:
             mapped = [a for members in agent_types.values() for a in members]
             unknown = sorted(set(mapped) - set(agents))
@@ -166,7 +211,10 @@ class PettingZooBatch:
                       getattr(getattr(env, "unwrapped", None), "max_cycles", None)):  # fmt: skip
             if isinstance(value, int) and value > 0:
                 return value
-        raise EnvAdapterError("cannot find the episode length of this env (no max_cycles); pass episode_limit=N")
+        raise EnvAdapterError(
+            "cannot find the episode length of this env (no max_cycles); give it with --env-kwargs "
+            '\'{"episode_limit": N}\' (env_kwargs={"episode_limit": N} in code)'
+        )
 
     # ---------------------------------------------------------------------------------------------- contract
     def reset(self, seeds: Sequence[int]) -> None:
@@ -230,9 +278,7 @@ class PettingZooBatch:
                         action = int(np.argmax(mask[i]))
                     joint[agent] = action
             observations, rewards, terminations, truncations, infos = env.step(joint)
-            values = [float(r) for r in rewards.values()]
-            if values:
-                reward[b] = sum(values) / (len(values) if self._reward_mode == "mean" else 1)
+            reward[b] = self._team_reward([float(r) for r in rewards.values()])
             self._won[b] = any(bool(info.get("won", False)) for info in infos.values())
             ended = {a for a in terminations if terminations[a] or truncations.get(a, False)}
             if not env.agents or ended >= set(present):
@@ -250,6 +296,24 @@ class PettingZooBatch:
         )
 
     # ------------------------------------------------------------------------------------------------ helpers
+    def _team_reward(self, values: list[float]) -> float:
+        if not values:
+            return 0.0
+        equal = max(values) - min(values) <= 1e-9 * max(1.0, abs(values[0]))
+        if self._reward_mode == "auto" and len(values) > 1:
+            # Decided once, on the first step with two live agents, so the reward's scale never changes mid-run.
+            self._reward_mode = "shared" if equal else "sum"
+            log.warning(
+                "reward='auto': the agents' first rewards %s, so the team reward %s from now on; force a rule with "
+                '--env-kwargs \'{"reward": "sum"|"mean"|"shared"}\'',
+                "are equal (a shared team reward)" if equal else "differ (individual rewards)",
+                "counts it once" if equal else "is their sum",
+            )
+        elif self._reward_mode == "shared" and not equal and "unequal" not in self._reward_seen:
+            self._reward_seen.add("unequal")
+            log.warning("reward='shared', but the agents' rewards differ (%r); the team reward is their mean", values)
+        return sum(values) / (len(values) if self._reward_mode in ("mean", "shared") else 1)
+
     def _require_reset(self) -> None:
         if not self._has_reset:
             raise EnvAdapterError("the batch has not been reset; call reset(seeds) with one seed per world first")

@@ -83,7 +83,7 @@ def represent_run(
             f"run {str(run_dir)!r} has method={run.config.method!r}, which has no forward model and so no predictor "
             "branch; the representation plot needs an STSR run (--method stsr)"
         )
-    env = make_env(run.config.scenario, episodes, **run.config.env_kwargs)
+    env = make_env(run.config.scenario, episodes, run.config.env_kwargs)
     result = run_episodes(env, run.learner.agent, [run.config.eval_seed + k for k in range(episodes)], 0.0,
                           np.random.default_rng(seed))  # fmt: skip
     batch = EpisodeBatch.from_arrays(result.episodes)

@@ -121,6 +121,6 @@ def offline_evaluation(run: Path, episodes: int) -> dict[str, Any]:
 
     loaded = load_run(run, model_versions=True)
     config = loaded.config
-    env = make_env(config.scenario, num_worlds=min(max(episodes, 1), 32))
+    env = make_env(config.scenario, min(max(episodes, 1), 32), config.env_kwargs)
     result = evaluate(env, loaded.learner, [config.eval_seed + i for i in range(max(episodes, 1))])
     return {"checkpoint": str(loaded.checkpoint_dir), **result.as_dict()}

@@ -228,7 +228,7 @@ def greedy_reference(run_dir: Path, seeds: Sequence[int], *, step: int | None = 
     the latest model version when the run has one and ``step`` is None).
     """
     run = load_run(run_dir, step, model_versions=True)
-    env = make_env(run.config.scenario, len(seeds))
+    env = make_env(run.config.scenario, len(seeds), run.config.env_kwargs)
     result = run_episodes(env, run.learner.agent, list(seeds), 0.0, np.random.default_rng(0))
     episodes = []
     for world, seed in enumerate(seeds):

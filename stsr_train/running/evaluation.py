@@ -33,7 +33,7 @@ def evaluate_run(
     """Win rate and mean return of greedy play over `episodes` seeds starting at `seed`."""
     run = load_run(run_dir, step)
     target = scenario or run.config.scenario
-    env = make_env(target, min(num_worlds, episodes), **run.config.env_kwargs)
+    env = make_env(target, min(num_worlds, episodes), run.config.env_kwargs)
     learner = run.learner
     transfer = env.spec != run.spec
     if transfer:

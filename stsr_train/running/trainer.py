@@ -125,8 +125,8 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     if env_factory is None:
-        env = make_env(config.scenario, config.num_worlds, **config.env_kwargs)
-        eval_env = make_env(config.scenario, min(config.eval_episodes, 64), **config.env_kwargs)
+        env = make_env(config.scenario, config.num_worlds, config.env_kwargs)
+        eval_env = make_env(config.scenario, min(config.eval_episodes, 64), config.env_kwargs)
     else:
         env, eval_env = env_factory(config.num_worlds), env_factory(min(config.eval_episodes, 64))
     spec = env.spec

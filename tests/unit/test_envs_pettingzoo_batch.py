@@ -48,7 +48,7 @@ def test_world_comm_has_three_types_of_different_sizes_and_matches_a_single_env(
 
 
 def test_speaker_listener_types_from_prefix_and_concatenated_state_where_needed() -> None:
-    env = make_env("mpe2.simple_speaker_listener_v4:parallel_env", 2, max_cycles=5)
+    env = make_env("mpe2.simple_speaker_listener_v4:parallel_env", 2, {"max_cycles": 5})
     assert isinstance(env, PettingZooBatch)
     assert env.spec.type_names == ("speaker", "listener")
     env.reset([0, 1])
@@ -106,13 +106,13 @@ def _dwindling(typed: bool = True) -> _Dwindling:
 
 
 def test_agents_that_leave_get_zero_obs_only_noop_and_their_actions_are_ignored() -> None:
-    batch = PettingZooBatch(f"{__name__}:_dwindling", num_worlds=1, episode_limit=3)
+    batch = PettingZooBatch(f"{__name__}:_dwindling", num_worlds=1, episode_limit=3, reward="sum")
     batch.reset([0])
     assert batch.action_masks()["robot"][0].tolist() == [[True, False, True]] * 2
     out = batch.step({"robot": np.array([[2, 1]])})
     assert out.invalid_actions.tolist() == [1]  # robot_1's action 1 is masked -> first valid action (0)
     assert batch.envs[0].seen[-1] == {"robot_0": 2, "robot_1": 0}
-    assert out.reward.tolist() == [2.0]
+    assert out.reward.tolist() == [2.0]  # reward="sum": both agents' 1.0
     masks, obs = batch.action_masks()["robot"][0], batch.observations()["robot"][0]
     assert masks[0].tolist() == [True, False, False]
     assert not obs[0].any()
@@ -141,3 +141,47 @@ def test_strict_mode_and_bad_factory_paths() -> None:
         PettingZooBatch("nocolon")
     with pytest.raises(EnvAdapterError, match=r"cannot import 'nothing' from 'mpe2'"):
         PettingZooBatch("mpe2:nothing")
+
+
+class _Typed(_Dwindling):
+    """Agents named alike (ally_0, ally_1) whose reset infos say their unit type, with individual rewards."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.possible_agents = ["ally_0", "ally_1", "ally_2"]
+
+    def _infos(self) -> dict[str, Any]:
+        kinds = {"ally_0": "stalker", "ally_1": "zealot", "ally_2": "zealot"}
+        return {a: {"unit_type": kinds[a]} for a in self.agents}
+
+    def step(self, actions: dict[str, int]) -> tuple[Any, ...]:
+        observations, rewards, *rest = super().step(actions)
+        return (observations, {a: float(i) for i, a in enumerate(rewards)}, *rest)
+
+
+def _typed() -> _Typed:
+    return _Typed()
+
+
+def test_types_come_from_the_env_infos_before_name_prefixes(caplog: pytest.LogCaptureFixture) -> None:
+    batch = PettingZooBatch(f"{__name__}:_typed", num_worlds=1, episode_limit=3)
+    assert batch.spec.agent_types() == {"stalker": ["ally_0"], "zealot": ["ally_1", "ally_2"]}
+    batch.reset([0])
+    out = batch.step({"stalker": np.array([[0]]), "zealot": np.array([[0, 0]])})
+    assert out.reward.tolist() == [0.0 + 1.0 + 2.0]  # individual rewards differ: 'auto' sums them
+    assert "differ (individual rewards)" in caplog.text
+
+
+def test_a_shared_team_reward_counts_once_and_one_type_warns(caplog: pytest.LogCaptureFixture) -> None:
+    with pytest.warns(UserWarning, match=r"every agent .* is of one type 'robot', so the team is trained as homog"):
+        batch = PettingZooBatch(f"{__name__}:_dwindling", num_worlds=1, episode_limit=3)
+    batch.reset([0])
+    assert batch.step({"robot": np.array([[0, 0]])}).reward.tolist() == [1.0]  # not 2.0: one team reward
+    assert "are equal (a shared team reward)" in caplog.text
+    with pytest.raises(EnvAdapterError, match=r"reward='total' must be one of .*--env-kwargs"):
+        PettingZooBatch(f"{__name__}:_dwindling", reward="total")
+
+
+def test_a_missing_episode_length_names_the_flag_that_carries_it() -> None:
+    with pytest.raises(EnvAdapterError, match=r"give it with --env-kwargs '\{\"episode_limit\": N\}'"):
+        PettingZooBatch(f"{__name__}:_dwindling")
