@@ -150,7 +150,7 @@ class Subcommand(Generic[A]):
                 shown = f"default: {str(value)!r}"
             help_text = f"{docs.get(f.name, '')} ({shown})".replace("%", "%%")
             kwargs = _argument_kwargs(hint)
-            flags = [f"--{prefix}{f.name.replace('_', '-')}", *f.metadata.get("aliases", ())]
+            flags = [f"--{prefix.replace('_', '-')}{f.name.replace('_', '-')}", *f.metadata.get("aliases", ())]
             flags += self.flag_aliases.get(dest, ())
             if f.metadata.get("positional"):
                 metavar = f.name.upper().rstrip("S") if _is_list(kwargs) else f.name.upper()

@@ -20,12 +20,18 @@ def make_env(name_or_import_path: str, num_worlds: int, env_kwargs: Mapping[str,
     """A TeamEnv: `SkirmishCore` for a scenario name or .json path, `PettingZooBatch` for `package.module:factory`.
 
     ``env_kwargs`` (``--env-kwargs`` of train) is a mapping, never keyword arguments of this function, so an env
-    whose own arguments are called ``scenario`` or ``num_worlds`` cannot collide with ours. For a PettingZoo factory,
-    `agent_types`, `episode_limit`, `reward` and `strict` go to the adapter and every other key to the factory.
+    whose own arguments are called ``scenario`` cannot collide with ours. For a PettingZoo factory, `agent_types`,
+    `episode_limit`, `reward`, `strict`, `state` and `builds` go to the adapter (stsr_train/envs/pettingzoo_batch.py)
+    and every other key to the factory. With ``builds="team_env"`` the factory is called once as
+    ``factory(num_worlds=B, **kwargs)`` and returns a natively batched TeamEnv, used as it is.
     """
     kwargs = dict(env_kwargs or {})
     if ":" in name_or_import_path:
-        adapter_keys = ("agent_types", "episode_limit", "reward", "strict")
+        if kwargs.get("builds") == "team_env":
+            del kwargs["builds"]
+            return check_team_env(import_factory(name_or_import_path)(num_worlds=num_worlds, **kwargs),
+                                  name_or_import_path)  # fmt: skip
+        adapter_keys = ("agent_types", "episode_limit", "reward", "strict", "state", "builds")
         adapter = {k: kwargs.pop(k) for k in adapter_keys if k in kwargs}
         env = PettingZooBatch(name_or_import_path, kwargs=kwargs, num_worlds=num_worlds, **adapter)
         return check_team_env(env, name_or_import_path)

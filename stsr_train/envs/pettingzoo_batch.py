@@ -4,7 +4,13 @@
   or `["unit_type"]`), else the agent-name prefix (`adversary_0` -> `adversary`). Agents of one type must share
   observation and action sizes. A team that lands in one type is trained as homogeneous: a warning says so.
 - Masks: `infos[agent]["action_mask"]`, else an observation dict's "action_mask", else all actions valid.
-- Global state: `env.state()` where it is implemented, else the team's observations concatenated.
+- Global state (`state`): "auto" (default) uses `env.state()` where it is implemented and differs from the agents'
+  observations concatenated, and that concatenation (which costs nothing more) where it is the same at reset, as in
+  MPE; "env" and "observations" force one.
+- Construction (`builds`): "env" (default) calls the factory once per world; "worlds" calls it once as
+  `factory(num_worlds=B, **kwargs)` and takes the B ParallelEnvs it returns, so that instances can share what is
+  expensive to build (a compiled kernel, loaded assets). A natively batched env that steps all worlds in one call
+  implements the TeamEnv contract itself: `stsr_train.envs.make_env` takes it with `builds="team_env"`.
 - Agents that leave `env.agents` mid-episode: zero observation, only action 0 valid, their action is ignored.
 - Team reward (`reward`): "auto" (default) looks at the first step with two live agents: equal rewards are a team
   reward the env hands to each agent and count once ("shared", their mean) from then on; differing ones are individual
@@ -37,6 +43,8 @@ B8 = npt.NDArray[np.bool_]
 _NUMBERED = re.compile(r"^(?P<type>.+?)_\d+$")
 _TYPE_INFO_KEYS = ("agent_type", "unit_type")
 REWARD_MODES = ("auto", "sum", "mean", "shared")
+STATE_MODES = ("auto", "env", "observations")
+BUILD_MODES = ("env", "worlds", "team_env")
 log = logging.getLogger(__name__)
 
 
@@ -90,6 +98,8 @@ class PettingZooBatch:
         episode_limit: int | None = None,
         reward: str = "auto",
         strict: bool = False,
+        state: str = "auto",
+        builds: str = "env",
     ) -> None:
         if reward not in REWARD_MODES:
             raise EnvAdapterError(
@@ -98,12 +108,14 @@ class PettingZooBatch:
             )
         if num_worlds < 1:
             raise EnvAdapterError(f"num_worlds={num_worlds!r} must be a positive integer")
+        if state not in STATE_MODES:
+            raise EnvAdapterError(f"state={state!r} must be one of {STATE_MODES!r} (where the mixer's state is from)")
         factory = import_factory(factory_path)
         self.num_worlds = int(num_worlds)
         self.strict = strict
         self._reward_mode = reward
         self._reward_seen: set[str] = set()
-        self.envs = [factory(**dict(kwargs or {})) for _ in range(self.num_worlds)]
+        self.envs = self._build(factory, dict(kwargs or {}), builds, factory_path)
         first = self.envs[0]
         agents = list(first.possible_agents)
         types = self._types(agents, agent_types, factory_path, self._declared_types(first, agents))
@@ -119,12 +131,14 @@ class PettingZooBatch:
             obs_size, n_actions, _ = self._sizes[name]
             type_specs.append(AgentTypeSpec(name, tuple(members), obs_size, n_actions,
                                             tuple(f"action_{i}" for i in range(n_actions))))  # fmt: skip
-        self._state_from_env = self._has_state(first)
+        self._state_from_env = self._state_source(first, state) == "env"
         state_size = (
             int(np.asarray(first.state()).size)
             if self._state_from_env
             else sum(t.obs_size * t.n_agents for t in type_specs)
         )
+        where = {a: (t.name, i) for t in type_specs for i, a in enumerate(t.agent_names)}
+        self._state_slots = [where[a] for a in self._state_order]
         limit = episode_limit if episode_limit is not None else self._episode_limit(first, kwargs or {})
         self.spec = TeamSpec(types=tuple(type_specs), state_size=state_size, episode_limit=limit)
         B = self.num_worlds
@@ -194,16 +208,37 @@ class PettingZooBatch:
                                   f"{agents!r} to a type")  # fmt: skip
         return types
 
-    @staticmethod
-    def _has_state(env: Any) -> bool:
-        if not callable(getattr(env, "state", None)):
-            return False
-        env.reset(seed=0)
+    def _build(self, factory: Callable[..., Any], kwargs: dict[str, Any], builds: str, source: str) -> list[Any]:
+        if builds == "env":
+            return [factory(**kwargs) for _ in range(self.num_worlds)]
+        if builds != "worlds":
+            raise EnvAdapterError(f"builds={builds!r} must be 'env' or 'worlds' here ('team_env' goes to make_env)")
         try:
-            env.state()
+            envs = factory(num_worlds=self.num_worlds, **kwargs)
+        except TypeError as error:
+            raise EnvAdapterError(f"{source!r} with builds='worlds' is called as factory(num_worlds=B, **kwargs) "
+                                  f"and must take num_worlds ({error})") from error  # fmt: skip
+        if not isinstance(envs, Sequence) or len(envs) != self.num_worlds:
+            raise EnvAdapterError(f"{source!r} with builds='worlds' must return a sequence of num_worlds="
+                                  f"{self.num_worlds} ParallelEnvs; it returned {type(envs).__name__}")  # fmt: skip
+        return list(envs)
+
+    def _state_source(self, env: Any, mode: str) -> str:
+        """'env' (env.state()) or 'observations' (the team's observations concatenated, in possible_agents order)."""
+        self._state_order = list(env.possible_agents)
+        if mode == "observations" or not callable(getattr(env, "state", None)):
+            return "observations"
+        observations, _ = env.reset(seed=0)
+        try:
+            state = np.asarray(env.state(), dtype=np.float32).ravel()
         except NotImplementedError:
-            return False
-        return True
+            return "observations"
+        if mode == "env":
+            return "env"
+        parts = [np.asarray(observations[a], dtype=np.float32).ravel() for a in self._state_order if a in observations]
+        concatenated = np.concatenate(parts) if parts else np.zeros(0, np.float32)
+        same = concatenated.shape == state.shape and np.allclose(concatenated, state, rtol=0, atol=1e-6)
+        return "observations" if same else "env"
 
     @staticmethod
     def _episode_limit(env: Any, kwargs: Mapping[str, Any]) -> int:
@@ -241,7 +276,7 @@ class PettingZooBatch:
         self._require_reset()
         if self._state_from_env:
             return np.stack([np.asarray(env.state(), dtype=np.float32).ravel() for env in self.envs])
-        return np.concatenate([v.reshape(self.num_worlds, -1) for v in self._obs.values()], axis=1)
+        return np.concatenate([self._obs[name][:, i] for name, i in self._state_slots], axis=1)
 
     def step(self, actions: Mapping[str, npt.ArrayLike]) -> StepOutput:
         self._require_reset()

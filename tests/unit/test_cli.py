@@ -52,3 +52,10 @@ def test_repeated_list_flags_accumulate_and_the_invocation_is_kept() -> None:
     assert args.grid == [Path("a.json"), Path("b.json")]
     assert args.run is False
     assert args.invocation == ("--grid", "a.json", "--grid", "b.json", "--no-run")
+
+
+def test_nested_flags_spell_their_prefix_with_dashes() -> None:
+    from stsr_train.cli.train import config_from_args
+
+    config = config_from_args(["--scenario", "1s1z_vs_1z", "--forward-model.pretrain-episodes", "8"])
+    assert config.forward_model.pretrain_episodes == 8

@@ -185,3 +185,47 @@ def test_a_shared_team_reward_counts_once_and_one_type_warns(caplog: pytest.LogC
 def test_a_missing_episode_length_names_the_flag_that_carries_it() -> None:
     with pytest.raises(EnvAdapterError, match=r"give it with --env-kwargs '\{\"episode_limit\": N\}'"):
         PettingZooBatch(f"{__name__}:_dwindling")
+
+
+def _worlds(num_worlds: int) -> list[_Typed]:
+    shared = _Typed()  # what an expensive env would share: here, the same spaces object
+    worlds = [_Typed() for _ in range(num_worlds)]
+    for world in worlds:
+        world.observation_space = shared.observation_space  # type: ignore[method-assign]
+    return worlds
+
+
+def _worlds_short(num_worlds: int) -> list[_Typed]:
+    return _worlds(num_worlds - 1)
+
+
+def _native(num_worlds: int) -> PettingZooBatch:
+    return PettingZooBatch(f"{__name__}:_typed", num_worlds=num_worlds, episode_limit=3)
+
+
+def test_a_factory_can_build_all_worlds_at_once_or_be_a_batched_team_env() -> None:
+    batch = make_env(f"{__name__}:_worlds", 3, {"builds": "worlds", "episode_limit": 3})
+    assert isinstance(batch, PettingZooBatch)
+    assert len(batch.envs) == 3
+    assert len({id(env) for env in batch.envs}) == 3
+    native = make_env(f"{__name__}:_native", 2, {"builds": "team_env"})
+    assert isinstance(native, PettingZooBatch)
+    assert native.num_worlds == 2
+    with pytest.raises(EnvAdapterError, match=r"builds='worlds' is called as factory\(num_worlds=B, \*\*kwargs\)"):
+        make_env(f"{__name__}:_typed", 2, {"builds": "worlds", "episode_limit": 3})
+    with pytest.raises(EnvAdapterError, match=r"builds='worlds' must return a sequence of num_worlds=3"):
+        make_env(f"{__name__}:_worlds_short", 3, {"builds": "worlds", "episode_limit": 3})
+
+
+def test_mpe_state_is_the_concatenated_observations_without_calling_env_state() -> None:
+    batch = make_env("mpe2.simple_world_comm_v3:parallel_env", 1, {"max_cycles": 5})
+    assert isinstance(batch, PettingZooBatch)
+    assert not batch._state_from_env  # auto: state() equals the observations concatenated at reset
+    batch.reset([3])
+    actions = {t.name: np.zeros((1, t.n_agents), dtype=np.int64) for t in batch.spec.types}
+    batch.step(actions)
+    expected = np.asarray(batch.envs[0].state(), dtype=np.float32)
+    np.testing.assert_allclose(batch.state()[0], expected, atol=1e-6)
+    forced = make_env("mpe2.simple_world_comm_v3:parallel_env", 1, {"max_cycles": 5, "state": "env"})
+    assert isinstance(forced, PettingZooBatch)
+    assert forced._state_from_env
