@@ -12,6 +12,7 @@ __all__ = [
     "StsrTrainError",
     "TeamSpecError",
     "TrainingDivergedError",
+    "UntrustedCodeError",
 ]
 
 
@@ -49,3 +50,7 @@ class BagReportError(StsrTrainError, ValueError):
 
 class RetrainError(StsrTrainError, ValueError):
     """The run or the bags cannot be retrained from; nothing was written."""
+
+
+class UntrustedCodeError(StsrTrainError, PermissionError):
+    """A file (a run's config.json) names code to import that the user did not name on the command line."""

@@ -24,6 +24,9 @@ class BagReportArgs:
     """Run to evaluate offline on as many episodes, printed beside the bags' results."""
     json: Path | None = None
     """Also write the report as JSON here."""
+    trust_run: bool = False
+    """Follow a 'package.module:factory' scenario that only the run's config.json names (importing it runs its
+    code); without it such a run needs --scenario on the command line."""
 
 
 def bag_report(args: BagReportArgs) -> int:
@@ -62,7 +65,7 @@ def bag_report(args: BagReportArgs) -> int:
         }
         print(f"type {name}: {sum(counts)} actions, {report.fallbacks[name]} fallbacks; shares {share}")
     if args.compare is not None:
-        offline = offline_evaluation(Path(args.compare), int(summary["episodes"]))
+        offline = offline_evaluation(Path(args.compare), int(summary["episodes"]), trust_run=args.trust_run)
         output["offline"] = offline
         print(
             f"offline evaluation of {offline['checkpoint']}: win rate {offline['win_rate']:.3f}, mean return "

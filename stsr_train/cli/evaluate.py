@@ -28,6 +28,9 @@ class EvalArgs:
     """Checkpoint step; default: the latest."""
     out: Path | None = None
     """JSON file to write; default: RUN_DIR/eval_<scenario>.json."""
+    trust_run: bool = False
+    """Follow a 'package.module:factory' scenario that only the run's config.json names (importing it runs its
+    code); without it such a run needs --scenario on the command line."""
 
 
 def evaluate(args: EvalArgs) -> int:
@@ -35,7 +38,10 @@ def evaluate(args: EvalArgs) -> int:
 
     if args.episodes <= 0:
         raise StsrTrainError(f"--episodes={args.episodes!r} must be positive")
-    result = evaluate_run(args.run_dir, scenario=args.scenario, episodes=args.episodes, seed=args.seed, step=args.step)
+    result = evaluate_run(
+        args.run_dir, scenario=args.scenario, episodes=args.episodes, seed=args.seed, step=args.step,
+        trust_run=args.trust_run,
+    )
     name = str(result["scenario"]).replace(":", "_").replace("/", "_")
     out = args.out or args.run_dir / f"eval_{name}.json"
     write_eval(result, out)

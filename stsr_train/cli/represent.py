@@ -21,12 +21,16 @@ class RepresentArgs:
     """Greedy episodes to read representations from."""
     step: int | None = None
     """Checkpoint step; default: the latest."""
+    trust_run: bool = False
+    """Follow a 'package.module:factory' scenario that only the run's config.json names (importing it runs its
+    code); without it such a run needs --scenario on the command line."""
 
 
 def represent(args: RepresentArgs) -> int:
     from stsr_train.experiments.represent import represent_run
 
-    report = represent_run(args.run_dir, args.out or args.run_dir / "represent", episodes=args.episodes, step=args.step)
+    out = args.out or args.run_dir / "represent"
+    report = represent_run(args.run_dir, out, episodes=args.episodes, step=args.step, trust_run=args.trust_run)
     print(json.dumps(report.__dict__, indent=1))
     return 0
 

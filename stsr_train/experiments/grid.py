@@ -457,7 +457,9 @@ def expand_jobs(grid: GridSpec, out: Path) -> list[Job]:
                 Job(
                     job_id=f"represent:{run.run_id}",
                     kind="represent",
-                    argv=_trainer("represent", "--run-dir", str(needed.directory), "--out", str(directory)),
+                    argv=_trainer(
+                        "represent", "--run-dir", str(needed.directory), "--out", str(directory), "--trust-run"
+                    ),
                     directory=directory,
                     outputs=(directory / "representation.png", directory / "representation.json"),
                     requires=(needed.job_id,),

@@ -20,7 +20,7 @@ from stsr_train.errors import ConfigError
 from stsr_train.method._batch_ops import active_agents, last_action_onehot, onehot_actions
 from stsr_train.method.replay_buffer import EpisodeBatch
 from stsr_train.running.rollout import run_episodes
-from stsr_train.running.run_dir import load_run
+from stsr_train.running.run_dir import load_run, scenario_to_play
 
 __all__ = ["RepresentationReport", "pca_2d", "represent_run", "silhouette_score"]
 
@@ -74,16 +74,24 @@ class RepresentationReport:
 
 
 def represent_run(
-    run_dir: Path, out_dir: Path, *, episodes: int = 8, max_points: int = 2000, step: int | None = None, seed: int = 0
+    run_dir: Path,
+    out_dir: Path,
+    *,
+    episodes: int = 8,
+    max_points: int = 2000,
+    step: int | None = None,
+    seed: int = 0,
+    trust_run: bool = False,
 ) -> RepresentationReport:
     run = load_run(run_dir, step)
+    scenario = scenario_to_play(run, None, trust_run=trust_run)
     forward_model = run.learner.forward_model
     if forward_model is None:
         raise ConfigError(
             f"run {str(run_dir)!r} has method={run.config.method!r}, which has no forward model and so no predictor "
             "branch; the representation plot needs an STSR run (--method stsr)"
         )
-    env = make_env(run.config.scenario, episodes, run.config.env_kwargs)
+    env = make_env(scenario, episodes, run.config.env_kwargs)
     result = run_episodes(env, run.learner.agent, [run.config.eval_seed + k for k in range(episodes)], 0.0,
                           np.random.default_rng(seed))  # fmt: skip
     batch = EpisodeBatch.from_arrays(result.episodes)

@@ -15,7 +15,7 @@ from stsr_ros.contract import TeamSpec
 from stsr_train.envs import make_env
 from stsr_train.errors import PolicyInterfaceError
 from stsr_train.method.learner import Learner
-from stsr_train.running.run_dir import load_run
+from stsr_train.running.run_dir import load_run, scenario_to_play
 from stsr_train.running.trainer import evaluate
 
 __all__ = ["evaluate_run"]
@@ -29,10 +29,14 @@ def evaluate_run(
     seed: int = 1_000_000,
     step: int | None = None,
     num_worlds: int = 32,
+    trust_run: bool = False,
 ) -> dict[str, Any]:
-    """Win rate and mean return of greedy play over `episodes` seeds starting at `seed`."""
+    """Win rate and mean return of greedy play over `episodes` seeds starting at `seed`.
+
+    `trust_run`: follow an import-path scenario that only the run's config.json names (`scenario_to_play`).
+    """
     run = load_run(run_dir, step)
-    target = scenario or run.config.scenario
+    target = scenario_to_play(run, scenario, trust_run=trust_run)
     env = make_env(target, min(num_worlds, episodes), run.config.env_kwargs)
     learner = run.learner
     transfer = env.spec != run.spec

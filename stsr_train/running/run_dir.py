@@ -8,11 +8,11 @@ from pathlib import Path
 
 from stsr_ros.contract import TeamSpec
 from stsr_train.config import TrainConfig, load_config
-from stsr_train.errors import CheckpointError, RetrainError
+from stsr_train.errors import CheckpointError, RetrainError, UntrustedCodeError
 from stsr_train.method.learner import Learner
 from stsr_train.running.checkpoint import LATEST, WEIGHTS, find_checkpoint, load_checkpoint, load_spec
 
-__all__ = ["VERSIONS", "LoadedRun", "latest_model_version", "load_run"]
+__all__ = ["VERSIONS", "LoadedRun", "latest_model_version", "load_run", "scenario_to_play"]
 
 VERSIONS = "model_versions"
 """Folder of a run's retrained forward-model versions (``retrain-model``)."""
@@ -66,3 +66,22 @@ def latest_model_version(run: Path) -> Path | None:
         raise RetrainError(f"{pointer} names {directory.name!r}, which lacks {WEIGHTS}; delete {pointer} to fall back "
                            f"to the latest checkpoint")  # fmt: skip
     return directory
+
+
+def scenario_to_play(run: LoadedRun, given: str | None, *, trust_run: bool) -> str:
+    """The scenario to build for a saved run: the one given on the command line, else the run's own.
+
+    A run directory may come from someone else. Its config.json can name a ``package.module:factory`` scenario, and
+    building it imports that module, which runs its code. So a run's own import path is followed only when the user
+    named it on the command line (``--scenario``) or passed ``--trust-run``; built-in scenarios and .json scenario
+    files are data and always allowed.
+    """
+    if given is not None:
+        return given
+    scenario = run.config.scenario
+    if ":" in scenario and not trust_run:
+        raise UntrustedCodeError(
+            f"run {str(run.run_dir)!r} names scenario {scenario!r}, an import path: building it would run code "
+            f"from a file you did not name. If you trust the run, pass --scenario {scenario} or --trust-run"
+        )
+    return scenario
