@@ -9,16 +9,40 @@ import json
 from pathlib import Path
 
 from sim_node.errors import ScenarioError, UnknownScenarioError
-from sim_node.scenarios._schema import ATTRIBUTES, ROLES, Archetype, Scenario, SpawnArea, TeamEntry, parse_scenario
+from sim_node.scenarios._schema import (
+    ATTRIBUTES,
+    MAX_CORE_BYTES,
+    MAX_EPISODE_LIMIT,
+    MAX_MAP_SIDE,
+    MAX_NESTING_DEPTH,
+    MAX_OBSERVED_UNITS,
+    MAX_UNITS_PER_TEAM,
+    ROLES,
+    Archetype,
+    Scenario,
+    SpawnArea,
+    TeamEntry,
+    check_core_memory,
+    check_nesting,
+    parse_scenario,
+)
 
 __all__ = [
     "ATTRIBUTES",
+    "MAX_CORE_BYTES",
+    "MAX_EPISODE_LIMIT",
+    "MAX_MAP_SIDE",
+    "MAX_NESTING_DEPTH",
+    "MAX_OBSERVED_UNITS",
+    "MAX_UNITS_PER_TEAM",
     "ROLES",
     "Archetype",
     "Scenario",
     "SpawnArea",
     "TeamEntry",
     "available_scenarios",
+    "check_core_memory",
+    "check_nesting",
     "load_scenario",
     "parse_scenario",
 ]
@@ -49,4 +73,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as error:
         raise ScenarioError(f"scenario file {path}: is not valid JSON ({error}); fix the syntax") from error
+    except RecursionError:
+        # The json decoder recurses once per nesting level; a scenario needs 4 (see MAX_NESTING_DEPTH).
+        raise ScenarioError(
+            f"scenario file {path}: JSON is nested deeper than the decoder can follow; the scenario format needs at "
+            f"most 4 levels ({MAX_NESTING_DEPTH} allowed): fix or replace the file"
+        ) from None
     return parse_scenario(data, str(path))

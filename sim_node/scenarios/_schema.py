@@ -11,7 +11,23 @@ from typing import Any
 
 from sim_node.errors import ScenarioError
 
-__all__ = ["ATTRIBUTES", "ROLES", "Archetype", "Scenario", "SpawnArea", "TeamEntry", "parse_scenario"]
+__all__ = [
+    "ATTRIBUTES",
+    "MAX_CORE_BYTES",
+    "MAX_EPISODE_LIMIT",
+    "MAX_MAP_SIDE",
+    "MAX_NESTING_DEPTH",
+    "MAX_OBSERVED_UNITS",
+    "MAX_UNITS_PER_TEAM",
+    "ROLES",
+    "Archetype",
+    "Scenario",
+    "SpawnArea",
+    "TeamEntry",
+    "check_core_memory",
+    "check_nesting",
+    "parse_scenario",
+]
 
 ROLES = ("fighter", "healer")
 ATTRIBUTES = ("light", "armored", "bio", "mech", "massive", "structure")
@@ -23,6 +39,22 @@ _NUMBER_FIELDS = (
     "heal_rate", "heal_range", "speed", "sight_range", "radius",
 )  # fmt: skip
 _INT_FIELDS = ("obs_allies", "obs_enemies")
+
+# Bounds on what a scenario may ask for. A file is data from anywhere (a shared run directory, a download): without
+# them `"count": 1000000000` passed validation and the trainer and the sim node were stopped by the kernel's OOM killer
+# at ~22 GB. Each bound is far above the built-in scenarios (at most 30 units a team, a 48 x 8 map, 400 steps).
+MAX_UNITS_PER_TEAM = 256
+"""Units in one team (the sum of its entries' counts)."""
+MAX_OBSERVED_UNITS = 64
+"""``obs_allies`` and ``obs_enemies`` of an archetype: the observation and action sizes grow with them."""
+MAX_MAP_SIDE = 4096.0
+"""``map.width`` and ``map.height``, in SC2 distance units."""
+MAX_EPISODE_LIMIT = 100_000
+"""Steps of one episode (the trainer's buffers hold whole episodes)."""
+MAX_NESTING_DEPTH = 16
+"""JSON nesting of a scenario file; the deepest real field is 4 (``archetypes.<name>.bonus_damage.<attribute>``)."""
+MAX_CORE_BYTES = 8 << 30
+"""What :func:`check_core_memory` lets a batched simulator core allocate (8 GiB, a third of a 24 GiB machine)."""
 _ARCHETYPE_FIELDS = (*_NUMBER_FIELDS, *_INT_FIELDS, "role", "attributes", "bonus_damage", "suicide")
 
 
@@ -109,6 +141,16 @@ class Scenario:
     def n_enemies(self) -> int:
         return sum(e.count for e in self.enemies)
 
+    def core_bytes(self, num_worlds: int) -> int:
+        """Estimated bytes a simulator core of ``num_worlds`` worlds allocates for this scenario.
+
+        The pairwise tables dominate: four float32 [worlds, units, units] arrays (offsets, distances, edges), plus
+        about 64 bytes per unit and world for the per-unit state and the observed-unit slots, and one units x units
+        damage table.
+        """
+        units = self.n_allies + self.n_enemies
+        return num_worlds * (16 * units * units + 64 * units) + 4 * units * units
+
     @property
     def unit_kinds(self) -> tuple[str, ...]:
         """Archetypes that appear in either team, in archetype-table order (the one-hot order of unit kind)."""
@@ -148,11 +190,13 @@ class _Reader:
             raise self.fail(field, f"must be {'>' if strict else '>='} {minimum}", value)
         return float(value)
 
-    def integer(self, value: object, field: str, minimum: int) -> int:
+    def integer(self, value: object, field: str, minimum: int, maximum: int | None = None) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(field, "must be an integer", value)
         if value < minimum:
             raise self.fail(field, f"must be >= {minimum}", value)
+        if maximum is not None and value > maximum:
+            raise self.fail(field, f"must be <= {maximum} (the documented bound)", value)
         return value
 
     def pair(self, value: object, field: str) -> tuple[float, float]:
@@ -185,7 +229,7 @@ def _archetype(reader: _Reader, name: str, raw: object) -> Archetype:
     for key in _NUMBER_FIELDS:
         values[key] = reader.number(reader.get(merged, key, field), f"{field}.{key}")
     for key in _INT_FIELDS:
-        values[key] = reader.integer(reader.get(merged, key, field), f"{field}.{key}", 0)
+        values[key] = reader.integer(reader.get(merged, key, field), f"{field}.{key}", 0, MAX_OBSERVED_UNITS)
     role = reader.get(merged, "role", field)
     if role not in ROLES:
         raise reader.fail(f"{field}.role", f"must be one of {ROLES}", role)
@@ -241,7 +285,12 @@ def _team(reader: _Reader, raw: object, field: str, archetypes: dict[str, Archet
         if any(e.archetype == name for e in entries):
             raise reader.fail(f"{item_field}.archetype", "must appear once per team (give one entry with a count)",
                               name)  # fmt: skip
-        entries.append(TeamEntry(name, reader.integer(reader.get(data, "count", item_field), f"{item_field}.count", 1)))
+        count = reader.integer(reader.get(data, "count", item_field), f"{item_field}.count", 1, MAX_UNITS_PER_TEAM)
+        entries.append(TeamEntry(name, count))
+    total = sum(e.count for e in entries)
+    if total > MAX_UNITS_PER_TEAM:
+        raise reader.fail(field, f"holds {total} units in all; a team may have at most {MAX_UNITS_PER_TEAM}",
+                          [(e.archetype, e.count) for e in entries])  # fmt: skip
     return tuple(entries)
 
 
@@ -254,8 +303,37 @@ def _spawn(reader: _Reader, raw: object, field: str, width: float, height: float
     return SpawnArea(centre, reader.pair(reader.get(data, "spread", field), f"{field}.spread"))
 
 
+def check_nesting(data: object, source: str, limit: int = MAX_NESTING_DEPTH) -> None:
+    """Refuse JSON nested deeper than ``limit`` levels; iterative, so a deep value cannot reach the recursion limit."""
+    pending: list[tuple[object, int]] = [(data, 1)]
+    while pending:
+        value, depth = pending.pop()
+        children = value.values() if isinstance(value, dict) else value if isinstance(value, list) else ()
+        for child in children:
+            if isinstance(child, dict | list):
+                if depth + 1 > limit:
+                    raise ScenarioError(
+                        f"scenario file {source}: JSON is nested deeper than {limit} levels (the scenario format needs "
+                        "at most 4); the file is not a scenario: fix or replace it"
+                    )
+                pending.append((child, depth + 1))
+
+
+def check_core_memory(scenario: Scenario, num_worlds: int, budget_bytes: int = MAX_CORE_BYTES) -> None:
+    """Refuse a batch of ``num_worlds`` worlds whose estimated memory (:meth:`Scenario.core_bytes`) is over budget."""
+    needed = scenario.core_bytes(num_worlds)
+    if needed > budget_bytes:
+        units = scenario.n_allies + scenario.n_enemies
+        raise ScenarioError(
+            f"scenario file {scenario.source}: {num_worlds!r} worlds of {units} units need about "
+            f"{needed / 2**30:.1f} GiB, over the {budget_bytes / 2**30:.1f} GiB bound; run fewer worlds in parallel "
+            "or a smaller scenario"
+        )
+
+
 def parse_scenario(data: object, source: str) -> Scenario:
     """Validate the decoded JSON of a scenario file; `source` names the file in error messages."""
+    check_nesting(data, source)
     reader = _Reader(source)
     top = reader.mapping(data, "<top level>")
     reader.only_keys(top, "", ("name", "description", "map", "episode_limit", "step_seconds", "shield_regen_delay",
@@ -270,6 +348,9 @@ def parse_scenario(data: object, source: str) -> Scenario:
     reader.only_keys(map_data, "map", ("width", "height"))
     width = reader.number(reader.get(map_data, "width", "map"), "map.width", 1.0)
     height = reader.number(reader.get(map_data, "height", "map"), "map.height", 1.0)
+    for key, side in (("width", width), ("height", height)):
+        if side > MAX_MAP_SIDE:
+            raise reader.fail(f"map.{key}", f"must be <= {MAX_MAP_SIDE:g} (the documented bound)", side)
     archetypes_raw = reader.mapping(reader.get(top, "archetypes", ""), "archetypes")
     if not archetypes_raw:
         raise reader.fail("archetypes", "must define at least one archetype", archetypes_raw)
@@ -286,7 +367,7 @@ def parse_scenario(data: object, source: str) -> Scenario:
         source=source,
         width=width,
         height=height,
-        episode_limit=reader.integer(reader.get(top, "episode_limit", ""), "episode_limit", 1),
+        episode_limit=reader.integer(reader.get(top, "episode_limit", ""), "episode_limit", 1, MAX_EPISODE_LIMIT),
         step_seconds=reader.number(top.get("step_seconds", 8 / 22.4), "step_seconds", 0.0, strict=True),
         shield_regen_delay=reader.number(top.get("shield_regen_delay", 7.1), "shield_regen_delay"),
         archetypes=archetypes,

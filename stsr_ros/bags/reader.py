@@ -25,6 +25,7 @@ from sim_node.spec import TeamSpec
 from stsr_ros import bag_schema
 from stsr_ros.bags._cdr import Columns, decode_columns
 from stsr_ros.bags.errors import BagContentError, BagFormatError, BagSchemaError
+from stsr_ros.bags.integrity import check_summary, scan_mcap
 
 __all__ = [
     "ACTION_TYPE",
@@ -37,6 +38,7 @@ __all__ = [
     "TeamTopics",
     "Window",
     "classify_topics",
+    "open_reader",
 ]
 
 OBSERVATION_TYPE = "stsr_msgs/msg/AgentObservation"
@@ -109,6 +111,62 @@ def classify_topics(bag: Path, connections: Sequence[Connection]) -> TeamTopics:
         else:
             ignored.append(connection.topic)
     return TeamTopics(observation, action, tuple(episode), tuple(ignored))
+
+
+def _mcap_files(bag: Path) -> list[Path]:
+    if bag.is_file():
+        return [bag] if bag.suffix == ".mcap" else []
+    return sorted(bag.glob("*.mcap"))
+
+
+def open_reader(bag: Path) -> Reader:
+    """rosbags' Reader of ``bag``, opened, or a :class:`BagFormatError` naming the file and what to do.
+
+    A bag the recorder did not close (no metadata.yaml), a truncated or damaged file, and an mcap file whose summary
+    fails its CRC are refused here, before any message is read.
+    """
+    if not bag.exists():
+        raise BagFormatError(f"bag {str(bag)!r} does not exist; give the bag's directory (or its .mcap/.db3)")
+    if bag.is_dir() and not (bag / "metadata.yaml").exists():
+        raise BagFormatError(
+            f"bag {str(bag)!r} has no metadata.yaml: the recording was interrupted before it closed. "
+            f"Run `python -m stsr_ros.bags repair {bag}` to recover the recorded part"
+        )
+    for storage_file in _mcap_files(bag):
+        check_summary(storage_file)
+    try:
+        reader = Reader(bag)
+        reader.open()
+    except (ReaderError, OSError, UnicodeDecodeError) as error:
+        # A damaged sqlite3 database can hand rosbags undecodable topic and type names.
+        hint = (f"run `python -m stsr_ros.bags repair {bag}` to recover the complete part"
+                if "magic" in str(error) or "footer" in str(error).lower() else
+                "the bag is truncated or corrupted; repair it or drop it")
+        raise BagFormatError(f"bag {str(bag)!r} cannot be opened ({error}); {hint}") from error
+    except Exception as error:
+        if type(error).__module__.startswith(("apsw", "sqlite")):
+            raise BagFormatError(
+                f"bag {str(bag)!r}: the database is damaged ({error}); run `python -m stsr_ros.bags repair {bag}` "
+                "to recover what sqlite can still read, or drop it"
+            ) from error
+        raise
+    return reader
+
+
+def _damage_report(bag: Path) -> str:
+    """Where the damage in ``bag``'s mcap files is, for an error message (the slow path: read failed already)."""
+    found: list[str] = []
+    for storage_file in _mcap_files(bag):
+        try:
+            scan = scan_mcap(storage_file)
+        except BagFormatError as error:
+            found.append(str(error))
+            continue
+        found.extend(f"{storage_file.name!r}: chunk at byte offset {d.offset} (log time {d.start_time}..{d.end_time} "
+                     f"ns) {d.reason}" for d in scan.damaged)
+        if scan.data_crc_ok is False:
+            found.append(f"{storage_file.name!r}: the data section fails its CRC")
+    return "; ".join(found)
 
 
 @dataclass
@@ -251,22 +309,7 @@ class TeamBag:
         self._reader: Reader | None = reader
 
     def _open(self) -> Reader:
-        if not self.path.exists():
-            raise BagFormatError(f"bag {str(self.path)!r} does not exist; give the bag's directory (or its .mcap/.db3)")
-        if self.path.is_dir() and not (self.path / "metadata.yaml").exists():
-            raise BagFormatError(
-                f"bag {str(self.path)!r} has no metadata.yaml: the recording was interrupted before it closed. "
-                f"Run `python -m stsr_ros.bags repair {self.path}` to recover the recorded part"
-            )
-        try:
-            reader = Reader(self.path)
-            reader.open()
-        except (ReaderError, FileNotFoundError, OSError) as error:
-            hint = (f"run `python -m stsr_ros.bags repair {self.path}` to recover the complete part"
-                    if "magic" in str(error) or "footer" in str(error).lower() else
-                    "the bag is truncated or corrupted; repair it or drop it")
-            raise BagFormatError(f"bag {str(self.path)!r} cannot be opened ({error}); {hint}") from error
-        return reader
+        return open_reader(self.path)
 
     def close(self) -> None:
         """Close the reader kept open between construction and the first :meth:`windows` (also done by windows)."""
@@ -306,10 +349,13 @@ class TeamBag:
                 try:
                     # islice + itemgetter keep the per-message work in C; everything after is per window.
                     chunk = list(islice(messages, window_messages))
-                except (ReaderError, OSError, AssertionError) as error:
+                except (ReaderError, OSError, AssertionError, UnicodeDecodeError) as error:
+                    where = _damage_report(self.path)
                     raise BagFormatError(
-                        f"bag {str(self.path)!r}: reading failed after timestamp {last_time} ({error}); the bag is "
-                        f"truncated or corrupted. Run `python -m stsr_ros.bags repair {self.path}` or drop it"
+                        f"bag {str(self.path)!r}: reading failed after timestamp {last_time} ({error}"
+                        f"{'; ' + where if where else ''}); the bag is truncated or corrupted. Run "
+                        f"`python -m stsr_ros.bags repair {self.path}` to drop the damaged chunks (it reports what "
+                        "they held), or drop the bag"
                     ) from error
                 except Exception as error:
                     if type(error).__module__.startswith(("apsw", "sqlite")):

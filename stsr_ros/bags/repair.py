@@ -16,24 +16,24 @@ from __future__ import annotations
 
 import shutil
 import sqlite3
+import struct
 from collections.abc import Iterator
+from contextlib import closing
 from dataclasses import dataclass, field
-from io import BytesIO
 from pathlib import Path
 from struct import unpack_from
 
 from rosbags.interfaces import Connection, ConnectionExtRosbag2, MessageDefinitionFormat, Qos
 from rosbags.rosbag2 import Reader, ReaderError
-from rosbags.rosbag2.storage_mcap import decompress, get_qos
+from rosbags.rosbag2.storage_mcap import get_qos
 from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 
 from stsr_ros.bags.errors import BagFormatError
+from stsr_ros.bags.integrity import ChunkDamage, scan_mcap
+from stsr_ros.bags.reader import open_reader
 from stsr_ros.bags.writer import FlushingWriter
 
 __all__ = ["RepairReport", "repair_bag"]
-
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-
 
 @dataclass
 class RepairReport:
@@ -46,6 +46,17 @@ class RepairReport:
     discarded_bytes: int = 0
     damaged_copy: Path | None = None
     already_complete: bool = False
+    damaged_chunks: list[ChunkDamage] = field(default_factory=list)
+    """mcap chunks that failed their CRC check and were left out (their messages are lost, not changed)."""
+    unverified_chunks: int = 0
+    """mcap chunks written without a CRC, kept as they are (nothing can check them)."""
+    damaged_records: int = 0
+    """Records outside any chunk that could not be parsed, left out."""
+
+    @property
+    def lost_time_ranges(self) -> list[tuple[int, int]]:
+        """Log time ranges (ns) of the damaged chunks' messages."""
+        return [(d.start_time, d.end_time) for d in self.damaged_chunks]
 
 
 @dataclass(frozen=True)
@@ -75,85 +86,54 @@ def _is_complete(bag: Path) -> bool:
     if not (bag / "metadata.yaml").exists():
         return False
     try:
-        with Reader(bag) as reader:
+        with closing(open_reader(bag)) as reader:
             for _ in reader.messages():
                 pass
-    except (ReaderError, OSError, AssertionError):
+    except (BagFormatError, ReaderError, OSError, AssertionError):
         return False
     return True
 
 
 def _scan_mcap(path: Path, report: RepairReport) -> Iterator[tuple[_Channel, int, bytes]]:
-    """Yield (channel, log time, data) of every message in the complete records of an unfinished mcap file."""
-    data = path.read_bytes() if path.stat().st_size < 1 << 30 else None
-    stream = BytesIO(data) if data is not None else path.open("rb")
-    try:
-        if stream.read(8) != _MCAP_MAGIC:
-            raise BagFormatError(f"bag file {str(path)!r} does not start with the MCAP magic; it is not an mcap file")
-        schemas: dict[int, tuple[str, str, str]] = {}
-        channels: dict[int, _Channel] = {}
-        end = path.stat().st_size
-        while True:
-            start = stream.tell()
-            head = stream.read(9)
-            if len(head) < 9:
-                break
-            op, length = head[0], int.from_bytes(head[1:], "little")
-            if start + 9 + length > end:
-                break  # cut off by the kill
-            body = stream.read(length)
-            if op in (0x02, 0x0F):  # footer, data end: the rest is the summary
-                start = end
-                break
-            records: list[tuple[int, bytes]]
-            if op == 0x06:
-                try:
-                    (uncompressed_size,) = unpack_from("<Q", body, 16)
-                    (crc,) = unpack_from("<I", body, 24)
-                    (name_length,) = unpack_from("<I", body, 28)
-                    compression = body[32 : 32 + name_length].decode()
-                    (compressed_size,) = unpack_from("<Q", body, 32 + name_length)
-                    offset = 40 + name_length
-                    inner = decompress(body[offset : offset + compressed_size], compression, uncompressed_size, crc)
-                except (ReaderError, ValueError, IndexError, UnicodeDecodeError):
-                    break  # a damaged chunk: what follows cannot be trusted
-                records = list(_records(inner))
-            else:
-                records = [(op, body)]
-            for record_op, record in records:
-                if record_op == 0x03:
-                    (key,) = unpack_from("<H", record, 0)
-                    name, position = _string(record, 2)
-                    encoding, position = _string(record, position)
-                    text, _ = _string(record, position)
-                    schemas[key] = (name, encoding, text)
-                elif record_op == 0x04:
-                    key, schema_id = unpack_from("<HH", record, 0)
-                    topic, position = _string(record, 4)
-                    encoding, position = _string(record, position)
-                    (meta_length,) = unpack_from("<I", record, position)
-                    metadata = record[position + 4 : position + 4 + meta_length]
-                    name, schema_encoding, text = schemas.get(schema_id, ("", "", ""))
-                    channels[key] = _Channel(topic, name, schema_encoding, text, tuple(get_qos(metadata)))
-                elif record_op == 0x05:
-                    channel_id, _, log_time = unpack_from("<HIQ", record, 0)
-                    if channel_id in channels:
-                        yield channels[channel_id], log_time, record[22:]
-        report.discarded_bytes = end - start
-    finally:
-        stream.close()
+    """Yield (channel, log time, data) of every message in the intact chunks of a damaged or unfinished mcap file.
 
-
-def _records(data: bytes) -> Iterator[tuple[int, bytes]]:
-    position = 0
-    while position + 9 <= len(data):
-        op, length = data[position], int.from_bytes(data[position + 1 : position + 9], "little")
-        yield op, data[position + 9 : position + 9 + length]
-        position += 9 + length
+    Chunks that fail their CRC are left out and listed in ``report.damaged_chunks``: their messages are lost, never
+    passed on changed.
+    """
+    scan = scan_mcap(path)
+    report.damaged_chunks = list(scan.damaged)
+    report.unverified_chunks = scan.unverified_chunks
+    report.discarded_bytes = 0 if scan.complete else path.stat().st_size - scan.end
+    schemas: dict[int, tuple[str, str, str]] = {}
+    channels: dict[int, _Channel] = {}
+    for op, record, _ in scan.records:
+        try:
+            if op == 0x03:
+                (key,) = unpack_from("<H", record, 0)
+                name, position = _string(record, 2)
+                encoding, position = _string(record, position)
+                text, _ = _string(record, position)
+                schemas[key] = (name, encoding, text)
+            elif op == 0x04:
+                key, schema_id = unpack_from("<HH", record, 0)
+                topic, position = _string(record, 4)
+                encoding, position = _string(record, position)
+                (meta_length,) = unpack_from("<I", record, position)
+                metadata = record[position + 4 : position + 4 + meta_length]
+                name, schema_encoding, text = schemas.get(schema_id, ("", "", ""))
+                channels[key] = _Channel(topic, name, schema_encoding, text, tuple(get_qos(metadata)))
+            elif op == 0x05:
+                channel_id, _, log_time = unpack_from("<HIQ", record, 0)
+                if channel_id in channels:
+                    yield channels[channel_id], log_time, record[22:]
+        except (struct.error, UnicodeDecodeError, ValueError, IndexError):
+            report.damaged_records += 1  # outside any CRC-checked chunk: nothing says what it held
 
 
 def _string(data: bytes, position: int) -> tuple[str, int]:
     (length,) = unpack_from("<I", data, position)
+    if position + 4 + length > len(data):
+        raise ValueError("string runs past its record")
     return data[position + 4 : position + 4 + length].decode(), position + 4 + length
 
 

@@ -5,10 +5,14 @@ its index last. A recorder that is killed must leave the recorded part readable,
 :meth:`FlushingWriter.flush`: sqlite3 commits the open transaction (the database file is then complete up to that
 point; only ``metadata.yaml`` is missing, which ``repair`` regenerates), mcap closes the open chunk and flushes the
 file (the chunks are complete; only the summary and footer are missing, which ``repair`` rebuilds).
+
+rosbags writes every mcap CRC as 0 ("not computed"), so nothing could tell a damaged chunk from a good one; the mcap
+writer here fills in each chunk's CRC and the summary's (see :mod:`stsr_ros.bags.integrity`).
 """
 
 from __future__ import annotations
 
+from binascii import crc32
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -36,6 +40,32 @@ class _FlushingSqlite3Writer(Sqlite3Writer):
 
 
 class _FlushingMcapWriter(McapWriter):
+    def close_chunk(self) -> None:
+        # The chunk record begins with opcode (1), length (8), start/end time and uncompressed size (3 x 8); its
+        # CRC32 of the uncompressed records follows, written as 0 by rosbags and set here.
+        crc = crc32(self.chunk.bio.getbuffer())
+        chunk_start = self.bio.tell()
+        super().close_chunk()
+        end = self.bio.tell()
+        self.bio.seek(chunk_start + 9 + 24)
+        self.bio.write(crc.to_bytes(4, "little"))
+        self.bio.seek(end)
+
+    def close(self, version: int, metadata: str) -> None:
+        super().close(version, metadata)
+        # The footer (opcode, length, summary_start, summary_offset_start, summary_crc) sits before the end magic;
+        # the CRC covers the summary section and the footer up to the CRC field.
+        with self.path.open("r+b") as stream:
+            size = stream.seek(0, 2)
+            footer_start = size - 8 - 29
+            stream.seek(footer_start + 9)
+            summary_start = int.from_bytes(stream.read(8), "little")
+            if summary_start:
+                stream.seek(summary_start)
+                crc = crc32(stream.read(footer_start + 25 - summary_start))
+                stream.seek(footer_start + 25)
+                stream.write(crc.to_bytes(4, "little"))
+
     def flush(self) -> None:
         if self.chunk.bio.tell():
             self.close_chunk()

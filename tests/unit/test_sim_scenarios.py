@@ -5,11 +5,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sim_node.core import SkirmishCore
 from sim_node.errors import ScenarioError, UnknownScenarioError
-from sim_node.scenarios import available_scenarios, load_scenario
+from sim_node.scenarios import available_scenarios, check_core_memory, load_scenario
 
 REQUIRED = (
     "2s3z", "3s5z", "1c3s5z", "MMM2", "3s5z_vs_3s6z", "bane_vs_bane", "5m_vs_6m", "10m_vs_11m", "27m_vs_30m",
@@ -83,3 +84,44 @@ def test_invalid_json_names_the_file(tmp_path: Path) -> None:
 def test_missing_file_path_is_reported(tmp_path: Path) -> None:
     with pytest.raises(UnknownScenarioError, match="does not exist"):
         load_scenario(str(tmp_path / "gone.json"))
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        # A billion units passed validation before and the simulator ran into the kernel's OOM killer.
+        ({"allies": [{"archetype": "stalker", "count": 1_000_000_000}]},
+         r"field 'allies\[0\].count' must be <= 256 \(the documented bound\); got 1000000000"),
+        ({"enemies": [{"archetype": "stalker", "count": 200}, {"archetype": "zealot", "count": 100}]},
+         r"field 'enemies' holds 300 units in all; a team may have at most 256"),
+        ({"map": {"width": 1e9, "height": 32}}, r"field 'map.width' must be <= 4096 \(the documented bound\)"),
+        ({"episode_limit": 10**12}, r"field 'episode_limit' must be <= 100000 \(the documented bound\)"),
+        ({"archetypes": {"stalker": {"from": "stalker", "obs_enemies": 10**6}, "zealot": {"from": "zealot"}}},
+         r"field 'archetypes.stalker.obs_enemies' must be <= 64 \(the documented bound\)"),
+    ],
+)  # fmt: skip
+def test_unbounded_sizes_are_refused(tmp_path: Path, change: dict[str, object], message: str) -> None:
+    path = _write(tmp_path, change)
+    with pytest.raises(ScenarioError, match=rf"scenario file {path}: {message}"):
+        load_scenario(str(path))
+
+
+@pytest.mark.parametrize("depth", [20, 100_000])
+def test_deeply_nested_json_is_refused_cleanly(tmp_path: Path, depth: int) -> None:
+    # 100,000 levels is past the json decoder's recursion limit (a RecursionError traceback before); 20 decodes but
+    # is past MAX_NESTING_DEPTH, and repr() of such a value in an error message would recurse as deep.
+    path = _write(tmp_path, {})
+    data = json.loads(path.read_text())
+    path.write_text(json.dumps(data)[:-1] + ', "description": ' + "[" * depth + "]" * depth + "}")
+    with pytest.raises(ScenarioError, match=rf"scenario file {path}: JSON is nested deeper than"):
+        load_scenario(str(path))
+
+
+def test_core_memory_estimate_refuses_a_batch_that_cannot_fit() -> None:
+    scenario = load_scenario("27m_vs_30m")
+    check_core_memory(scenario, 64)  # what training runs: far below the bound
+    core = SkirmishCore(scenario, num_worlds=2)
+    allocated = sum(a.nbytes for a in vars(core).values() if isinstance(a, np.ndarray) and a.ndim and a.shape[0] == 2)
+    assert scenario.core_bytes(2) >= allocated  # the estimate covers the per-world arrays the core really holds
+    with pytest.raises(ScenarioError, match=r"1000000 worlds of 57 units need about \d+\.\d GiB, over the 8\.0 GiB"):
+        check_core_memory(scenario, 1_000_000)
