@@ -16,6 +16,7 @@ __all__ = [
     "PolicyExportError",
     "PolicyIntegrityError",
     "PolicyRuntimeError",
+    "PolicySignatureError",
     "StsrRosError",
     "TeamLaunchError",
 ]
@@ -31,6 +32,10 @@ class PolicyExportError(StsrRosError):
 
 class PolicyIntegrityError(PolicyExportError):
     """A policy graph's sha256 does not match the one recorded in the manifest."""
+
+
+class PolicySignatureError(PolicyExportError):
+    """An export's ed25519 signature is missing, by another key or does not match its manifest (stsr_ros.signing)."""
 
 
 class PolicyRuntimeError(StsrRosError):

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from stsr_ros.errors import PolicyExportError
+from stsr_ros.signing import verify_manifest
 
 __all__ = [
     "INPUT_NAMES",
@@ -147,14 +148,25 @@ class ExportManifest:
         return path
 
     @classmethod
-    def read(cls, export_dir: Path) -> ExportManifest:
+    def read(cls, export_dir: Path, *, trusted_key: Path | str | None = None) -> ExportManifest:
+        """Read ``export_dir/manifest.json``; with ``trusted_key`` (an ed25519 public key PEM file), only if the
+        export carries a valid signature by that key (:mod:`stsr_ros.signing`), else a ``PolicySignatureError``."""
         path = Path(export_dir) / MANIFEST_FILE
         if not path.is_file():
             raise PolicyExportError(
                 f"no {MANIFEST_FILE} in {str(export_dir)!r}; pass a directory written by `python -m stsr_train export`"
             )
+        data = path.read_bytes()
+        if trusted_key is not None:
+            # Verified and parsed from the same bytes: the file cannot change between the check and the use.
+            verify_manifest(export_dir, data, trusted_key)
+        return cls.parse(data, path)
+
+    @classmethod
+    def parse(cls, data: bytes, path: Path) -> ExportManifest:
+        """The manifest in ``data`` (the bytes of ``path``, which names the file in error messages)."""
         try:
-            raw = json.loads(path.read_text())
+            raw = json.loads(data)
         except json.JSONDecodeError as error:
             raise PolicyExportError(f"{str(path)!r} is not valid JSON ({error}); re-export the run") from error
         if not isinstance(raw, dict) or raw.get("format") != MANIFEST_FORMAT:

@@ -36,9 +36,11 @@ class TypePolicyRuntime:
     robot sent something else (a fallback), so the next step sees what was really executed.
     """
 
-    def __init__(self, export_dir: Path | str, agent_type: str, *, intra_op_threads: int = 1) -> None:
+    def __init__(self, export_dir: Path | str, agent_type: str, *, intra_op_threads: int = 1,
+                 trusted_key: Path | str | None = None) -> None:
         self.export_dir = Path(export_dir)
-        self.manifest = ExportManifest.read(self.export_dir)
+        # With a trusted key the graph's sha256 below comes from a manifest whose signature was checked.
+        self.manifest = ExportManifest.read(self.export_dir, trusted_key=trusted_key)
         self.type_policy: TypePolicyManifest = self.manifest.type_policy(agent_type)
         graph_path = self.export_dir / self.type_policy.graph_file
         if not graph_path.is_file():
