@@ -6,6 +6,7 @@ import os
 import shutil
 import subprocess
 import sys
+from binascii import crc32
 from pathlib import Path
 
 import numpy as np
@@ -160,3 +161,24 @@ def test_damaged_sqlite_database_is_a_format_error(tmp_path: Path) -> None:
             refused.append(str(error))
     assert len(refused) >= 10
     assert all(str(tmp_path / "trial_") in m for m in refused)
+
+
+def test_data_section_crc_is_checked_where_present(tmp_path: Path) -> None:
+    # rosbags stores no data-section CRC (0: absent); other writers may. Store one, then damage a byte outside any
+    # chunk (the header record's library string), which only that CRC covers.
+    bag = tmp_path / "bag"
+    write_chunked_bag(bag, episodes=2)
+    storage = bag / "bag.mcap"
+    data = bytearray(storage.read_bytes())
+    position = 8
+    while data[position] != 0x0F:  # Data End
+        position += 9 + int.from_bytes(data[position + 1 : position + 9], "little")
+    data[position + 9 : position + 13] = crc32(bytes(data[:position])).to_bytes(4, "little")
+    storage.write_bytes(bytes(data))
+    assert scan_mcap(storage).data_crc_ok is True
+    data[8 + 9 + 8 + 4 + 2] ^= 0x20  # inside the header record's library string ("rosbags-...")
+    storage.write_bytes(bytes(data))
+    assert scan_mcap(storage).data_crc_ok is False
+    info = subprocess.run([sys.executable, "-m", "stsr_ros.bags", "info", str(bag)], cwd=ROOT, capture_output=True,
+                          text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)), check=False, timeout=60)
+    assert "DAMAGED: bag.mcap data section fails its CRC" in info.stdout + info.stderr, info.stdout + info.stderr
