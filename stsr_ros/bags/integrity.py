@@ -6,8 +6,9 @@ chunk and summary CRCs; ``ros2 bag record -s mcap`` writes chunk CRCs. Without t
 chunk silently changed or dropped messages (seen in 20 of 30 trials with 4 flipped bytes).
 
 - :func:`check_summary` is cheap (the summary is small): the reader runs it when it opens a bag.
-- :func:`scan_mcap` walks the whole file record by record, checking each chunk: the reader runs it to name the
-  damaged chunk when a read fails, ``repair`` to drop damaged chunks and report them, ``info`` to report them.
+- :func:`scan_mcap` (over :func:`iter_mcap`) walks the whole file record by record, checking each chunk: the reader
+  runs it to name the damaged chunk when a read fails, ``repair`` to drop damaged chunks and report them, ``info`` to
+  report them.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from rosbags.rosbag2.storage_mcap import decompress
 
 from stsr_ros.bags.errors import BagFormatError
 
-__all__ = ["MCAP_MAGIC", "ChunkDamage", "McapScan", "check_summary", "scan_mcap"]
+__all__ = ["MCAP_MAGIC", "ChunkDamage", "McapScan", "check_summary", "iter_mcap", "scan_mcap"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _FOOTER = 0x02
@@ -50,15 +51,13 @@ class ChunkDamage:
 class McapScan:
     """What :func:`scan_mcap` found: the verified records, the damaged chunks and where the readable part ends."""
 
-    records: list[tuple[int, bytes, bool]] = field(default_factory=list)
-    """(opcode, record body, verified) in file order, chunks replaced by their inner records."""
     damaged: list[ChunkDamage] = field(default_factory=list)
     unverified_chunks: int = 0
     """Chunks written without a CRC (0): read as they are, since nothing can check them."""
     end: int = 0
     """Offset where scanning stopped: a data end, a cut-off record or a record whose framing cannot be trusted."""
     complete: bool = False
-    """The data section ended with its Data End record."""
+    """The data section ended (its Data End record, or the footer of a file without one)."""
     data_crc_ok: bool | None = None
     """The Data End CRC matched (None: absent or not reached)."""
 
@@ -84,45 +83,61 @@ def _open_chunk(body: bytes) -> tuple[int, int, bytes, int]:
     return start_time, end_time, decompress(body[offset:], compression, uncompressed_size, crc), crc
 
 
+def iter_mcap(path: Path, scan: McapScan) -> Iterator[tuple[int, bytes, bool]]:
+    """Yield (opcode, record body, verified) of the data section of ``path`` in file order, chunks replaced by their
+    inner records, filling ``scan`` as it goes (complete once the generator is exhausted); see :func:`scan_mcap`.
+
+    The file is streamed one record at a time: a bag of many GB is checked in the memory of its largest chunk.
+    """
+    size = path.stat().st_size
+    with path.open("rb") as stream:
+        magic = stream.read(8)
+        if magic != MCAP_MAGIC:
+            raise BagFormatError(f"bag file {str(path)!r} does not start with the MCAP magic; it is not an mcap file")
+        running, position = crc32(magic), 8
+        while position + 9 <= size:
+            header = stream.read(9)
+            op, length = header[0], int.from_bytes(header[1:], "little")
+            if op not in _KNOWN_OPS or position + 9 + length > size:
+                break  # cut off by a kill, or a damaged record header: the rest cannot be framed
+            body = stream.read(length)
+            if op == _DATA_END:
+                (stored,) = unpack_from("<I", body, 0) if length >= 4 else (0,)
+                if stored:
+                    scan.data_crc_ok = running == stored
+                scan.complete = True
+                position += 9 + length
+                break
+            if op == _FOOTER:
+                scan.complete = True
+                break
+            running = crc32(body, crc32(header, running))
+            if op == _CHUNK:
+                try:
+                    start_time, end_time, inner, crc = _open_chunk(body)
+                except (ReaderError, ValueError, struct.error, UnicodeDecodeError) as error:
+                    start_time, end_time = unpack_from("<QQ", body, 0) if length >= 16 else (0, 0)
+                    scan.damaged.append(ChunkDamage(position, start_time, end_time, str(error) or type(error).__name__))
+                else:
+                    scan.unverified_chunks += crc == 0
+                    for inner_op, record in _chunk_records(inner):
+                        yield inner_op, record, crc != 0
+            else:
+                yield op, body, False
+            position += 9 + length
+    scan.end = position
+
+
 def scan_mcap(path: Path) -> McapScan:
-    """Walk the data section of ``path``, checking every chunk's CRC; see the module doc.
+    """Walk the data section of ``path``, checking every chunk's CRC (and the data section's, where stored).
 
     A chunk whose CRC (or size) is wrong is left out and listed in ``damaged``; scanning goes on after it when its
     record framing is intact. A record of unknown kind, or one that runs past the end of the file, ends the scan:
-    nothing after it can be located reliably.
+    nothing after it can be located reliably. The records themselves are not kept (:func:`iter_mcap` yields them).
     """
-    data = path.read_bytes()
-    if data[:8] != MCAP_MAGIC:
-        raise BagFormatError(f"bag file {str(path)!r} does not start with the MCAP magic; it is not an mcap file")
     scan = McapScan()
-    position = 8
-    while position + 9 <= len(data):
-        op, length = data[position], int.from_bytes(data[position + 1 : position + 9], "little")
-        if op not in _KNOWN_OPS or position + 9 + length > len(data):
-            break  # cut off by a kill, or a damaged record header: the rest cannot be framed
-        body = data[position + 9 : position + 9 + length]
-        if op == _DATA_END:
-            (stored,) = unpack_from("<I", body, 0) if length >= 4 else (0,)
-            if stored:
-                scan.data_crc_ok = crc32(data[:position]) == stored
-            scan.complete = True
-            position += 9 + length
-            break
-        if op == _FOOTER:
-            break
-        if op == _CHUNK:
-            try:
-                start_time, end_time, inner, crc = _open_chunk(body)
-            except (ReaderError, ValueError, struct.error, UnicodeDecodeError) as error:
-                start_time, end_time = unpack_from("<QQ", body, 0) if length >= 16 else (0, 0)
-                scan.damaged.append(ChunkDamage(position, start_time, end_time, str(error) or type(error).__name__))
-            else:
-                scan.unverified_chunks += crc == 0
-                scan.records.extend((inner_op, record, crc != 0) for inner_op, record in _chunk_records(inner))
-        else:
-            scan.records.append((op, body, False))
-        position += 9 + length
-    scan.end = position
+    for _ in iter_mcap(path, scan):
+        pass
     return scan
 
 

@@ -29,7 +29,7 @@ from rosbags.rosbag2.storage_mcap import get_qos
 from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 
 from stsr_ros.bags.errors import BagFormatError
-from stsr_ros.bags.integrity import ChunkDamage, scan_mcap
+from stsr_ros.bags.integrity import ChunkDamage, McapScan, iter_mcap
 from stsr_ros.bags.reader import open_reader
 from stsr_ros.bags.writer import FlushingWriter
 
@@ -100,13 +100,10 @@ def _scan_mcap(path: Path, report: RepairReport) -> Iterator[tuple[_Channel, int
     Chunks that fail their CRC are left out and listed in ``report.damaged_chunks``: their messages are lost, never
     passed on changed.
     """
-    scan = scan_mcap(path)
-    report.damaged_chunks = list(scan.damaged)
-    report.unverified_chunks = scan.unverified_chunks
-    report.discarded_bytes = 0 if scan.complete else path.stat().st_size - scan.end
+    scan = McapScan()
     schemas: dict[int, tuple[str, str, str]] = {}
     channels: dict[int, _Channel] = {}
-    for op, record, _ in scan.records:
+    for op, record, _ in iter_mcap(path, scan):
         try:
             if op == 0x03:
                 (key,) = unpack_from("<H", record, 0)
@@ -128,6 +125,9 @@ def _scan_mcap(path: Path, report: RepairReport) -> Iterator[tuple[_Channel, int
                     yield channels[channel_id], log_time, record[22:]
         except (struct.error, UnicodeDecodeError, ValueError, IndexError):
             report.damaged_records += 1  # outside any CRC-checked chunk: nothing says what it held
+    report.damaged_chunks = list(scan.damaged)
+    report.unverified_chunks = scan.unverified_chunks
+    report.discarded_bytes = 0 if scan.complete else path.stat().st_size - scan.end
 
 
 def _string(data: bytes, position: int) -> tuple[str, int]:
