@@ -17,7 +17,7 @@ import numpy.typing as npt
 from sim_node.core import _kernels as kernels
 from sim_node.core._tables import N_BASE_ACTIONS, TypeLayout, compile_scenario
 from sim_node.errors import InvalidActionError, SimError
-from sim_node.scenarios import Scenario, load_scenario
+from sim_node.scenarios import Scenario, check_core_memory, load_scenario
 from stsr_ros.contract import StepOutput
 
 __all__ = ["SkirmishCore"]
@@ -41,6 +41,7 @@ class SkirmishCore:
             scenario = load_scenario(scenario)
         if isinstance(num_worlds, bool) or not isinstance(num_worlds, int | np.integer) or num_worlds < 1:
             raise SimError(f"num_worlds={num_worlds!r} must be a positive integer; give the number of worlds to batch")
+        check_core_memory(scenario, int(num_worlds))  # before allocating: a huge batch is refused, not OOM-killed
         self.scenario = scenario
         self.num_worlds = int(num_worlds)
         self.strict = strict
