@@ -25,7 +25,6 @@ from collections.abc import Sequence
 
 from stsr_ros._rclpy import rclpy
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState, TransitionCallbackReturn
 from rclpy.subscription import Subscription
@@ -33,6 +32,7 @@ from rclpy.timer import Timer
 from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
 
+from stsr_ros._params import ParameterSpec, declare_parameters, help_text, wants_help
 from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyRuntimeError
 from stsr_ros.export_manifest import ExportManifest
 from stsr_ros.policy_runtime import TypePolicyRuntime
@@ -59,44 +59,24 @@ COUNTER_NAMES = (
 )
 
 
+# The node's parameters: declared from here and printed by --help, one definition of each default.
+PARAMETERS = (
+    ParameterSpec("policy", "", "Export directory written by `python -m stsr_train export`."),
+    ParameterSpec("agent_id", "", "Agent name from the TeamSpec; empty = the last part of the namespace."),
+    ParameterSpec("agent_type", "", "Agent type whose policy to run; empty = the type of agent_id in the export."),
+    ParameterSpec("autostart", True, "Configure and activate at start-up (false: a lifecycle manager drives it)."),
+    ParameterSpec("diagnostics_period_s", 1.0, "Seconds between diagnostics messages."),
+    ParameterSpec("log_throttle_s", 5.0, "At most one log line per fault kind in this many seconds."),
+    ParameterSpec("intra_op_threads", 1, "onnxruntime intra-op threads (1 is fastest for one small policy)."),
+)
+
+
 class AgentNode(LifecycleNode):
     """One robot's agent: observation in, greedy action of its type policy out."""
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__("agent", **kwargs)  # type: ignore[arg-type]
-        self.declare_parameter(
-            "policy", "", ParameterDescriptor(description="Export directory written by `python -m stsr_train export`.")
-        )
-        self.declare_parameter(
-            "agent_id",
-            "",
-            ParameterDescriptor(description="Agent name from the TeamSpec; empty = the last part of the namespace."),
-        )
-        self.declare_parameter(
-            "agent_type",
-            "",
-            ParameterDescriptor(
-                description="Agent type whose policy to run; empty = the type of agent_id in the export."
-            ),
-        )
-        self.declare_parameter(
-            "autostart", True, ParameterDescriptor(description="Configure and activate at start-up.")
-        )
-        self.declare_parameter(
-            "diagnostics_period_s",
-            1.0,
-            ParameterDescriptor(description="Seconds between diagnostics messages."),
-        )
-        self.declare_parameter(
-            "log_throttle_s",
-            5.0,
-            ParameterDescriptor(description="At most one log line per fault kind in this many seconds."),
-        )
-        self.declare_parameter(
-            "intra_op_threads",
-            1,
-            ParameterDescriptor(description="onnxruntime intra-op threads (1 is fastest for one small policy)."),
-        )
+        declare_parameters(self, PARAMETERS)
         self.counters: Counter[str] = Counter({name: 0 for name in COUNTER_NAMES})
         self.last_error = ""
         self.agent_id = ""
@@ -276,7 +256,11 @@ class AgentNode(LifecycleNode):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run stsr_ros agent`` and ``python -m stsr_ros.agent_node``."""
-    rclpy.init(args=list(args) if args is not None else sys.argv)
+    argv = list(args) if args is not None else sys.argv
+    if wants_help(argv):
+        print(help_text("ros2 run stsr_ros agent", __doc__.split("\n\n")[0], PARAMETERS))
+        return 0
+    rclpy.init(args=argv)
     node = AgentNode()
     exit_code = 0
     try:

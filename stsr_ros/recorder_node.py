@@ -28,7 +28,6 @@ from types import FrameType
 
 from stsr_ros._rclpy import rclpy
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.signals import SignalHandlerOptions
@@ -36,6 +35,7 @@ from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation, EpisodeStatus
 
 from stsr_ros import bag_schema
+from stsr_ros._params import ParameterSpec, declare_parameters, help_text, wants_help
 from stsr_ros.bags.writer import STORAGE_PLUGINS, FlushingWriter
 from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, EPISODE_QOS, OBSERVATION_QOS
 
@@ -57,21 +57,23 @@ _IDLE_TURNS = 3
 _TURN_S = 0.05
 
 
+# The node's parameters: declared from here and printed by --help, one definition of each default.
+PARAMETERS = (
+    ParameterSpec("output", "", "Bag directory to create (must not exist yet)."),
+    ParameterSpec("storage", "mcap", "Storage plugin of the bag: mcap or sqlite3."),
+    ParameterSpec("topics", [""], "Topics to record; empty: discover every topic of an stsr_msgs type."),
+    ParameterSpec("discovery_period_s", 0.5, "Seconds between topic discoveries."),
+    ParameterSpec("flush_period_s", 1.0, "Seconds between flushes (a kill -9 loses at most this much)."),
+    ParameterSpec("drain_timeout_s", 2.0, "At SIGINT/SIGTERM, at most this long to record what is still queued."),
+)
+
+
 class RecorderNode(rclpy.node.Node):
     """Records the team's topics into one bag; see the module doc."""
 
     def __init__(self) -> None:
         super().__init__("recorder")
-        self.declare_parameter("output", "", ParameterDescriptor(description="Bag directory to create (not existing)."))
-        self.declare_parameter("storage", "mcap", ParameterDescriptor(description="mcap or sqlite3."))
-        self.declare_parameter("topics", [""], ParameterDescriptor(description="Topics to record; empty: discover."))
-        self.declare_parameter("discovery_period_s", 0.5, ParameterDescriptor(description="Topic discovery period."))
-        self.declare_parameter("flush_period_s", 1.0, ParameterDescriptor(description="Seconds between flushes."))
-        self.declare_parameter(
-            "drain_timeout_s",
-            2.0,
-            ParameterDescriptor(description="At SIGINT/SIGTERM, at most this long to record what is still queued."),
-        )
+        declare_parameters(self, PARAMETERS)
         output = str(self.get_parameter("output").value)
         storage = str(self.get_parameter("storage").value)
         if not output:
@@ -153,7 +155,11 @@ def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run stsr_ros recorder`` and ``python -m stsr_ros.recorder_node``."""
     # Not rclpy's signal handlers: they shut the context down at once, which would drop what is still queued in the
     # subscriptions and leave the closing log line no /rosout to go to ("Failed to publish log message to rosout").
-    rclpy.init(args=list(args) if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    argv = list(args) if args is not None else sys.argv
+    if wants_help(argv):
+        print(help_text("ros2 run stsr_ros recorder", __doc__.split("\n\n")[0], PARAMETERS))
+        return 0
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop_signals: list[int] = []
 
     def request_stop(signum: int, frame: FrameType | None) -> None:

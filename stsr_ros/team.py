@@ -204,7 +204,11 @@ class Supervisor:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m stsr_ros.team", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m stsr_ros.team",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,  # --help shows every default
+    )
     parser.add_argument("--export", required=True, help="export directory (python -m stsr_train export)")
     parser.add_argument("--scenario", default=None, help="scenario whose robots to start (default: the export's)")
     parser.add_argument("--with-sim", action="store_true", help="also run the simulator node")

@@ -23,7 +23,6 @@ from typing import Any, TextIO
 from stsr_ros._rclpy import rclpy
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -32,6 +31,7 @@ from stsr_msgs.msg import AgentAction, AgentObservation, EpisodeStatus
 
 from sim_node.core import SkirmishCore
 from sim_node.scenarios import load_scenario
+from stsr_ros._params import ParameterSpec, declare_parameters, help_text, wants_help
 from stsr_ros.qos import ACTION_QOS, EPISODE_QOS, OBSERVATION_QOS
 
 __all__ = ["RunSummary", "SimNode", "main"]
@@ -70,39 +70,31 @@ class RunSummary:
         return report
 
 
+# The node's parameters: declared from here and printed by --help, one definition of each default.
+PARAMETERS = (
+    ParameterSpec("scenario", "MMM2", "Built-in scenario name."),
+    ParameterSpec("episodes", 1, "Episodes to run before exiting."),
+    ParameterSpec("seed", 0, "Episode e is reset with seed + e."),
+    ParameterSpec("step_timeout_s", 1.0, "Seconds to wait for the robots' actions before substituting stop."),
+    ParameterSpec("step_period_s", 0.0, "Minimum seconds per step (0.1 = 10 Hz); 0 steps as fast as answers come."),
+    ParameterSpec("start_timeout_s", 30.0, "Seconds to wait for every robot's agent to connect before episode 0."),
+    ParameterSpec(
+        "recorders",
+        0,
+        "Recorders that must be subscribed to every robot's observation and action topic and to /episode before "
+        "episode 0, so a bag holds the first step (the team launcher sets 1 with a recorder).",
+    ),
+    ParameterSpec("trace_file", "", "JSON-lines trace of every step."),
+    ParameterSpec("summary_file", "", "Write the exit summary as JSON."),
+)
+
+
 class SimNode(Node):
     """Steps one world of the skirmish core against the team's agent nodes."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("sim", **kwargs)
-        self.declare_parameter("scenario", "MMM2", ParameterDescriptor(description="Built-in scenario name."))
-        self.declare_parameter("episodes", 1, ParameterDescriptor(description="Episodes to run before exiting."))
-        self.declare_parameter("seed", 0, ParameterDescriptor(description="Episode e is reset with seed + e."))
-        self.declare_parameter(
-            "step_timeout_s",
-            1.0,
-            ParameterDescriptor(description="Seconds to wait for the robots' actions before substituting stop."),
-        )
-        self.declare_parameter(
-            "step_period_s",
-            0.0,
-            ParameterDescriptor(description="Minimum seconds per step (0.1 = 10 Hz); 0 steps as fast as answers come."),
-        )
-        self.declare_parameter(
-            "start_timeout_s",
-            30.0,
-            ParameterDescriptor(description="Seconds to wait for every robot's agent to connect before episode 0."),
-        )
-        self.declare_parameter(
-            "recorders",
-            0,
-            ParameterDescriptor(
-                description="Recorders that must be subscribed to every robot's observation and action topic and to "
-                "/episode before episode 0, so a bag holds the first step (the team launcher sets 1 with a recorder)."
-            ),
-        )
-        self.declare_parameter("trace_file", "", ParameterDescriptor(description="JSON-lines trace of every step."))
-        self.declare_parameter("summary_file", "", ParameterDescriptor(description="Write the exit summary as JSON."))
+        declare_parameters(self, PARAMETERS)
         self.scenario_name = str(self.get_parameter("scenario").value)
         self.core = SkirmishCore(load_scenario(self.scenario_name), num_worlds=1)
         self.spec = self.core.spec
@@ -315,7 +307,11 @@ class SimNode(Node):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run sim_node sim`` and ``python -m sim_node.ros.sim_node``."""
-    rclpy.init(args=list(args) if args is not None else sys.argv)
+    argv = list(args) if args is not None else sys.argv
+    if wants_help(argv):
+        print(help_text("ros2 run sim_node sim", __doc__.split("\n\n")[0], PARAMETERS))
+        return 0
+    rclpy.init(args=argv)
     node = SimNode()
     exit_code = 0
     try:

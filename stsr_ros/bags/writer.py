@@ -9,6 +9,8 @@ file (the chunks are complete; only the summary and footer are missing, which ``
 
 from __future__ import annotations
 
+import os
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -28,6 +30,15 @@ __all__ = ["STORAGE_PLUGINS", "FlushingWriter", "TeamBagWriter"]
 
 STORAGE_PLUGINS = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 """Storage names as ``ros2 bag record -s`` takes them."""
+
+
+ROS_DISTRO = os.environ.get("ROS_DISTRO") or "jazzy"
+"""``ros_distro`` of the bags' metadata."""
+
+
+def _with_ros_distro(metadata_yaml: str) -> str:
+    # rosbags' metadata ends its rosbag2_bagfile_information map with exactly one `ros_distro: rosbags` line.
+    return re.sub(r"^(\s*ros_distro:) rosbags$", rf"\1 {ROS_DISTRO}", metadata_yaml, count=1, flags=re.M)
 
 
 class _FlushingSqlite3Writer(Sqlite3Writer):
@@ -58,6 +69,25 @@ class FlushingWriter(Writer):
     def flush(self) -> None:
         if self.storage is not None:
             self.storage.flush()  # type: ignore[attr-defined]
+
+    def close(self) -> None:
+        """Close as rosbags does, with ``ros_distro`` set as rosbag2 sets it (rosbags writes ``rosbags`` there).
+
+        rosbags already writes every other field of rosbag2's version 9 metadata. ``ros2 bag record`` takes
+        ``ros_distro`` from ``$ROS_DISTRO``; the messages here are Jazzy's, so it is ``jazzy`` when that is unset. Both
+        copies get it: ``metadata.yaml`` and, in an mcap file, the ``rosbag2`` metadata record.
+        """
+        storage = self.storage
+        if storage is not None:
+            close_storage = storage.close
+
+            def close_with_distro(version: int, metadata: str) -> None:
+                close_storage(version, _with_ros_distro(metadata))
+
+            storage.close = close_with_distro  # type: ignore[method-assign]
+        super().close()
+        if storage is not None:
+            self.metapath.write_text(_with_ros_distro(self.metapath.read_text("utf8")), "utf8")
 
 
 class TeamBagWriter:

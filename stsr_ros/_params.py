@@ -1,0 +1,96 @@
+"""One definition of a ROS node's parameters, read both by its ``declare_parameter`` calls and by its ``--help``.
+
+A node module keeps a module-level tuple of :class:`ParameterSpec` and declares it with :func:`declare_parameters`;
+its ``main()`` answers ``--help``/``-h`` with :func:`help_text` before ``rclpy.init``, so asking for help never starts
+ROS (no context, no DDS participant) and the defaults shown are the ones the node declares::
+
+    PARAMETERS = (ParameterSpec("policy", "", "Export directory."), ...)
+
+    def main(args=None):
+        argv = list(args) if args is not None else sys.argv
+        if wants_help(argv):
+            print(help_text("ros2 run stsr_ros agent", __doc__, PARAMETERS))
+            return 0
+        rclpy.init(args=argv)
+
+This module imports nothing of ROS at import time (``rcl_interfaces`` only inside :func:`declare_parameters`).
+"""
+
+from __future__ import annotations
+
+import textwrap
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+__all__ = ["HELP_FLAGS", "ParameterSpec", "ParameterValue", "declare_parameters", "help_text", "wants_help"]
+
+ParameterValue = bool | int | float | str | list[str]
+HELP_FLAGS = ("-h", "--help")
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """A ROS parameter: its name, its default (which also fixes its type) and what it means."""
+
+    name: str
+    default: ParameterValue
+    description: str
+
+
+class _DeclaringNode(Protocol):
+    def declare_parameter(self, name: str, value: ParameterValue, descriptor: object) -> object: ...
+
+
+def declare_parameters(node: _DeclaringNode, parameters: Sequence[ParameterSpec]) -> None:
+    """Declare every parameter on ``node`` with its default and its description as the descriptor."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    for parameter in parameters:
+        descriptor = ParameterDescriptor(description=parameter.description)
+        node.declare_parameter(parameter.name, parameter.default, descriptor)
+
+
+def wants_help(argv: Sequence[str]) -> bool:
+    """Whether ``-h`` or ``--help`` is among the node's own arguments (outside a ``--ros-args ... --`` section)."""
+    in_ros_args = False
+    for argument in argv[1:]:
+        if argument == "--ros-args":
+            in_ros_args = True
+        elif argument == "--" and in_ros_args:
+            in_ros_args = False
+        elif not in_ros_args and argument in HELP_FLAGS:
+            return True
+    return False
+
+
+def _shown(value: ParameterValue) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"  # as ROS writes it on the command line
+    if isinstance(value, str):
+        return repr(value) if value == "" else value
+    if isinstance(value, list):
+        return "[" + ", ".join(repr(item) for item in value) + "]"
+    return str(value)
+
+
+def _type_name(value: ParameterValue) -> str:
+    if isinstance(value, list):
+        return "string[]"
+    return {bool: "bool", int: "int", float: "double", str: "string"}[type(value)]
+
+
+def help_text(program: str, summary: str, parameters: Sequence[ParameterSpec], width: int = 100) -> str:
+    """The ``--help`` page: usage, the summary, then every parameter as ``name (type, default ...): meaning``."""
+    lines = [
+        f"usage: {program} [--ros-args -p NAME:=VALUE ... -r __ns:=/NAMESPACE]",
+        "",
+        summary.strip(),
+        "",
+        "parameters (set with --ros-args -p NAME:=VALUE):",
+    ]
+    for parameter in parameters:
+        head = f"  {parameter.name} ({_type_name(parameter.default)}, default {_shown(parameter.default)})"
+        lines.append(head)
+        lines += textwrap.wrap(parameter.description, width=width, initial_indent="      ", subsequent_indent="      ")
+    return "\n".join(lines)
