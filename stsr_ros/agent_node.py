@@ -38,7 +38,7 @@ from stsr_ros.export_manifest import ExportManifest
 from stsr_ros.policy_runtime import TypePolicyRuntime
 from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS
 
-__all__ = ["AgentNode", "main"]
+__all__ = ["AWAITING_CONFIGURE", "PARAMETERS", "AgentNode", "main"]
 
 # Counters always present on the diagnostics topic, so a monitor sees zeros rather than missing names.
 COUNTER_NAMES = (
@@ -69,6 +69,9 @@ PARAMETERS = (
     ParameterSpec("log_throttle_s", 5.0, "At most one log line per fault kind in this many seconds."),
     ParameterSpec("intra_op_threads", 1, "onnxruntime intra-op threads (1 is fastest for one small policy)."),
 )
+
+# Logged at start-up with autostart false, once the node (and its lifecycle services) exists.
+AWAITING_CONFIGURE = "autostart is false: waiting for a lifecycle manager to configure this node"
 
 
 class AgentNode(LifecycleNode):
@@ -269,6 +272,8 @@ def main(args: Sequence[str] | None = None) -> int:
                 exit_code = 2  # no identity: the node could not even join the team in fallback mode
             else:
                 node.trigger_activate()
+        else:
+            node.get_logger().info(AWAITING_CONFIGURE)  # team.launch.py configures the node on this line
         if exit_code == 0:
             rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -9,10 +9,14 @@ simulator (its exit shuts the launch down) and the ``stsr_ros recorder`` when as
 for its subscriptions before episode 0).
 
 Each agent is a launch_ros ``LifecycleNode`` with ``autostart:=false``, driven by lifecycle events as ros2/demos'
-lifecycle launch does: when its process starts (also after a respawn) a ``ChangeState`` event asks it to
-*configure*, and when it reaches *inactive* from *configuring* an ``OnStateTransition`` handler asks it to
-*activate*. A hand-made ``ros2 lifecycle set ... deactivate`` is left alone (that reaches inactive from
-deactivating).
+lifecycle launch does: once its process is up (it logs ``AWAITING_CONFIGURE`` when its lifecycle services exist; also
+after a respawn) a ``ChangeState`` event asks it to *configure*, and when it reaches *inactive* from *configuring* an
+``OnStateTransition`` handler asks it to *activate*. A hand-made ``ros2 lifecycle set ... deactivate`` is left alone
+(that reaches inactive from deactivating). Why not at process start: after a respawn the killed process's
+``change_state`` service stays in the graph until its DDS lease ends, so launch_ros sends the request at once and it
+reaches only the dead server (seen in a test: the respawned agent was never configured). The new process's line
+comes once its own server exists, and a respawn is configured ``RESPAWN_CONFIGURE_DELAY_S`` after it, once
+discovery has matched the new server.
 """
 
 from __future__ import annotations
@@ -20,17 +24,28 @@ from __future__ import annotations
 from pathlib import Path
 
 from launch import LaunchContext, LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, OpaqueFunction, RegisterEventHandler
-from launch.event_handlers import OnProcessExit, OnProcessStart
+from launch.actions import (
+    DeclareLaunchArgument,
+    EmitEvent,
+    LogInfo,
+    OpaqueFunction,
+    RegisterEventHandler,
+    TimerAction,
+)
+from launch.event_handlers import OnProcessExit, OnProcessIO
 from launch.events import Shutdown, matches_action
+from launch.events.process import ProcessIO
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
 
+from stsr_ros.agent_node import AWAITING_CONFIGURE
 from stsr_ros.export_manifest import ExportManifest
 from stsr_ros.team import team_members
+
+RESPAWN_CONFIGURE_DELAY_S = 2.0
 
 ARGUMENTS = {
     "export": ("", "export directory written by `python -m stsr_train export`"),
@@ -46,15 +61,33 @@ ARGUMENTS = {
 
 
 def _lifecycle_handlers(agent: LifecycleNode, agent_id: str) -> list[object]:
-    """Configure the agent whenever its process starts, activate it once configured."""
+    """Configure the agent whenever its process is up, activate it once configured."""
     configure = EmitEvent(
         event=ChangeState(lifecycle_node_matcher=matches_action(agent), transition_id=Transition.TRANSITION_CONFIGURE)
     )
     activate = EmitEvent(
         event=ChangeState(lifecycle_node_matcher=matches_action(agent), transition_id=Transition.TRANSITION_ACTIVATE)
     )
+    starts = 0
+
+    def configure_when_up(event: ProcessIO) -> list[object] | None:
+        nonlocal starts
+        if AWAITING_CONFIGURE.encode() not in event.text:
+            return None
+        starts += 1
+        if starts == 1:
+            return [LogInfo(msg=f"agent {agent_id!r} is up; configuring"), configure]
+        # A respawn: the killed process's change_state server stays in the graph until its DDS lease ends, so the
+        # request is sent at once, and it reaches only the servers matched by then. Give the new one time to match.
+        return [
+            LogInfo(msg=f"agent {agent_id!r} is up again; configuring in {RESPAWN_CONFIGURE_DELAY_S} s"),
+            TimerAction(period=RESPAWN_CONFIGURE_DELAY_S, actions=[configure]),
+        ]
+
     return [
-        RegisterEventHandler(OnProcessStart(target_action=agent, on_start=[configure])),
+        RegisterEventHandler(
+            OnProcessIO(target_action=agent, on_stdout=configure_when_up, on_stderr=configure_when_up)
+        ),
         RegisterEventHandler(
             OnStateTransition(
                 target_lifecycle_node=agent,

@@ -10,16 +10,17 @@ ros2 daemon outlives a test.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import pytest
 import torch
@@ -121,6 +122,18 @@ def _run(ros2_cli: Ros2Cli, *args: str, timeout: float = 60.0) -> subprocess.Com
     )  # fmt: skip
 
 
+def _run_until(
+    ros2_cli: Ros2Cli, accept: Callable[[subprocess.CompletedProcess[str]], bool], *args: str, timeout: float = 60.0
+) -> subprocess.CompletedProcess[str]:
+    """Run a ros2 command again until ``accept`` takes its result or ``timeout`` passes; the last result."""
+    deadline = time.monotonic() + timeout
+    while True:
+        done = _run(ros2_cli, *args, timeout=timeout)
+        if accept(done) or time.monotonic() > deadline:
+            return done
+        time.sleep(0.5)
+
+
 def _node_parameters(module: str) -> tuple[ParameterSpec, ...]:
     imported = __import__(module, fromlist=["PARAMETERS"])
     return tuple(imported.PARAMETERS)
@@ -190,15 +203,23 @@ def test_ros2_run_agents_and_sim_for_real(
     ]
     sim = processes.start(
         "sim",
-        ros2_cli.argv("run", "sim_node", "sim", "--ros-args", "-p", f"scenario:={SCENARIO}", "-p", "episodes:=3",
+        ros2_cli.argv("run", "sim_node", "sim", "--ros-args", "-p", f"scenario:={SCENARIO}", "-p", "episodes:=5",
                       "-p", "step_period_s:=0.05", "-p", "step_timeout_s:=5.0", "-p", "start_timeout_s:=60.0",
                       "-p", f"summary_file:={summary}"),
         env=env,
     )  # fmt: skip
 
-    state = _run(ros2_cli, "lifecycle", "get", "/zealot_0/agent", "--no-daemon", timeout=60.0)
+    # The agents take a moment to start, and without a daemon each CLI call discovers the graph itself during
+    # --spin-time: retry until the answer comes (bounded), then check it.
+    state = _run_until(ros2_cli, lambda done: done.returncode == 0,
+                       "lifecycle", "get", "/zealot_0/agent", "--no-daemon", "--spin-time", "2")  # fmt: skip
     assert state.returncode == 0, state.stdout + state.stderr + agents[1].output()
     assert state.stdout.strip() == "active [3]", state.stdout
+
+    expected_nodes = {"/stalker_0/agent", "/zealot_0/agent", "/sim"}
+    nodes = _run_until(ros2_cli, lambda done: expected_nodes <= set(done.stdout.split()),
+                       "node", "list", "--no-daemon", "--spin-time", "2")  # fmt: skip
+    assert expected_nodes <= set(nodes.stdout.split()), nodes.stdout + nodes.stderr
 
     echo = _run(ros2_cli, "topic", "echo", "--once", "--no-daemon", "/stalker_0/observation",
                 "stsr_msgs/msg/AgentObservation", timeout=60.0)
@@ -209,7 +230,7 @@ def test_ros2_run_agents_and_sim_for_real(
 
     assert sim.wait(180.0) == 0, sim.output()
     report = json.loads(summary.read_text())
-    assert report["episodes"] == 3, report
+    assert report["episodes"] == 5, report
     # Every step answered by the two `ros2 run` agents (the 5 s step timeout absorbs a loaded machine's stalls).
     assert report["missing_actions"] == 0, report
     assert report["fallback_actions"] == 0, report
@@ -217,45 +238,65 @@ def test_ros2_run_agents_and_sim_for_real(
         assert agent.popen.poll() is None, agent.output()  # still serving after the simulator left
 
 
-def test_ros2_launch_team_with_sim_runs_to_the_end(ros2_cli: Ros2Cli, export_dir: Path, tmp_path: Path) -> None:
+def _launch(processes: Processes, ros2_cli: Ros2Cli, export_dir: Path, *arguments: str) -> StartedProcess:
+    return processes.start(
+        "launch",
+        ros2_cli.argv("launch", "stsr_ros", "team.launch.py", f"export:={export_dir}", "with_sim:=true", *arguments),
+        env=ros2_cli.env(dict(os.environ)),
+    )
+
+
+def _text(process: StartedProcess) -> str:
+    return process.stdout() + process.stderr()
+
+
+def _sim_report(process: StartedProcess) -> dict[str, Any]:
+    summary = re.search(r"sim summary: (\{.*\})", _text(process))
+    assert summary is not None, process.output()
+    report: dict[str, Any] = json.loads(summary.group(1))
+    return report
+
+
+def test_ros2_launch_team_with_sim_runs_to_the_end(processes: Processes, ros2_cli: Ros2Cli, export_dir: Path) -> None:
     """`ros2 launch stsr_ros team.launch.py ... with_sim:=true`: lifecycle events bring every agent up, the
     simulator runs its episode against them and its exit ends the launch."""
-    log = tmp_path / "launch.log"
-    with log.open("w") as out:
-        launch = subprocess.Popen(
-            ros2_cli.argv("launch", "stsr_ros", "team.launch.py", f"export:={export_dir}", "with_sim:=true",
-                          "episodes:=1", "step_period_s:=0.02", "step_timeout_s:=5.0"),
-            stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=ros2_cli.env(dict(os.environ)),
-            start_new_session=True,
-        )  # fmt: skip
-        try:
-            code = launch.wait(timeout=240.0)
-        except subprocess.TimeoutExpired:
-            code = None
-        finally:
-            _kill_group(launch)
-    text = log.read_text(errors="replace")
-    assert code == 0, text
-    summary = re.search(r"sim summary: (\{.*\})", text)
-    assert summary is not None, text
-    report = json.loads(summary.group(1))
+    launch = _launch(processes, ros2_cli, export_dir, "episodes:=1", "step_period_s:=0.02", "step_timeout_s:=5.0")
+    assert launch.wait(240.0) == 0, launch.output()
+    report = _sim_report(launch)
     assert report["episodes"] == 1, report
     assert report["missing_actions"] == 0, report
+    text = _text(launch)
     for agent in AGENTS:
         # Configured by the ChangeState event, activated by the OnStateTransition handler: not by autostart.
-        assert f"agent {agent!r} configured; activating" in text, text
-        assert re.search(rf"\[{agent}\.agent\]: agent {agent!r}: type", text) or f"agent {agent!r}: type" in text
+        assert text.count(f"agent {agent!r} configured; activating") == 1, text
+        assert f"agent {agent!r}: type {agent.split('_')[0]!r} policy from" in text, text
 
 
-def _kill_group(popen: subprocess.Popen[bytes]) -> None:
-    import signal
+def _agent_pid(session: int, agent: str) -> int | None:
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            argv = (proc / "cmdline").read_bytes().split(b"\0")
+            in_session = os.getsid(int(proc.name)) == session
+        except (FileNotFoundError, ProcessLookupError, PermissionError):
+            continue
+        if in_session and f"__ns:=/{agent}".encode() in argv and b"--ros-args" in argv:
+            return int(proc.name)
+    return None
 
-    for signum in (signal.SIGINT, signal.SIGKILL):
-        if popen.poll() is None:
-            try:
-                os.killpg(popen.pid, signum)
-                popen.wait(timeout=10.0)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                pass
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(popen.pid, signal.SIGKILL)  # nodes left in the group
+
+def test_ros2_launch_configures_a_respawned_agent_again(
+    processes: Processes, ros2_cli: Ros2Cli, export_dir: Path
+) -> None:
+    launch = _launch(processes, ros2_cli, export_dir, "episodes:=5", "step_period_s:=0.05", "step_timeout_s:=0.5")
+    activated = "agent 'zealot_0' configured; activating"
+    _wait_for(lambda: activated in _text(launch) and "episode 0 (seed" in _text(launch), 120.0, "episode 0", launch)
+    victim = _agent_pid(launch.popen.pid, "zealot_0")
+    assert victim is not None, launch.output()
+    os.kill(victim, signal.SIGKILL)
+    _wait_for(lambda: _text(launch).count(activated) == 2, 60.0, "the respawned agent's activation", launch)
+    assert launch.wait(240.0) == 0, launch.output()
+    report = _sim_report(launch)
+    assert report["episodes"] == 5, report
+    assert report["missing_actions"] > 0, report  # the agent was really gone for a while
