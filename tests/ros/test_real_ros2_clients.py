@@ -41,11 +41,10 @@ AGENTS = ("stalker_0", "zealot_0")
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
-def ros2_clients_dir() -> Path | None:
+def ros2_clients_dir() -> Path:
     """The shared folder with the clients' sources: ``$STSR_ROS2_CLIENTS``, else ``../shared/ros2-clients``."""
     given = os.environ.get("STSR_ROS2_CLIENTS")
-    folder = Path(given) if given else REPO_ROOT.parent / "shared" / "ros2-clients"
-    return folder if (folder / "install.sh").is_file() else None
+    return Path(given) if given else REPO_ROOT.parent / "shared" / "ros2-clients"
 
 
 @dataclass(frozen=True)
@@ -65,10 +64,11 @@ class Ros2Cli:
 @pytest.fixture(scope="session")
 def ros2_cli(tmp_path_factory: pytest.TempPathFactory) -> Ros2Cli:
     folder = ros2_clients_dir()
-    if folder is None:
+    if not (folder / "install.sh").is_file():
         pytest.skip(
-            "no ROS 2 client sources: neither $STSR_ROS2_CLIENTS nor ../shared/ros2-clients holds install.sh "
-            "(tests/unit/test_packaging_ros_run.py checks `ros2 run` resolution without them)"
+            f"no ROS 2 client sources: {str(folder)!r} (from $STSR_ROS2_CLIENTS, else ../shared/ros2-clients beside "
+            "the checkout) holds no install.sh; tests/unit/test_packaging_ros_run.py checks `ros2 run` resolution "
+            "without them"
         )
     target = tmp_path_factory.mktemp("ros2-clients")
     done = subprocess.run(
