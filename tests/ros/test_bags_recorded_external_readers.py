@@ -1,6 +1,7 @@
-"""A bag recorded by the recorder node from real DDS traffic, read back by the mcap library's own ROS 2 decoder
-(``mcap`` + ``mcap-ros2-support``) and compared field by field with what a publisher process sent; the metadata's
-``type_description_hash`` of each topic is the one rclpy reports for the publisher's type."""
+"""A bag recorded by the recorder node from real DDS traffic, read back by another reader (mcap: the mcap library's
+own ROS 2 decoder, ``mcap`` + ``mcap-ros2-support``; sqlite3: rosbags' ``AnyReader``) and compared field by field
+with what a publisher process sent; the metadata's ``type_description_hash`` of each topic is the one rclpy reports
+for the publisher's type."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from rosbags.highlevel import AnyReader
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(180)]
 
@@ -76,10 +78,10 @@ time.sleep(1.0)
 """
 
 
-def _decoded_fields(message: Any) -> dict[str, Any]:
+def _decoded_fields(message: Any, names: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {"sec": message.header.stamp.sec, "nanosec": message.header.stamp.nanosec,
                            "frame_id": message.header.frame_id}  # fmt: skip
-    for name in message.__slots__:  # the fields of mcap_ros2's message classes, in definition order
+    for name in names:
         if name != "header":
             value = getattr(message, name)
             out[name] = [v.item() if isinstance(v, np.generic) else v for v in value] if isinstance(
@@ -87,11 +89,15 @@ def _decoded_fields(message: Any) -> dict[str, Any]:
     return out
 
 
-def test_recorded_mcap_bag_decodes_field_by_field_with_the_mcap_library(tmp_path: Path, ros_domain: Any) -> None:
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_recorded_bag_decodes_field_by_field_with_another_reader(
+    tmp_path: Path, ros_domain: Any, storage: str
+) -> None:
     bag = tmp_path / "bag"
     env = ros_domain.env()
     recorder = subprocess.Popen(
-        [sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", "-p", f"output:={bag}", "-p", "storage:=mcap"],
+        [sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", "-p", f"output:={bag}",
+         "-p", f"storage:={storage}"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     try:
@@ -112,10 +118,18 @@ def test_recorded_mcap_bag_decodes_field_by_field_with_the_mcap_library(tmp_path
         published.setdefault(line["topic"], []).append(line["fields"])
 
     decoded: dict[str, list[dict[str, Any]]] = {}
-    with next(bag.glob("*.mcap")).open("rb") as stream:
-        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        for _, channel, _, message in reader.iter_decoded_messages(log_time_order=True):
-            decoded.setdefault(channel.topic, []).append(_decoded_fields(message))
+    if storage == "mcap":
+        with next(bag.glob("*.mcap")).open("rb") as stream:
+            reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+            for _, channel, _, message in reader.iter_decoded_messages(log_time_order=True):
+                # __slots__: the fields of mcap_ros2's message classes, in definition order
+                decoded.setdefault(channel.topic, []).append(_decoded_fields(message, list(message.__slots__)))
+    else:
+        with AnyReader([bag]) as any_reader:
+            for connection, _, raw in any_reader.messages():
+                message = any_reader.deserialize(raw, connection.msgtype)
+                names = [name for name in message.__dataclass_fields__ if name != "__msgtype__"]
+                decoded.setdefault(connection.topic, []).append(_decoded_fields(message, names))
 
     for topic in RELIABLE_TOPICS:
         assert decoded.get(topic) == published[topic], topic  # every message, every field, in order
