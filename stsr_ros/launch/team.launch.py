@@ -7,6 +7,16 @@ The same processes as the launcher: the robots come from ``stsr_ros.team.team_me
 robot in its namespace, respawned when it exits, like the launcher's supervision), plus the ``sim_node sim``
 simulator (its exit shuts the launch down) and the ``stsr_ros recorder`` when asked for (the simulator then waits
 for its subscriptions before episode 0).
+
+Each agent is a launch_ros ``LifecycleNode`` with ``autostart:=false``, driven by lifecycle events as ros2/demos'
+lifecycle launch does: once its process is up (it logs ``AWAITING_CONFIGURE`` when its lifecycle services exist; also
+after a respawn) a ``ChangeState`` event asks it to *configure*, and when it reaches *inactive* from *configuring* an
+``OnStateTransition`` handler asks it to *activate*. A hand-made ``ros2 lifecycle set ... deactivate`` is left alone
+(that reaches inactive from deactivating). Why not at process start: after a respawn the killed process's
+``change_state`` service stays in the graph until its DDS lease ends, so launch_ros sends the request at once and it
+reaches only the dead server (seen in a test: the respawned agent was never configured). The new process's line
+comes once its own server exists, and a respawn is configured ``RESPAWN_CONFIGURE_DELAY_S`` after it, once
+discovery has matched the new server.
 """
 
 from __future__ import annotations
@@ -14,14 +24,28 @@ from __future__ import annotations
 from pathlib import Path
 
 from launch import LaunchContext, LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
-from launch.event_handlers import OnProcessExit
-from launch.events import Shutdown
+from launch.actions import (
+    DeclareLaunchArgument,
+    EmitEvent,
+    LogInfo,
+    OpaqueFunction,
+    RegisterEventHandler,
+    TimerAction,
+)
+from launch.event_handlers import OnProcessExit, OnProcessIO
+from launch.events import Shutdown, matches_action
+from launch.events.process import ProcessIO
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
+from launch_ros.actions import LifecycleNode, Node
+from launch_ros.event_handlers import OnStateTransition
+from launch_ros.events.lifecycle import ChangeState
+from lifecycle_msgs.msg import Transition
 
+from stsr_ros.agent_node import AWAITING_CONFIGURE
 from stsr_ros.export_manifest import ExportManifest
 from stsr_ros.team import team_members
+
+RESPAWN_CONFIGURE_DELAY_S = 2.0
 
 ARGUMENTS = {
     "export": ("", "export directory written by `python -m stsr_train export`"),
@@ -36,23 +60,69 @@ ARGUMENTS = {
 }
 
 
+def _lifecycle_handlers(agent: LifecycleNode, agent_id: str) -> list[object]:
+    """Configure the agent whenever its process is up, activate it once configured."""
+    configure = EmitEvent(
+        event=ChangeState(lifecycle_node_matcher=matches_action(agent), transition_id=Transition.TRANSITION_CONFIGURE)
+    )
+    activate = EmitEvent(
+        event=ChangeState(lifecycle_node_matcher=matches_action(agent), transition_id=Transition.TRANSITION_ACTIVATE)
+    )
+    starts = 0
+
+    def configure_when_up(event: ProcessIO) -> list[object] | None:
+        nonlocal starts
+        if AWAITING_CONFIGURE.encode() not in event.text:
+            return None
+        starts += 1
+        if starts == 1:
+            return [LogInfo(msg=f"agent {agent_id!r} is up; configuring"), configure]
+        # A respawn: the killed process's change_state server stays in the graph until its DDS lease ends, so the
+        # request is sent at once, and it reaches only the servers matched by then. Give the new one time to match.
+        return [
+            LogInfo(msg=f"agent {agent_id!r} is up again; configuring in {RESPAWN_CONFIGURE_DELAY_S} s"),
+            TimerAction(period=RESPAWN_CONFIGURE_DELAY_S, actions=[configure]),
+        ]
+
+    return [
+        RegisterEventHandler(
+            OnProcessIO(target_action=agent, on_stdout=configure_when_up, on_stderr=configure_when_up)
+        ),
+        RegisterEventHandler(
+            OnStateTransition(
+                target_lifecycle_node=agent,
+                start_state="configuring",
+                goal_state="inactive",
+                entities=[LogInfo(msg=f"agent {agent_id!r} configured; activating"), activate],
+            )
+        ),
+    ]
+
+
 def _team(context: LaunchContext) -> list[object]:
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     export_dir = Path(value["export"]).resolve()
     scenario = value["scenario"] or ExportManifest.read(export_dir).scenario
-    actions: list[object] = [
-        Node(
+    actions: list[object] = []
+    for member in team_members(export_dir, scenario):
+        agent = LifecycleNode(
             package="stsr_ros",
             executable="agent",
             namespace=member.agent_id,
             name="agent",
-            parameters=[{"policy": str(export_dir), "agent_type": member.agent_type, "agent_id": member.agent_id}],
+            parameters=[
+                {
+                    "policy": str(export_dir),
+                    "agent_type": member.agent_type,
+                    "agent_id": member.agent_id,
+                    "autostart": False,
+                }
+            ],
             respawn=True,
             respawn_delay=1.0,
             output="screen",
         )
-        for member in team_members(export_dir, scenario)
-    ]
+        actions += [agent, *_lifecycle_handlers(agent, member.agent_id)]
     if value["with_recorder"]:
         actions.append(Node(package="stsr_ros", executable="recorder", parameters=[{"output": value["with_recorder"]}]))
     if value["with_sim"].lower() == "true":
