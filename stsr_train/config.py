@@ -26,6 +26,7 @@ __all__ = [
     "IntrinsicConfig",
     "LearnerConfig",
     "NetworkConfig",
+    "NormalizationConfig",
     "TrainConfig",
     "apply_preset",
     "config_from_dict",
@@ -104,6 +105,23 @@ class IntrinsicConfig:
     """r_e is divided by its running mean and clipped to [0, novelty_clip] so that it stays bounded."""
     novelty_momentum: float = 0.99
     """Momentum of the running mean that normalises r_e."""
+    relative_to_reward: bool = True
+    """Coefficients are shares of the scaled extrinsic reward's mean |r| per step (0.05 = a 5 % exploration bonus);
+    off: absolute weights as in the paper's Eq. 4."""
+
+
+@dataclass
+class NormalizationConfig:
+    """What puts the env's reward and inputs on a known scale, for every method alike (docs/METHOD.md)."""
+
+    scale_reward: bool = True
+    """Divide the extrinsic reward by the running std of the discounted return before the TD target (and Eq. 1)."""
+    observations: bool = True
+    """Per-type running normalisation of observations; the statistics are frozen into the exported graphs."""
+    state: bool = True
+    """Running normalisation of the global state the mixer (and its hypernetworks) read."""
+    clip: float = 10.0
+    """Normalised observations and states are clipped to [-clip, clip]."""
 
 
 @dataclass
@@ -134,6 +152,11 @@ class LearnerConfig:
     """Learner updates after each batched rollout of `num_worlds` episodes (default: one per 8 episodes)."""
     explode_threshold: float = 1e6
     """A TD loss or gradient norm above this (or NaN) stops training with TrainingDivergedError."""
+    q_check_ratio: float = 10.0
+    """Warn once (log line + metrics.csv q_warning) when mean |Q_tot| and the batch's mean |observed discounted
+    return| differ by more than this factor."""
+    q_check_after_steps: int = 50_000
+    """Env steps of warm-up before the Q check applies (Q starts near zero; the returns do not)."""
 
 
 @dataclass
@@ -198,6 +221,8 @@ class TrainConfig:
     """Forward model (STSR only)."""
     intrinsic: IntrinsicConfig = field(default_factory=IntrinsicConfig)
     """Intrinsic rewards (STSR only)."""
+    normalization: NormalizationConfig = field(default_factory=NormalizationConfig)
+    """Reward scaling and input normalisation (every method)."""
 
     # ----- what the method means, derived from method + ablations -----
     @property
@@ -311,6 +336,8 @@ class TrainConfig:
             ("learner.grad_clip", self.learner.grad_clip),
             ("learner.explode_threshold", self.learner.explode_threshold),
             ("intrinsic.novelty_clip", self.intrinsic.novelty_clip),
+            ("normalization.clip", self.normalization.clip),
+            ("learner.q_check_ratio", self.learner.q_check_ratio),
         ):
             if not fvalue > 0:
                 raise ConfigError(f"{name}={fvalue!r} must be > 0")
@@ -323,6 +350,8 @@ class TrainConfig:
         ):
             if fvalue < 0:
                 raise ConfigError(f"{name}={fvalue!r} must be >= 0")
+        if self.learner.q_check_after_steps < 0:
+            raise ConfigError(f"learner.q_check_after_steps={self.learner.q_check_after_steps!r} must be >= 0")
         if self.exploration.epsilon_anneal_steps < 0:
             raise ConfigError(
                 f"exploration.epsilon_anneal_steps={self.exploration.epsilon_anneal_steps!r} must be >= 0"

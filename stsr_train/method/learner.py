@@ -1,12 +1,15 @@
 """The learner: every method's networks, and the STSR training step (`Learner.train_step`) in one function.
 
 Baselines are the same step with parts switched off by configuration: no forward model and no intrinsic rewards
-(QMIX, VDN, IQL, independent), a VDN sum or no mixer at all (IQL).
+(QMIX, VDN, IQL, independent), a VDN sum or no mixer at all (IQL). Reward scaling and input normalisation
+(`TrainConfig.normalization`) are the same for every method: the trainer feeds each rollout to `observe`.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
+import logging
 import math
 from collections.abc import Iterator
 
@@ -22,12 +25,17 @@ from stsr_train.method.forward_model import ForwardModel, Transitions
 from stsr_train.method.intrinsic import NoveltyNormalizer, compute_intrinsic_rewards
 from stsr_train.method.mixers import Mixer, build_mixer
 from stsr_train.method.networks import AgentNetwork
-from stsr_train.method.replay_buffer import EpisodeBatch, EpisodeBuffer
+from stsr_train.method.normalizers import InputNormalizer, RewardScaler
+from stsr_train.method.replay_buffer import EpisodeArrays, EpisodeBatch, EpisodeBuffer
 from stsr_train.method.schedules import intrinsic_coef_at
 
 __all__ = ["Learner", "td_lambda_targets"]
 
 _MASKED_Q = -1e9
+# floor of the |Q| vs |return| comparison, in units of the TD target (scale-free with normalization.scale_reward):
+# keeps a batch with returns of ~0 from counting as an infinite mismatch
+_Q_CHECK_FLOOR = 0.01
+_log = logging.getLogger(__name__)
 
 
 def td_lambda_targets(
@@ -67,7 +75,17 @@ class Learner:
     def __init__(self, spec: TeamSpec, config: TrainConfig) -> None:
         self.spec = spec
         self.config = config
-        self.agent = AgentNetwork(spec, config.layout, config.share_trunk, config.network)
+        norm = config.normalization
+        self.agent = AgentNetwork(
+            spec,
+            config.layout,
+            config.share_trunk,
+            config.network,
+            normalize_observations=norm.observations,
+            clip=norm.clip,
+        )
+        self.state_normalizer = InputNormalizer(spec.state_size, enabled=norm.state, clip=norm.clip)
+        self.reward_scaler = RewardScaler(config.learner.gamma, norm.scale_reward)
         self.mixer: Mixer | None = build_mixer(
             config.mixer,
             spec.n_agents,
@@ -84,10 +102,12 @@ class Learner:
             else None
         )
         self.target_agent = copy.deepcopy(self.agent)
+        self.target_agent.obs_normalizers = self.agent.obs_normalizers  # one set of statistics for both
         self.target_mixer = copy.deepcopy(self.mixer)
         self.optimizer = self._make_optimizer()
         self.novelty = NoveltyNormalizer(config.intrinsic.novelty_momentum, config.intrinsic.novelty_clip)
         self.updates = 0
+        self.q_warned = False
 
     # ----- parameters -----
     def representation_parameters(self) -> Iterator[nn.Parameter]:
@@ -110,7 +130,11 @@ class Learner:
 
     def modules(self) -> dict[str, nn.Module]:
         """Every module whose state a checkpoint holds."""
-        out: dict[str, nn.Module] = {"agent": self.agent, "target_agent": self.target_agent}
+        out: dict[str, nn.Module] = {
+            "agent": self.agent,
+            "target_agent": self.target_agent,
+            "state_normalizer": self.state_normalizer,
+        }
         if self.mixer is not None and self.target_mixer is not None:
             out["mixer"], out["target_mixer"] = self.mixer, self.target_mixer
         if self.forward_model is not None:
@@ -122,6 +146,30 @@ class Learner:
         if self.forward_model_optimizer is not None:
             out["forward_model_optimizer"] = self.forward_model_optimizer
         return out
+
+    # ----- reward and input statistics (every method) -----
+    def observe(self, episodes: EpisodeArrays) -> None:
+        """Update the reward scale and the observation/state statistics with a training rollout's episodes.
+
+        Observations count where the step was played and the agent acts (not dead); the state where played.
+        """
+        filled = episodes.filled
+        self.reward_scaler.update(episodes.reward, filled)
+        played_obs = {name: obs[:, :-1] for name, obs in episodes.obs.items()}
+        for t in self.spec.types:
+            avail = episodes.avail[t.name][:, :-1]
+            acts = avail[..., 1:].any(axis=-1) if t.n_actions > 1 else avail[..., 0]
+            self.agent.obs_normalizer(t.name).update(played_obs[t.name][acts & filled[:, :, None]])
+        self.state_normalizer.update(episodes.state[:, :-1][filled])
+
+    def scaled_reward(self, batch: EpisodeBatch) -> torch.Tensor:
+        """The extrinsic reward on the known scale: r / std(discounted return) (r unchanged when scaling is off)."""
+        return batch.reward / self.reward_scaler.scale
+
+    def _model_batch(self, batch: EpisodeBatch) -> EpisodeBatch:
+        """The batch as the forward model sees it: normalised observations and the scaled reward (Eq. 1)."""
+        obs = {name: self.agent.obs_normalizers[name](o) for name, o in batch.obs.items()}
+        return dataclasses.replace(batch, obs=obs, reward=self.scaled_reward(batch))
 
     # ----- STSR: representation learning before RL (section 4.1) -----
     def forward_model_update(self, data: Transitions) -> float:
@@ -141,7 +189,7 @@ class Learner:
         losses = []
         batch_size = min(cfg.batch_size, len(buffer))
         for _ in range(cfg.pretrain_updates if batch_size else 0):
-            batch = buffer.sample(batch_size, rng)
+            batch = self._model_batch(buffer.sample(batch_size, rng))
             losses.append(self.forward_model_update(Transitions.from_batch(self.spec, batch)))
         if self.config.init_from_forward_model:
             self.initialise_from_forward_model()
@@ -169,17 +217,21 @@ class Learner:
         """One STSR update from a batch of episodes: predictor branch, intrinsic rewards, TD update of the RL branch."""
         spec, cfg = self.spec, self.config
         rows = batch.batch_size
-        data = Transitions.from_batch(spec, batch)
+        data = Transitions.from_batch(spec, self._model_batch(batch))
         filled = batch.filled.float().unsqueeze(-1)  # (M, T, 1)
+        state = self.state_normalizer(batch.state)
         metrics: dict[str, float] = {}
 
         # 1. Predictor branch keeps learning Eq. 1 during RL (unless the representation is frozen by ablation).
         if self.forward_model is not None and cfg.update_representation:
             metrics["forward_model_loss"] = self.forward_model_update(data)
 
-        # 2. Intrinsic rewards from the predictor branch, weighted by the mixer's p_i^m; Eq. 4 with decaying coefs.
+        # 2. Extrinsic reward on a known scale; intrinsic rewards from the predictor branch, weighted by the mixer's
+        #    p_i^m: Eq. 4 with decaying coefs that are shares of the scaled reward's mean |r| per step.
         #    Once both coefficients have decayed to zero (linear schedule) the rewards weigh nothing: not computed.
-        reward = batch.reward
+        extrinsic = self.scaled_reward(batch)
+        reward = extrinsic
+        metrics["reward_scale"] = self.reward_scaler.scale
         decay_steps = cfg.intrinsic.decay_fraction * cfg.budget_steps
         coef_e = intrinsic_coef_at(env_step, cfg.intrinsic.exploration_coef, decay_steps, cfg.intrinsic.schedule)
         coef_d = intrinsic_coef_at(env_step, cfg.intrinsic.distinction_coef, decay_steps, cfg.intrinsic.schedule)
@@ -187,7 +239,7 @@ class Learner:
         if self.forward_model is not None and weighed:
             with torch.no_grad():
                 weights = (
-                    self.mixer.agent_weights(batch.state[:, :-1])
+                    self.mixer.agent_weights(state[:, :-1])
                     if self.mixer is not None
                     else torch.full(data.valid.shape, 1.0 / spec.n_agents)
                 )
@@ -196,11 +248,14 @@ class Learner:
             )
             r_e = self.novelty(intrinsic.exploration, batch.filled.float())
             r_d = intrinsic.distinction
-            reward = (
-                reward
-                + (coef_e * r_e if cfg.use_exploration_reward else 0.0)
+            unit = self.reward_scaler.reward_unit if cfg.intrinsic.relative_to_reward else 1.0
+            bonus = unit * (
+                (coef_e * r_e if cfg.use_exploration_reward else torch.zeros_like(r_e))
                 + (coef_d * r_d if cfg.use_distinction_reward else 0.0)
             )
+            reward = extrinsic + bonus
+            task = float((extrinsic.abs() * batch.filled).sum())
+            metrics["intrinsic_ratio"] = float((bonus.abs() * batch.filled).sum()) / task if task > 0 else math.nan
             played = batch.filled.float().sum().clamp_min(1.0)
             metrics["r_e"] = float((intrinsic.exploration * batch.filled).sum() / played)
             metrics["r_d"] = float((r_d * batch.filled).sum() / played)
@@ -229,11 +284,10 @@ class Learner:
             agent_next = concat_agents(spec, next_values)[:, 1:]  # (M, T, N): V_i at s_{t+1}
 
             # 5. Mix into Q_tot (QMIX / VDN) or keep per-agent values (IQL).
-            if self.target_mixer is not None:
-                target_values = self.target_mixer(agent_next, batch.state[:, 1:])  # (M, T, 1)
-            else:
-                target_values = agent_next
-        q_taken = self.mixer(chosen, batch.state[:, :-1]) if self.mixer is not None else chosen
+            target_values = (
+                self.target_mixer(agent_next, state[:, 1:]) if self.target_mixer is not None else agent_next
+            )  # (M, T, 1) or (M, T, N)
+        q_taken = self.mixer(chosen, state[:, :-1]) if self.mixer is not None else chosen
 
         # 6. TD(lambda) targets: bootstrap through truncation, not through termination.
         targets = td_lambda_targets(
@@ -266,6 +320,7 @@ class Learner:
         self._update_targets()
 
         played = filled.sum().clamp_min(1.0)
+        metrics.update(self._q_check(q_taken.detach(), reward, batch, filled, env_step))
         metrics.update(
             td_loss=loss_value,
             grad_norm=grad_norm,
@@ -274,6 +329,41 @@ class Learner:
             reward_total_mean=float((reward * batch.filled).sum() / played),
         )
         return metrics
+
+    def _q_check(
+        self, q_taken: torch.Tensor, reward: torch.Tensor, batch: EpisodeBatch, filled: torch.Tensor, env_step: int
+    ) -> dict[str, float]:
+        """Mean Q_tot against the batch's observed discounted return of the same reward (Monte Carlo, to the end of
+        each episode); warns once when, after the warm-up, their magnitudes differ by more than q_check_ratio."""
+        cfg = self.config.learner
+        with torch.no_grad():
+            observed = td_lambda_targets(
+                reward=reward.unsqueeze(-1),
+                terminated=batch.terminated.unsqueeze(-1),
+                filled=filled,
+                next_values=torch.zeros_like(filled),
+                gamma=cfg.gamma,
+                td_lambda=1.0,
+            )
+        played = filled.sum().clamp_min(1.0)
+        q_abs = float((q_taken.abs() * filled).sum() / (played * q_taken.shape[-1]))
+        return_abs = float((observed.abs() * filled).sum() / played)
+        ratio = (max(q_abs, return_abs) + _Q_CHECK_FLOOR) / (min(q_abs, return_abs) + _Q_CHECK_FLOOR)
+        mismatch = env_step >= cfg.q_check_after_steps and ratio > cfg.q_check_ratio
+        if mismatch and not self.q_warned:
+            self.q_warned = True
+            _log.warning(
+                "mean |Q_tot|=%.4g and mean |observed discounted return|=%.4g differ by %.1fx (> learner.q_check_ratio="
+                "%r) at env step %d: the value estimates are off the return scale; check the reward scale "
+                "(normalization.scale_reward), learner.lr and the intrinsic coefficients (warned once per run)",
+                q_abs, return_abs, ratio, cfg.q_check_ratio, env_step,
+            )  # fmt: skip
+        return {
+            "q_tot_mean": float((q_taken * filled).sum() / (played * q_taken.shape[-1])),
+            "return_mean": float((observed * filled).sum() / played),
+            "q_return_ratio": ratio,
+            "q_warning": float(mismatch),
+        }
 
     def _update_targets(self) -> None:
         tau = self.config.learner.target_tau

@@ -23,6 +23,7 @@ from torch import nn
 
 from stsr_ros.contract import TeamSpec
 from stsr_train.config import Layout, NetworkConfig
+from stsr_train.method.normalizers import InputNormalizer
 
 __all__ = [
     "AgentNetwork",
@@ -120,7 +121,16 @@ class Trunk(nn.Module):
 class AgentNetwork(nn.Module):
     """The agent networks of a whole team; one batched call per step serves every world and agent."""
 
-    def __init__(self, spec: TeamSpec, layout: Layout, share_trunk: bool, config: NetworkConfig) -> None:
+    def __init__(
+        self,
+        spec: TeamSpec,
+        layout: Layout,
+        share_trunk: bool,
+        config: NetworkConfig,
+        *,
+        normalize_observations: bool = False,
+        clip: float = 10.0,
+    ) -> None:
         super().__init__()
         self.spec = spec
         self.layout = layout
@@ -135,11 +145,18 @@ class AgentNetwork(nn.Module):
             {n: Trunk(config.embed_size, config.latent_size, config.hidden_size) for n in trunk_names}
         )
         self.heads = nn.ModuleDict({g.name: nn.Linear(config.hidden_size, g.n_actions) for g in self.groups})
+        # per type, before any padding: what a robot of that type applies to its own observation
+        self.obs_normalizers = nn.ModuleDict(
+            {t.name: InputNormalizer(t.obs_size, enabled=normalize_observations, clip=clip) for t in spec.types}
+        )
         self._type_slot = {}
         offset = 0
         for t in spec.types:
             self._type_slot[t.name] = offset
             offset += t.n_agents
+
+    def obs_normalizer(self, type_name: str) -> InputNormalizer:
+        return self.obs_normalizers[type_name]  # type: ignore[return-value]
 
     def trunk_of(self, group_name: str) -> Trunk:
         return self.trunks["shared" if self.share_trunk else group_name]  # type: ignore[return-value]
@@ -168,7 +185,8 @@ class AgentNetwork(nn.Module):
         return o, a
 
     def embed(self, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor]) -> list[torch.Tensor]:
-        """Adapter outputs per group, each (M, T, n_g, E)."""
+        """Adapter outputs per group, each (M, T, n_g, E), from the raw observations (normalised here)."""
+        obs = {name: self.obs_normalizers[name](o) for name, o in obs.items()}
         return [self.adapters[g.name](*self._group_inputs(g, obs, last_action)) for g in self.groups]
 
     def representation(self, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -220,18 +238,25 @@ class AgentNetwork(nn.Module):
         """The policy of one type (layout 'type' only), sharing this network's parameters."""
         if self.layout != "type":
             raise ValueError(f"layout={self.layout!r} has no per-type policy; only layout 'type' (STSR) has one")
-        return TypePolicy(self.adapters[type_name], self.trunk_of(type_name), self.heads[type_name])  # type: ignore[arg-type]
+        return TypePolicy(
+            self.adapters[type_name],  # type: ignore[arg-type]
+            self.trunk_of(type_name),
+            self.heads[type_name],  # type: ignore[arg-type]
+            self.obs_normalizers[type_name],  # type: ignore[arg-type]
+        )
 
 
 class TypePolicy(nn.Module):
     """One type's policy for one step: (obs[B, obs_t], last_action_onehot[B, A_t], hidden[B, H]) -> (q, hidden).
 
     The GRU runs as a GRUCell whose parameters are the trunk's GRU parameters (same gate layout), which keeps the
-    module plain matmuls for export.
+    module plain matmuls for export. The observation normaliser comes first, so the exported graph starts with its
+    frozen statistics (Sub, Div, Clip) and the robot feeds raw observations.
     """
 
-    def __init__(self, adapter: TypeAdapter, trunk: Trunk, head: nn.Linear) -> None:
+    def __init__(self, adapter: TypeAdapter, trunk: Trunk, head: nn.Linear, normalizer: InputNormalizer) -> None:
         super().__init__()
+        self.normalizer = normalizer
         self.adapter = adapter
         self.shared_layer = trunk.shared_layer
         self.cell = nn.GRUCell(trunk.gru.input_size, trunk.gru.hidden_size)
@@ -244,6 +269,6 @@ class TypePolicy(nn.Module):
     def forward(
         self, obs: torch.Tensor, last_action_onehot: torch.Tensor, hidden: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        latent = F.relu(self.shared_layer(self.adapter(obs, last_action_onehot)))
+        latent = F.relu(self.shared_layer(self.adapter(self.normalizer(obs), last_action_onehot)))
         hidden_out = self.cell(latent, hidden)
         return self.head(hidden_out), hidden_out

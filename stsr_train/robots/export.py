@@ -36,6 +36,7 @@ from stsr_ros.export_manifest import (
 )
 from stsr_train.envs import make_env
 from stsr_train.errors import PolicyInterfaceError
+from stsr_train.method.networks import TypePolicy
 from stsr_train.robots.type_policy import type_policies_of
 from stsr_train.running.rollout import run_episodes
 from stsr_train.running.run_dir import load_run
@@ -177,6 +178,12 @@ def export_type_policies(
                 sha256=file_sha256(graph_path),
             )
         )
+    normalization = {
+        name: {"mean": policy.normalizer.mean64.tolist(), "std": policy.normalizer.divisor.double().tolist(),
+               "clip": policy.normalizer.clip}
+        for name, policy in policies.items()
+        if isinstance(policy, TypePolicy) and policy.normalizer.enabled
+    }  # fmt: skip
     manifest = ExportManifest(
         opset=OPSET,
         source_run=source_run,
@@ -186,7 +193,8 @@ def export_type_policies(
         state_size=spec.state_size,
         episode_limit=spec.episode_limit,
         types=tuple(entries),
-        extras=dict(extras or {}),
+        # the graphs apply these themselves (Sub/Div/Clip at the input); recorded for people and other runtimes
+        extras={**dict(extras or {}), **({"observation_normalization": normalization} if normalization else {})},
     )
     manifest.write(out_dir)
     return out_dir

@@ -157,6 +157,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
         seeds = [(config.seed + 1) * 100_000_000 + progress.episodes + b for b in range(env.num_worlds)]
         result = run_episodes(env, None if epsilon is None else learner.agent, seeds, epsilon or 0.0, rng)
         buffer.insert(result.episodes)
+        learner.observe(result.episodes)  # reward scale and input statistics: training rollouts only
         progress.env_step += result.env_steps
         progress.episodes += env.num_worlds
         progress.rollouts += 1
@@ -314,6 +315,8 @@ def _checkpoint(
         "progress": {k: v for k, v in progress.__dict__.items() if k != "window"},
         "updates": learner.updates,
         "novelty": learner.novelty.state(),
+        "reward_scale": learner.reward_scaler.state(),
+        "q_warned": learner.q_warned,
         "numpy_rng": rng.bit_generator.state,
     }
     prepared = prepare_checkpoint(
@@ -337,6 +340,8 @@ def _restore(
     progress.window = {}
     learner.updates = int(state["updates"])
     learner.novelty.load_state(state["novelty"])
+    learner.reward_scaler.load_state(state["reward_scale"])
+    learner.q_warned = bool(state["q_warned"])
     rng.bit_generator.state = state["numpy_rng"]
     torch.set_rng_state(extras["torch_rng"])
 

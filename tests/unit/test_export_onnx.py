@@ -1,7 +1,9 @@
 """The exported ONNX graphs are the torch type policies: same Q values (1e-5), same greedy actions, same hidden state.
 
 The networks are the trainer's own classes (``AgentNetwork.type_policy``) for the tiny heterogeneous scenario
-1s1z_vs_1z; the weights are a seeded initialisation, which is all an equivalence check needs. The end-to-end test
+1s1z_vs_1z; the weights are a seeded initialisation, which is all an equivalence check needs, and the observation
+normalisers hold statistics of inputs far from unit scale (OBS_OFFSET + OBS_SPREAD * noise), so that the parity checks
+also cover the normalisation frozen into the graphs. The end-to-end test
 on a trained run is ``tests/ros/test_deploy_dds_matches_offline.py``.
 """
 
@@ -12,6 +14,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import onnxruntime
 import pytest
 import torch
@@ -25,13 +28,24 @@ from stsr_train.method.networks import AgentNetwork
 from stsr_train.robots.export import OPSET, MaskedTypePolicy, export_type_policies
 
 SCENARIO = "1s1z_vs_1z"
+OBS_OFFSET, OBS_SPREAD = 250.0, 40.0
+
+
+def _raw_obs(rng: np.random.Generator, *shape: int) -> npt.NDArray[np.float32]:
+    """Observations in a user's units: per-feature offsets and spreads far from the network's unit scale."""
+    features = np.arange(shape[-1], dtype=np.float64) + 1.0
+    return (OBS_OFFSET / features + OBS_SPREAD * features * rng.normal(size=shape)).astype(np.float32)
 
 
 @pytest.fixture(scope="module")
 def team() -> tuple[TeamSpec, AgentNetwork]:
     spec = SkirmishCore(SCENARIO, num_worlds=1).spec
     torch.manual_seed(7)
-    return spec, AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=32)).eval()
+    network = AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=32), normalize_observations=True).eval()
+    rng = np.random.default_rng(11)
+    for t in spec.types:
+        network.obs_normalizer(t.name).update(_raw_obs(rng, 500, t.obs_size))
+    return spec, network
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +96,7 @@ def test_onnxruntime_matches_torch_on_random_sequences(team: tuple[TeamSpec, Age
         torch_hidden = torch.zeros(batch, 32)
         torch_last = torch.zeros(batch, agent_type.n_actions)
         for _ in range(steps):
-            obs = rng.normal(size=(batch, agent_type.obs_size)).astype(np.float32)
+            obs = _raw_obs(rng, batch, agent_type.obs_size)
             mask = rng.random((batch, agent_type.n_actions)) < 0.5
             mask[np.arange(batch), rng.integers(0, agent_type.n_actions, batch)] = True
             q, action, hidden = session.run(
@@ -106,8 +120,7 @@ def test_type_policy_matches_the_batched_team_network(team: tuple[TeamSpec, Agen
     spec, network = team
     rng = np.random.default_rng(4)
     worlds = 3
-    obs = {t.name: torch.from_numpy(rng.normal(size=(worlds, 1, t.n_agents, t.obs_size)).astype(np.float32))
-           for t in spec.types}  # fmt: skip
+    obs = {t.name: torch.from_numpy(_raw_obs(rng, worlds, 1, t.n_agents, t.obs_size)) for t in spec.types}
     last = {t.name: torch.zeros(worlds, 1, t.n_agents, t.n_actions) for t in spec.types}
     hidden = torch.from_numpy(rng.normal(size=(worlds, spec.n_agents, 32)).astype(np.float32))
     with torch.no_grad():
@@ -130,3 +143,60 @@ def test_missing_type_policy_is_refused(team: tuple[TeamSpec, AgentNetwork], tmp
     with pytest.raises(PolicyInterfaceError, match=r"no policy for types \['zealot'\]"):
         export_type_policies(only_first, spec, 32, tmp_path, source_run="r", source_step=0, scenario=SCENARIO)
     assert not (tmp_path / "manifest.json").exists()
+
+
+def test_the_graph_applies_the_training_normaliser_to_raw_observations(
+    team: tuple[TeamSpec, AgentNetwork], export_dir: Path
+) -> None:
+    """The graph starts with Sub/Div/Clip holding the training statistics (to 1e-6), and the manifest records them."""
+    import onnx
+    from onnx import numpy_helper
+
+    spec, network = team
+    manifest = ExportManifest.read(export_dir)
+    for t in spec.types:
+        model = onnx.load(str(export_dir / f"{t.name}.onnx"))
+        first, second, third = model.graph.node[:3]
+        assert (first.op_type, second.op_type, third.op_type) == ("Sub", "Div", "Clip")
+        assert first.input[0] == "observation"
+        constants = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
+        normalizer = network.obs_normalizer(t.name)
+        training_mean = normalizer.mean64.numpy()
+        training_std = np.sqrt(normalizer.m2.numpy() / float(normalizer.count))
+        np.testing.assert_allclose(constants[first.input[1]], training_mean, rtol=1e-6, atol=0)
+        np.testing.assert_allclose(constants[second.input[1]], training_std, rtol=1e-6, atol=0)
+        assert float(np.abs(constants[first.input[1]]).max()) > 10  # far from unit scale: normalisation matters
+        recorded = manifest.extras["observation_normalization"][t.name]
+        np.testing.assert_allclose(recorded["mean"], training_mean, rtol=1e-6, atol=0)
+        np.testing.assert_allclose(recorded["std"], training_std, rtol=1e-6, atol=0)
+        assert recorded["clip"] == normalizer.clip
+
+
+def test_onnxruntime_matches_the_training_network_on_raw_observations(
+    team: tuple[TeamSpec, AgentNetwork], export_dir: Path
+) -> None:
+    """One step of the trainer's batched team network (which normalises inside) equals the graph on raw inputs."""
+    spec, network = team
+    rng = np.random.default_rng(5)
+    worlds = 4
+    obs = {t.name: _raw_obs(rng, worlds, 1, t.n_agents, t.obs_size) for t in spec.types}
+    last = {t.name: torch.zeros(worlds, 1, t.n_agents, t.n_actions) for t in spec.types}
+    with torch.no_grad():
+        raw = {k: torch.from_numpy(v) for k, v in obs.items()}
+        q_team, hidden_team = network(raw, last, network.initial_hidden(worlds))
+    offset = 0
+    for t in spec.types:
+        session = onnxruntime.InferenceSession(str(export_dir / f"{t.name}.onnx"))
+        rows = worlds * t.n_agents
+        feeds = {
+            "observation": obs[t.name][:, 0].reshape(rows, -1),
+            "last_action": np.zeros((rows, t.n_actions), np.float32),
+            "action_mask": np.ones((rows, t.n_actions), np.bool_),
+            "hidden": np.zeros((rows, 32), np.float32),
+        }
+        q, _, hidden = session.run(None, feeds)
+        np.testing.assert_allclose(q, q_team[t.name][:, 0].reshape(rows, -1).numpy(), atol=1e-5, rtol=0)
+        np.testing.assert_allclose(
+            hidden, hidden_team[:, offset : offset + t.n_agents].reshape(rows, -1).numpy(), atol=1e-5, rtol=0
+        )
+        offset += t.n_agents
