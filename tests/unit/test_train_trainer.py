@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -117,6 +118,17 @@ def test_an_interrupted_run_resumes_exactly_as_it_would_have_continued(tmp_path:
     assert all(torch.equal(whole[k], cut[k]) for k in whole), [k for k in whole if not torch.equal(whole[k], cut[k])]
     assert resumed.final_eval.as_dict() == uninterrupted.final_eval.as_dict()
     assert not list((tmp_path / "cut" / "checkpoints").glob("step_*/replay.safetensors"))  # finished: dropped
+    # the reward scale (state.json) and the observation/state normalisers (weights) resumed exactly as well
+    assert _final_state(tmp_path / "cut")["reward_scale"] == _final_state(tmp_path / "whole")["reward_scale"]
+    assert _final_state(tmp_path / "whole")["reward_scale"]["count"] > 0
+    for key in ("agent.obs_normalizers.scout.mean64", "target_agent.obs_normalizers.scout.m2", "state_normalizer.m2"):
+        assert float(whole[key].abs().sum()) > 0, key  # statistics were gathered (and compared above)
+
+
+def _final_state(run: Path) -> dict[str, Any]:
+    latest = json.loads((run / "checkpoints" / "latest.json").read_text())["dir"]
+    state: dict[str, Any] = json.loads((run / "checkpoints" / latest / "state.json").read_text())["state"]
+    return state
 
 
 def test_a_replay_snapshot_of_another_capacity_is_refused(tmp_path: Path) -> None:
