@@ -12,6 +12,11 @@
 2. One learner update on 32 episodes of 3s5z_vs_3s6z for STSR (default threads and 2 threads) and QMIX (timed without
    the profiler: wall time and the process's CPU time over all threads, median of the repeats), and a cProfile
    breakdown of where it goes (profiled separately; cProfile adds overhead to the small calls).
+3. The floor of that update (issue 11): a bare `nn.GRU(latent, hidden)` over the same rows (episodes x agents) and
+   steps, forward + backward plus a no-grad forward for the target, timed in the same process on the same threads;
+   each update is reported as a ratio to it (targets: QMIX <= 1.5x, STSR <= 2.0x).
+
+    python bench/bench_train.py --updates-only   # parts 2-3 only, about a minute
 
 The load average (os.getloadavg) is recorded before and after each measurement: on a shared machine the figures
 are only comparable between runs made under similar load.
@@ -154,6 +159,61 @@ def one_update(method: str, repeats: int, threads: int) -> dict[str, object]:
     }
 
 
+def gru_floor(rows: int, steps: int, repeats: int, threads: int) -> dict[str, object]:
+    """A bare nn.GRU over (rows, steps): forward + backward, and a no-grad forward standing for the target network."""
+    torch.set_num_threads(resolve_threads(threads))
+    torch.manual_seed(0)
+    network = TrainConfig().network
+    gru = torch.nn.GRU(network.latent_size, network.hidden_size, batch_first=True)
+    x = torch.randn(rows, steps, network.latent_size)
+
+    def once() -> None:
+        out, _ = gru(x)
+        out.pow(2).mean().backward()
+        with torch.no_grad():
+            gru(x)
+
+    once()  # warm-up
+    walls = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        once()
+        walls.append(time.perf_counter() - started)
+    return {
+        "what": f"nn.GRU({network.latent_size}, {network.hidden_size}) forward + backward + no-grad forward",
+        "rows": rows,
+        "steps": steps,
+        "torch_threads": resolve_threads(threads),
+        "ms": round(1000 * float(np.median(walls)), 1),
+    }
+
+
+def update_ratios(repeats: int, threads: int) -> dict[str, object]:
+    """Parts 2-3: the updates, the GRU floor of the same shape measured between them, and the ratios."""
+    updates = [
+        one_update("stsr", repeats, threads),
+        one_update("stsr", repeats, 2),
+        one_update("qmix", repeats, threads),
+    ]
+    floors = {}
+    for update in updates:
+        key = int(update["torch_threads"])  # type: ignore[call-overload]
+        if key not in floors:
+            rows = int(update["episodes"]) * int(update["agents"])  # type: ignore[call-overload]
+            floors[key] = gru_floor(rows, int(update["max_steps"]) + 1, repeats, key)  # type: ignore[call-overload]
+        update["gru_floor_ms"] = floors[key]["ms"]
+        update["ratio_vs_gru_floor"] = round(float(update["ms_per_update"]) / float(floors[key]["ms"]), 2)  # type: ignore[arg-type]
+    targets = {"qmix": 1.5, "stsr": 2.0}
+    rows_out = [
+        {"method": u["method"], "torch_threads": u["torch_threads"], "ms_per_update": u["ms_per_update"],
+         "gru_floor_ms": u["gru_floor_ms"], "ratio_vs_gru_floor": u["ratio_vs_gru_floor"],
+         "target_ratio": targets[str(u["method"])],
+         "meets_target": float(u["ratio_vs_gru_floor"]) <= targets[str(u["method"])]}  # type: ignore[arg-type]
+        for u in updates
+    ]  # fmt: skip
+    return {"updates": updates, "gru_floor": list(floors.values()), "ratios": rows_out}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--budget", type=int, default=120_000, help="env steps of the batched runs")
@@ -162,7 +222,27 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=TrainConfig().torch_threads,
                         help="torch threads of every run (default: the config default; 0: automatic)")  # fmt: skip
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "train.json")
+    parser.add_argument(
+        "--updates-only",
+        action="store_true",
+        help="only parts 2-3 (updates, GRU floor, ratios); keeps the rest of --out",
+    )
+    parser.add_argument("--repeats", type=int, default=7, help="timed repeats of each update and of the floor")
     args = parser.parse_args()
+    if args.updates_only:
+        previous = json.loads(args.out.read_text()) if args.out.exists() else {}
+        measured = update_ratios(args.repeats, args.threads)
+        previous.update(
+            update_3s5z_vs_3s6z=measured["updates"],
+            gru_floor_3s5z_vs_3s6z=measured["gru_floor"],
+            update_vs_gru_floor=measured["ratios"],
+            update_command=" ".join(["python bench/bench_train.py", *sys.argv[1:]]),
+        )
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(previous, indent=1) + "\n")
+        _print_updates(measured)
+        print(f"written: {args.out}")
+        return
     defaults = TrainConfig()
     default_setting = (defaults.num_worlds, defaults.learner.updates_per_rollout)
     runs = [
@@ -190,7 +270,7 @@ def main() -> None:
         run["rl_phase_ratio_vs_pymarl_style"] = (
             round(float(rl) / float(baseline_rl), 2) if rl and baseline_rl else None  # type: ignore[arg-type]
         )
-    updates = [one_update("stsr", 7, args.threads), one_update("stsr", 7, 2), one_update("qmix", 7, args.threads)]
+    measured = update_ratios(args.repeats, args.threads)
     result = {
         "command": " ".join(["python bench/bench_train.py", *sys.argv[1:]]),
         "machine": {
@@ -200,7 +280,9 @@ def main() -> None:
             "torch": torch.__version__,
         },
         "end_to_end_3s5z": runs,
-        "update_3s5z_vs_3s6z": updates,
+        "update_3s5z_vs_3s6z": measured["updates"],
+        "gru_floor_3s5z_vs_3s6z": measured["gru_floor"],
+        "update_vs_gru_floor": measured["ratios"],
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
@@ -209,11 +291,16 @@ def main() -> None:
             f"{run['method']:5s} {run['label']:100s} {run['env_steps_per_s']:>9} steps/s"
             f"  x{run['ratio_vs_pymarl_style']}  (RL phase {run['rl_phase_env_steps_per_s']} steps/s)"
         )
-    for update in updates:
+    _print_updates(measured)
+    print(f"written: {args.out}")
+
+
+def _print_updates(measured: dict[str, object]) -> None:
+    for update in measured["updates"]:  # type: ignore[attr-defined]
         print(f"update {update['method']} ({update['torch_threads']} threads): {update['ms_per_update']} ms "
               f"({update['cpu_ms_per_update']} ms CPU) for 32 episodes x {update['max_steps']} steps x "
-              f"{update['agents']} agents; {update['breakdown_ms']}")  # fmt: skip
-    print(f"written: {args.out}")
+              f"{update['agents']} agents, x{update['ratio_vs_gru_floor']} the GRU floor "
+              f"({update['gru_floor_ms']} ms); {update['breakdown_ms']}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -80,7 +80,7 @@ def test_input_normalizer_matches_numpy_over_chunks_and_is_the_identity_when_off
     np.testing.assert_allclose(normalizer.mean64.numpy(), every.mean(axis=0), rtol=1e-12)
     np.testing.assert_allclose(normalizer.divisor.numpy(), every.std(axis=0), rtol=1e-6)
     x = torch.from_numpy(every[:4].astype(np.float32))
-    expected = ((x - torch.from_numpy(every.mean(axis=0)).float()) / torch.from_numpy(every.std(axis=0)).float())
+    expected = (x - torch.from_numpy(every.mean(axis=0)).float()) / torch.from_numpy(every.std(axis=0)).float()
     torch.testing.assert_close(normalizer(x), expected.clamp(-10, 10), rtol=1e-6, atol=1e-6)
     off = InputNormalizer(3, enabled=False)
     off.update(every)
