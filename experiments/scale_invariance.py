@@ -1,0 +1,208 @@
+"""Do training outcomes depend on the scale of the env's reward? The evidence for issue 11's reward scaling.
+
+    python experiments/scale_invariance.py           # hours; writes experiments/scale_invariance_results.json
+    python experiments/scale_invariance.py --report  # only rebuild the table from the finished runs
+    python experiments/scale_invariance.py --smoke   # tiny budget, one seed, 2s3z only: checks the script works
+
+Declared 2026-12-15 16:40 UTC, before any run of it:
+
+Settings. STSR and QMIX, all settings at the config defaults, on our 2s3z and 3s5z, with every env reward multiplied
+by 0.01, 1 and 100 (`RewardScaledEnv` below wraps the skirmish env; observations, masks and wins are untouched), seeds
+0, 1, 2, 500k env steps, greedy evaluation of 32 episodes every 25k steps. Variant "new" is the code as committed
+(TrainConfig.normalization and intrinsic.relative_to_reward at their defaults: reward scaling, observation and state
+normalisation, intrinsic coefficients relative to the scaled reward). Variant "old" switches all four off, which is
+the learner before issue 11 (same code path; only the association order of the intrinsic sum differs), at x0.01 and
+x1: the before/after rows of the same table. Two runs at a time, one torch thread each (the two cores).
+
+Pass rule (fixed before the runs): for each scenario and method, the "new" median final test win rate over the seeds
+at x0.01 and at x100 each lies within 0.1 of the "new" x1 median. The "old" rows are reported beside it and decide
+nothing. Every run is resumable: an interrupted call picks each run up from its last checkpoint (the trainer's exact
+resume), and finished runs are skipped.
+
+Status: declared and smoke-tested only (docs/TRAINING.md); the full runs are pending.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from stsr_ros.contract import StepOutput, TeamEnv, TeamSpec  # noqa: E402
+
+RUNS = ROOT / "runs" / "scale_invariance"
+RESULTS = ROOT / "experiments" / "scale_invariance_results.json"
+SCENARIOS = ("2s3z", "3s5z")
+METHODS = ("stsr", "qmix")
+SCALES = (0.01, 1.0, 100.0)
+VARIANTS = {"new": SCALES, "old": (0.01, 1.0)}  # variant: the reward scales it runs at
+SEEDS = (0, 1, 2)
+BUDGET = 500_000
+EVAL_INTERVAL = 25_000
+TOLERANCE = 0.1
+
+
+class RewardScaledEnv:
+    """A TeamEnv whose rewards are the wrapped env's times `reward_scale`; everything else passes through."""
+
+    def __init__(self, env: TeamEnv, reward_scale: float) -> None:
+        self.env = env
+        self.reward_scale = reward_scale
+        self.spec: TeamSpec = env.spec
+        self.num_worlds: int = env.num_worlds
+
+    def reset(self, seeds: list[int]) -> None:
+        self.env.reset(seeds)
+
+    def observations(self) -> dict[str, npt.NDArray[np.float32]]:
+        return self.env.observations()
+
+    def action_masks(self) -> dict[str, npt.NDArray[np.bool_]]:
+        return self.env.action_masks()
+
+    def state(self) -> npt.NDArray[np.float32]:
+        return self.env.state()
+
+    def step(self, actions: dict[str, npt.NDArray[np.int64]]) -> StepOutput:
+        out = self.env.step(actions)
+        return dataclasses.replace(out, reward=(out.reward * np.float32(self.reward_scale)).astype(np.float32))
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    scenario: str
+    method: str
+    variant: str
+    scale: float
+    seed: int
+
+    def run_dir(self, root: Path) -> Path:
+        return root / self.scenario / self.method / f"{self.variant}-x{self.scale:g}" / f"seed{self.seed}"
+
+
+def train_one(job: Job, root: Path, budget: int, eval_interval: int) -> None:
+    """One run in this process (resumes from its checkpoints when it was interrupted)."""
+    from stsr_train.config import TrainConfig
+    from stsr_train.envs import make_env
+    from stsr_train.running.trainer import train
+
+    config = TrainConfig(scenario=job.scenario, method=job.method, seed=job.seed, budget_steps=budget,  # type: ignore[arg-type]
+                         eval_interval_steps=eval_interval, eval_episodes=32, torch_threads=1, progress=False,
+                         run_dir=str(job.run_dir(root)))  # fmt: skip
+    if job.variant == "old":
+        config.normalization.scale_reward = False
+        config.normalization.observations = False
+        config.normalization.state = False
+        config.intrinsic.relative_to_reward = False
+    out = job.run_dir(root)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "experiment.json").write_text(json.dumps(dataclasses.asdict(job)) + "\n")  # the wrapper is not in config
+    train(config.validate(), env_factory=lambda n: RewardScaledEnv(make_env(job.scenario, n), job.scale))
+
+
+def run_one(job: Job, root: Path, budget: int, eval_interval: int) -> str:
+    out = job.run_dir(root)
+    if (out / "final_eval.json").exists():
+        return f"{out.relative_to(root)}: already complete"
+    out.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, __file__, "--one", json.dumps(dataclasses.asdict(job)), "--runs", str(root),
+           "--budget", str(budget), "--eval-interval", str(eval_interval)]  # fmt: skip
+    with (out / "train.log").open("a") as log:
+        code = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+    return f"{out.relative_to(root)}: exit {code}"
+
+
+def _key(scenario: str, method: str, variant: str, scale: float) -> str:
+    return f"{scenario} {method} {variant} x{scale:g}"
+
+
+def summarise(root: Path, jobs: list[Job], budget: int) -> dict[str, object]:
+    wins: dict[str, list[float]] = {}
+    returns: dict[str, list[float]] = {}
+    seeds: dict[str, list[int]] = {}
+    for job in jobs:
+        key = _key(job.scenario, job.method, job.variant, job.scale)
+        wins.setdefault(key, [])
+        returns.setdefault(key, [])
+        seeds.setdefault(key, [])
+        final = job.run_dir(root) / "final_eval.json"
+        if final.exists():
+            summary = json.loads(final.read_text())["final_eval"]
+            wins[key].append(float(summary["win_rate"]))
+            returns[key].append(float(summary["mean_return"]))
+            seeds[key].append(job.seed)
+    median = {key: float(np.median(values)) if values else None for key, values in wins.items()}
+    table = {key: {"seeds": seeds[key], "final_win_rate": wins[key], "final_return": returns[key],
+                   "final_win_rate_median": median[key]} for key in wins}  # fmt: skip
+    verdicts = {}
+    for scenario in sorted({job.scenario for job in jobs}):
+        for method in METHODS:
+            ref = median.get(_key(scenario, method, "new", 1.0))
+            for scale in (0.01, 100.0):
+                got = median.get(_key(scenario, method, "new", scale))
+                name = f"{scenario} {method} x{scale:g}"
+                if ref is None or got is None:
+                    verdicts[name] = "pending"
+                else:
+                    verdicts[name] = "pass" if abs(got - ref) <= TOLERANCE else "fail"
+    complete = [v for v in verdicts.values() if v != "pending"]
+    return {
+        "command": "python experiments/scale_invariance.py",
+        "budget_steps": budget,
+        "pass_rule": f"new median final test win rate at x0.01 and x100 within {TOLERANCE} of new x1",
+        "verdicts": verdicts,
+        "passed": bool(complete) and len(complete) == len(verdicts) and all(v == "pass" for v in complete),
+        "table": table,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--report", action="store_true", help="only summarise the finished runs")
+    parser.add_argument("--parallel", type=int, default=2, help="runs at a time (default 2: one per core)")
+    parser.add_argument("--smoke", action="store_true", help="2s3z, seed 0, 3000 env steps, into runs/ only")
+    parser.add_argument("--one", default="", help=argparse.SUPPRESS)  # a single run, in a child process
+    parser.add_argument("--runs", type=Path, default=RUNS, help=argparse.SUPPRESS)
+    parser.add_argument("--budget", type=int, default=BUDGET, help=argparse.SUPPRESS)
+    parser.add_argument("--eval-interval", type=int, default=EVAL_INTERVAL, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.one:
+        train_one(Job(**json.loads(args.one)), args.runs, args.budget, args.eval_interval)
+        return
+    scenarios: tuple[str, ...] = SCENARIOS
+    seeds: tuple[int, ...] = SEEDS
+    root, budget, interval, results = RUNS, BUDGET, EVAL_INTERVAL, RESULTS
+    if args.smoke:
+        scenarios, seeds, budget, interval = ("2s3z",), (0,), 3000, 1500
+        root = ROOT / "runs" / "scale_invariance_smoke"
+        results = root / "results.json"
+    jobs = [Job(sc, m, variant, scale, seed) for sc in reversed(scenarios) for m in METHODS
+            for variant, scales in VARIANTS.items() for scale in scales for seed in seeds]  # fmt: skip
+    if not args.report:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        with ThreadPoolExecutor(args.parallel) as pool:
+            for line in pool.map(lambda job: run_one(job, root, budget, interval), jobs):
+                print(line, flush=True)
+    summary = summarise(root, jobs, budget)
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(json.dumps(summary, indent=1) + "\n")
+    for key, row in summary["table"].items():  # type: ignore[attr-defined]
+        print(f"{key:28s} seeds={row['seeds']} final win rates={row['final_win_rate']} "
+              f"median={row['final_win_rate_median']}")  # fmt: skip
+    print(json.dumps(summary["verdicts"]), "passed" if summary["passed"] else "not passed (or pending)")
+    print(f"written: {results}")
+
+
+if __name__ == "__main__":
+    main()
