@@ -174,44 +174,52 @@ def gru_floor(rows: int, steps: int, repeats: int, threads: int) -> dict[str, ob
             gru(x)
 
     once()  # warm-up
-    walls = []
+    walls, cpus = [], []
     for _ in range(repeats):
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         once()
         walls.append(time.perf_counter() - started)
+        cpus.append(time.process_time() - cpu_started)
     return {
         "what": f"nn.GRU({network.latent_size}, {network.hidden_size}) forward + backward + no-grad forward",
         "rows": rows,
         "steps": steps,
         "torch_threads": resolve_threads(threads),
         "ms": round(1000 * float(np.median(walls)), 1),
+        "cpu_ms": round(1000 * float(np.median(cpus)), 1),
     }
 
 
 def update_ratios(repeats: int, threads: int) -> dict[str, object]:
-    """Parts 2-3: the updates, the GRU floor of the same shape measured between them, and the ratios."""
-    updates = [
-        one_update("stsr", repeats, threads),
-        one_update("stsr", repeats, 2),
-        one_update("qmix", repeats, threads),
-    ]
-    floors = {}
-    for update in updates:
-        key = int(update["torch_threads"])  # type: ignore[call-overload]
-        if key not in floors:
-            rows = int(update["episodes"]) * int(update["agents"])  # type: ignore[call-overload]
-            floors[key] = gru_floor(rows, int(update["max_steps"]) + 1, repeats, key)  # type: ignore[call-overload]
-        update["gru_floor_ms"] = floors[key]["ms"]
-        update["ratio_vs_gru_floor"] = round(float(update["ms_per_update"]) / float(floors[key]["ms"]), 2)  # type: ignore[arg-type]
+    """Parts 2-3: each update, then the GRU floor of its shape (rows, steps + 1) and threads, and their ratio.
+
+    The floor is measured right after its update, so that both see about the same machine load; the CPU-time ratio
+    is reported beside the wall-time one (on a shared machine it is the steadier of the two).
+    """
+    updates, floors = [], []
+    for method, update_threads in (("stsr", threads), ("stsr", 2), ("qmix", threads)):
+        update = one_update(method, repeats, update_threads)
+        rows = int(update["episodes"]) * int(update["agents"])  # type: ignore[call-overload]
+        steps = int(update["max_steps"]) + 1  # type: ignore[call-overload]
+        floor = gru_floor(rows, steps, repeats, update_threads)
+        update["gru_floor_ms"], update["gru_floor_cpu_ms"] = floor["ms"], floor["cpu_ms"]
+        update["ratio_vs_gru_floor"] = round(float(update["ms_per_update"]) / float(floor["ms"]), 2)  # type: ignore[arg-type]
+        update["cpu_ratio_vs_gru_floor"] = round(
+            float(update["cpu_ms_per_update"]) / float(floor["cpu_ms"]),  # type: ignore[arg-type]
+            2,
+        )
+        updates.append(update)
+        floors.append(floor)
     targets = {"qmix": 1.5, "stsr": 2.0}
     rows_out = [
         {"method": u["method"], "torch_threads": u["torch_threads"], "ms_per_update": u["ms_per_update"],
          "gru_floor_ms": u["gru_floor_ms"], "ratio_vs_gru_floor": u["ratio_vs_gru_floor"],
+         "cpu_ratio_vs_gru_floor": u["cpu_ratio_vs_gru_floor"],
          "target_ratio": targets[str(u["method"])],
          "meets_target": float(u["ratio_vs_gru_floor"]) <= targets[str(u["method"])]}  # type: ignore[arg-type]
         for u in updates
     ]  # fmt: skip
-    return {"updates": updates, "gru_floor": list(floors.values()), "ratios": rows_out}
+    return {"updates": updates, "gru_floor": floors, "ratios": rows_out}
 
 
 def main() -> None:
@@ -300,7 +308,8 @@ def _print_updates(measured: dict[str, object]) -> None:
         print(f"update {update['method']} ({update['torch_threads']} threads): {update['ms_per_update']} ms "
               f"({update['cpu_ms_per_update']} ms CPU) for 32 episodes x {update['max_steps']} steps x "
               f"{update['agents']} agents, x{update['ratio_vs_gru_floor']} the GRU floor "
-              f"({update['gru_floor_ms']} ms); {update['breakdown_ms']}")  # fmt: skip
+              f"({update['gru_floor_ms']} ms; CPU x{update['cpu_ratio_vs_gru_floor']}); "
+              f"{update['breakdown_ms']}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -9,6 +9,11 @@
 
 o and a bypass the encoder (unlike an autoencoder), so z can only carry what is particular to the type. The
 agent-wise mean (the paper writes a sum) keeps the loss scale independent of team size; r is the team reward.
+
+Every method takes raw data (as the replay buffer and the robots' bags hold it): observations o and o' are
+normalised inside by `obs_normalizers` (the agent network's own, shared by the Learner) and r is divided by
+`reward_scale` (the learner's reward scale, a buffer saved with the model), so Eq. 1 is on the scale the RL branch
+sees, and a retrain from bags applies what training applied.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from stsr_ros.contract import TeamSpec
 from stsr_train.config import ForwardModelConfig, NetworkConfig
 from stsr_train.method._batch_ops import active_agents, concat_agents, onehot_actions
 from stsr_train.method.networks import TypeAdapter
+from stsr_train.method.normalizers import InputNormalizer
 from stsr_train.method.replay_buffer import EpisodeBatch
 
 __all__ = ["ForwardModel", "ForwardModelLoss", "Transitions"]
@@ -100,6 +106,7 @@ class ForwardModel(nn.Module):
 
     agent_identity: torch.Tensor
     agent_type: torch.Tensor
+    reward_scale: torch.Tensor
 
     def __init__(self, spec: TeamSpec, network: NetworkConfig, config: ForwardModelConfig) -> None:
         super().__init__()
@@ -124,6 +131,13 @@ class ForwardModel(nn.Module):
         )
         self.obs_heads = nn.ModuleDict({t.name: nn.Linear(config.decoder_size, t.obs_size) for t in spec.types})
         self.reward_head = nn.Linear(config.decoder_size, 1)
+        # identity until the Learner hands over the agent network's normalisers and its reward scale
+        self.obs_normalizers = nn.ModuleDict({t.name: InputNormalizer(t.obs_size, enabled=False) for t in spec.types})
+        self.register_buffer("reward_scale", torch.ones(()))
+
+    def _normalized(self, type_name: str, obs: torch.Tensor) -> torch.Tensor:
+        normalized: torch.Tensor = self.obs_normalizers[type_name](obs)
+        return normalized
 
     def _adapter(self, type_name: str) -> TypeAdapter:
         return typing.cast(TypeAdapter, self.adapters[type_name])
@@ -155,7 +169,9 @@ class ForwardModel(nn.Module):
     # ----- representation and decoders -----
     def representation(self, obs: dict[str, torch.Tensor], action_onehot: dict[str, torch.Tensor]) -> torch.Tensor:
         """The predictor branch of the common representation: (..., N, latent)."""
-        embed = concat_agents(self.spec, {n: self.adapters[n](obs[n], action_onehot[n]) for n in obs}, agent_dim=-2)
+        embed = concat_agents(
+            self.spec, {n: self.adapters[n](self._normalized(n, obs[n]), action_onehot[n]) for n in obs}, agent_dim=-2
+        )
         return F.relu(self.shared_layer(embed))
 
     def context(self, obs: dict[str, torch.Tensor], action_onehot: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -173,12 +189,13 @@ class ForwardModel(nn.Module):
     def predict(
         self, obs: dict[str, torch.Tensor], context: torch.Tensor, z: torch.Tensor
     ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """Predicted next observation per type (..., n_t, obs_t) and reward (..., N), given z (..., N, z)."""
+        """Predicted next observation per type (..., n_t, obs_t), normalised, and reward (..., N) on the learner's
+        scale, given z (..., N, z)."""
         decoded = self.decoder(torch.cat([context, z], dim=-1))
         next_obs, offset = {}, 0
         for t in self.spec.types:
             part = decoded[..., offset : offset + t.n_agents, :]
-            next_obs[t.name] = obs[t.name] + self.obs_heads[t.name](part)
+            next_obs[t.name] = self._normalized(t.name, obs[t.name]) + self.obs_heads[t.name](part)
             offset += t.n_agents
         return next_obs, self.reward_head(decoded).squeeze(-1)
 
@@ -215,11 +232,11 @@ class ForwardModel(nn.Module):
         obs_error, offset = {}, 0
         for t in self.spec.types:
             part = decoded[..., offset : offset + t.n_agents, :]
-            predicted = data.obs[t.name] + self.obs_heads[t.name](part)
-            obs_error[t.name] = (predicted - data.next_obs[t.name]).pow(2).sum(-1)
+            predicted = self._normalized(t.name, data.obs[t.name]) + self.obs_heads[t.name](part)
+            obs_error[t.name] = (predicted - self._normalized(t.name, data.next_obs[t.name])).pow(2).sum(-1)
             offset += t.n_agents
         predicted_reward: torch.Tensor = self.reward_head(decoded).squeeze(-1)
-        reward_error = (predicted_reward - data.reward.unsqueeze(-1)).pow(2)
+        reward_error = (predicted_reward - (data.reward / self.reward_scale).unsqueeze(-1)).pow(2)
         errors: torch.Tensor = concat_agents(self.spec, obs_error, agent_dim=-1)
         return errors + self.config.reward_loss_weight * reward_error
 

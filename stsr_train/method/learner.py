@@ -8,7 +8,6 @@ Baselines are the same step with parts switched off by configuration: no forward
 from __future__ import annotations
 
 import copy
-import dataclasses
 import logging
 import math
 from collections.abc import Iterator
@@ -96,6 +95,8 @@ class Learner:
         self.forward_model = (
             ForwardModel(spec, config.network, config.forward_model) if config.uses_forward_model else None
         )
+        if self.forward_model is not None:
+            self.forward_model.obs_normalizers = self.agent.obs_normalizers  # Eq. 1 sees what the agents see
         self.forward_model_optimizer = (
             torch.optim.Adam(self.forward_model.parameters(), lr=config.forward_model.lr)
             if self.forward_model is not None
@@ -161,15 +162,12 @@ class Learner:
             acts = avail[..., 1:].any(axis=-1) if t.n_actions > 1 else avail[..., 0]
             self.agent.obs_normalizer(t.name).update(played_obs[t.name][acts & filled[:, :, None]])
         self.state_normalizer.update(episodes.state[:, :-1][filled])
+        if self.forward_model is not None:
+            self.forward_model.reward_scale.fill_(self.reward_scaler.scale)
 
     def scaled_reward(self, batch: EpisodeBatch) -> torch.Tensor:
         """The extrinsic reward on the known scale: r / std(discounted return) (r unchanged when scaling is off)."""
         return batch.reward / self.reward_scaler.scale
-
-    def _model_batch(self, batch: EpisodeBatch) -> EpisodeBatch:
-        """The batch as the forward model sees it: normalised observations and the scaled reward (Eq. 1)."""
-        obs = {name: self.agent.obs_normalizers[name](o) for name, o in batch.obs.items()}
-        return dataclasses.replace(batch, obs=obs, reward=self.scaled_reward(batch))
 
     # ----- STSR: representation learning before RL (section 4.1) -----
     def forward_model_update(self, data: Transitions) -> float:
@@ -189,7 +187,7 @@ class Learner:
         losses = []
         batch_size = min(cfg.batch_size, len(buffer))
         for _ in range(cfg.pretrain_updates if batch_size else 0):
-            batch = self._model_batch(buffer.sample(batch_size, rng))
+            batch = buffer.sample(batch_size, rng)
             losses.append(self.forward_model_update(Transitions.from_batch(self.spec, batch)))
         if self.config.init_from_forward_model:
             self.initialise_from_forward_model()
@@ -217,7 +215,7 @@ class Learner:
         """One STSR update from a batch of episodes: predictor branch, intrinsic rewards, TD update of the RL branch."""
         spec, cfg = self.spec, self.config
         rows = batch.batch_size
-        data = Transitions.from_batch(spec, self._model_batch(batch))
+        data = Transitions.from_batch(spec, batch)
         filled = batch.filled.float().unsqueeze(-1)  # (M, T, 1)
         state = self.state_normalizer(batch.state)
         metrics: dict[str, float] = {}

@@ -128,7 +128,10 @@ def test_every_method_learns_the_same_from_a_reward_scaled_by_a_power_of_two(met
             for (key, expected), actual in zip(
                 module.state_dict().items(), learner.modules()[name].state_dict().values(), strict=True
             ):
-                assert torch.equal(expected, actual), (factor, name, key)
+                if key == "reward_scale":  # the forward model's copy of the scale itself: scaled by the factor
+                    assert torch.equal(expected * factor, actual)
+                else:
+                    assert torch.equal(expected, actual), (factor, name, key)
         assert metrics[-1]["td_loss"] == reference_metrics[-1]["td_loss"]
         assert metrics[-1]["reward_scale"] == reference_metrics[-1]["reward_scale"] * factor
 
