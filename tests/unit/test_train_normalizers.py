@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import logging
 
@@ -11,9 +12,10 @@ import pytest
 import torch
 
 from stsr_train.config import METHODS, TrainConfig
+from stsr_train.method.forward_model import Transitions
 from stsr_train.method.learner import Learner
 from stsr_train.method.normalizers import InputNormalizer, RewardScaler, discounted_returns
-from stsr_train.method.replay_buffer import EpisodeArrays, EpisodeBuffer
+from stsr_train.method.replay_buffer import EpisodeArrays, EpisodeBatch, EpisodeBuffer
 from stsr_train.running.rollout import run_episodes
 from tests.helpers.toy_env import ToyTeamEnv
 
@@ -163,3 +165,30 @@ def test_q_check_warns_once_after_the_warm_up(caplog: pytest.LogCaptureFixture) 
     assert late[0]["q_return_ratio"] > 1.0
     assert np.isfinite(late[0]["return_mean"])
     assert np.isfinite(late[0]["q_tot_mean"])
+
+
+def test_the_forward_model_applies_the_learner_normalisers_to_raw_data() -> None:
+    """Eq. 1 on raw data (buffer, bags) equals Eq. 1 of an un-normalised copy on data normalised by hand."""
+    learner, _ = _train_twice("stsr", 1.0)
+    model = learner.forward_model
+    assert model is not None
+    env, episodes = _episodes()
+    episodes.obs = {k: v * 3.0 + 100.0 for k, v in episodes.obs.items()}
+    raw = Transitions.from_batch(env.spec, EpisodeBatch.from_arrays(episodes))
+    plain = copy.deepcopy(model)
+    plain.obs_normalizers = torch.nn.ModuleDict(
+        {t.name: InputNormalizer(t.obs_size, enabled=False) for t in env.spec.types}
+    )
+    plain.reward_scale.fill_(1.0)
+    scale = float(model.reward_scale)
+    assert scale != 1.0
+    by_hand = dataclasses.replace(
+        raw,
+        obs={k: learner.agent.obs_normalizer(k)(v) for k, v in raw.obs.items()},
+        next_obs={k: learner.agent.obs_normalizer(k)(v) for k, v in raw.next_obs.items()},
+        reward=raw.reward / scale,
+    )
+    mu, _ = model.encode()
+    z = mu[model.agent_identity].expand(*raw.valid.shape, -1)
+    with torch.no_grad():
+        torch.testing.assert_close(model.prediction_errors(raw, z), plain.prediction_errors(by_hand, z))
