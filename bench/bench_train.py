@@ -159,13 +159,17 @@ def one_update(method: str, repeats: int, threads: int) -> dict[str, object]:
     }
 
 
-def gru_floor(rows: int, steps: int, repeats: int, threads: int) -> dict[str, object]:
-    """A bare nn.GRU over (rows, steps): forward + backward, and a no-grad forward standing for the target network."""
+def gru_floor(rows: int, steps: int, repeats: int, threads: int, input_grad: bool = False) -> dict[str, object]:
+    """A bare nn.GRU over (rows, steps): forward + backward, and a no-grad forward standing for the target network.
+
+    `input_grad` also back-propagates into the GRU's input, as the agent network must (its adapters and shared layer
+    are trained); the issue's floor leaves it out.
+    """
     torch.set_num_threads(resolve_threads(threads))
     torch.manual_seed(0)
     network = TrainConfig().network
     gru = torch.nn.GRU(network.latent_size, network.hidden_size, batch_first=True)
-    x = torch.randn(rows, steps, network.latent_size)
+    x = torch.randn(rows, steps, network.latent_size, requires_grad=input_grad)
 
     def once() -> None:
         out, _ = gru(x)
@@ -181,7 +185,8 @@ def gru_floor(rows: int, steps: int, repeats: int, threads: int) -> dict[str, ob
         walls.append(time.perf_counter() - started)
         cpus.append(time.process_time() - cpu_started)
     return {
-        "what": f"nn.GRU({network.latent_size}, {network.hidden_size}) forward + backward + no-grad forward",
+        "what": f"nn.GRU({network.latent_size}, {network.hidden_size}) forward + backward + no-grad forward"
+        + (", with the input's gradient" if input_grad else ""),
         "rows": rows,
         "steps": steps,
         "torch_threads": resolve_threads(threads),
@@ -203,6 +208,8 @@ def update_ratios(repeats: int, threads: int) -> dict[str, object]:
         steps = int(update["max_steps"]) + 1  # type: ignore[call-overload]
         floor = gru_floor(rows, steps, repeats, update_threads)
         update["gru_floor_ms"], update["gru_floor_cpu_ms"] = floor["ms"], floor["cpu_ms"]
+        with_input_grad = gru_floor(rows, steps, repeats, update_threads, input_grad=True)
+        update["gru_floor_with_input_grad_cpu_ms"] = with_input_grad["cpu_ms"]
         update["ratio_vs_gru_floor"] = round(float(update["ms_per_update"]) / float(floor["ms"]), 2)  # type: ignore[arg-type]
         update["cpu_ratio_vs_gru_floor"] = round(
             float(update["cpu_ms_per_update"]) / float(floor["cpu_ms"]),  # type: ignore[arg-type]
