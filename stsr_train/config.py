@@ -467,4 +467,12 @@ def save_config(config: TrainConfig, path: Path) -> None:
 
 
 def load_config(path: Path) -> TrainConfig:
-    return config_from_dict(json.loads(path.read_text()))
+    """A run's config.json. A run written before reward scaling and input normalisation existed (no
+    `normalization` section) is read with them off, which is how it was trained."""
+    data = json.loads(path.read_text())
+    if isinstance(data, dict) and "normalization" not in data:
+        data["normalization"] = {"scale_reward": False, "observations": False, "state": False}
+        intrinsic = data.setdefault("intrinsic", {})
+        if isinstance(intrinsic, dict):
+            intrinsic.setdefault("relative_to_reward", False)
+    return config_from_dict(data)

@@ -42,6 +42,15 @@ __all__ = [
     "write_checkpoint",
 ]
 
+# module state added by issue 11 (input normalisers, the forward model's copy of the reward scale): a checkpoint
+# written before it lacks these, and its config (load_config) has them switched off, i.e. the identity
+_STATE_NORMALIZER = "state_normalizer"
+
+
+def _added_later(key: str) -> bool:
+    return key.startswith("obs_normalizers.") or key == "reward_scale"
+
+
 WEIGHTS = "weights.safetensors"
 STATE = "state.json"
 LATEST = "latest.json"
@@ -211,9 +220,12 @@ def load_checkpoint(
     for name, module in modules.items():
         prefix = f"{name}."
         own = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+        if not own and name == _STATE_NORMALIZER:
+            continue  # a checkpoint from before input normalisation: the (disabled) normaliser keeps its identity
         if not own:
             raise CheckpointError(f"{directory} holds no weights for module {name!r}; it was written by another method")
-        module.load_state_dict(own)
+        missing = set(module.state_dict()) - set(own)
+        module.load_state_dict(own, strict=not missing or not all(_added_later(k) for k in missing))
     for name, optimizer in (optimizers or {}).items():
         record = saved["optimizers"][name]
         state: dict[int, dict[str, Any]] = {}

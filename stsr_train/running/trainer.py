@@ -340,8 +340,9 @@ def _restore(
     progress.window = {}
     learner.updates = int(state["updates"])
     learner.novelty.load_state(state["novelty"])
-    learner.reward_scaler.load_state(state["reward_scale"])
-    learner.q_warned = bool(state["q_warned"])
+    if "reward_scale" in state:  # absent from checkpoints written before reward scaling (which is then off)
+        learner.reward_scaler.load_state(state["reward_scale"])
+    learner.q_warned = bool(state.get("q_warned", False))
     rng.bit_generator.state = state["numpy_rng"]
     torch.set_rng_state(extras["torch_rng"])
 

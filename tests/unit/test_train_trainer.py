@@ -204,3 +204,28 @@ def test_a_failed_background_checkpoint_write_is_reported(tmp_path: Path) -> Non
     with pytest.raises(CheckpointError, match=r"writing checkpoint .*not_a_dir/step_000000007 failed"):
         saver.wait()
     saver.wait()  # reported once; the writer is usable again
+
+
+def test_a_run_written_before_input_normalisation_still_loads_as_it_was_trained(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    config = _config(run, budget=800)
+    config.normalization.scale_reward = config.normalization.observations = config.normalization.state = False
+    config.intrinsic.relative_to_reward = False
+    train(config, env_factory=_toy)
+    obs = torch.randn(5, 5) * 4.0 + 2.0  # scout observations (size 5), far from unit scale
+    policy = load_type_policies(run)["scout"]
+    q_before, _ = policy(obs, torch.zeros(5, 4), torch.zeros(5, config.network.hidden_size))
+    # strip everything issue 11 added, as a checkpoint written before it looks
+    saved = json.loads((run / "config.json").read_text())
+    del saved["normalization"], saved["intrinsic"]["relative_to_reward"]
+    (run / "config.json").write_text(json.dumps(saved))
+    directory = run / "checkpoints" / json.loads((run / "checkpoints" / "latest.json").read_text())["dir"]
+    weights = load_file(str(directory / "weights.safetensors"))
+    added = ("obs_normalizers.", "state_normalizer.", "forward_model.reward_scale")
+    kept = {k: v for k, v in weights.items() if not any(a in k for a in added)}
+    save_file(kept, str(directory / "weights.safetensors"))
+    old = load_config(run / "config.json")
+    assert (old.normalization.scale_reward, old.normalization.observations, old.normalization.state) == (False,) * 3
+    assert old.intrinsic.relative_to_reward is False
+    q_after, _ = load_type_policies(run)["scout"](obs, torch.zeros(5, 4), torch.zeros(5, config.network.hidden_size))
+    assert torch.equal(q_before, q_after)
