@@ -15,6 +15,7 @@ hidden state is (M, N, H) in team agent order.
 
 from __future__ import annotations
 
+import typing
 from dataclasses import dataclass
 
 import torch
@@ -187,7 +188,38 @@ class AgentNetwork(nn.Module):
     def embed(self, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor]) -> list[torch.Tensor]:
         """Adapter outputs per group, each (M, T, n_g, E), from the raw observations (normalised here)."""
         obs = {name: self.obs_normalizers[name](o) for name, o in obs.items()}
-        return [self.adapters[g.name](*self._group_inputs(g, obs, last_action)) for g in self.groups]
+        return [self._embed_group(g, obs, last_action) for g in self.groups]
+
+    def _embed_group(
+        self, group: PolicyGroup, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor]
+    ) -> torch.Tensor:
+        """The group's adapter on [obs zero-padded to the group's size, one-hot agent id] and its padded action.
+
+        A group of several types (layout 'shared') is computed per type on the adapter's weight columns that the
+        type's features meet, plus the id column of each agent as a per-agent bias: the same function as the
+        adapter on padded inputs, without building them (QMIX on 3s5z_vs_3s6z batches: the embedding's no-grad
+        forward 16 -> 8 ms, its backward unchanged, the whole update about 4 % faster; bench/bench_train.py).
+        """
+        adapter = typing.cast(TypeAdapter, self.adapters[group.name])
+        if len(group.segments) == 1 and not group.agent_id_size:
+            seg = group.segments[0]
+            embedding: torch.Tensor = adapter(obs[seg.type_name][:, :, seg.start : seg.stop],
+                                              last_action[seg.type_name][:, :, seg.start : seg.stop])  # fmt: skip
+            return embedding
+        obs_weight, action_weight = adapter.obs_embed.weight, adapter.action_embed.weight
+        parts = []
+        for seg in group.segments:
+            agent_type = self.spec[seg.type_name]
+            o = obs[seg.type_name][:, :, seg.start : seg.stop]
+            a = last_action[seg.type_name][:, :, seg.start : seg.stop]
+            parts.append(F.linear(o, obs_weight[:, : agent_type.obs_size])
+                         + F.linear(a, action_weight[:, : agent_type.n_actions]))  # fmt: skip
+        x = parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)
+        bias: torch.Tensor = adapter.obs_embed.bias
+        if group.agent_id_size:
+            first = group.obs_size + group.team_offset
+            bias = bias + obs_weight[:, first : first + group.n_agents].t()  # (n_g, E): agent k's id column
+        return F.relu(x + bias)
 
     def representation(self, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor]) -> torch.Tensor:
         """The shared-layer output of every agent, (M, T, N, latent): the RL branch of the representation."""

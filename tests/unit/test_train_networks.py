@@ -78,3 +78,17 @@ def test_type_policy_matches_the_team_network() -> None:
     assert policy.adapter is net.adapters["medic"]  # shares parameters, no copy
     with pytest.raises(ValueError, match="layout='shared' has no per-type policy"):
         AgentNetwork(SPEC, "shared", True, NET).type_policy("medic")
+
+
+@pytest.mark.parametrize(("layout", "share"), [("type", True), ("shared", True), ("agent", False)])
+def test_embedding_equals_the_adapter_on_zero_padded_inputs_with_agent_ids(layout: str, share: bool) -> None:
+    """The shared layout's per-type embedding is the adapter on [padded obs, one-hot id] and the padded action."""
+    net = AgentNetwork(SPEC, layout, share, NET)  # type: ignore[arg-type]
+    obs, _ = _inputs()
+    last = {t.name: torch.nn.functional.one_hot(torch.randint(0, t.n_actions, (2, 3, t.n_agents)), t.n_actions).float()
+            for t in SPEC.types}  # fmt: skip
+    with torch.no_grad():
+        fast = net.embed(obs, last)
+        for group, embedding in zip(net.groups, fast, strict=True):
+            reference = net.adapters[group.name](*net._group_inputs(group, obs, last))
+            torch.testing.assert_close(embedding, reference, rtol=1e-6, atol=1e-6)
