@@ -222,8 +222,10 @@ def update_ratios(repeats: int, threads: int) -> dict[str, object]:
         {"method": u["method"], "torch_threads": u["torch_threads"], "ms_per_update": u["ms_per_update"],
          "gru_floor_ms": u["gru_floor_ms"], "ratio_vs_gru_floor": u["ratio_vs_gru_floor"],
          "cpu_ratio_vs_gru_floor": u["cpu_ratio_vs_gru_floor"],
-         "target_ratio": targets[str(u["method"])],
-         "meets_target": float(u["ratio_vs_gru_floor"]) <= targets[str(u["method"])]}  # type: ignore[arg-type]
+         # the issue's targets are for one thread; a 2-thread floor swings with the other processes' load
+         "target_ratio": targets[str(u["method"])] if u["torch_threads"] == 1 else None,
+         "meets_target": float(u["ratio_vs_gru_floor"]) <= targets[str(u["method"])]  # type: ignore[arg-type]
+         if u["torch_threads"] == 1 else None}
         for u in updates
     ]  # fmt: skip
     return {"updates": updates, "gru_floor": floors, "ratios": rows_out}
