@@ -88,9 +88,13 @@ class RewardScaler:
 
     @property
     def reward_unit(self) -> float:
-        """Mean |r| per played step of the scaled reward: what the intrinsic coefficients are a share of."""
-        if self.abs_count == 0:
-            return 0.0
+        """Mean |r| per played step of the scaled reward: what the intrinsic coefficients are a share of.
+
+        Until a non-zero reward has been seen it is 1 - gamma, the per-step reward whose discounted sum is one unit
+        of the scaled return, so that an exploration bonus exists before the first success of a sparse task.
+        """
+        if self.abs_reward_sum == 0:
+            return 1.0 - self.gamma
         return self.abs_reward_sum / self.abs_count / self.scale
 
     def state(self) -> dict[str, float]:

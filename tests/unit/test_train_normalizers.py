@@ -192,3 +192,14 @@ def test_the_forward_model_applies_the_learner_normalisers_to_raw_data() -> None
     z = mu[model.agent_identity].expand(*raw.valid.shape, -1)
     with torch.no_grad():
         torch.testing.assert_close(model.prediction_errors(raw, z), plain.prediction_errors(by_hand, z))
+
+
+def test_before_any_reward_the_intrinsic_unit_is_one_minus_gamma() -> None:
+    scaler = RewardScaler(0.95, enabled=True)
+    assert scaler.reward_unit == pytest.approx(0.05)
+    scaler.update(np.zeros((4, 6), np.float32), np.ones((4, 6), np.bool_))  # a sparse task, no success yet
+    assert scaler.reward_unit == pytest.approx(0.05)
+    reward = np.zeros((4, 6), np.float32)
+    reward[0, 5] = 2.0
+    scaler.update(reward, np.ones((4, 6), np.bool_))
+    assert scaler.reward_unit == pytest.approx(2.0 / 48 / scaler.scale)
