@@ -12,7 +12,8 @@ by 0.01, 1 and 100 (`RewardScaledEnv` below wraps the skirmish env; observations
 (TrainConfig.normalization and intrinsic.relative_to_reward at their defaults: reward scaling, observation and state
 normalisation, intrinsic coefficients relative to the scaled reward). Variant "old" switches all four off, which is
 the learner before issue 11 up to floating-point rounding (the order of the intrinsic sum, QMIX's per-type
-embedding), at x0.01 and x1: the before/after rows of the same table. Two runs at a time, one torch thread each (the two cores).
+embedding), at x0.01 and x1: the before/after rows of the same table. Two runs at a time, one torch thread each
+(the two cores).
 
 Pass rule (fixed before the runs): for each scenario and method, the "new" median final test win rate over the seeds
 at x0.01 and at x100 each lies within 0.1 of the "new" x1 median. The "old" rows are reported beside it and decide
