@@ -15,6 +15,7 @@ hidden state is (M, N, H) in team agent order.
 
 from __future__ import annotations
 
+import typing
 from dataclasses import dataclass
 
 import torch
@@ -23,6 +24,7 @@ from torch import nn
 
 from stsr_ros.contract import TeamSpec
 from stsr_train.config import Layout, NetworkConfig
+from stsr_train.method.normalizers import InputNormalizer
 
 __all__ = [
     "AgentNetwork",
@@ -120,7 +122,16 @@ class Trunk(nn.Module):
 class AgentNetwork(nn.Module):
     """The agent networks of a whole team; one batched call per step serves every world and agent."""
 
-    def __init__(self, spec: TeamSpec, layout: Layout, share_trunk: bool, config: NetworkConfig) -> None:
+    def __init__(
+        self,
+        spec: TeamSpec,
+        layout: Layout,
+        share_trunk: bool,
+        config: NetworkConfig,
+        *,
+        normalize_observations: bool = False,
+        clip: float = 10.0,
+    ) -> None:
         super().__init__()
         self.spec = spec
         self.layout = layout
@@ -135,11 +146,18 @@ class AgentNetwork(nn.Module):
             {n: Trunk(config.embed_size, config.latent_size, config.hidden_size) for n in trunk_names}
         )
         self.heads = nn.ModuleDict({g.name: nn.Linear(config.hidden_size, g.n_actions) for g in self.groups})
+        # per type, before any padding: what a robot of that type applies to its own observation
+        self.obs_normalizers = nn.ModuleDict(
+            {t.name: InputNormalizer(t.obs_size, enabled=normalize_observations, clip=clip) for t in spec.types}
+        )
         self._type_slot = {}
         offset = 0
         for t in spec.types:
             self._type_slot[t.name] = offset
             offset += t.n_agents
+
+    def obs_normalizer(self, type_name: str) -> InputNormalizer:
+        return self.obs_normalizers[type_name]  # type: ignore[return-value]
 
     def trunk_of(self, group_name: str) -> Trunk:
         return self.trunks["shared" if self.share_trunk else group_name]  # type: ignore[return-value]
@@ -168,8 +186,40 @@ class AgentNetwork(nn.Module):
         return o, a
 
     def embed(self, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor]) -> list[torch.Tensor]:
-        """Adapter outputs per group, each (M, T, n_g, E)."""
-        return [self.adapters[g.name](*self._group_inputs(g, obs, last_action)) for g in self.groups]
+        """Adapter outputs per group, each (M, T, n_g, E), from the raw observations (normalised here)."""
+        obs = {name: self.obs_normalizers[name](o) for name, o in obs.items()}
+        return [self._embed_group(g, obs, last_action) for g in self.groups]
+
+    def _embed_group(
+        self, group: PolicyGroup, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor]
+    ) -> torch.Tensor:
+        """The group's adapter on [obs zero-padded to the group's size, one-hot agent id] and its padded action.
+
+        A group of several types (layout 'shared') is computed per type on the adapter's weight columns that the
+        type's features meet, plus the id column of each agent as a per-agent bias: the same function as the
+        adapter on padded inputs, without building them (QMIX on 3s5z_vs_3s6z batches: the embedding's no-grad
+        forward 16 -> 8 ms, its backward unchanged, the whole update about 4 % faster; bench/bench_train.py).
+        """
+        adapter = typing.cast(TypeAdapter, self.adapters[group.name])
+        if len(group.segments) == 1 and not group.agent_id_size:
+            seg = group.segments[0]
+            embedding: torch.Tensor = adapter(obs[seg.type_name][:, :, seg.start : seg.stop],
+                                              last_action[seg.type_name][:, :, seg.start : seg.stop])  # fmt: skip
+            return embedding
+        obs_weight, action_weight = adapter.obs_embed.weight, adapter.action_embed.weight
+        parts = []
+        for seg in group.segments:
+            agent_type = self.spec[seg.type_name]
+            o = obs[seg.type_name][:, :, seg.start : seg.stop]
+            a = last_action[seg.type_name][:, :, seg.start : seg.stop]
+            parts.append(F.linear(o, obs_weight[:, : agent_type.obs_size])
+                         + F.linear(a, action_weight[:, : agent_type.n_actions]))  # fmt: skip
+        x = parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)
+        bias: torch.Tensor = adapter.obs_embed.bias
+        if group.agent_id_size:
+            first = group.obs_size + group.team_offset
+            bias = bias + obs_weight[:, first : first + group.n_agents].t()  # (n_g, E): agent k's id column
+        return F.relu(x + bias)
 
     def representation(self, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor]) -> torch.Tensor:
         """The shared-layer output of every agent, (M, T, N, latent): the RL branch of the representation."""
@@ -220,18 +270,25 @@ class AgentNetwork(nn.Module):
         """The policy of one type (layout 'type' only), sharing this network's parameters."""
         if self.layout != "type":
             raise ValueError(f"layout={self.layout!r} has no per-type policy; only layout 'type' (STSR) has one")
-        return TypePolicy(self.adapters[type_name], self.trunk_of(type_name), self.heads[type_name])  # type: ignore[arg-type]
+        return TypePolicy(
+            self.adapters[type_name],  # type: ignore[arg-type]
+            self.trunk_of(type_name),
+            self.heads[type_name],  # type: ignore[arg-type]
+            self.obs_normalizers[type_name],  # type: ignore[arg-type]
+        )
 
 
 class TypePolicy(nn.Module):
     """One type's policy for one step: (obs[B, obs_t], last_action_onehot[B, A_t], hidden[B, H]) -> (q, hidden).
 
     The GRU runs as a GRUCell whose parameters are the trunk's GRU parameters (same gate layout), which keeps the
-    module plain matmuls for export.
+    module plain matmuls for export. The observation normaliser comes first, so the exported graph starts with its
+    frozen statistics (Sub, Div, Clip) and the robot feeds raw observations.
     """
 
-    def __init__(self, adapter: TypeAdapter, trunk: Trunk, head: nn.Linear) -> None:
+    def __init__(self, adapter: TypeAdapter, trunk: Trunk, head: nn.Linear, normalizer: InputNormalizer) -> None:
         super().__init__()
+        self.normalizer = normalizer
         self.adapter = adapter
         self.shared_layer = trunk.shared_layer
         self.cell = nn.GRUCell(trunk.gru.input_size, trunk.gru.hidden_size)
@@ -244,6 +301,6 @@ class TypePolicy(nn.Module):
     def forward(
         self, obs: torch.Tensor, last_action_onehot: torch.Tensor, hidden: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        latent = F.relu(self.shared_layer(self.adapter(obs, last_action_onehot)))
+        latent = F.relu(self.shared_layer(self.adapter(self.normalizer(obs), last_action_onehot)))
         hidden_out = self.cell(latent, hidden)
         return self.head(hidden_out), hidden_out
