@@ -11,9 +11,20 @@ With ``autostart`` true (the default) the node configures and activates itself a
 agent`` alone gives a working robot; with ``autostart:=false`` a lifecycle manager (``ros2 lifecycle set``) drives it.
 
 The node never crashes on bad input. Each fault is logged once per ``log_throttle_s`` seconds per kind, counted on the
-``diagnostics`` topic, and, where the simulator is owed an action, answered with the type's safe action (stop) with
-``fallback=true``. A policy that fails its sha256 check leaves the node configured in fallback mode: it answers every
-observation with stop and reports ``policy_unavailable``.
+``diagnostics`` topic, and, where the simulator is owed an action, answered with the type's safe action (stop, or
+the first allowed action where the mask forbids stop) with ``fallback=true``; no answer ever carries an action that a
+well-formed mask forbids. A policy that cannot be loaded (missing, failing its sha256, a manifest that is not UTF-8
+JSON, a graph onnxruntime cannot load) leaves the node configured in fallback mode: it answers every observation with
+stop, logs one line naming the file and the reason, and reports ``policy_unavailable`` and ``last_error``. A policy
+output that is not finite (``non_finite_output``, the recurrent state is reset) or a forbidden greedy action
+(``forbidden_action``) is answered the same way.
+
+Episode order: episode ids only move forward. An observation of an older episode than the current one (a late
+delivery from the previous episode) is counted as ``stale_episode`` and dropped without an answer (the simulator has
+moved on and would count the answer late) and without touching the recurrent state; a late duplicate of step 0 of
+the current episode is a repeated or out-of-order step like any other. The one exception: once a writer of the
+observation topic has left (a simulator that exited), the next lower episode id is taken as a new simulator run and
+opens an episode.
 """
 
 from __future__ import annotations
@@ -26,6 +37,7 @@ from collections.abc import Sequence
 from stsr_ros._rclpy import rclpy
 
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState, TransitionCallbackReturn
 from rclpy.subscription import Subscription
@@ -33,9 +45,9 @@ from rclpy.timer import Timer
 from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
 
-from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyRuntimeError
-from stsr_ros.export_manifest import ExportManifest
-from stsr_ros.policy_runtime import TypePolicyRuntime
+from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyOutputError, PolicyRuntimeError
+from stsr_ros.export_manifest import MANIFEST_FILE, ExportManifest
+from stsr_ros.policy_runtime import TypePolicyRuntime, safe_action_for
 from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS
 
 __all__ = ["AgentNode", "main"]
@@ -56,7 +68,11 @@ COUNTER_NAMES = (
     "empty_action_mask",
     "policy_unavailable",
     "policy_errors",
+    "non_finite_output",
+    "forbidden_action",
+    "stale_episode",
 )
+DEFAULT_DIAGNOSTICS_PERIOD_S = 1.0
 
 
 class AgentNode(LifecycleNode):
@@ -84,8 +100,8 @@ class AgentNode(LifecycleNode):
         )
         self.declare_parameter(
             "diagnostics_period_s",
-            1.0,
-            ParameterDescriptor(description="Seconds between diagnostics messages."),
+            DEFAULT_DIAGNOSTICS_PERIOD_S,
+            ParameterDescriptor(description="Seconds between diagnostics messages (> 0)."),
         )
         self.declare_parameter(
             "log_throttle_s",
@@ -99,12 +115,15 @@ class AgentNode(LifecycleNode):
         )
         self.counters: Counter[str] = Counter({name: 0 for name in COUNTER_NAMES})
         self.last_error = ""
+        self.policy_error = ""
+        """Why the policy could not be loaded (empty when it was)."""
         self.agent_id = ""
         self.runtime: TypePolicyRuntime | None = None
         self.safe_action = 1
         self._active = False
         self._episode_id: int | None = None
         self._last_step: int | None = None
+        self._writer_left = False
         self._last_answer: tuple[int, bool] = (0, False)
         self._last_logged: dict[str, float] = {}
         self._suppressed: Counter[str] = Counter()
@@ -135,11 +154,23 @@ class AgentNode(LifecycleNode):
         except PolicyExportError as error:
             # The robot stays on the team in fallback mode: it answers with stop, and says why on diagnostics.
             self.runtime = None
-            self._fault("policy_unavailable", str(error), count=False)
+            self.policy_error = str(error)
+        except Exception as error:  # whatever a damaged file raises, the robot stays up in fallback mode
+            self.runtime = None
+            self.policy_error = (
+                f"policy {policy_dir!r} ({MANIFEST_FILE} and its graphs) cannot be loaded: "
+                f"{type(error).__name__}: {error}; re-export or re-copy the directory"
+            )
+        if self.runtime is None:
+            self._fault("policy_unavailable", f"fallback mode, every answer is stop: {self.policy_error}", count=False)
         self._action_publisher = self.create_lifecycle_publisher(AgentAction, "action", ACTION_QOS)
         self._diagnostics_publisher = self.create_lifecycle_publisher(AgentDiagnostics, "diagnostics", DIAGNOSTICS_QOS)
         self._observation_subscription = self.create_subscription(
-            AgentObservation, "observation", self._on_observation, OBSERVATION_QOS
+            AgentObservation,
+            "observation",
+            self._on_observation,
+            OBSERVATION_QOS,
+            event_callbacks=SubscriptionEventCallbacks(matched=self.on_observation_writers_changed),
         )
         return super().on_configure(state)
 
@@ -147,6 +178,12 @@ class AgentNode(LifecycleNode):
         result = super().on_activate(state)
         self._active = True
         period = float(self.get_parameter("diagnostics_period_s").value)
+        if not period > 0:
+            # A zero period would make the timer fire continuously and take a whole core.
+            self.get_logger().error(
+                f"parameter diagnostics_period_s={period!r} must be > 0; using {DEFAULT_DIAGNOSTICS_PERIOD_S} s"
+            )
+            period = DEFAULT_DIAGNOSTICS_PERIOD_S
         self._diagnostics_timer = self.create_timer(period, self.publish_diagnostics)
         return result
 
@@ -178,8 +215,19 @@ class AgentNode(LifecycleNode):
 
     # --- the control loop -----------------------------------------------------------------------------------------
     def _on_observation(self, msg: AgentObservation) -> None:
+        answer = self.handle_observation(msg)
+        if answer is not None and self._action_publisher is not None:
+            self._action_publisher.publish(answer)
+
+    def on_observation_writers_changed(self, info: QoSSubscriptionMatchedInfo) -> None:
+        """A writer of the observation topic left (a simulator exited): a new run may start at a lower episode id."""
+        if info.current_count_change < 0:
+            self._writer_left = True
+
+    def handle_observation(self, msg: AgentObservation) -> AgentAction | None:
+        """The node's whole answer to one observation: the action to publish, or None when nothing is owed."""
         if not self._active:
-            return
+            return None
         self.counters["observations"] += 1
         if msg.agent_id != self.agent_id:
             self._fault(
@@ -187,11 +235,17 @@ class AgentNode(LifecycleNode):
                 f"observation for agent {msg.agent_id!r} arrived at agent {self.agent_id!r}; ignored "
                 "(check the namespace remapping of the simulator and this node)",
             )
-            return
+            return None
         episode_id, step = int(msg.episode_id), int(msg.step)
-        # Step 0 always opens an episode, so a simulator restarted with the same episode ids still resets robots.
-        if episode_id != self._episode_id or step == 0:
-            self._episode_id, self._last_step = episode_id, None
+        if self._episode_id is not None and episode_id < self._episode_id and not self._writer_left:
+            self._fault(
+                "stale_episode",
+                f"observation of episode {episode_id} (step {step}) arrived during episode {self._episode_id}; "
+                "dropped: episode ids only move forward (a late delivery, or a second simulator on this domain)",
+            )
+            return None
+        if episode_id != self._episode_id:
+            self._episode_id, self._last_step, self._writer_left = episode_id, None, False
             self.counters["episodes"] += 1
             if self.runtime is not None:
                 self.runtime.reset()
@@ -199,13 +253,12 @@ class AgentNode(LifecycleNode):
             if step == self._last_step:
                 # Answered already: repeat the same answer without advancing the recurrent state.
                 self._fault("repeated_steps", f"step {step} of episode {episode_id} seen twice; re-sent the answer")
-                self._send(msg, *self._last_answer)
-            else:
-                self._fault(
-                    "out_of_order_steps",
-                    f"step {step} of episode {episode_id} arrived after step {self._last_step}; ignored",
-                )
-            return
+                return self._answer(msg, *self._last_answer)
+            self._fault(
+                "out_of_order_steps",
+                f"step {step} of episode {episode_id} arrived after step {self._last_step}; ignored",
+            )
+            return None
         elif self._last_step is not None and step > self._last_step + 1:
             self._fault(
                 "skipped_steps",
@@ -213,27 +266,26 @@ class AgentNode(LifecycleNode):
             )
         self._last_step = step
         if msg.terminated or msg.truncated:
-            return  # the episode's last observation: nothing is owed
+            return None  # the episode's last observation: nothing is owed
         action, fallback = self._decide(msg)
         self._last_answer = (action, fallback)
-        self._send(msg, action, fallback)
+        return self._answer(msg, action, fallback)
 
     def _decide(self, msg: AgentObservation) -> tuple[int, bool]:
         if self.runtime is None:
-            self._fault("policy_unavailable", f"no usable policy: {self.last_error}")
-            return self.safe_action, True
+            self._fault("policy_unavailable", f"no usable policy: {self.policy_error}")
+            return safe_action_for(msg.action_mask, self.safe_action), True
         try:
             return self.runtime.act(msg.observation, msg.action_mask), False
-        except InputFaultError as fault:
+        except (InputFaultError, PolicyOutputError) as fault:
             self._fault(fault.counter, str(fault))
         except PolicyRuntimeError as error:
             self._fault("policy_errors", str(error))
-        self.runtime.record_action(self.safe_action)
-        return self.safe_action, True
+        action = safe_action_for(msg.action_mask, self.safe_action, self.runtime.n_actions)
+        self.runtime.record_action(action)
+        return action, True
 
-    def _send(self, msg: AgentObservation, action: int, fallback: bool) -> None:
-        if self._action_publisher is None:
-            return
+    def _answer(self, msg: AgentObservation, action: int, fallback: bool) -> AgentAction:
         answer = AgentAction()
         answer.header.stamp = self.get_clock().now().to_msg()
         answer.header.frame_id = self.agent_id
@@ -242,9 +294,9 @@ class AgentNode(LifecycleNode):
         answer.step = msg.step
         answer.action = action
         answer.fallback = fallback
-        self._action_publisher.publish(answer)
         self.counters["actions_sent"] += 1
         self.counters["fallbacks"] += int(fallback)
+        return answer
 
     # --- faults and diagnostics -----------------------------------------------------------------------------------
     def _fault(self, counter: str, message: str, *, count: bool = True) -> None:

@@ -11,10 +11,13 @@ __all__ = [
     "BadActionMaskError",
     "BadObservationError",
     "EmptyActionMaskError",
+    "ForbiddenActionError",
     "InputFaultError",
     "NonFiniteObservationError",
+    "NonFiniteOutputError",
     "PolicyExportError",
     "PolicyIntegrityError",
+    "PolicyOutputError",
     "PolicyRuntimeError",
     "StsrRosError",
     "TeamLaunchError",
@@ -69,3 +72,23 @@ class EmptyActionMaskError(InputFaultError):
     """The action mask allows no action at all."""
 
     counter = "empty_action_mask"
+
+
+class PolicyOutputError(StsrRosError):
+    """The graph ran but its output cannot be sent (it would be a forbidden or undefined action); the node answers
+    with a mask-valid safe action and counts ``counter``."""
+
+    counter = "policy_output_faults"
+
+
+class NonFiniteOutputError(PolicyOutputError):
+    """Q values of allowed actions or the next hidden state hold NaN or Inf (e.g. after a finite but huge observation);
+    the runtime has reset its recurrent state."""
+
+    counter = "non_finite_output"
+
+
+class ForbiddenActionError(PolicyOutputError):
+    """The graph's greedy action is outside the action range or forbidden by the mask."""
+
+    counter = "forbidden_action"

@@ -4,6 +4,11 @@
 manifest, and carries the recurrent state of one agent from step to step, exactly as the trainer's greedy evaluation
 does: at the first step of an episode the hidden state and the last action are zeros; after each step the hidden
 state is the graph's ``hidden_out`` and the last action is the one-hot of the action that was sent.
+
+The outputs are checked as well as the inputs: a finite observation can still drive the network out of float32 range
+(all values 3.4e38 give NaN Q values and a NaN hidden state). Then the recurrent state is reset to zeros, since NaN
+would stay in it for the rest of the episode, and ``NonFiniteOutputError`` is raised; a greedy action that the mask
+forbids raises ``ForbiddenActionError``. ``safe_action_for`` gives the fallback that the mask allows.
 """
 
 from __future__ import annotations
@@ -18,14 +23,30 @@ from stsr_ros.errors import (
     BadActionMaskError,
     BadObservationError,
     EmptyActionMaskError,
+    ForbiddenActionError,
     NonFiniteObservationError,
+    NonFiniteOutputError,
     PolicyExportError,
     PolicyIntegrityError,
     PolicyRuntimeError,
 )
 from stsr_ros.export_manifest import ExportManifest, TypePolicyManifest, file_sha256
 
-__all__ = ["TypePolicyRuntime"]
+__all__ = ["TypePolicyRuntime", "safe_action_for"]
+
+
+def safe_action_for(action_mask: npt.ArrayLike, safe_action: int, n_actions: int | None = None) -> int:
+    """The fallback action for this mask: ``safe_action`` (stop) if the mask allows it, else the first allowed action.
+
+    A mask that cannot be judged (wrong length for ``n_actions``, or allowing nothing) gives ``safe_action``: the
+    answer is flagged as a fallback either way, and the simulator treats a forbidden action as a no-op.
+    """
+    mask = np.asarray(action_mask, dtype=np.bool_).ravel()
+    if (n_actions is not None and mask.size != n_actions) or not mask.any():
+        return safe_action
+    if 0 <= safe_action < mask.size and mask[safe_action]:
+        return safe_action
+    return int(np.flatnonzero(mask)[0])
 
 
 class TypePolicyRuntime:
@@ -56,9 +77,16 @@ class TypePolicyRuntime:
         options.intra_op_num_threads = intra_op_threads
         options.inter_op_num_threads = 1
         options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
-        self._session = onnxruntime.InferenceSession(
-            str(graph_path), sess_options=options, providers=["CPUExecutionProvider"]
-        )
+        try:
+            self._session = onnxruntime.InferenceSession(
+                str(graph_path), sess_options=options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as error:  # onnxruntime raises its own unexported exception classes
+            raise PolicyExportError(
+                f"graph {str(graph_path)!r} of type {agent_type!r} matches its sha256 but onnxruntime cannot load it "
+                f"({type(error).__name__}: {error}); the export is damaged or from an incompatible exporter: "
+                "re-export the run"
+            ) from error
         spec = self.type_policy
         self._hidden = np.zeros((1, spec.hidden_size), dtype=np.float32)
         self._last_action = np.zeros((1, spec.n_actions), dtype=np.float32)
@@ -112,7 +140,12 @@ class TypePolicyRuntime:
         return obs, mask
 
     def act(self, observation: npt.ArrayLike, action_mask: npt.ArrayLike) -> int:
-        """One greedy step: validate, run the graph, advance the recurrent state, return the action index."""
+        """One greedy step: validate, run the graph, advance the recurrent state, return the action index.
+
+        Raises an ``InputFaultError`` (state untouched) for bad input, ``NonFiniteOutputError`` (state reset) when Q
+        of an allowed action or the next hidden state is not finite, ``ForbiddenActionError`` (state untouched) when
+        the greedy action is not allowed by the mask. The caller then sends and records a fallback action.
+        """
         obs, mask = self.check_input(observation, action_mask)
         try:
             q, action, hidden_out = self._session.run(
@@ -124,9 +157,27 @@ class TypePolicyRuntime:
                 f"onnxruntime failed on type {self.type_policy.type_name!r}: {error}; the export may not match "
                 "this onnxruntime version: re-export the run"
             ) from error
+        name = self.type_policy.type_name
+        q_row = np.asarray(q[0], dtype=np.float32)
+        next_hidden = np.ascontiguousarray(hidden_out, dtype=np.float32)
+        allowed = mask[0]
+        if not (np.isfinite(q_row[allowed]).all() and np.isfinite(next_hidden).all()):
+            self.reset()
+            bad_q = np.flatnonzero(allowed & ~np.isfinite(q_row))
+            raise NonFiniteOutputError(
+                f"type {name!r}: the policy output is not finite (Q of allowed actions {bad_q[:8].tolist()!r}, "
+                f"{int((~np.isfinite(next_hidden)).sum())} of {next_hidden.size} hidden values) for an observation "
+                f"with max |value| {float(np.abs(obs).max())!r}; the recurrent state was reset: check the sensor "
+                "pipeline's scaling"
+            )
         chosen = int(action[0])
-        self._hidden = np.ascontiguousarray(hidden_out, dtype=np.float32)
-        self.last_q = np.asarray(q[0], dtype=np.float32)
+        if not (0 <= chosen < self.n_actions and allowed[chosen]):
+            raise ForbiddenActionError(
+                f"type {name!r}: the graph chose action {chosen!r}, which the mask {allowed.astype(int).tolist()!r} "
+                "forbids or which is out of range; the export may be damaged: re-export the run"
+            )
+        self._hidden = next_hidden
+        self.last_q = q_row
         self.record_action(chosen)
         return chosen
 
