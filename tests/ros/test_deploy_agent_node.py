@@ -4,6 +4,9 @@ fallback mode instead of down."""
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
 import shutil
 import sys
 import time
@@ -199,4 +202,155 @@ def test_policy_failing_its_sha256_leaves_the_robot_in_fallback_mode(
         10.0, "policy_unavailable on diagnostics", agent,
     )  # fmt: skip
     assert agent.popen.poll() is None
-    assert "[policy_unavailable] graph" in agent.stderr() + agent.stdout()
+    assert "[policy_unavailable] fallback mode, every answer is stop: graph" in agent.stderr() + agent.stdout()
+
+
+def _counters(probe: Probe) -> dict[str, int]:
+    last = probe.diagnostics[-1]
+    return dict(zip(last.counter_names, (int(v) for v in last.counter_values), strict=True))
+
+
+def test_a_finite_but_huge_observation_gets_a_flagged_mask_valid_answer_and_a_clean_state(
+    processes: Processes, probe: Probe, export_dir: Path
+) -> None:
+    """All values 3.4e38 are finite, pass the input check, and made Q and the GRU state NaN: the old node then sent
+    action 0 (no_op, which the mask forbids) with fallback=false at that step and every later one."""
+    agent = _start_agent(processes, export_dir)
+    _connect(probe, agent)
+    mask = [False] + [True] * (N_ACTIONS - 1)  # no_op forbidden, as for a live unit
+    rng = np.random.default_rng(5)
+    observations = rng.normal(size=(4, OBS_SIZE)).astype(np.float32)
+    for step, obs in enumerate(observations):
+        probe.send(step, obs=obs, mask=mask, episode=1)
+        _answer(probe, agent, step)
+    undisturbed = [a.action for a in probe.actions[-len(observations) :]]
+    probe.send(0, obs=np.full(OBS_SIZE, 3.4e38, np.float32), mask=mask, episode=2)
+    huge = _answer(probe, agent, 0)
+    assert (huge.action, huge.fallback) == (STOP, True)
+    for step, obs in enumerate(observations[1:], start=1):  # the state was reset: the episode goes on as a fresh one
+        probe.send(step, obs=obs, mask=mask, episode=2)
+        answer = _answer(probe, agent, step)
+        assert mask[answer.action], answer
+        assert not answer.fallback, answer
+    probe.send(0, obs=observations[0], mask=mask, episode=3)
+    assert _answer(probe, agent, 0).action == undisturbed[0]
+    probe.spin_until(lambda: _counters(probe)["non_finite_output"] == 1, 10.0, "non_finite_output=1", agent)
+    assert "non_finite_output" in probe.diagnostics[-1].last_error
+    assert "[non_finite_output] type 'zealot': the policy output is not finite" in agent.stderr() + agent.stdout()
+
+
+def test_late_messages_of_an_older_episode_or_step_zero_do_not_reset_the_recurrent_state(
+    processes: Processes, probe: Probe, export_dir: Path
+) -> None:
+    agent = _start_agent(processes, export_dir)
+    _connect(probe, agent)
+    rng = np.random.default_rng(2)
+    observations = rng.normal(size=(6, OBS_SIZE)).astype(np.float32)
+    for step, obs in enumerate(observations):  # the undisturbed episode
+        probe.send(step, obs=obs, episode=4)
+        _answer(probe, agent, step)
+    undisturbed = [a.action for a in probe.actions[-len(observations) :]]
+    answers_before = len(probe.actions)
+    for step, obs in enumerate(observations):
+        probe.send(step, obs=obs, episode=5)
+        _answer(probe, agent, step)
+        if step == 2:
+            probe.send(3, obs=observations[3], episode=4)  # a delayed observation of the previous episode
+            probe.send(0, obs=observations[0], episode=5)  # a late duplicate of step 0
+    assert [(a.episode_id, a.step) for a in probe.actions[answers_before:]] == [(5, s) for s in range(6)]
+    assert [a.action for a in probe.actions[answers_before:]] == undisturbed
+    probe.spin_until(
+        lambda: _counters(probe)["episodes"] == 2 and _counters(probe)["stale_episode"] == 1
+        and _counters(probe)["out_of_order_steps"] == 1,
+        10.0, "episodes=2, stale_episode=1, out_of_order_steps=1", agent,
+    )  # fmt: skip
+
+
+def test_a_restarted_simulator_may_start_again_at_episode_zero(
+    processes: Processes, probe: Probe, export_dir: Path
+) -> None:
+    """Episode ids only move forward, except after the observation topic's writer left (the simulator exited)."""
+    agent = _start_agent(processes, export_dir)
+    _connect(probe, agent)
+    probe.send(0, episode=9)
+    _answer(probe, agent, 0)
+    probe.node.destroy_publisher(probe.publisher)
+    probe.spin_until(lambda: probe.node.count_publishers(f"/{ROBOT}/observation") == 0, 10.0, "unmatch", agent)
+    time.sleep(0.5)  # the agent's matched event arrives on its own executor
+    probe.publisher = probe.node.create_publisher(AgentObservation, f"/{ROBOT}/observation", OBSERVATION_QOS)
+    _connect(probe, agent)
+    probe.send(0, episode=0)
+    probe.spin_until(lambda: len(probe.actions) == 2, 10.0, "the answer to episode 0", agent)
+    assert probe.actions[-1].episode_id == 0
+    probe.send(0, episode=1)
+    probe.spin_until(lambda: len(probe.actions) == 3, 10.0, "the answer to episode 1", agent)
+    probe.send(1, episode=0)  # a lower id again, with no writer gone in between: stale
+    probe.send(1, episode=1)
+    assert (_answer(probe, agent, 1).episode_id, len(probe.actions)) == (1, 4)
+    probe.spin_until(
+        lambda: _counters(probe)["episodes"] == 3 and _counters(probe)["stale_episode"] == 1,
+        10.0, "episodes=3, stale_episode=1", agent,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("damage", "reason"),
+    [
+        ("manifest_not_utf8", "UnicodeDecodeError"),
+        ("graph_not_onnx_with_matching_sha256", "onnxruntime cannot load it"),
+    ],
+)
+def test_a_policy_that_cannot_be_loaded_leaves_the_robot_up_in_fallback_mode(  # noqa: PLR0917
+    processes: Processes, probe: Probe, export_dir: Path, tmp_path: Path, damage: str, reason: str
+) -> None:
+    """Both made the old node exit 2 without a log line (and crash-loop under the team launcher)."""
+    broken = tmp_path / "broken"
+    shutil.copytree(export_dir, broken)
+    manifest_path = broken / "manifest.json"
+    if damage == "manifest_not_utf8":
+        manifest_path.write_bytes(manifest_path.read_bytes().replace(b'"r"', b'"\xff\xfe"', 1))
+    else:
+        graph = broken / "zealot.onnx"
+        graph.write_bytes(b"not an onnx graph")
+        digest = hashlib.sha256(graph.read_bytes()).hexdigest()
+        manifest = json.loads(manifest_path.read_text())
+        for entry in manifest["types"]:
+            if entry["graph_file"] == "zealot.onnx":
+                entry["sha256"] = digest
+        manifest_path.write_text(json.dumps(manifest))
+    agent = _start_agent(processes, broken)
+    _connect(probe, agent)
+    probe.send(0, mask=[True] * N_ACTIONS)
+    assert (_answer(probe, agent, 0).action, probe.actions[-1].fallback) == (STOP, True)
+    probe.send(1, mask=[True, False] + [True] * (N_ACTIONS - 2))  # stop forbidden: the first allowed action
+    assert (_answer(probe, agent, 1).action, probe.actions[-1].fallback) == (0, True)
+    probe.spin_until(
+        lambda: _counters(probe)["policy_unavailable"] == 2 and reason in probe.diagnostics[-1].last_error,
+        10.0, "policy_unavailable=2 and the reason in last_error", agent,
+    )  # fmt: skip
+    assert agent.popen.poll() is None, agent.output()
+    log = agent.stderr() + agent.stdout()
+    assert log.count("[policy_unavailable] fallback mode, every answer is stop:") == 1, log
+    assert str(broken) in log
+    assert reason in log
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def test_a_zero_diagnostics_period_is_refused_instead_of_busy_looping(
+    processes: Processes, probe: Probe, export_dir: Path
+) -> None:
+    agent = processes.start(
+        "agent",
+        [sys.executable, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{ROBOT}",
+         "-p", f"policy:={export_dir}", "-p", "agent_type:=zealot", "-p", "diagnostics_period_s:=0.0"],
+    )  # fmt: skip
+    _connect(probe, agent)
+    before = _cpu_seconds(agent.popen.pid)
+    time.sleep(3.0)
+    used = _cpu_seconds(agent.popen.pid) - before
+    assert used < 1.0, f"the agent used {used:.2f} s of CPU in 3 s idle: the diagnostics timer busy-loops"
+    assert "parameter diagnostics_period_s=0.0 must be > 0; using 1.0 s" in agent.stderr() + agent.stdout()
