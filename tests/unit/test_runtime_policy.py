@@ -3,6 +3,7 @@ integrity and manifest errors that say what to do, and no torch anywhere on the 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import subprocess
@@ -19,11 +20,14 @@ from stsr_ros.errors import (
     BadActionMaskError,
     BadObservationError,
     EmptyActionMaskError,
+    ForbiddenActionError,
     NonFiniteObservationError,
+    NonFiniteOutputError,
     PolicyExportError,
     PolicyIntegrityError,
 )
-from stsr_ros.policy_runtime import TypePolicyRuntime
+from stsr_ros.export_manifest import file_sha256
+from stsr_ros.policy_runtime import TypePolicyRuntime, safe_action_for
 from stsr_train.config import NetworkConfig
 from stsr_train.export import MaskedTypePolicy, export_type_policies
 from stsr_train.networks import AgentNetwork
@@ -128,6 +132,78 @@ def test_manifest_errors_say_what_to_do(export_dir: Path, tmp_path: Path) -> Non
     (copy / "manifest.json").write_text(json.dumps(raw))
     with pytest.raises(PolicyExportError, match=r"format_version 99; this runtime reads version 1"):
         TypePolicyRuntime(copy, "stalker")
+
+
+def test_a_finite_but_huge_observation_raises_a_non_finite_output_and_resets_the_state(export_dir: Path) -> None:
+    """3.4e38 everywhere passes the input check; Q and the GRU state became NaN and the graph's argmax picked a
+    forbidden action (0) that the old runtime returned, with the NaN state carried into every later step."""
+    runtime = TypePolicyRuntime(export_dir, "zealot")
+    reference = TypePolicyRuntime(export_dir, "zealot")
+    rng = np.random.default_rng(3)
+    observations, masks = _episode(rng, runtime.obs_size, runtime.n_actions, 8)
+    masks[:, 0] = False
+    runtime.act(observations[0], masks[0])
+    with pytest.raises(NonFiniteOutputError, match=r"policy output is not finite .* max \|value\| 3\.39.*e\+38; the "
+                       r"recurrent state was reset"):  # fmt: skip
+        runtime.act(np.full(runtime.obs_size, 3.4e38, np.float32), masks[1])
+    runtime.record_action(safe_action_for(masks[1], runtime.safe_action))
+    reference.record_action(safe_action_for(masks[1], runtime.safe_action))
+    got = [runtime.act(o, m) for o, m in zip(observations[2:], masks[2:], strict=True)]
+    assert got == [reference.act(o, m) for o, m in zip(observations[2:], masks[2:], strict=True)]
+    assert all(masks[2 + i, a] for i, a in enumerate(got))
+
+
+def _with_constant_action(export_dir: Path, tmp_path: Path, type_name: str, action: int) -> Path:
+    """A copy of the export whose graph for ``type_name`` always answers ``action``, whatever the mask (a damaged or
+    wrongly built graph), with the manifest's sha256 updated so it loads."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    copy = tmp_path / "constant_action"
+    shutil.copytree(export_dir, copy)
+    graph_path = copy / f"{type_name}.onnx"
+    model = onnx.load(str(graph_path))
+    for node in model.graph.node:
+        node.output[:] = ["unused_action" if name == "action" else name for name in node.output]
+    constant = helper.make_tensor("forced", TensorProto.INT64, [1], [action])
+    model.graph.node.append(helper.make_node("Constant", [], ["action"], value=constant))
+    onnx.save(model, str(graph_path))
+    manifest = json.loads((copy / "manifest.json").read_text())
+    for entry in manifest["types"]:
+        if entry["type_name"] == type_name:
+            entry["sha256"] = file_sha256(graph_path)
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    return copy
+
+
+def test_a_greedy_action_that_the_mask_forbids_is_never_returned(export_dir: Path, tmp_path: Path) -> None:
+    runtime = TypePolicyRuntime(_with_constant_action(export_dir, tmp_path, "zealot", 0), "zealot")
+    mask = np.ones(runtime.n_actions, bool)
+    assert runtime.act(np.zeros(runtime.obs_size, np.float32), mask) == 0
+    mask[0] = False
+    with pytest.raises(ForbiddenActionError, match=r"the graph chose action 0, which the mask \[0, 1, 1, .*forbids"):
+        runtime.act(np.zeros(runtime.obs_size, np.float32), mask)
+
+
+def test_safe_action_is_stop_where_the_mask_allows_it_else_the_first_allowed_action() -> None:
+    assert safe_action_for([True, True, False], 1) == 1
+    assert safe_action_for([False, False, True], 1) == 2
+    assert safe_action_for([False, False, False], 1) == 1  # nothing allowed: stop, flagged by the caller
+    assert safe_action_for([False, True], 1, n_actions=3) == 1  # a mask of the wrong length cannot be judged
+
+
+def test_a_graph_that_onnxruntime_cannot_load_is_an_export_error(export_dir: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "export"
+    shutil.copytree(export_dir, copy)
+    (copy / "zealot.onnx").write_bytes(b"not an onnx graph")
+    manifest = json.loads((copy / "manifest.json").read_text())
+    for entry in manifest["types"]:
+        if entry["type_name"] == "zealot":
+            entry["sha256"] = hashlib.sha256(b"not an onnx graph").hexdigest()
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(PolicyExportError, match=r"zealot\.onnx' of type 'zealot' matches its sha256 but onnxruntime "
+                       r"cannot load it \(.*\); the export is damaged"):  # fmt: skip
+        TypePolicyRuntime(copy, "zealot")
 
 
 # Torch is made unimportable before anything else runs, so any import of it on the robot path fails loudly.
