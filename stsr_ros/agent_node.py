@@ -124,7 +124,8 @@ class AgentNode(LifecycleNode):
         self._episode_id: int | None = None
         self._last_step: int | None = None
         self._writer_left = False
-        self._last_answer: tuple[int, bool] = (0, False)
+        self._last_answer: tuple[int, bool] | None = None
+        """The answer to the last step; None when nothing was owed (the episode's final observation)."""
         self._last_logged: dict[str, float] = {}
         self._suppressed: Counter[str] = Counter()
         self._observation_subscription: Subscription | None = None
@@ -251,9 +252,15 @@ class AgentNode(LifecycleNode):
                 self.runtime.reset()
         elif self._last_step is not None and step <= self._last_step:
             if step == self._last_step:
-                # Answered already: repeat the same answer without advancing the recurrent state.
+                # Answered already: repeat the same answer without advancing the recurrent state, unless this copy's
+                # mask forbids it (a conflicting duplicate): then the flagged safe action, never a forbidden one.
                 self._fault("repeated_steps", f"step {step} of episode {episode_id} seen twice; re-sent the answer")
-                return self._answer(msg, *self._last_answer)
+                if self._last_answer is None:
+                    return None  # a copy of the episode's final observation: still nothing owed
+                action, fallback = self._last_answer
+                if self._mask_allows(msg.action_mask, action):
+                    return self._answer(msg, action, fallback)
+                return self._answer(msg, safe_action_for(msg.action_mask, self.safe_action, self._n_actions()), True)
             self._fault(
                 "out_of_order_steps",
                 f"step {step} of episode {episode_id} arrived after step {self._last_step}; ignored",
@@ -266,10 +273,19 @@ class AgentNode(LifecycleNode):
             )
         self._last_step = step
         if msg.terminated or msg.truncated:
+            self._last_answer = None
             return None  # the episode's last observation: nothing is owed
         action, fallback = self._decide(msg)
         self._last_answer = (action, fallback)
         return self._answer(msg, action, fallback)
+
+    def _n_actions(self) -> int | None:
+        return self.runtime.n_actions if self.runtime is not None else None
+
+    def _mask_allows(self, action_mask: Sequence[bool], action: int) -> bool:
+        """The mask has one entry per action of this robot's type and allows ``action``."""
+        n_actions = self._n_actions()
+        return len(action_mask) == n_actions and 0 <= action < n_actions and bool(action_mask[action])
 
     def _decide(self, msg: AgentObservation) -> tuple[int, bool]:
         if self.runtime is None:
