@@ -24,6 +24,7 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from types import FrameType
 
 from stsr_ros._rclpy import rclpy
@@ -33,6 +34,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import try_shutdown
+from rosbags.rosbag2 import WriterError
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation, EpisodeStatus
 
 from stsr_ros import bag_schema
@@ -62,7 +64,9 @@ class RecorderNode(rclpy.node.Node):
 
     def __init__(self) -> None:
         super().__init__("recorder")
-        self.declare_parameter("output", "", ParameterDescriptor(description="Bag directory to create (not existing)."))
+        self.declare_parameter(
+            "output", "", ParameterDescriptor(description="Bag directory to create (must not exist).")
+        )
         self.declare_parameter("storage", "mcap", ParameterDescriptor(description="mcap or sqlite3."))
         self.declare_parameter("topics", [""], ParameterDescriptor(description="Topics to record; empty: discover."))
         self.declare_parameter("discovery_period_s", 0.5, ParameterDescriptor(description="Topic discovery period."))
@@ -78,6 +82,16 @@ class RecorderNode(rclpy.node.Node):
             raise ValueError("parameter output='' is empty; give the bag directory: --ros-args -p output:=bags/run1")
         if storage not in STORAGE_PLUGINS:
             raise ValueError(f"parameter storage={storage!r} is not one of {sorted(STORAGE_PLUGINS)!r}")
+        if Path(output).exists():
+            # Checked before anything is opened, so a bag already there is never touched.
+            raise ValueError(
+                f"parameter output={output!r} already exists; a bag is never overwritten or appended to: give a new "
+                "directory (or remove that one)"
+            )
+        for name in ("flush_period_s", "discovery_period_s"):
+            period = float(self.get_parameter(name).value)
+            if not period > 0:
+                raise ValueError(f"parameter {name}={period!r} must be > 0 (a zero period busy-loops a core)")
         self.fixed_topics = [t for t in self.get_parameter("topics").value or [] if t]
         self.typestore = bag_schema.stsr_typestore()
         self.writer = FlushingWriter(output, storage=storage)
@@ -163,7 +177,7 @@ def main(args: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, request_stop)
     try:
         node = RecorderNode()
-    except ValueError as error:
+    except (ValueError, WriterError) as error:
         print(f"recorder: {error}", file=sys.stderr)
         try_shutdown()
         return 2

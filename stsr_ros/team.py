@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 
-from stsr_ros.errors import PolicyExportError, TeamLaunchError
+from stsr_ros.errors import StsrRosError, TeamLaunchError
 from stsr_ros.export_manifest import ExportManifest
 
 __all__ = ["Member", "ProcessSpec", "Supervisor", "main", "team_members", "team_processes"]
@@ -227,14 +227,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m stsr_ros.team`` and ``ros2 run stsr_ros team``."""
     args = build_parser().parse_args(argv)
-    bad = [item for item in args.agent_param if ":=" not in item]
-    if bad:
-        raise TeamLaunchError(
-            f"--agent-param {bad[0]!r} is not NAME:=VALUE; write e.g. --agent-param log_throttle_s:=1"
-        )
     try:
+        bad = [item for item in args.agent_param if ":=" not in item]
+        if bad:
+            raise TeamLaunchError(
+                f"--agent-param {bad[0]!r} is not NAME:=VALUE; write e.g. --agent-param log_throttle_s:=1"
+            )
         specs = team_processes(args)
-    except PolicyExportError as error:
+    except (StsrRosError, ValueError, KeyError) as error:  # ours, and the simulator's scenario errors
         print(f"error: {error}", file=sys.stderr)
         return 2
     supervisor = Supervisor(specs, max_restarts=args.max_restarts, grace_s=args.grace_s)

@@ -7,12 +7,20 @@ publishes the final observations (``terminated``/``truncated`` set, nothing owed
 ``/episode``. Episode ``e`` is reset with seed ``seed + e``. At exit it prints a summary (and writes it as JSON to
 ``summary_file`` when given); ``trace_file`` records every step's actions as JSON lines. Before episode 0 it waits
 (up to ``start_timeout_s``) for every robot's agent and for ``recorders`` recorders on every team topic.
+
+Who may speak: an action is taken only from the topic of the robot it names (one naming another robot is refused,
+counted as ``foreign_actions`` and logged). A second simulator or a second team in the same ROS domain is detected by
+writer counts before episode 0 (this node is the only writer of ``/episode`` and the observation topics, each action
+topic has one agent): the node refuses to start with an error naming the topics and exits with code 2. Parameters
+out of range (negative episodes, a step timeout <= 0) and unknown scenarios are refused the same way.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -31,10 +39,21 @@ from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentObservation, EpisodeStatus
 
 from sim_node.core import SkirmishCore
+from sim_node.errors import SimError
 from sim_node.scenarios import load_scenario
 from stsr_ros.qos import ACTION_QOS, EPISODE_QOS, OBSERVATION_QOS
 
-__all__ = ["RunSummary", "SimNode", "main"]
+__all__ = ["RunSummary", "SimNode", "SimNodeConflictError", "SimNodeParameterError", "main"]
+
+_LOG_THROTTLE_S = 5.0
+
+
+class SimNodeParameterError(SimError, ValueError):
+    """A simulator node parameter is out of its range; the message names it and the rule."""
+
+
+class SimNodeConflictError(SimError):
+    """Another simulator, or another team's agent, writes on this team's topics in this ROS domain."""
 
 
 @dataclass
@@ -51,6 +70,8 @@ class RunSummary:
     fallback_actions: int = 0
     late_actions: int = 0
     invalid_actions: int = 0
+    foreign_actions: int = 0
+    """Actions refused because they named another robot than the topic they came on."""
     returns: list[float] = field(default_factory=list)
     lengths: list[int] = field(default_factory=list)
     won: list[bool] = field(default_factory=list)
@@ -103,6 +124,7 @@ class SimNode(Node):
         )
         self.declare_parameter("trace_file", "", ParameterDescriptor(description="JSON-lines trace of every step."))
         self.declare_parameter("summary_file", "", ParameterDescriptor(description="Write the exit summary as JSON."))
+        self._check_parameters()
         self.scenario_name = str(self.get_parameter("scenario").value)
         self.core = SkirmishCore(load_scenario(self.scenario_name), num_worlds=1)
         self.spec = self.core.spec
@@ -114,17 +136,43 @@ class SimNode(Node):
             agent: self.create_publisher(AgentObservation, f"/{agent}/observation", OBSERVATION_QOS)
             for agent in self.spec.agent_names
         }
+        # Each robot's action topic accepts that robot's actions only: the callback knows whose topic it serves.
         self._action_subscriptions = [
-            self.create_subscription(AgentAction, f"/{agent}/action", self._on_action, ACTION_QOS)
+            self.create_subscription(AgentAction, f"/{agent}/action", functools.partial(self._on_action, agent),
+                                     ACTION_QOS)
             for agent in self.spec.agent_names
-        ]
+        ]  # fmt: skip
+        self._foreign_logged_at = -math.inf
         self._episode_publisher = self.create_publisher(EpisodeStatus, "/episode", EPISODE_QOS)
         self._pending: dict[str, AgentAction] = {}
         self._awaited: tuple[int, int] = (-1, -1)  # (episode_id, step) whose actions are being collected
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self)
 
-    def _on_action(self, msg: AgentAction) -> None:
+    def _check_parameters(self) -> None:
+        """Refuse values that would make the run meaningless or spin a core, before anything is built."""
+        # name: (the lowest allowed value, whether it is allowed itself)
+        rules = {"episodes": (0, True), "seed": (0, True), "step_timeout_s": (0, False), "step_period_s": (0, True),
+                 "start_timeout_s": (0, True), "recorders": (0, True)}  # fmt: skip
+        for name, (lowest, inclusive) in rules.items():
+            value = float(self.get_parameter(name).value)
+            if not (math.isfinite(value) and (value >= lowest if inclusive else value > lowest)):
+                rule = f"{'>=' if inclusive else '>'} {lowest}"
+                shown = self.get_parameter(name).value
+                raise SimNodeParameterError(f"parameter {name}={shown!r} must be {rule}; pass e.g. -p {name}:=1")
+
+    def _on_action(self, topic_agent: str, msg: AgentAction) -> None:
+        if msg.agent_id != topic_agent:
+            self.summary.foreign_actions += 1
+            now = time.monotonic()
+            if now - self._foreign_logged_at >= _LOG_THROTTLE_S:
+                self._foreign_logged_at = now
+                self.get_logger().error(
+                    f"refused an action for agent {msg.agent_id!r} on /{topic_agent}/action: a robot's topic carries "
+                    f"only its own actions ({self.summary.foreign_actions} refused so far); a misconfigured or rogue "
+                    "node publishes there"
+                )
+            return
         if (int(msg.episode_id), int(msg.step)) != self._awaited or msg.agent_id not in self._observation_publishers:
             self.summary.late_actions += 1
             return
@@ -149,20 +197,42 @@ class SimNode(Node):
         readers["/episode"] = self._episode_publisher.get_subscription_count()
         return agents, sorted(topic for topic, count in readers.items() if count < recorders)
 
+    def foreign_writers(self) -> dict[str, int]:
+        """Topics of this team with writers that cannot be ours, and how many writers each has.
+
+        This node is the only writer of ``/episode`` and of every ``/<robot>/observation``; each ``/<robot>/action``
+        has one writer, the robot's agent. More means a second simulator or a second team on this domain.
+        """
+        counts = {"/episode": self.count_publishers("/episode") - 1}
+        for agent in self._observation_publishers:
+            counts[f"/{agent}/observation"] = self.count_publishers(f"/{agent}/observation") - 1
+            counts[f"/{agent}/action"] = self.count_publishers(f"/{agent}/action") - 1
+        return {topic: count + 1 for topic, count in counts.items() if count > 0}
+
     def wait_for_agents(self) -> bool:
         """Spin until every robot's agent and the expected recorders are connected, or ``start_timeout_s``.
 
         An agent is connected when its observation topic has a reader and its action topic a writer. With
         ``recorders`` = n, every observation topic also needs n readers besides the agent, every action topic n besides
-        the simulator, and /episode n, so the bag starts at step 0 of episode 0.
+        the simulator, and /episode n, so the bag starts at step 0 of episode 0. Writers that are not ours
+        (:meth:`foreign_writers`) must be gone by then too, else ``SimNodeConflictError``: two simulators or two teams
+        on one domain would answer each other's robots.
         """
         recorders = int(self.get_parameter("recorders").value)
         deadline = time.monotonic() + float(self.get_parameter("start_timeout_s").value)
         while time.monotonic() < deadline:
             agents, unrecorded = self._not_connected(recorders)
-            if not agents and not unrecorded:
+            if not agents and not unrecorded and not self.foreign_writers():
                 return True
             self._executor.spin_once(timeout_sec=0.05)
+        foreign = self.foreign_writers()
+        if foreign:
+            raise SimNodeConflictError(
+                f"other writers on this team's topics {foreign!r} for {self.get_parameter('start_timeout_s').value} "
+                f"s: another simulator or another team runs in ROS_DOMAIN_ID={self.context.get_domain_id()}; give each "
+                "team its own ROS_DOMAIN_ID (a simulator killed just now leaves its writers for up to a lease "
+                "duration: start again after it)"
+            )
         agents, unrecorded = self._not_connected(recorders)
         if agents:
             self.get_logger().warning(f"starting without agents for {agents!r}; their actions will be stop")
@@ -316,7 +386,12 @@ class SimNode(Node):
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run sim_node sim`` and ``python -m sim_node.ros.sim_node``."""
     rclpy.init(args=list(args) if args is not None else sys.argv)
-    node = SimNode()
+    try:
+        node = SimNode()
+    except SimError as error:  # a bad scenario or parameter: say so, no traceback
+        print(f"sim: {error}", file=sys.stderr, flush=True)
+        try_shutdown()
+        return 2
     exit_code = 0
     try:
         summary = node.run()
@@ -325,6 +400,9 @@ def main(args: Sequence[str] | None = None) -> int:
         summary_path = str(node.get_parameter("summary_file").value)
         if summary_path:
             Path(summary_path).write_text(json.dumps(report, indent=2) + "\n")
+    except SimNodeConflictError as error:
+        print(f"sim: {error}", file=sys.stderr, flush=True)
+        exit_code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         exit_code = 130  # interrupted before the requested episodes were done
         print("sim summary (interrupted): " + json.dumps(node.summary.report()), flush=True)
