@@ -3,7 +3,8 @@
 ``python -m stsr_ros.team --export DIR [--scenario S] [--with-sim] [--with-recorder BAG_DIR] ...`` (also
 ``ros2 run stsr_ros team``). The robots are the agents of the scenario (by default the one the export was trained
 on); each runs ``stsr_ros.agent_node`` in its own namespace with its type's policy. The launcher supervises them: an
-agent that exits is restarted (up to ``--max-restarts`` times) and rejoins at the next observation. With
+agent that exits is restarted (up to ``--max-restarts`` times) and rejoins at the next observation; so is the
+recorder, into a new bag ``BAG_DIR.1``, ``BAG_DIR.2``, ... (``recorder_bag``), leaving the first bag as it was. With
 ``--with-sim`` the team ends when the simulator has run its episodes, and the launcher exits with the simulator's
 code; with ``--with-recorder`` too, the simulator starts once the recorder has subscribed to every team topic.
 Ctrl-C or SIGTERM stops every child with SIGINT (a clean rclpy shutdown), then SIGKILL after ``--grace-s``; children
@@ -16,11 +17,12 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import functools
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -28,7 +30,7 @@ from types import FrameType
 from stsr_ros.errors import StsrRosError, TeamLaunchError
 from stsr_ros.export_manifest import ExportManifest
 
-__all__ = ["Member", "ProcessSpec", "Supervisor", "main", "team_members", "team_processes"]
+__all__ = ["Member", "ProcessSpec", "Supervisor", "main", "recorder_bag", "team_members", "team_processes"]
 
 _PR_SET_PDEATHSIG = 1
 
@@ -51,6 +53,8 @@ class ProcessSpec:
     """Restart it when it exits (agents)."""
     ends_team: bool
     """Its exit ends the team (the simulator)."""
+    restart_argv: Callable[[int], list[str]] | None = None
+    """The command line of restart n (1, 2, ...) when it differs from ``argv`` (the recorder's new bag)."""
     restarts: int = 0
     finished: bool = False
     """It exited and will not be started again."""
@@ -106,8 +110,10 @@ def team_processes(args: argparse.Namespace) -> list[ProcessSpec]:
         argv = [python, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{member.agent_id}"]
         specs.append(ProcessSpec(f"agent {member.agent_id}", argv + _ros_args(params), restart=True, ends_team=False))
     if args.with_recorder:
-        argv = [python, "-m", "stsr_ros.recorder_node", "--ros-args", *_ros_args({"output": args.with_recorder})]
-        specs.append(ProcessSpec("recorder", argv, restart=False, ends_team=False))
+        specs.append(
+            ProcessSpec("recorder", _recorder_argv(args.with_recorder, 0), restart=True, ends_team=False,
+                        restart_argv=functools.partial(_recorder_argv, args.with_recorder))
+        )  # fmt: skip
     if args.with_sim:
         params = {
             "scenario": scenario,
@@ -126,6 +132,20 @@ def team_processes(args: argparse.Namespace) -> list[ProcessSpec]:
         argv = [python, "-m", "sim_node.ros.sim_node", "--ros-args", *_ros_args(params)]
         specs.append(ProcessSpec("sim", argv, restart=False, ends_team=True))
     return specs
+
+
+def recorder_bag(bag_dir: str, restart: int) -> str:
+    """The bag of the recorder's start ``restart``: BAG_DIR first, then BAG_DIR.1, BAG_DIR.2, ... after restarts.
+
+    A restarted recorder never reopens the bag of the one that died (rosbag2 bags are not appendable, and that bag
+    holds everything flushed before the death: ``python -m stsr_ros.bags repair BAG_DIR`` makes it readable).
+    """
+    return bag_dir if restart == 0 else f"{bag_dir}.{restart}"
+
+
+def _recorder_argv(bag_dir: str, restart: int) -> list[str]:
+    output = recorder_bag(bag_dir, restart)
+    return [sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", *_ros_args({"output": output})]
 
 
 def _die_with_parent() -> None:
@@ -177,6 +197,8 @@ class Supervisor:
                     if spec.restart and spec.restarts < self.max_restarts:
                         spec.restarts += 1
                         self._log(f"{spec.name} exited with code {code}; restart {spec.restarts}/{self.max_restarts}")
+                        if spec.restart_argv is not None:
+                            spec.argv = spec.restart_argv(spec.restarts)
                         self._start(spec)
                     else:
                         self._log(f"{spec.name} exited with code {code}; not restarting it")

@@ -7,6 +7,7 @@ import json
 import os
 import re
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -112,3 +113,46 @@ def test_launch_file_compiles_and_uses_the_launcher_team() -> None:
     assert "team_members(export_dir, scenario)" in source
     assert 'executable="agent"' in source
     assert 'executable="sim"' in source
+
+
+def test_killed_recorder_is_restarted_into_a_new_bag_and_the_first_is_kept(
+    processes: Processes, export_dir: Path, tmp_path: Path
+) -> None:
+    from rosbags.rosbag2 import Reader
+
+    from stsr_ros.bags import repair_bag
+
+    bag, trace = tmp_path / "bag", tmp_path / "trace.jsonl"
+    team = processes.start(
+        "team",
+        [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), "--with-sim", "--episodes", "4",
+         "--seed", "5", "--step-period-s", "0.05", "--step-timeout-s", "0.1", "--with-recorder", str(bag),
+         "--trace-file", str(trace)],
+    )  # fmt: skip
+    _wait_for(lambda: trace.exists() and len(trace.read_text().splitlines()) > 20, 60.0, "the first steps", team)
+    time.sleep(1.5)  # at least one flush of the first bag
+    recorder = int(re.findall(r"\[team\] started recorder \(pid (\d+)\)", team.stderr())[0])
+    os.kill(recorder, signal.SIGKILL)
+    _wait_for(lambda: "recorder exited with code -9; restart 1/5" in team.stderr(), 10.0, "the restart", team)
+    assert team.wait(120.0) == 0, team.output()
+    first = repair_bag(bag)  # killed: what it flushed is still there
+    assert first.messages > 0
+    with Reader(tmp_path / "bag.1") as reader:  # the restarted recorder's bag, closed at the team's end
+        topics = {c.topic for c in reader.connections if c.msgcount}
+        assert reader.message_count > 0
+    assert {"/episode", "/zealot_0/observation", "/zealot_0/action"} <= topics
+
+
+def test_launch_errors_are_one_clear_line_and_exit_code_2(export_dir: Path, tmp_path: Path) -> None:
+    """Both were tracebacks: the --agent-param check ran outside main's try, and a scenario error was not caught."""
+    cases = {
+        ("--agent-param", "log_throttle_s=1"): "--agent-param 'log_throttle_s=1' is not NAME:=VALUE",
+        ("--scenario", "no_such_scenario"): "unknown scenario 'no_such_scenario'",
+    }
+    for extra, message in cases.items():
+        done = subprocess.run([sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), *extra],
+                              capture_output=True, text=True, timeout=60, check=False)  # fmt: skip
+        assert done.returncode == 2, done.stderr
+        assert done.stderr.startswith("error: "), done.stderr
+        assert message in done.stderr, done.stderr
+        assert "Traceback" not in done.stderr
