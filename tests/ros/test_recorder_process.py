@@ -58,3 +58,23 @@ def test_kill_9_then_repair_recovers_every_flushed_message(tmp_path: Path, stora
     assert not (bag / "metadata.yaml").exists()
     report = repair_bag(bag)
     assert report.messages == sent
+
+
+def test_an_existing_output_is_refused_and_left_as_it_was(tmp_path: Path, ros_domain: Any) -> None:
+    """It was a WriterError traceback; now one line, exit code 2, and the bag already there untouched."""
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "bag_0.mcap").write_bytes(b"recorded earlier")
+    for params, message in [
+        ([f"output:={bag}"], f"parameter output={str(bag)!r} already exists; a bag is never overwritten"),
+        ([f"output:={tmp_path / 'new'}", "flush_period_s:=0.0"], "parameter flush_period_s=0.0 must be > 0"),
+    ]:
+        args = [arg for param in params for arg in ("-p", param)]
+        command = [sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", *args]
+        done = subprocess.run(command, capture_output=True, text=True, timeout=60, env=ros_domain.env(), check=False)
+        assert done.returncode == 2, done.stderr
+        assert f"recorder: {message}" in done.stderr
+        assert "Traceback" not in done.stderr
+    assert [p.name for p in bag.iterdir()] == ["bag_0.mcap"]
+    assert (bag / "bag_0.mcap").read_bytes() == b"recorded earlier"
+    assert not (tmp_path / "new").exists()
