@@ -110,6 +110,11 @@ def team_processes(args: argparse.Namespace) -> list[ProcessSpec]:
         argv = [python, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{member.agent_id}"]
         specs.append(ProcessSpec(f"agent {member.agent_id}", argv + _ros_args(params), restart=True, ends_team=False))
     if args.with_recorder:
+        if Path(args.with_recorder).exists():
+            raise TeamLaunchError(
+                f"--with-recorder {args.with_recorder!r} already exists; a bag is never overwritten: give a new "
+                "directory"
+            )
         specs.append(
             ProcessSpec("recorder", _recorder_argv(args.with_recorder, 0), restart=True, ends_team=False,
                         restart_argv=functools.partial(_recorder_argv, args.with_recorder))

@@ -148,6 +148,7 @@ def test_launch_errors_are_one_clear_line_and_exit_code_2(export_dir: Path, tmp_
     cases = {
         ("--agent-param", "log_throttle_s=1"): "--agent-param 'log_throttle_s=1' is not NAME:=VALUE",
         ("--scenario", "no_such_scenario"): "unknown scenario 'no_such_scenario'",
+        ("--with-recorder", str(tmp_path)): f"--with-recorder {str(tmp_path)!r} already exists",
     }
     for extra, message in cases.items():
         done = subprocess.run([sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), *extra],
