@@ -23,8 +23,8 @@ Episode order: episode ids only move forward. An observation of an older episode
 delivery from the previous episode) is counted as ``stale_episode`` and dropped without an answer (the simulator has
 moved on and would count the answer late) and without touching the recurrent state; a late duplicate of step 0 of
 the current episode is a repeated or out-of-order step like any other. The one exception: once a writer of the
-observation topic has left (a simulator that exited), the next lower episode id is taken as a new simulator run and
-opens an episode.
+observation topic has left (a simulator that exited), step 0 of a lower episode id is taken as a new simulator run
+and opens an episode.
 """
 
 from __future__ import annotations
@@ -238,7 +238,8 @@ class AgentNode(LifecycleNode):
             )
             return None
         episode_id, step = int(msg.episode_id), int(msg.step)
-        if self._episode_id is not None and episode_id < self._episode_id and not self._writer_left:
+        new_run = self._writer_left and step == 0  # a simulator left and a run starts: ids may begin again
+        if self._episode_id is not None and episode_id < self._episode_id and not new_run:
             self._fault(
                 "stale_episode",
                 f"observation of episode {episode_id} (step {step}) arrived during episode {self._episode_id}; "
