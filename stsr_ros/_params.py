@@ -23,10 +23,21 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-__all__ = ["HELP_FLAGS", "ParameterSpec", "ParameterValue", "declare_parameters", "help_text", "wants_help"]
+__all__ = [
+    "AWAITING_CONFIGURE",
+    "HELP_FLAGS",
+    "ParameterSpec",
+    "ParameterValue",
+    "declare_parameters",
+    "help_text",
+    "wants_help",
+]
 
 ParameterValue = bool | int | float | str | list[str]
 HELP_FLAGS = ("-h", "--help")
+# The agent logs this at start-up with autostart false, once its lifecycle services exist; team.launch.py then
+# configures it (read here so that the launch process does not import the agent node and onnxruntime).
+AWAITING_CONFIGURE = "autostart is false: waiting for a lifecycle manager to configure this node"
 
 
 @dataclass(frozen=True)

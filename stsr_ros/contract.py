@@ -14,7 +14,12 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["AgentTypeSpec", "StepOutput", "TeamEnv", "TeamSpec"]
+__all__ = ["AgentTypeSpec", "StepOutput", "TeamEnv", "TeamSpec", "safe_action_index"]
+
+
+def safe_action_index(action_names: tuple[str, ...]) -> int:
+    """The action a robot falls back to: ``stop`` where the type has one (the skirmish layout), else action 0."""
+    return action_names.index("stop") if "stop" in action_names else 0
 
 
 @dataclass(frozen=True)
@@ -42,6 +47,11 @@ class AgentTypeSpec:
     @property
     def n_agents(self) -> int:
         return len(self.agent_names)
+
+    @property
+    def safe_action(self) -> int:
+        """The action a robot falls back to: ``stop`` where the type has one (the skirmish layout), else action 0."""
+        return safe_action_index(self.action_names)
 
 
 @dataclass(frozen=True)

@@ -11,11 +11,14 @@ __all__ = [
     "BadActionMaskError",
     "BadObservationError",
     "EmptyActionMaskError",
+    "ForbiddenActionError",
     "InputFaultError",
     "MessageDefinitionError",
     "NonFiniteObservationError",
+    "NonFiniteOutputError",
     "PolicyExportError",
     "PolicyIntegrityError",
+    "PolicyOutputError",
     "PolicyRuntimeError",
     "PolicySignatureError",
     "RosNotInstalledError",
@@ -84,3 +87,23 @@ class MessageDefinitionError(StsrRosError, ValueError):
 
 class RosNotInstalledError(StsrRosError, ImportError):
     """rclpy or the stsr_msgs interfaces cannot be imported in this Python environment."""
+
+
+class PolicyOutputError(StsrRosError):
+    """The graph ran but its output cannot be sent (it would be a forbidden or undefined action); the node answers
+    with a mask-valid safe action and counts ``counter``."""
+
+    counter = "policy_output_faults"
+
+
+class NonFiniteOutputError(PolicyOutputError):
+    """Q values of allowed actions or the next hidden state hold NaN or Inf (e.g. after a finite but huge observation);
+    the runtime has reset its recurrent state."""
+
+    counter = "non_finite_output"
+
+
+class ForbiddenActionError(PolicyOutputError):
+    """The graph's greedy action is outside the action range or forbidden by the mask."""
+
+    counter = "forbidden_action"

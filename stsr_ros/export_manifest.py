@@ -34,7 +34,6 @@ __all__ = [
     "ExportManifest",
     "TypePolicyManifest",
     "file_sha256",
-    "safe_action_index",
 ]
 
 MANIFEST_FILE = "manifest.json"
@@ -52,10 +51,6 @@ def file_sha256(path: Path) -> str:
             digest.update(block)
     return digest.hexdigest()
 
-
-def safe_action_index(action_names: tuple[str, ...]) -> int:
-    """The action a robot falls back to: ``stop`` where the type has one (the skirmish layout), else action 0."""
-    return action_names.index("stop") if "stop" in action_names else 0
 
 
 @dataclass(frozen=True)

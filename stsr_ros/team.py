@@ -3,7 +3,8 @@
 ``python -m stsr_ros.team --export DIR [--scenario S] [--with-sim] [--with-recorder BAG_DIR] ...`` (also
 ``ros2 run stsr_ros team``). The robots are the agents of the scenario (by default the one the export was trained
 on); each runs ``stsr_ros.agent_node`` in its own namespace with its type's policy. The launcher supervises them: an
-agent that exits is restarted (up to ``--max-restarts`` times) and rejoins at the next observation. With
+agent that exits is restarted (up to ``--max-restarts`` times) and rejoins at the next observation; so is the
+recorder, into a new bag ``BAG_DIR.1``, ``BAG_DIR.2``, ... (``recorder_bag``), leaving the first bag as it was. With
 ``--with-sim`` the team ends when the simulator has run its episodes, and the launcher exits with the simulator's
 code; with ``--with-recorder`` too, the simulator starts once the recorder has subscribed to every team topic.
 Ctrl-C or SIGTERM stops every child with SIGINT (a clean rclpy shutdown), then SIGKILL after ``--grace-s``; children
@@ -16,21 +17,23 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import functools
 import json
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 
 from stsr_ros.contract import TeamSpec
-from stsr_ros.errors import PolicyExportError, TeamLaunchError
+from stsr_ros.errors import StsrRosError, TeamLaunchError
 from stsr_ros.export_manifest import ExportManifest
+from stsr_ros.sim_parameters import LAUNCHER_PASSES, sim_parameter
 
-__all__ = ["Member", "ProcessSpec", "Supervisor", "main", "team_members", "team_processes"]
+__all__ = ["Member", "ProcessSpec", "Supervisor", "main", "recorder_bag", "team_members", "team_processes"]
 
 _PR_SET_PDEATHSIG = 1
 
@@ -53,6 +56,8 @@ class ProcessSpec:
     """Restart it when it exits (agents)."""
     ends_team: bool
     """Its exit ends the team (the simulator)."""
+    restart_argv: Callable[[int], list[str]] | None = None
+    """The command line of restart n (1, 2, ...) when it differs from ``argv`` (the recorder's new bag)."""
     restarts: int = 0
     finished: bool = False
     """It exited and will not be started again."""
@@ -121,26 +126,42 @@ def team_processes(args: argparse.Namespace) -> list[ProcessSpec]:
         argv = [python, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{member.agent_id}"]
         specs.append(ProcessSpec(f"agent {member.agent_id}", argv + _ros_args(params), restart=True, ends_team=False))
     if args.with_recorder:
-        argv = [python, "-m", "stsr_ros.recorder_node", "--ros-args", *_ros_args({"output": args.with_recorder})]
-        specs.append(ProcessSpec("recorder", argv, restart=False, ends_team=False))
+        if Path(args.with_recorder).exists():
+            raise TeamLaunchError(
+                f"--with-recorder {args.with_recorder!r} already exists; a bag is never overwritten: give a new "
+                "directory"
+            )
+        specs.append(
+            ProcessSpec("recorder", _recorder_argv(args.with_recorder, 0), restart=True, ends_team=False,
+                        restart_argv=functools.partial(_recorder_argv, args.with_recorder))
+        )  # fmt: skip
     if args.with_sim:
         params = {
             "scenario": scenario,
-            "episodes": args.episodes,
-            "seed": args.seed,
-            "step_timeout_s": args.step_timeout_s,
-            "step_period_s": args.step_period_s,
-            "start_timeout_s": args.start_timeout_s,
             # The simulator holds episode 0 until the recorder has subscribed, so the bag starts at step 0.
             "recorders": 1 if args.with_recorder else 0,
         }
-        if args.trace_file:
-            params["trace_file"] = args.trace_file
-        if args.summary_file:
-            params["summary_file"] = args.summary_file
+        for name in LAUNCHER_PASSES:
+            value = getattr(args, name)
+            if value != "":  # an empty file name is the simulator's own "none"
+                params[name] = value
         argv = [python, "-m", "sim_node.ros.sim_node", "--ros-args", *_ros_args(params)]
         specs.append(ProcessSpec("sim", argv, restart=False, ends_team=True))
     return specs
+
+
+def recorder_bag(bag_dir: str, restart: int) -> str:
+    """The bag of the recorder's start ``restart``: BAG_DIR first, then BAG_DIR.1, BAG_DIR.2, ... after restarts.
+
+    A restarted recorder never reopens the bag of the one that died (rosbag2 bags are not appendable, and that bag
+    holds everything flushed before the death: ``python -m stsr_ros.bags repair BAG_DIR`` makes it readable).
+    """
+    return bag_dir if restart == 0 else f"{bag_dir}.{restart}"
+
+
+def _recorder_argv(bag_dir: str, restart: int) -> list[str]:
+    output = recorder_bag(bag_dir, restart)
+    return [sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", *_ros_args({"output": output})]
 
 
 def _die_with_parent() -> None:
@@ -192,6 +213,8 @@ class Supervisor:
                     if spec.restart and spec.restarts < self.max_restarts:
                         spec.restarts += 1
                         self._log(f"{spec.name} exited with code {code}; restart {spec.restarts}/{self.max_restarts}")
+                        if spec.restart_argv is not None:
+                            spec.argv = spec.restart_argv(spec.restarts)
                         self._start(spec)
                     else:
                         self._log(f"{spec.name} exited with code {code}; not restarting it")
@@ -228,13 +251,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--scenario", default=None, help="scenario whose robots to start (default: the export's)")
     parser.add_argument("--with-sim", action="store_true", help="also run the simulator node")
     parser.add_argument("--with-recorder", default="", metavar="BAG_DIR", help="also record the team into a bag")
-    parser.add_argument("--episodes", type=int, default=1, help="simulator episodes")
-    parser.add_argument("--seed", type=int, default=0, help="simulator seed of episode 0")
-    parser.add_argument("--step-timeout-s", type=float, default=1.0, help="simulator wait for actions per step")
-    parser.add_argument("--step-period-s", type=float, default=0.0, help="simulator minimum step period (0.1 = 10 Hz)")
-    parser.add_argument("--start-timeout-s", type=float, default=60.0, help="simulator wait for agents at start")
-    parser.add_argument("--trace-file", default="", help="simulator JSON-lines trace of every step")
-    parser.add_argument("--summary-file", default="", help="simulator summary as JSON")
+    for name in LAUNCHER_PASSES:  # the simulator's own parameters, defaults and meaning (stsr_ros/sim_parameters.py)
+        spec = sim_parameter(name)
+        parser.add_argument(f"--{name.replace('_', '-')}", type=type(spec.default), default=spec.default,
+                            help=f"simulator: {spec.description}")  # fmt: skip
     parser.add_argument(
         "--agent-param", action="append", default=[], metavar="NAME:=VALUE", help="extra parameter for every agent"
     )
@@ -246,14 +266,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m stsr_ros.team`` and ``ros2 run stsr_ros team``."""
     args = build_parser().parse_args(argv)
-    bad = [item for item in args.agent_param if ":=" not in item]
-    if bad:
-        raise TeamLaunchError(
-            f"--agent-param {bad[0]!r} is not NAME:=VALUE; write e.g. --agent-param log_throttle_s:=1"
-        )
     try:
+        bad = [item for item in args.agent_param if ":=" not in item]
+        if bad:
+            raise TeamLaunchError(
+                f"--agent-param {bad[0]!r} is not NAME:=VALUE; write e.g. --agent-param log_throttle_s:=1"
+            )
         specs = team_processes(args)
-    except PolicyExportError as error:
+    except (StsrRosError, ValueError, KeyError) as error:  # ours, and the simulator's scenario errors
         print(f"error: {error}", file=sys.stderr)
         return 2
     supervisor = Supervisor(specs, max_restarts=args.max_restarts, grace_s=args.grace_s)

@@ -41,8 +41,9 @@ from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
 
-from stsr_ros.agent_node import AWAITING_CONFIGURE
+from stsr_ros._params import AWAITING_CONFIGURE
 from stsr_ros.export_manifest import ExportManifest
+from stsr_ros.sim_parameters import LAUNCHER_PASSES, sim_parameter
 from stsr_ros.team import team_members
 
 RESPAWN_CONFIGURE_DELAY_S = 2.0
@@ -52,11 +53,9 @@ ARGUMENTS = {
     "scenario": ("", "scenario whose robots to start (default: the export's)"),
     "with_sim": ("false", "also run the simulator node"),
     "with_recorder": ("", "also record the team into this bag directory"),
-    "episodes": ("1", "simulator episodes"),
-    "seed": ("0", "simulator seed of episode 0"),
-    "step_timeout_s": ("1.0", "simulator wait for actions per step"),
-    "step_period_s": ("0.0", "simulator minimum step period (0.1 = 10 Hz)"),
-    "start_timeout_s": ("60.0", "simulator wait for agents at start"),
+    # The simulator's own parameters, with its defaults and meaning (stsr_ros/sim_parameters.py).
+    **{name: (str(sim_parameter(name).default), f"simulator: {sim_parameter(name).description}")
+       for name in LAUNCHER_PASSES},
 }
 
 
@@ -133,12 +132,12 @@ def _team(context: LaunchContext) -> list[object]:
             parameters=[
                 {
                     "scenario": scenario,
-                    "episodes": int(value["episodes"]),
-                    "seed": int(value["seed"]),
-                    "step_timeout_s": float(value["step_timeout_s"]),
-                    "step_period_s": float(value["step_period_s"]),
-                    "start_timeout_s": float(value["start_timeout_s"]),
                     "recorders": 1 if value["with_recorder"] else 0,
+                    **{
+                        name: type(sim_parameter(name).default)(value[name])
+                        for name in LAUNCHER_PASSES
+                        if value[name] != ""
+                    },
                 }
             ],
         )

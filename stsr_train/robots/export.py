@@ -30,7 +30,6 @@ from stsr_ros.export_manifest import (
     ExportManifest,
     TypePolicyManifest,
     file_sha256,
-    safe_action_index,
 )
 from stsr_train.envs import make_env
 from stsr_train.errors import PolicyInterfaceError
@@ -170,7 +169,7 @@ def export_type_policies(
                 n_actions=agent_type.n_actions,
                 action_names=agent_type.action_names,
                 hidden_size=hidden_size,
-                safe_action=safe_action_index(agent_type.action_names),
+                safe_action=agent_type.safe_action,
                 graph_file=graph_path.name,
                 sha256=file_sha256(graph_path),
             )

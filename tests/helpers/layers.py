@@ -86,7 +86,9 @@ def component(module: str) -> str:
     if parts[0] == "stsr_ros":
         if len(parts) > 1 and parts[1] in ("contract", "bags"):
             return f"stsr_ros.{parts[1]}"
-        nodes = ("agent_node", "recorder_node", "team", "_params", "launch")
+        if len(parts) > 1 and parts[1] in ("_params", "sim_parameters"):
+            return "stsr_ros (node parameters)"
+        nodes = ("agent_node", "recorder_node", "team", "launch")
         return "stsr_ros (nodes)" if len(parts) > 1 and parts[1] in nodes else "stsr_ros (runtime)"
     if parts[0] == "sim_node":
         if len(parts) > 1 and parts[1] in ("core", "scenarios", "ros", "errors"):
