@@ -201,6 +201,13 @@ def test_ros2_run_agents_and_sim_for_real(
         )
         for agent in AGENTS
     ]
+    # Subscribed before the simulator starts, so the first observation reaches it however loaded the machine is.
+    echo = processes.start(
+        "echo",
+        ros2_cli.argv("topic", "echo", "--once", "--no-daemon", "/stalker_0/observation",
+                      "stsr_msgs/msg/AgentObservation"),
+        env=env,
+    )  # fmt: skip
     sim = processes.start(
         "sim",
         ros2_cli.argv("run", "sim_node", "sim", "--ros-args", "-p", f"scenario:={SCENARIO}", "-p", "episodes:=5",
@@ -221,12 +228,11 @@ def test_ros2_run_agents_and_sim_for_real(
                        "node", "list", "--no-daemon", "--spin-time", "2")  # fmt: skip
     assert expected_nodes <= set(nodes.stdout.split()), nodes.stdout + nodes.stderr
 
-    echo = _run(ros2_cli, "topic", "echo", "--once", "--no-daemon", "/stalker_0/observation",
-                "stsr_msgs/msg/AgentObservation", timeout=60.0)
-    assert echo.returncode == 0, echo.stdout + echo.stderr + sim.output()
-    assert "agent_id: stalker_0" in echo.stdout, echo.stdout
-    assert "agent_type: stalker" in echo.stdout, echo.stdout
-    assert re.search(r"^step: \d+$", echo.stdout, re.M), echo.stdout
+    assert echo.wait(120.0) == 0, echo.output() + sim.output()
+    echoed = echo.stdout()
+    assert "agent_id: stalker_0" in echoed, echoed
+    assert "agent_type: stalker" in echoed, echoed
+    assert re.search(r"^step: \d+$", echoed, re.M), echoed
 
     assert sim.wait(180.0) == 0, sim.output()
     report = json.loads(summary.read_text())
