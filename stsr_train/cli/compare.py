@@ -14,6 +14,14 @@ with ``--ray ADDRESS`` (``--ray local`` for a local instance), as Ray tasks. A r
 own checkpoint. Runs import a copy of the project's packages frozen when the grid starts (``<out>/code/<digest>``), so
 edits to the working tree during a sweep do not leak into it. Every invocation is appended to ``<out>/commands.txt``,
 and the results page quotes that file.
+
+A grid file with a ``campaign`` object (``experiments/campaigns/<name>/campaign.json``) is a campaign: each finished
+job's compact artefacts are kept beside that file (``<folder>/runs/<scenario>/<variant>/seed<k>/``), completion is
+read from them (so a fresh clone continues where another machine stopped), a run cut off mid-way is trained again
+from scratch, and ``--commit-results`` commits each job's folder as it finishes::
+
+    python -m stsr_train compare --grid experiments/campaigns/paper_2m/campaign.json --commit-results
+    python -m stsr_train compare --grid experiments/campaigns/paper_2m/campaign.json --status
 """
 
 from __future__ import annotations
@@ -21,13 +29,15 @@ from __future__ import annotations
 import shlex
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from stsr_train.cli._dataclass_args import Subcommand, invocation
+from stsr_train.cli.train import config_from_args
 from stsr_train.errors import CompareError
 from stsr_train.experiments.aggregate import collect
+from stsr_train.experiments.campaign import campaign_status, check_hyperparameters, commit_artefacts, format_status
 from stsr_train.experiments.code_snapshot import freeze_code
 from stsr_train.experiments.compare import adhoc_grid, select_sections
 from stsr_train.experiments.execution import PROJECT_ROOT, LocalBackend, RayBackend, run_jobs
@@ -62,7 +72,7 @@ class CompareArgs:
     out: Path | None = None
     """Output folder; default: runs/compare/<grid name>; with several grids, their parent."""
     workers: int | None = None
-    """Local worker processes; default: os.cpu_count()."""
+    """Local worker processes; default: os.cpu_count(), for a campaign 2 (its protocol: two runs at a time)."""
     ray: str | None = None
     """Run as Ray tasks: 'local' starts a local instance, else an address HOST:PORT."""
     job_timeout: float | None = None
@@ -75,6 +85,10 @@ class CompareArgs:
     """Run the jobs not complete yet; --no-run only aggregates what is complete."""
     dry_run: bool = False
     """Print the jobs and their commands, run nothing."""
+    status: bool = False
+    """For a campaign: print done / running / left per scope block and an ETA, run nothing."""
+    commit_results: bool = False
+    """For a campaign: git-commit each finished job's artefact folder (only that folder) as soon as it is stored."""
     report_every: float = 30.0
     """Seconds between progress lines."""
     # results
@@ -146,17 +160,49 @@ def _out_folder(args: CompareArgs, grid: GridSpec, several: bool) -> Path:
     return (base / grid.name if several else base).resolve()
 
 
+CAMPAIGN_WORKERS = 2
+"""A campaign runs two at a time by default, one thread each: the machine its wall-clock curves were declared on."""
+
+
+def _check_campaign_flags(args: CompareArgs, grids: Sequence[GridSpec]) -> None:
+    plain = [g.name for g in grids if g.campaign is None]
+    for flag, given in (("--status", args.status), ("--commit-results", args.commit_results)):
+        if given and plain:
+            raise CompareError(
+                f"{flag} applies to campaigns; grid(s) {plain!r} have no 'campaign' object "
+                "(see experiments/campaigns/paper_2m/campaign.json)"
+            )
+
+
+def _on_done(grid: GridSpec, commit: bool) -> Callable[[Job], None] | None:
+    if grid.campaign is None or not commit:
+        return None
+
+    def commit_job(job: Job) -> None:
+        print(f"[compare] {job.job_id}: {commit_artefacts(job, grid.name)}", file=sys.stderr)
+
+    return commit_job
+
+
 def compare(args: CompareArgs) -> int:
     args_list = list(args.invocation)
     failed = 0
     try:
         grids = _resolve_grids(args)
+        _check_campaign_flags(args, grids)
         planned = [(grid, _out_folder(args, grid, len(grids) > 1)) for grid in grids]
         expanded = [(grid, out, expand_jobs(grid, out)) for grid, out in planned]
         if args.dry_run:
             for _, _, jobs in expanded:
                 _print_jobs(jobs)
             return 0
+        if args.status:
+            for grid, _, jobs in expanded:
+                print(format_status(campaign_status(grid, jobs, args.workers or CAMPAIGN_WORKERS)))
+            return 0
+        if args.run:
+            for grid, _, jobs in expanded:
+                check_hyperparameters(grid, jobs, lambda argv: config_from_args(list(argv)))
         # <out>/commands.txt keeps the invocations that ran jobs; a report-only invocation is quoted, not recorded.
         commands: list[str] = []
         for _, out, _ in expanded:
@@ -171,10 +217,13 @@ def compare(args: CompareArgs) -> int:
                 code = None if args.live_code else freeze_code(PROJECT_ROOT, out)
                 if code is not None:
                     print(f"[compare] grid {grid.name!r}: runs import the code frozen in {code.path}", file=sys.stderr)
+                workers = args.workers
+                if workers is None and grid.campaign is not None:
+                    workers = CAMPAIGN_WORKERS
                 backend = (
-                    RayBackend(args.ray, num_cpus=args.workers, timeout_s=args.job_timeout, code=code)
+                    RayBackend(args.ray, num_cpus=workers, timeout_s=args.job_timeout, code=code)
                     if args.ray is not None
-                    else LocalBackend(args.workers, timeout_s=args.job_timeout, code=code)
+                    else LocalBackend(workers, timeout_s=args.job_timeout, code=code)
                 )
                 progress = run_jobs(
                     jobs,
@@ -182,6 +231,7 @@ def compare(args: CompareArgs) -> int:
                     status_path=out / "grid_status.json",
                     report_every_s=args.report_every,
                     start_deadline_s=None if deadline is None else max(0.0, deadline - time.monotonic()),
+                    on_done=_on_done(grid, args.commit_results),
                 )
                 failed += progress.counts()["failed"] + progress.counts()["skipped"]
         if args.report is not None:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stsr_train.experiments.grid import CompareError, GridSpec, Job, RunSpec, Variant, grid_runs, run_directory
+from stsr_train.experiments.grid import CompareError, GridSpec, Job, RunSpec, Variant
 
 __all__ = [
     "EVAL_FILE",
@@ -186,14 +186,18 @@ class GridResults:
             return None
         return curve.at_budget(run.scenario.metric, run.scenario.budget_steps)
 
-    def summary(self, scenario: str, variant: Variant, metric: str | None = None) -> Summary:
+    def summary(
+        self, scenario: str, variant: Variant, metric: str | None = None, budget_steps: int | None = None
+    ) -> Summary:
+        """Over seeds, at ``budget_steps`` (default: the scenario's budget; a section may score earlier)."""
         spec = self.grid.scenarios[scenario]
         m = metric if metric is not None else spec.metric
+        budget = budget_steps if budget_steps is not None else spec.budget_steps
         values = []
         for seed in self.grid.seeds:
             curve = self.curves.get(RunSpec(spec, variant, seed).run_id)
             if curve is not None:
-                v = curve.at_budget(m, spec.budget_steps)
+                v = curve.at_budget(m, budget)
                 if v is not None:
                     values.append(v)
         return summarise(values)
@@ -207,25 +211,29 @@ class GridResults:
 
 def _marker(job: Job) -> dict[str, object]:
     try:
-        data = json.loads(job.marker_path.read_text())
+        data = json.loads(job.result_marker.read_text())
     except (FileNotFoundError, ValueError):
         return {}
     return data if isinstance(data, dict) else {}
 
 
 def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
-    """Read every completed job of ``grid`` under ``out``; incomplete ones are simply absent."""
+    """Read every completed job of ``grid``; incomplete ones are simply absent.
+
+    A job's results are read where ``Job.result_dir`` says: its directory under ``out``, or, in a campaign, its
+    committed artefact folder (so a fresh clone without ``runs/`` still has every finished run).
+    """
     curves: dict[str, Curve] = {}
     updates: dict[str, int] = {}
-    for run in grid_runs(grid):
-        run_dir = run_directory(out, run)
-        if (run_dir / "COMPLETE.json").is_file():
-            curves[run.run_id] = read_curve(run_dir)
-            summary_path = run_dir / "final_eval.json"
-            if summary_path.is_file():
-                made = json.loads(summary_path.read_text()).get("updates")
-                if isinstance(made, int):
-                    updates[run.run_id] = made
+    for job in jobs:
+        if job.kind != "train" or job.run is None or not job.is_complete():
+            continue
+        curves[job.run.run_id] = read_curve(job.result_dir)
+        summary_path = job.result_dir / "final_eval.json"
+        if summary_path.is_file():
+            made = json.loads(summary_path.read_text()).get("updates")
+            if isinstance(made, int):
+                updates[job.run.run_id] = made
     failed: dict[str, str] = {}
     status_path = out / "grid_status.json"
     if status_path.is_file():
@@ -246,7 +254,7 @@ def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
         code[job.job_id] = str(marker.get("code", "unrecorded"))
         failed.pop(job.job_id, None)
         if job.kind == "transfer" and job.run is not None:
-            data = json.loads(job.outputs[0].read_text())
+            data = json.loads(job.result_path(job.outputs[0]).read_text())
             transfer.append(
                 TransferResult(
                     run=job.run,
@@ -257,7 +265,7 @@ def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
                 )
             )
         elif job.kind == "represent" and job.run is not None:
-            info: dict[str, object] = json.loads(job.outputs[1].read_text())
-            info["represent_png"] = str(job.outputs[0])
+            info: dict[str, object] = json.loads(job.result_path(job.outputs[1]).read_text())
+            info["represent_png"] = str(job.result_path(job.outputs[0]))
             represent[job.run.run_id] = info
     return GridResults(grid, out, curves, failed, transfer, represent, durations, code, updates)

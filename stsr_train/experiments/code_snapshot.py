@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["PACKAGES", "CodeSnapshot", "code_digest", "freeze_code"]
+__all__ = ["PACKAGES", "CodeSnapshot", "code_digest", "freeze_code", "git_state"]
 
 PACKAGES: tuple[str, ...] = ("stsr_train", "sim_node", "stsr_ros")
 """Top-level packages of the project that a run may import."""
@@ -54,7 +54,7 @@ def code_digest(root: Path) -> str:
     return h.hexdigest()[:12]
 
 
-def _git_state(root: Path) -> dict[str, str]:
+def git_state(root: Path) -> dict[str, str]:
     """Commit and whether the packages differ from it; empty where git is not available."""
     try:
         commit = subprocess.run(
@@ -85,7 +85,7 @@ def freeze_code(root: Path, out: Path) -> CodeSnapshot:
             target = tmp / path.relative_to(root)
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(path, target)
-        info = {"digest": digest, "frozen": time.strftime("%Y-%m-%dT%H:%M:%S"), "source": str(root), **_git_state(root)}
+        info = {"digest": digest, "frozen": time.strftime("%Y-%m-%dT%H:%M:%S"), "source": str(root), **git_state(root)}
         (tmp / "SNAPSHOT.json").write_text(json.dumps(info, indent=1) + "\n")
         if dest.exists():
             shutil.rmtree(dest)

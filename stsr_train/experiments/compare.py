@@ -6,6 +6,7 @@ The command itself is ``python -m stsr_train compare`` (stsr_train/cli/compare.p
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 from stsr_train.experiments.grid import (
     CompareError,
@@ -81,4 +82,12 @@ def select_sections(grid: GridSpec, names: Sequence[str]) -> GridSpec:
     represent = grid.represent
     if represent is not None and not trained(represent.scenario, represent.variant.name):
         represent = None
-    return GridSpec(grid.name, grid.seeds, grid.scenarios, sections, transfer, represent, grid.notes, grid.source)
+    campaign = grid.campaign
+    if campaign is not None:
+        kept = {s.name for s in sections}
+        kept |= {name for name, job in (("transfer", transfer), ("represent", represent)) if job is not None}
+        blocks = tuple(replace(b, sections=tuple(n for n in b.sections if n in kept)) for b in campaign.blocks)
+        campaign = replace(campaign, blocks=tuple(b for b in blocks if b.sections))
+    return GridSpec(
+        grid.name, grid.seeds, grid.scenarios, sections, transfer, represent, grid.notes, grid.source, campaign
+    )

@@ -13,6 +13,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -21,7 +22,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TextIO
 
-from stsr_train.experiments.code_snapshot import CodeSnapshot
+from stsr_train.experiments.campaign import RUNNING_FILE, mark_running, store_artefacts
+from stsr_train.experiments.code_snapshot import CodeSnapshot, git_state
 from stsr_train.experiments.grid import CompareError, Job
 
 __all__ = [
@@ -76,22 +78,60 @@ def read_log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
     return "\n".join(text.splitlines()[-lines:])
 
 
+def _code_record(code: CodeSnapshot | None) -> dict[str, str]:
+    """Which code a job runs: the snapshot's digest and the git commit it was frozen from (or the live tree's)."""
+    if code is None:
+        return {"code": "working tree", **git_state(PROJECT_ROOT)}
+    try:
+        info = json.loads((code.path / "SNAPSHOT.json").read_text())
+    except (FileNotFoundError, ValueError):
+        info = {}
+    return {"code": code.digest, **{k: str(info[k]) for k in ("git_commit", "git_dirty") if k in info}}
+
+
+def _start_campaign_job(job: Job, log: TextIO) -> bool:
+    """Before a campaign job runs: ``True`` when its scratch directory already holds a finished run to store.
+
+    A scratch directory without a completion marker belongs to a run cut off mid-way; the campaign trains it again
+    from scratch (another machine could not have resumed it either), so the directory is emptied first.
+    """
+    if job.marker_path.is_file() and all(p.exists() for p in job.outputs):
+        return True
+    if job.directory.exists():
+        leftovers = sorted(p.name for p in job.directory.iterdir() if p.name != job.log_path.name)
+        for name in leftovers:
+            path = job.directory / name
+            shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
+        if leftovers:
+            log.write(f"restarting from scratch: removed what an interrupted attempt left ({', '.join(leftovers)})\n")
+    return False
+
+
 def execute_job(
     job: Job, threads: int = 1, timeout_s: float | None = None, code: CodeSnapshot | None = None
 ) -> JobResult:
     """Run one job's command, log to its directory, and write its completion marker if it succeeded.
 
     With a code snapshot the command runs inside its folder (``python -m`` puts the working directory first on
-    ``sys.path``), so the frozen packages, not the working tree's, are imported. Never raises for a failing command:
-    the failure is the returned ``JobResult``.
+    ``sys.path``), so the frozen packages, not the working tree's, are imported. A campaign job (``artefact_dir``
+    set) starts from an empty directory and, once it succeeded, stores its artefacts; a finished run whose artefacts
+    were not stored yet is stored without running again. Never raises for a failing command: the failure is the
+    returned ``JobResult``.
     """
     job.directory.mkdir(parents=True, exist_ok=True)
     start = time.monotonic()
     returncode: int | None
     with job.log_path.open("a") as log:
         frozen = f" [code {code.digest}]" if code is not None else ""
-        log.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {job.job_id}{frozen}\n$ {' '.join(job.argv)}\n")
+        log.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {job.job_id}{frozen}\n")
+        if job.artefact_dir is not None and _start_campaign_job(job, log):
+            log.write(f"finished before; storing its artefacts in {job.artefact_dir}\n")
+            marker = json.loads(job.marker_path.read_text())
+            store_artefacts(job, marker)
+            return JobResult(job.job_id, "done", 0, float(marker.get("duration_s", 0.0)))
+        log.write(f"$ {' '.join(job.argv)}\n")
         log.flush()
+        mark_running(job)
         try:
             proc = subprocess.run(
                 job.argv,
@@ -111,6 +151,8 @@ def execute_job(
         except OSError as exc:
             returncode = None
             message = f"could not start: {exc}"
+        finally:
+            (job.directory / RUNNING_FILE).unlink(missing_ok=True)
     duration = time.monotonic() - start
     if returncode == 0:
         missing = [str(p) for p in job.outputs if not p.exists()]
@@ -123,9 +165,11 @@ def execute_job(
                 "duration_s": round(duration, 3),
                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
                 "threads": threads,
-                "code": code.digest if code is not None else "working tree",
+                **_code_record(code),
             }
             job.marker_path.write_text(json.dumps(marker, indent=2) + "\n")
+            if job.artefact_dir is not None:
+                store_artefacts(job, marker)
             return JobResult(job.job_id, "done", 0, duration)
     return JobResult(job.job_id, "failed", returncode, duration, message, read_log_tail(job.log_path))
 
@@ -238,6 +282,9 @@ class GridProgress:
         for job in self.jobs:
             self.state.setdefault(job.job_id, "pending")
 
+    def job(self, job_id: str) -> Job:
+        return self._by_id[job_id]
+
     def mark_cached(self, job: Job) -> None:
         self.state[job.job_id] = "cached"
 
@@ -328,12 +375,14 @@ def run_jobs(
     report_every_s: float = 30.0,
     stream: TextIO = sys.stderr,
     start_deadline_s: float | None = None,
+    on_done: Callable[[Job], None] | None = None,
 ) -> GridProgress:
     """Run every job not yet complete, requirements first; failures are recorded and the rest go on.
 
     With ``start_deadline_s``, no job starts later than that many seconds after the call: the ones still waiting
     are recorded as ``skipped`` (not started), the running ones finish. A sweep that must end by a given time uses
-    this as its stated, pre-committed cut.
+    this as its stated, pre-committed cut. ``on_done(job)`` is called in this thread for each job that succeeds
+    (a campaign commits its artefacts there, one job at a time).
     """
     ids = [j.job_id for j in jobs]
     if len(set(ids)) != len(ids):
@@ -373,6 +422,13 @@ def run_jobs(
                     waiting.remove(job)
                     bad = [r for r in job.requires if progress.state[r] in ("failed", "skipped")]
                     progress.record(JobResult(job.job_id, "skipped", None, 0.0, f"requirement {bad!r} failed"))
+                elif all(s in ok for s in req_states) and (absent := [p for p in job.needs_here if not p.exists()]):
+                    waiting.remove(job)
+                    reason = (
+                        f"needs {[str(p) for p in absent]!r} on this machine: its training run finished elsewhere "
+                        "(git keeps its artefacts, not its checkpoint); run this job where that run trained"
+                    )
+                    progress.record(JobResult(job.job_id, "skipped", None, 0.0, reason))
                 elif all(s in ok for s in req_states) and running < backend.workers:
                     waiting.remove(job)
                     progress.mark_running(job)
@@ -390,6 +446,8 @@ def run_jobs(
             for result in backend.wait(timeout_s=min(report_every_s, 5.0)):
                 running -= 1
                 progress.record(result)
+                if result.status == "done" and on_done is not None:
+                    on_done(progress.job(result.job_id))
                 last_report = -float("inf")  # report once the freed worker has its next job
     finally:
         backend.shutdown()

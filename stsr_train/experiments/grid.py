@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import re
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -23,6 +23,8 @@ __all__ = [
     "ABLATION_SWITCHES",
     "COMPLETE_MARKER",
     "METHODS",
+    "CampaignBlock",
+    "CampaignSpec",
     "CompareError",
     "EvalSpec",
     "GridSpec",
@@ -33,6 +35,7 @@ __all__ = [
     "SectionSpec",
     "Variant",
     "expand_jobs",
+    "grid_runs",
     "load_grid",
     "parse_variant",
 ]
@@ -42,7 +45,8 @@ METHODS: tuple[str, ...] = TRAINER_METHODS
 ABLATION_SWITCHES: tuple[str, ...] = TRAINER_ABLATIONS
 
 COMPLETE_MARKER = "COMPLETE.json"
-"""Written into a job's directory once its command exited 0 and its outputs exist; a marked job is never rerun."""
+"""Written into a job's directory once its command exited 0 and its outputs exist; a marked job is never rerun.
+A campaign also writes one into the job's artefact folder, last, once the compact artefacts are stored there."""
 
 _NAME = re.compile(r"^[A-Za-z0-9_.]+$")
 
@@ -109,6 +113,12 @@ class SectionSpec:
     title: str
     scenarios: tuple[str, ...]
     variants: tuple[Variant, ...]
+    budget_steps: int | None = None
+    """This table's budget where it differs from the scenarios' (ablations at 1M on a 2M map). Runs that an earlier
+    section already trains are not trained again: they are scored at this budget from their longer curves."""
+
+    def budget(self, scenario: ScenarioSpec) -> int:
+        return self.budget_steps if self.budget_steps is not None else scenario.budget_steps
 
 
 @dataclass(frozen=True)
@@ -131,6 +141,38 @@ class RepresentSpec:
 
 
 @dataclass(frozen=True)
+class CampaignBlock:
+    """One block of a campaign's scope: sections (and post-training jobs) run to completion before the next block."""
+
+    name: str
+    title: str
+    sections: tuple[str, ...]
+    """Names of grid sections; ``transfer`` and ``represent`` stand for the grid's post-training jobs."""
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """What makes a grid a campaign: its declared scope in priority order and the hyperparameters every run uses.
+
+    A campaign keeps each finished job's compact artefacts next to its JSON file (``<folder>/runs/...``), where git
+    can hold them; completion is read from there, so a fresh clone continues where the last machine stopped.
+    """
+
+    folder: Path
+    """The folder of the campaign JSON; artefacts go under it."""
+    blocks: tuple[CampaignBlock, ...]
+    hyperparameters: dict[str, Any]
+    """Declared trainer configuration (dotted keys, as ``config_to_dict`` flattens it) that every run must resolve
+    to, apart from what a run is (scenario, method, ablations, seed, budget, evaluation schedule, run dir)."""
+    declared: str = ""
+    """When the declaration was fixed (before any run), e.g. ``2026-12-15``."""
+    evaluation: str = ""
+    """The evaluation protocol in words (quoted on the results page)."""
+    verdict_rule: str = ""
+    """How a method is said to beat another, fixed before the runs (quoted on the results page)."""
+
+
+@dataclass(frozen=True)
 class GridSpec:
     """A whole comparison: scenarios with budgets, the tables, the seeds and the post-training jobs."""
 
@@ -144,6 +186,8 @@ class GridSpec:
     """Free text (reasoning, the paper-scale budget, what was cut) quoted on the results page."""
     source: Path | None = None
     """The JSON file the grid was read from, if any."""
+    campaign: CampaignSpec | None = None
+    """Set for a campaign: artefacts kept beside the JSON file, scope blocks, declared hyperparameters."""
 
     def __post_init__(self) -> None:
         if not self.seeds:
@@ -165,6 +209,21 @@ class GridSpec:
             raise CompareError(
                 f"grid {self.name!r}: represent scenario {self.represent.scenario!r} is not a grid scenario"
             )
+        if self.campaign is not None:
+            named = [s.name for s in self.sections] + ["transfer", "represent"]
+            listed = [name for block in self.campaign.blocks for name in block.sections]
+            unknown = [name for name in listed if name not in named]
+            if unknown:
+                raise CompareError(
+                    f"campaign {self.name!r}: blocks name {unknown!r}, which are neither sections {named[:-2]!r} "
+                    "nor 'transfer'/'represent'"
+                )
+            order = [name for name in listed if name in named[:-2]]
+            if order != named[:-2]:
+                raise CompareError(
+                    f"campaign {self.name!r}: blocks list sections in the order {order!r}, the grid declares "
+                    f"{named[:-2]!r}; list every section once, in the grid's order (it is the order runs start in)"
+                )
 
 
 @dataclass(frozen=True)
@@ -202,6 +261,11 @@ class Job:
     """Jobs of one group have similar cost per unit (one scenario); the ETA learns a rate per group."""
     run: RunSpec | None = None
     meta: dict[str, str] = field(default_factory=dict)
+    artefact_dir: Path | None = None
+    """A campaign's folder for this job's compact artefacts (committed to git); ``None`` outside campaigns."""
+    needs_here: tuple[Path, ...] = ()
+    """Files that must exist on this machine before the job starts: a trained run's checkpoint, which git does not
+    hold. Missing ones skip the job with a message (its training run finished on another machine)."""
 
     @property
     def log_path(self) -> Path:
@@ -209,10 +273,25 @@ class Job:
 
     @property
     def marker_path(self) -> Path:
+        """The marker in the job's own (scratch) directory, written when its command succeeded."""
         return self.directory / COMPLETE_MARKER
 
+    @property
+    def result_dir(self) -> Path:
+        """Where a complete job's results are read: the artefact folder of a campaign, else the job's directory."""
+        return self.artefact_dir if self.artefact_dir is not None else self.directory
+
+    @property
+    def result_marker(self) -> Path:
+        return self.result_dir / COMPLETE_MARKER
+
+    def result_path(self, output: Path) -> Path:
+        """One of ``outputs`` where the results are read (its copy among the artefacts, in a campaign)."""
+        return self.result_dir / output.relative_to(self.directory)
+
     def is_complete(self) -> bool:
-        return self.marker_path.is_file()
+        """A campaign job is complete when its artefacts are stored (whatever the scratch folder holds)."""
+        return self.result_marker.is_file()
 
 
 def _require(obj: dict[str, Any], key: str, where: str) -> Any:
@@ -274,7 +353,7 @@ def _scenario_from_json(name: str, obj: dict[str, Any], where: str) -> ScenarioS
 def grid_from_json(obj: dict[str, Any], source: Path | None = None) -> GridSpec:
     """Build and validate a ``GridSpec`` from its JSON form (see ``experiments/paper_grid.json``)."""
     where = str(source) if source is not None else "grid"
-    _check_keys(obj, {"name", "seeds", "scenarios", "sections", "transfer", "represent", "notes"}, where)
+    _check_keys(obj, {"name", "seeds", "scenarios", "sections", "transfer", "represent", "notes", "campaign"}, where)
     scenarios_obj = _require(obj, "scenarios", where)
     scenarios = {
         name: _scenario_from_json(name, spec, f"{where}: scenarios.{name}") for name, spec in scenarios_obj.items()
@@ -282,13 +361,17 @@ def grid_from_json(obj: dict[str, Any], source: Path | None = None) -> GridSpec:
     sections = []
     for i, section in enumerate(_require(obj, "sections", where)):
         swhere = f"{where}: sections[{i}]"
-        _check_keys(section, {"name", "title", "scenarios", "variants"}, swhere)
+        _check_keys(section, {"name", "title", "scenarios", "variants", "budget_steps"}, swhere)
+        section_budget = section.get("budget_steps")
+        if section_budget is not None and (not isinstance(section_budget, int) or section_budget <= 0):
+            raise CompareError(f"{swhere}: budget_steps={section_budget!r} must be a positive integer number of steps")
         sections.append(
             SectionSpec(
                 name=str(_require(section, "name", swhere)),
                 title=str(section.get("title", section["name"])),
                 scenarios=tuple(_require(section, "scenarios", swhere)),
                 variants=tuple(parse_variant(v) for v in _require(section, "variants", swhere)),
+                budget_steps=section_budget,
             )
         )
     transfer = None
@@ -312,6 +395,9 @@ def grid_from_json(obj: dict[str, Any], source: Path | None = None) -> GridSpec:
             variant=parse_variant(str(_require(r, "variant", rwhere))),
             seeds=tuple(int(s) for s in _require(r, "seeds", rwhere)),
         )
+    campaign = None
+    if obj.get("campaign") is not None:
+        campaign = _campaign_from_json(obj["campaign"], source, f"{where}: campaign")
     return GridSpec(
         name=str(_require(obj, "name", where)),
         seeds=tuple(int(s) for s in _require(obj, "seeds", where)),
@@ -321,6 +407,35 @@ def grid_from_json(obj: dict[str, Any], source: Path | None = None) -> GridSpec:
         represent=represent,
         notes=tuple(str(n) for n in obj.get("notes", ())),
         source=source,
+        campaign=campaign,
+    )
+
+
+def _campaign_from_json(obj: dict[str, Any], source: Path | None, where: str) -> CampaignSpec:
+    _check_keys(obj, {"blocks", "hyperparameters", "declared", "evaluation", "verdict_rule"}, where)
+    if source is None:
+        raise CompareError(f"{where}: a campaign is read from its file (its artefacts live beside it); load_grid it")
+    blocks = []
+    for i, block in enumerate(_require(obj, "blocks", where)):
+        bwhere = f"{where}.blocks[{i}]"
+        _check_keys(block, {"name", "title", "sections"}, bwhere)
+        blocks.append(
+            CampaignBlock(
+                name=str(_require(block, "name", bwhere)),
+                title=str(block.get("title", block["name"])),
+                sections=tuple(str(s) for s in _require(block, "sections", bwhere)),
+            )
+        )
+    hyperparameters = _require(obj, "hyperparameters", where)
+    if not isinstance(hyperparameters, dict):
+        raise CompareError(f"{where}: hyperparameters={hyperparameters!r} must be an object of dotted trainer keys")
+    return CampaignSpec(
+        folder=source.resolve().parent,
+        blocks=tuple(blocks),
+        hyperparameters=hyperparameters,
+        declared=str(obj.get("declared", "")),
+        evaluation=str(obj.get("evaluation", "")),
+        verdict_rule=str(obj.get("verdict_rule", "")),
     )
 
 
@@ -343,8 +458,11 @@ def grid_runs(grid: GridSpec) -> list[RunSpec]:
     for section in grid.sections:
         for seed in grid.seeds:
             for scenario in section.scenarios:
+                spec = grid.scenarios[scenario]
+                if section.budget_steps is not None:
+                    spec = replace(spec, budget_steps=section.budget_steps)
                 for variant in section.variants:
-                    run = RunSpec(grid.scenarios[scenario], variant, seed)
+                    run = RunSpec(spec, variant, seed)
                     runs.setdefault(run.run_id, run)
     return list(runs.values())
 
@@ -384,8 +502,26 @@ def run_directory(out: Path, run: RunSpec) -> Path:
     return out / "runs" / run.scenario.name / run.variant.name / f"seed{run.seed}"
 
 
+def _in_campaign(grid: GridSpec, out: Path, jobs: list[Job], train_jobs: dict[str, Job]) -> list[Job]:
+    """A campaign's jobs keep their artefacts beside the campaign file, at the same relative path as under ``out``."""
+    if grid.campaign is None:
+        return jobs
+    folder = grid.campaign.folder
+    placed = []
+    for job in jobs:
+        needs: tuple[Path, ...] = ()
+        if job.requires:
+            needs = tuple(train_jobs[r].directory / "checkpoints" / "latest.json" for r in job.requires)
+        placed.append(replace(job, artefact_dir=folder / job.directory.relative_to(out), needs_here=needs))
+    return placed
+
+
 def expand_jobs(grid: GridSpec, out: Path) -> list[Job]:
-    """All jobs of the grid under ``out``: training runs, then transfer and representation jobs that need them."""
+    """All jobs of the grid under ``out``: training runs, then transfer and representation jobs that need them.
+
+    For a campaign each job also names its artefact folder (``<campaign folder>/runs/<scenario>/<variant>/seed<k>``
+    for a training run), from which its completion is read.
+    """
     jobs: list[Job] = []
     train_jobs: dict[str, Job] = {}
     for run in grid_runs(grid):
@@ -468,4 +604,5 @@ def expand_jobs(grid: GridSpec, out: Path) -> list[Job]:
                     run=run,
                 )
             )
-    return jobs
+    by_id = {job.job_id: job for job in jobs if job.kind == "train"}
+    return _in_campaign(grid, out, jobs, by_id)

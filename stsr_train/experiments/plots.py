@@ -33,7 +33,7 @@ def plot_section(results: GridResults, section: SectionSpec, path: Path, metric:
             curves = results.seed_curves(scenario, variant)
             if not curves:
                 continue
-            band = curve_band(curves, shown, spec.budget_steps)
+            band = curve_band(curves, shown, section.budget(spec))
             scale = 100.0 if shown == "win_rate" else 1.0
             (line,) = ax.plot(band["steps"], scale * band["median"], label=f"{variant.name} (n={len(curves)})")
             ax.fill_between(

@@ -74,7 +74,7 @@ def _section_table(results: GridResults, section: SectionSpec, metric: str | Non
         m = metric if metric is not None else spec.metric
         cells = [f"{scenario} ({'win %' if m == 'win_rate' else 'return'})"]
         for variant in section.variants:
-            s = results.summary(scenario, variant, m)
+            s = results.summary(scenario, variant, m, section.budget_steps)
             cells.append(f"{s.fmt(percent=m == 'win_rate')}" + (f" n={s.n}" if s.n else ""))
         rows.append(cells)
     return _table(header, rows)
@@ -88,9 +88,13 @@ def _verdicts(results: GridResults, section: SectionSpec, reference: Variant) ->
         metrics = [spec.metric] + (["return"] if spec.metric == "win_rate" else [])
         parts = []
         for m in metrics:
-            others = {v.name: results.summary(scenario, v, m) for v in section.variants if v != reference}
+            others = {
+                v.name: results.summary(scenario, v, m, section.budget_steps)
+                for v in section.variants
+                if v != reference
+            }
             label = "win rate" if m == "win_rate" else "return"
-            parts.append(f"{label}: {verdict(results.summary(scenario, reference, m), others)}")
+            parts.append(f"{label}: {verdict(results.summary(scenario, reference, m, section.budget_steps), others)}")
         lines.append(f"- **{scenario}**: {reference.name} " + "; ".join(parts))
     return lines
 
@@ -99,12 +103,12 @@ def _ablation_verdicts(results: GridResults, section: SectionSpec, reference: Va
     """Per scenario and switch: full method against the ablated one by the same IQR rule, on return."""
     lines = []
     for scenario in section.scenarios:
-        full = results.summary(scenario, reference, "return")
+        full = results.summary(scenario, reference, "return", section.budget_steps)
         parts = []
         for variant in section.variants:
             if variant == reference:
                 continue
-            ablated = results.summary(scenario, variant, "return")
+            ablated = results.summary(scenario, variant, "return", section.budget_steps)
             word = verdict(full, {variant.name: ablated})
             parts.append(f"{variant.ablation}: {'no data' if word == 'no data' else word.split(' ', 1)[0]}")
         lines.append(f"- **{scenario}**: full {reference.name} against " + ", ".join(parts))
@@ -151,21 +155,22 @@ def _runs_csv(results: GridResults, jobs: Sequence[Job], path: Path) -> None:
 
 
 def _wall_time_lines(results: GridResults) -> list[str]:
-    per_scenario: dict[str, list[float]] = {}
-    updates: dict[str, list[int]] = {}
+    # one row per (scenario, budget): a campaign trains some runs of a map at a shorter budget (its ablations)
+    per_scenario: dict[tuple[str, int], list[float]] = {}
+    updates: dict[tuple[str, int], list[int]] = {}
     for run in grid_runs(results.grid):
+        key = (run.scenario.name, run.scenario.budget_steps)
         d = results.durations_s.get(f"train:{run.run_id}")
         if d is not None:
-            per_scenario.setdefault(run.scenario.name, []).append(d)
+            per_scenario.setdefault(key, []).append(d)
         if run.run_id in results.updates:
-            updates.setdefault(run.scenario.name, []).append(results.updates[run.run_id])
+            updates.setdefault(key, []).append(results.updates[run.run_id])
     rows = []
     total = 0.0
-    for scenario, ds in per_scenario.items():
-        budget = results.grid.scenarios[scenario].budget_steps
+    for (scenario, budget), ds in per_scenario.items():
         med = float(np.median(ds))
         total += sum(ds)
-        made = updates.get(scenario)
+        made = updates.get((scenario, budget))
         rows.append(
             [
                 scenario,

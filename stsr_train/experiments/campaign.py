@@ -1,0 +1,389 @@
+"""A campaign: a grid whose finished jobs keep their compact artefacts in git, so that it continues on any machine.
+
+A run of a campaign trains in its scratch directory under ``runs/`` (git-ignored: checkpoints, replay, logs). When it
+finishes, ``store_artefacts`` copies what the results need beside the campaign file::
+
+    experiments/campaigns/<name>/runs/<scenario>/<variant>/seed<k>/
+        config.json  eval.csv  final_eval.json  metrics_summary.csv  COMPLETE.json
+
+``COMPLETE.json`` comes last and says the artefacts are whole; it records the code commit the run ran on (``git
+rev-parse HEAD`` and whether the packages differed from it), the wall time and the env steps. A job is complete when
+that file exists, so a fresh clone sees what is done from the committed files alone, and a run cut off mid-way
+(no artefacts) is trained again from scratch. ``commit_artefacts`` commits one job's folder and nothing else.
+``campaign_status`` counts done / running / left per block, with an ETA from the measured env steps/s of finished runs.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import socket
+import subprocess
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from stsr_train.config import TrainConfig, config_to_dict
+from stsr_train.experiments.grid import COMPLETE_MARKER, CompareError, GridSpec, Job
+
+__all__ = [
+    "METRICS_SUMMARY",
+    "PER_RUN_KEYS",
+    "RUNNING_FILE",
+    "BlockStatus",
+    "CampaignStatus",
+    "campaign_status",
+    "check_hyperparameters",
+    "commit_artefacts",
+    "eta_seconds",
+    "flat_hyperparameters",
+    "format_status",
+    "mark_running",
+    "running_here",
+    "store_artefacts",
+    "summarise_metrics",
+]
+
+RUNNING_FILE = "RUNNING.json"
+"""Written into a job's scratch directory while its process runs (host and driver pid); removed when it ends."""
+METRICS_SUMMARY = "metrics_summary.csv"
+"""A few columns and at most ``SUMMARY_ROWS`` rows of the run's metrics.csv (a few kB, where the whole is ~100 kB)."""
+SUMMARY_ROWS = 50
+SUMMARY_COLUMNS = (
+    "env_step", "episodes", "updates", "wall_s", "steps_per_s", "epsilon", "train_win_rate", "train_return",
+    "td_loss", "grad_norm", "q_tot_mean", "return_mean", "reward_scale", "intrinsic_ratio", "q_warning",
+)  # fmt: skip
+TRAIN_ARTEFACTS = ("config.json", "eval.csv", "final_eval.json")
+"""Files of a training run's directory copied as they are."""
+PER_RUN_KEYS = frozenset(
+    {"scenario", "method", "ablations", "seed", "budget_steps", "run_dir", "eval_interval_steps", "eval_episodes",
+     "progress"}
+)  # fmt: skip
+"""Config keys that say which run it is (and where it writes), not how it learns; the rest is declared."""
+
+
+# ----- artefacts -----
+def summarise_metrics(metrics_csv: Path, dest: Path, rows: int = SUMMARY_ROWS) -> None:
+    """Keep ``SUMMARY_COLUMNS`` and ``rows`` evenly spaced rows of ``metrics_csv`` (the first and last included)."""
+    with metrics_csv.open(newline="") as f:
+        table = list(csv.DictReader(f))
+    columns = [c for c in SUMMARY_COLUMNS if table and c in table[0]]
+    if len(table) > rows:
+        picks = sorted({round(i * (len(table) - 1) / (rows - 1)) for i in range(rows)})
+        table = [table[i] for i in picks]
+    with dest.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(table)
+
+
+def store_artefacts(job: Job, marker: dict[str, Any]) -> Path:
+    """Copy a finished job's compact artefacts into its artefact folder, ``COMPLETE.json`` last; return the folder.
+
+    A training run keeps ``TRAIN_ARTEFACTS`` and a metrics summary; a transfer or representation job keeps its
+    outputs. The folder is filled under a temporary name and then renamed, so it is never half-written.
+    """
+    if job.artefact_dir is None:
+        raise CompareError(f"job {job.job_id!r} is not part of a campaign; it has no artefact folder")
+    dest = job.artefact_dir
+    tmp = dest.with_name(f".{dest.name}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    record = dict(marker)
+    if job.kind == "train":
+        for name in TRAIN_ARTEFACTS:
+            shutil.copy2(job.directory / name, tmp / name)
+        metrics = job.directory / "metrics.csv"
+        if metrics.is_file():
+            summarise_metrics(metrics, tmp / METRICS_SUMMARY)
+        final = json.loads((job.directory / "final_eval.json").read_text())
+        steps = final.get("env_steps")
+        duration = record.get("duration_s")
+        if isinstance(steps, int) and isinstance(duration, int | float) and duration > 0:
+            record["env_steps"] = steps
+            record["env_steps_per_s"] = round(steps / duration, 1)
+    else:
+        for output in job.outputs:
+            shutil.copy2(output, tmp / output.relative_to(job.directory))
+    (tmp / COMPLETE_MARKER).write_text(json.dumps(record, indent=2) + "\n")
+    if dest.exists():
+        shutil.rmtree(dest)
+    tmp.replace(dest)
+    return dest
+
+
+def _git(args: Sequence[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=60, check=False)
+
+
+def commit_artefacts(job: Job, campaign: str) -> str:
+    """``git add`` the job's artefact folder and commit only that folder; return what happened, in words.
+
+    Other staged or modified files are left as they are (``git commit --only -- FOLDER``). Never raises for a git
+    failure: the artefacts are on disk, and the next commit (or a person) can still add them.
+    """
+    if job.artefact_dir is None:
+        raise CompareError(f"job {job.job_id!r} is not part of a campaign; there is nothing to commit")
+    folder = job.artefact_dir
+    run_id = job.job_id.split(":", 1)[1] if job.kind == "train" else job.job_id
+    added = _git(["add", "--", str(folder)], folder.parent)
+    if added.returncode != 0:
+        return f"not committed: git add failed: {added.stderr.strip()}"
+    if _git(["diff", "--cached", "--quiet", "--", str(folder)], folder.parent).returncode == 0:
+        return "already committed"
+    message = f"campaign {campaign}: {run_id} done"
+    done = _git(["commit", "--only", "-m", message, "--", str(folder)], folder.parent)
+    if done.returncode != 0:
+        return f"not committed: git commit failed: {(done.stderr or done.stdout).strip()}"
+    return f"committed: {message}"
+
+
+# ----- who is running what -----
+def mark_running(job: Job) -> Path:
+    """Write ``RUNNING.json`` (this host, this driver's pid, the start time) into the job's scratch directory."""
+    path = job.directory / RUNNING_FILE
+    info = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    path.write_text(json.dumps(info) + "\n")
+    return path
+
+
+def running_here(job: Job) -> bool:
+    """Whether a live process on this host runs the job (a stale ``RUNNING.json`` of a killed driver is not)."""
+    try:
+        info = json.loads((job.directory / RUNNING_FILE).read_text())
+        pid = int(info["pid"])
+    except (FileNotFoundError, ValueError, KeyError, TypeError):
+        return False
+    if info.get("host") != socket.gethostname():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _last_step(run_dir: Path) -> int:
+    """The env step of the last metrics.csv row of a run in progress (0 when it has none yet)."""
+    try:
+        with (run_dir / "metrics.csv").open(newline="") as f:
+            rows = list(csv.DictReader(f))
+    except FileNotFoundError:
+        return 0
+    try:
+        return int(float(rows[-1]["env_step"])) if rows else 0
+    except (KeyError, ValueError):
+        return 0
+
+
+# ----- ETA -----
+def eta_seconds(
+    finished: Sequence[tuple[str, str, float, float]],
+    left: Sequence[tuple[str, str, float]],
+    workers: int,
+) -> float | None:
+    """Seconds until the ``left`` runs are done on ``workers`` parallel workers; ``None`` before any run finished.
+
+    ``finished``: (scenario, variant, env steps, wall seconds) of finished runs; ``left``: (scenario, variant, env
+    steps still to train). Each left run goes at the steps/s measured on the same scenario and variant, else on the
+    same scenario, else over every finished run (summed steps over summed seconds, so long runs weigh more).
+    """
+    if workers < 1:
+        raise CompareError(f"workers={workers!r}; give at least 1")
+
+    def rate(scenario: str | None, variant: str | None) -> float | None:
+        chosen = [
+            f for f in finished if f[3] > 0 and scenario in (None, f[0]) and variant in (None, f[1])
+        ]
+        seconds = sum(f[3] for f in chosen)
+        return sum(f[2] for f in chosen) / seconds if seconds > 0 else None
+
+    total = 0.0
+    for scenario, variant, steps in left:
+        steps_per_s = rate(scenario, variant) or rate(scenario, None) or rate(None, None)
+        if steps_per_s is None:
+            return None
+        total += steps / steps_per_s
+    return total / workers
+
+
+@dataclass(frozen=True)
+class BlockStatus:
+    """Training runs of one scope block, and its post-training jobs, by state."""
+
+    name: str
+    title: str
+    done: tuple[str, ...]
+    running: tuple[str, ...]
+    left: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class CampaignStatus:
+    name: str
+    blocks: tuple[BlockStatus, ...]
+    eta_s: float | None
+    workers: int
+    env_steps_per_s: dict[str, float]
+    """Measured env steps/s of finished runs per scenario (job duration, process start and evaluations included)."""
+
+
+def _marker(job: Job) -> dict[str, Any]:
+    try:
+        data = json.loads(job.result_marker.read_text())
+    except (FileNotFoundError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def campaign_status(grid: GridSpec, jobs: Sequence[Job], workers: int = 2) -> CampaignStatus:
+    """Done (artefacts stored), running (a live process here) and left, per block, and the ETA of what is left."""
+    if grid.campaign is None:
+        raise CompareError(f"grid {grid.name!r} is not a campaign (its file has no 'campaign' object)")
+    finished: list[tuple[str, str, float, float]] = []
+    left: list[tuple[str, str, float]] = []
+    state: dict[str, str] = {}
+    for job in jobs:
+        if job.is_complete():
+            state[job.job_id] = "done"
+            marker = _marker(job)
+            steps, seconds = marker.get("env_steps"), marker.get("duration_s")
+            timed = isinstance(steps, int) and isinstance(seconds, int | float)
+            if job.run is not None and job.kind == "train" and timed and steps is not None and seconds is not None:
+                finished.append((job.run.scenario.name, job.run.variant.name, float(steps), float(seconds)))
+            continue
+        running = running_here(job)
+        state[job.job_id] = "running" if running else "left"
+        if job.kind == "train" and job.run is not None:
+            # A running run counts what it has left; an interrupted one starts again from zero.
+            remaining = job.run.scenario.budget_steps - (_last_step(job.directory) if running else 0)
+            left.append((job.run.scenario.name, job.run.variant.name, float(max(0, remaining))))
+    section_of = {s.name: s for s in grid.sections}
+    claimed: set[str] = set()
+    blocks = []
+    for block in grid.campaign.blocks:
+        ids = []
+        for name in block.sections:
+            if name in section_of:
+                section = section_of[name]
+                ids += [
+                    j.job_id
+                    for j in jobs
+                    if j.kind == "train"
+                    and j.run is not None
+                    and j.run.scenario.name in section.scenarios
+                    and j.run.variant in section.variants
+                ]
+            else:
+                ids += [j.job_id for j in jobs if j.kind == name]
+        ids = [i for i in dict.fromkeys(ids) if i not in claimed]
+        claimed.update(ids)
+        blocks.append(
+            BlockStatus(
+                name=block.name,
+                title=block.title,
+                done=tuple(i for i in ids if state[i] == "done"),
+                running=tuple(i for i in ids if state[i] == "running"),
+                left=tuple(i for i in ids if state[i] == "left"),
+            )
+        )
+    rates: dict[str, list[tuple[float, float]]] = {}
+    for scenario, _, steps, seconds in finished:
+        rates.setdefault(scenario, []).append((steps, seconds))
+    per_scenario = {s: sum(a for a, _ in v) / sum(b for _, b in v) for s, v in rates.items()}
+    return CampaignStatus(grid.name, tuple(blocks), eta_seconds(finished, left, workers), workers, per_scenario)
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
+
+
+def format_status(status: CampaignStatus) -> str:
+    """The status as lines: per block done / running / left, what runs now, the measured rates and the ETA."""
+    lines = [f"campaign {status.name}"]
+    for block in status.blocks:
+        total = len(block.done) + len(block.running) + len(block.left)
+        lines.append(
+            f"  block {block.name} ({block.title}): {len(block.done)}/{total} done, "
+            f"{len(block.running)} running, {len(block.left)} left"
+        )
+        lines += [f"    running: {job_id}" for job_id in block.running]
+    done = sum(len(b.done) for b in status.blocks)
+    running = sum(len(b.running) for b in status.blocks)
+    left = sum(len(b.left) for b in status.blocks)
+    lines.append(f"total: {done} done, {running} running, {left} left")
+    for scenario, rate in sorted(status.env_steps_per_s.items()):
+        lines.append(f"  measured: {scenario} {rate:,.0f} env steps/s per run")
+    if left + running == 0:
+        lines.append("ETA: nothing left")
+    elif status.eta_s is None:
+        lines.append("ETA: unknown until a training run has finished")
+    else:
+        lines.append(f"ETA: {_hours(status.eta_s)} on {status.workers} workers (post-training jobs not counted)")
+    return "\n".join(lines)
+
+
+# ----- the declared hyperparameters -----
+def flat_hyperparameters(config: TrainConfig) -> dict[str, Any]:
+    """The config as dotted keys (``learner.lr``), without ``PER_RUN_KEYS``: what the declaration fixes."""
+    flat: dict[str, Any] = {}
+
+    def walk(prefix: str, data: dict[str, Any]) -> None:
+        for key, value in data.items():
+            dotted = f"{prefix}{key}"
+            if isinstance(value, dict) and key != "env_kwargs":
+                walk(dotted + ".", value)
+            elif dotted not in PER_RUN_KEYS:
+                flat[dotted] = list(value) if isinstance(value, tuple) else value
+
+    walk("", config_to_dict(config))
+    return flat
+
+
+def _same(declared: Any, resolved: Any) -> bool:
+    if isinstance(declared, float) or isinstance(resolved, float):
+        return isinstance(declared, int | float) and isinstance(resolved, int | float) and math.isclose(
+            declared, resolved, rel_tol=1e-12
+        )
+    return bool(declared == resolved)
+
+
+def check_hyperparameters(
+    grid: GridSpec, jobs: Sequence[Job], resolve: Callable[[Sequence[str]], TrainConfig]
+) -> None:
+    """Refuse a campaign whose runs would not train with the declared hyperparameters.
+
+    ``resolve(train_args)`` is the trainer's own reading of a command line (``stsr_train.cli.train``). A changed
+    trainer default, a preset or a per-scenario flag that the declaration does not list is named with both values.
+    """
+    if grid.campaign is None:
+        return
+    declared = grid.campaign.hyperparameters
+    for job in jobs:
+        if job.kind != "train":
+            continue
+        # argv is (python, -m, stsr_train, train, ...)
+        resolved = flat_hyperparameters(resolve(job.argv[4:]))
+        missing = sorted(set(resolved) - set(declared))
+        extra = sorted(set(declared) - set(resolved))
+        if missing or extra:
+            raise CompareError(
+                f"campaign {grid.name!r}: the declared hyperparameters lack {missing!r} and name unknown {extra!r}; "
+                "the trainer's configuration changed since the declaration. Record the change and its reason in "
+                "the campaign README's change log, then update 'hyperparameters'"
+            )
+        for key, value in resolved.items():
+            if not _same(declared[key], value):
+                raise CompareError(
+                    f"campaign {grid.name!r}: {job.job_id} would train with {key}={value!r}, the declaration fixes "
+                    f"{declared[key]!r}. Either pass the declared value in the scenario's train_args, or record the "
+                    "change and its reason in the campaign README's change log and update 'hyperparameters'"
+                )
