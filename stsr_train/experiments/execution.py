@@ -279,6 +279,7 @@ class GridProgress:
     def __post_init__(self) -> None:
         self._t0 = self.clock()
         self._by_id = {j.job_id: j for j in self.jobs}
+        self._cached_s: dict[str, float] = {}
         for job in self.jobs:
             self.state.setdefault(job.job_id, "pending")
 
@@ -286,7 +287,14 @@ class GridProgress:
         return self._by_id[job_id]
 
     def mark_cached(self, job: Job) -> None:
+        """A job complete before this call; its recorded duration (if any) teaches the ETA like a finished one."""
         self.state[job.job_id] = "cached"
+        try:
+            duration = json.loads(job.result_marker.read_text()).get("duration_s")
+        except (FileNotFoundError, ValueError, AttributeError):
+            return
+        if isinstance(duration, int | float):
+            self._cached_s[job.job_id] = float(duration)
 
     def mark_running(self, job: Job) -> None:
         self.state[job.job_id] = "running"
@@ -313,10 +321,12 @@ class GridProgress:
 
     def _rate(self, group: str) -> float | None:
         """Seconds per unit of cost, from this run's finished jobs: the job's own group if known, else all."""
+        timed = [(r.job_id, r.duration_s) for r in self.results.values() if r.status == "done"]
+        timed += list(self._cached_s.items())
         spans = [
-            (self._by_id[r.job_id].cost, r.duration_s, self._by_id[r.job_id].cost_group)
-            for r in self.results.values()
-            if r.status == "done" and self._by_id[r.job_id].cost > 0
+            (self._by_id[job_id].cost, seconds, self._by_id[job_id].cost_group)
+            for job_id, seconds in timed
+            if self._by_id[job_id].cost > 0
         ]
         same = [(c, d) for c, d, g in spans if g == group]
         chosen = same or [(c, d) for c, d, _ in spans]

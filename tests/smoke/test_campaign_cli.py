@@ -90,13 +90,17 @@ def test_campaign_commits_each_run_and_a_fresh_clone_runs_nothing(tmp_path: Path
         assert names == ["COMPLETE.json", "config.json", "eval.csv", "final_eval.json", "metrics_summary.csv"]
         assert (folder / "metrics_summary.csv").stat().st_size < 50_000
         marker = json.loads((folder / "COMPLETE.json").read_text())
-        assert len(marker["git_commit"]) == 40 and marker["git_dirty"] in ("yes", "no")
-        assert marker["env_steps"] >= 1500 and marker["duration_s"] > 0 and marker["env_steps_per_s"] > 0
+        assert len(marker["git_commit"]) == 40
+        assert marker["git_dirty"] in ("yes", "no")
+        assert marker["env_steps"] >= 1500
+        assert marker["duration_s"] > 0
+        assert marker["env_steps_per_s"] > 0
         # the commit holds this run's folder and nothing else; the file someone else staged stays staged
         log = _git(origin, "log", "--format=%s", f"--grep={run_id}")
         assert log.strip() == f"campaign tiny: {run_id} done"
         touched = _git(origin, "log", "--format=", "--name-only", f"--grep={run_id}").split()
-        assert touched and all(t.startswith(f"experiments/campaigns/tiny/runs/{run_id}/") for t in touched)
+        assert touched
+        assert all(t.startswith(f"experiments/campaigns/tiny/runs/{run_id}/") for t in touched)
     assert _git(origin, "diff", "--cached", "--name-only").split() == ["unrelated.txt"]
     assert _git(origin, "status", "--porcelain", "--", "experiments").strip() == ""
 
@@ -109,7 +113,8 @@ def test_campaign_commits_each_run_and_a_fresh_clone_runs_nothing(tmp_path: Path
     assert "2/2 done (2 already complete)" in second.stderr
     assert not (fresh / "runs").exists()  # nothing trained on the clone
     page = (tmp_path / "RESULTS.md").read_text()
-    assert "| 1s1z_vs_1z (win %) |" in page and "n=1 | " in page  # read from the committed artefacts
+    assert "| 1s1z_vs_1z (win %) |" in page
+    assert "n=1 | " in page
 
     status = _compare("--grid", str(cloned), "--out", str(fresh), "--status")
     assert status.returncode == 0, status.stderr

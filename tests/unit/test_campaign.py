@@ -1,0 +1,220 @@
+"""Campaigns: completion read from stored artefacts, interrupted runs retrained from scratch, status and ETA."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import socket
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from stsr_train.cli.train import config_from_args
+from stsr_train.config import TrainConfig
+from stsr_train.experiments.aggregate import collect
+from stsr_train.experiments.campaign import (
+    RUNNING_FILE,
+    campaign_status,
+    check_hyperparameters,
+    eta_seconds,
+    flat_hyperparameters,
+    format_status,
+    summarise_metrics,
+)
+from stsr_train.experiments.execution import GridProgress, LocalBackend, run_jobs
+from stsr_train.experiments.grid import CompareError, Job, expand_jobs, grid_from_json
+
+# A stand-in for the trainer: writes what a finished run directory holds, and notes whether it found leftovers.
+FAKE_TRAINER = """
+import json, pathlib, sys
+d = pathlib.Path(sys.argv[1]); d.mkdir(parents=True, exist_ok=True)
+with open(sys.argv[2], 'a') as log:
+    log.write(d.name + (' found-leftovers' if (d / 'checkpoints').exists() else ' clean') + '\\n')
+(d / 'config.json').write_text('{}')
+(d / 'eval.csv').write_text('env_step,episodes,test_win_rate,test_return\\n1000,8,0.5,3.0\\n')
+(d / 'final_eval.json').write_text(json.dumps({'env_steps': 1000, 'updates': 7}))
+rows = ['env_step,wall_s,td_loss,unlisted_column'] + [f'{k * 10},{k},0.5,x' for k in range(1, 201)]
+(d / 'metrics.csv').write_text('\\n'.join(rows) + '\\n')
+"""
+
+
+def _grid_obj(scenario_args: list[str] | None = None) -> dict[str, object]:
+    return {
+        "name": "unit",
+        "seeds": [0, 1],
+        "scenarios": {
+            "3s5z": {"composition": "heterogeneous", "budget_steps": 1000, "train_args": scenario_args or []},
+            "3s5z_vs_3s6z": {"composition": "heterogeneous", "budget_steps": 1000, "train_args": scenario_args or []},
+        },
+        "sections": [
+            {"name": "main", "scenarios": ["3s5z"], "variants": ["qmix"]},
+            {"name": "hard", "scenarios": ["3s5z_vs_3s6z"], "variants": ["qmix"]},
+        ],
+        "campaign": {
+            "blocks": [
+                {"name": "a", "title": "first", "sections": ["main"]},
+                {"name": "b", "title": "second", "sections": ["hard"]},
+            ],
+            "hyperparameters": flat_hyperparameters(TrainConfig()),
+        },
+    }
+
+
+def _campaign_jobs(tmp: Path, obj: dict[str, object] | None = None) -> tuple[object, list[Job]]:
+    folder = tmp / "campaign"
+    folder.mkdir(exist_ok=True)
+    grid = grid_from_json(obj or _grid_obj(), source=folder / "campaign.json")
+    jobs = expand_jobs(grid, tmp / "scratch")
+    ran = str(tmp / "ran.log")
+    fake = [replace(j, argv=(sys.executable, "-c", FAKE_TRAINER, str(j.directory), ran)) for j in jobs]
+    return grid, fake
+
+
+def test_a_campaign_job_keeps_its_artefacts_beside_the_campaign_file(tmp_path: Path) -> None:
+    grid, jobs = _campaign_jobs(tmp_path)
+    run_jobs(jobs[:1], LocalBackend(workers=1), stream=io.StringIO())
+    folder = tmp_path / "campaign" / "runs" / "3s5z" / "qmix" / "seed0"
+    assert jobs[0].artefact_dir == folder
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "COMPLETE.json", "config.json", "eval.csv", "final_eval.json", "metrics_summary.csv",
+    ]  # fmt: skip
+    marker = json.loads((folder / "COMPLETE.json").read_text())
+    assert marker["env_steps"] == 1000
+    assert marker["env_steps_per_s"] == pytest.approx(1000 / marker["duration_s"], rel=0.01)
+    assert set(marker) >= {"git_commit", "git_dirty", "duration_s", "code"}
+    # completion and results come from the artefacts alone: the scratch folder may vanish (a fresh clone)
+    for path in sorted(jobs[0].directory.rglob("*"), reverse=True):
+        path.rmdir() if path.is_dir() else path.unlink()
+    assert jobs[0].is_complete()
+    results = collect(grid, tmp_path / "scratch", jobs)  # type: ignore[arg-type]
+    assert results.curves["3s5z/qmix/seed0"].at_budget("win_rate", 1000) == 0.5
+    assert results.updates["3s5z/qmix/seed0"] == 7
+
+
+def test_an_interrupted_run_is_not_complete_and_is_retrained_from_scratch(tmp_path: Path) -> None:
+    _, jobs = _campaign_jobs(tmp_path)
+    job = jobs[0]
+    # what a run cut off at a checkpoint leaves: checkpoints and logs, no final_eval.json, no artefacts
+    (job.directory / "checkpoints" / "step_500").mkdir(parents=True)
+    (job.directory / "metrics.csv").write_text("env_step\n500\n")
+    # and a half-copied artefact folder, whose COMPLETE.json was never written
+    job.artefact_dir.mkdir(parents=True)  # type: ignore[union-attr]
+    (job.artefact_dir / "eval.csv").write_text("env_step\n")  # type: ignore[operator]
+    assert not job.is_complete()
+    stream = io.StringIO()
+    progress = run_jobs([job], LocalBackend(workers=1), stream=stream)
+    assert progress.state[job.job_id] == "done"
+    assert (tmp_path / "ran.log").read_text().split() == ["seed0", "clean"]  # the trainer saw no checkpoint
+    assert "restarting from scratch" in job.log_path.read_text()
+    assert job.is_complete()
+
+
+def test_a_finished_run_whose_artefacts_were_not_stored_is_stored_without_training(tmp_path: Path) -> None:
+    _, jobs = _campaign_jobs(tmp_path)
+    run_jobs(jobs[:1], LocalBackend(workers=1), stream=io.StringIO())
+    (jobs[0].artefact_dir / "COMPLETE.json").unlink()  # type: ignore[operator]  # as if cut between the two
+    run_jobs(jobs[:1], LocalBackend(workers=1), stream=io.StringIO())
+    assert (tmp_path / "ran.log").read_text().split() == ["seed0", "clean"]  # trained once
+    assert jobs[0].is_complete()
+
+
+def test_metrics_summary_keeps_a_few_columns_and_rows(tmp_path: Path) -> None:
+    rows = ["env_step,td_loss,other"] + [f"{k},{k / 10},z" for k in range(1000)]
+    (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
+    summarise_metrics(tmp_path / "metrics.csv", tmp_path / "summary.csv", rows=5)
+    assert (tmp_path / "summary.csv").read_text().split() == [
+        "env_step,td_loss", "0,0.0", "250,25.0", "500,50.0", "749,74.9", "999,99.9",
+    ]  # fmt: skip
+
+
+def test_eta_uses_the_measured_rate_of_the_same_scenario_and_variant() -> None:
+    finished = [("3s5z", "stsr", 1000.0, 10.0), ("3s5z", "qmix", 1000.0, 5.0)]  # 100 and 200 steps/s
+    assert eta_seconds(finished, [("3s5z", "stsr", 2000.0)], workers=1) == pytest.approx(20.0)
+    assert eta_seconds(finished, [("3s5z", "qmix", 2000.0)], workers=1) == pytest.approx(10.0)
+    # no vdn run finished: the scenario's rate over its runs (2000 steps in 15 s); no MMM2 run: over all runs
+    assert eta_seconds(finished, [("3s5z", "vdn", 2000.0)], workers=1) == pytest.approx(15.0)
+    assert eta_seconds(finished, [("MMM2", "stsr", 4000.0)], workers=2) == pytest.approx(15.0)
+    assert eta_seconds([], [("3s5z", "stsr", 1.0)], workers=2) is None
+    assert eta_seconds([], [], workers=2) == 0.0
+    with pytest.raises(CompareError, match=r"workers=0; give at least 1"):
+        eta_seconds(finished, [], workers=0)
+
+
+def test_status_counts_blocks_and_takes_a_running_run_at_its_progress(tmp_path: Path) -> None:
+    grid, jobs = _campaign_jobs(tmp_path)
+    run_jobs(jobs[:1], LocalBackend(workers=1), stream=io.StringIO())
+    marker_path = jobs[0].artefact_dir / "COMPLETE.json"  # type: ignore[operator]
+    marker = json.loads(marker_path.read_text())
+    marker["duration_s"] = 10.0  # 100 env steps/s
+    marker_path.write_text(json.dumps(marker))
+    running, stale = jobs[1], jobs[2]
+    running.directory.mkdir(parents=True)
+    info = {"host": socket.gethostname(), "pid": os.getpid()}
+    (running.directory / RUNNING_FILE).write_text(json.dumps(info))
+    (running.directory / "metrics.csv").write_text("env_step,wall_s\n400,1\n600,2\n")
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True
+    )  # a pid whose process has exited: a killed driver's stale RUNNING.json
+    stale.directory.mkdir(parents=True)
+    (stale.directory / RUNNING_FILE).write_text(json.dumps({"host": socket.gethostname(), "pid": int(dead.stdout)}))
+    (stale.directory / "metrics.csv").write_text("env_step\n900\n")
+
+    status = campaign_status(grid, jobs, workers=2)  # type: ignore[arg-type]
+    a, b = status.blocks
+    assert (a.done, a.running, a.left) == (("train:3s5z/qmix/seed0",), ("train:3s5z/qmix/seed1",), ())
+    assert (b.done, b.running, b.left) == ((), (), ("train:3s5z_vs_3s6z/qmix/seed0", "train:3s5z_vs_3s6z/qmix/seed1"))
+    # left: 400 steps of the running run, 1000 + 1000 of the others (the stale one starts again), at 100 steps/s
+    assert status.eta_s == pytest.approx((400 + 1000 + 1000) / 100 / 2)
+    text = format_status(status)
+    assert "block a (first): 1/2 done, 1 running, 0 left" in text
+    assert "block b (second): 0/2 done, 0 running, 2 left" in text
+    assert "ETA: 12 s on 2 workers" in text
+
+
+def test_the_declared_hyperparameters_are_what_every_run_trains_with(tmp_path: Path) -> None:
+    def check(obj: dict[str, object]) -> None:
+        grid = grid_from_json(obj, source=tmp_path / "campaign.json")
+        check_hyperparameters(grid, expand_jobs(grid, tmp_path), lambda argv: config_from_args(list(argv)))
+
+    check(_grid_obj(["--preset", "none"]))
+    # without --preset none, 3s5z_vs_3s6z's preset would change the exploration schedule of those runs
+    with pytest.raises(CompareError, match=r"3s5z_vs_3s6z/qmix/seed0 would train with "
+                       r"exploration.epsilon_anneal_steps=100000, the declaration fixes 50000"):  # fmt: skip
+        check(_grid_obj())
+    changed = _grid_obj(["--preset", "none"])
+    changed["campaign"]["hyperparameters"]["learner.lr"] = 5e-4  # type: ignore[index]
+    with pytest.raises(CompareError, match=r"learner.lr=0.001, the declaration fixes 0.0005"):
+        check(changed)
+
+
+def test_blocks_must_list_the_sections_in_the_grid_order(tmp_path: Path) -> None:
+    obj = _grid_obj()
+    obj["campaign"]["blocks"].reverse()  # type: ignore[index]
+    with pytest.raises(CompareError, match=r"blocks list sections in the order \['hard', 'main'\]"):
+        grid_from_json(obj, source=tmp_path / "campaign.json")
+
+
+def test_a_section_budget_scores_longer_runs_at_that_budget(tmp_path: Path) -> None:
+    obj = _grid_obj()
+    obj["sections"].append(  # type: ignore[attr-defined]
+        {"name": "short", "scenarios": ["3s5z"], "variants": ["qmix", "vdn"], "budget_steps": 500}
+    )
+    obj["campaign"]["blocks"].append({"name": "c", "sections": ["short"]})  # type: ignore[index]
+    grid = grid_from_json(obj, source=tmp_path / "campaign.json")
+    budgets = {j.job_id: j.run.scenario.budget_steps for j in expand_jobs(grid, tmp_path) if j.run is not None}
+    assert budgets["train:3s5z/qmix/seed0"] == 1000  # trained once, by the first section that names it
+    assert budgets["train:3s5z/vdn/seed0"] == 500
+
+
+def test_the_progress_eta_learns_from_runs_that_were_complete_before(tmp_path: Path) -> None:
+    _, jobs = _campaign_jobs(tmp_path)
+    done, pending = jobs[0], jobs[1]
+    done.artefact_dir.mkdir(parents=True)  # type: ignore[union-attr]
+    (done.artefact_dir / "COMPLETE.json").write_text(json.dumps({"duration_s": 10.0}))  # type: ignore[operator]
+    progress = GridProgress([done, pending], workers=1, stream=io.StringIO())
+    progress.mark_cached(done)
+    assert progress.eta_s() == pytest.approx(10.0)  # same scenario, same budget: 10 s more
