@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from stsr_train.experiments.aggregate import GridResults, Summary, summarise
-from stsr_train.experiments.grid import Job, RunSpec, SectionSpec, Variant, grid_runs
+from stsr_train.experiments.grid import GridSpec, Job, RunSpec, SectionSpec, Variant, grid_runs
 from stsr_train.experiments.plots import plot_section
 
 __all__ = ["verdict", "write_results_page"]
@@ -222,6 +222,31 @@ def _code_lines(results: GridResults) -> list[str]:
     return lines or ["No job has completed."]
 
 
+def _campaign_lines(grid: GridSpec) -> list[str]:
+    """For a campaign: its declaration (date, protocol, verdict rule, blocks) and how it runs and continues."""
+    campaign = grid.campaign
+    if campaign is None or grid.source is None:
+        return []
+    source = grid.source
+    lines = ["", f"Campaign declared {campaign.declared or '(date not given)'}; scope in priority order:", ""]
+    lines += [f"{i}. block {b.name}: {b.title} ({', '.join(b.sections)})" for i, b in enumerate(campaign.blocks, 1)]
+    if campaign.evaluation:
+        lines += ["", f"Evaluation: {campaign.evaluation}"]
+    if campaign.verdict_rule:
+        lines += ["", f"Verdict rule: {campaign.verdict_rule}"]
+    lines += [
+        "",
+        "Each finished run's artefacts are committed beside the campaign file, and completion is read from them, so "
+        "the same command continues the campaign on any clone (a run cut off mid-way is trained again from scratch):",
+        "",
+        "```bash",
+        f"python -m stsr_train compare --grid {source} --commit-results",
+        f"python -m stsr_train compare --grid {source} --status",
+        "```",
+    ]
+    return lines
+
+
 def _grid_part(results: GridResults, jobs: Sequence[Job], fig_dir: Path, rel: str) -> list[str]:
     """One grid's part of the page: budgets, tables, figures, transfer, representation, code, time, gaps."""
     grid = results.grid
@@ -241,6 +266,7 @@ def _grid_part(results: GridResults, jobs: Sequence[Job], fig_dir: Path, rel: st
     lines += _table(["scenario", "team", "headline", "budget (env steps)", "paper-scale budget", "why"], budget_rows)
     if grid.notes:
         lines += ["", *(f"- {note}" for note in grid.notes)]
+    lines += _campaign_lines(grid)
 
     for section in grid.sections:
         png = plot_section(results, section, fig_dir / f"{grid.name}_{section.name}.png")

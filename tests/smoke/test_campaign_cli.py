@@ -115,6 +115,7 @@ def test_campaign_commits_each_run_and_a_fresh_clone_runs_nothing(tmp_path: Path
     page = (tmp_path / "RESULTS.md").read_text()
     assert "| 1s1z_vs_1z (win %) |" in page
     assert "n=1 | " in page
+    assert f"python -m stsr_train compare --grid {cloned} --commit-results" in page  # how it continues
 
     status = _compare("--grid", str(cloned), "--out", str(fresh), "--status")
     assert status.returncode == 0, status.stderr
