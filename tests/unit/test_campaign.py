@@ -119,7 +119,8 @@ def test_a_finished_run_whose_artefacts_were_not_stored_is_stored_without_traini
     (jobs[0].artefact_dir / "COMPLETE.json").unlink()  # type: ignore[operator]  # as if cut between the two
     run_jobs(jobs[:1], LocalBackend(workers=1), stream=io.StringIO())
     assert (tmp_path / "ran.log").read_text().split() == ["seed0", "clean"]  # trained once
-    assert jobs[0].is_complete()
+    assert (jobs[0].artefact_dir / "COMPLETE.json").is_file()  # type: ignore[operator]  # stored again
+    assert "storing its artefacts" in jobs[0].log_path.read_text()
 
 
 def test_metrics_summary_keeps_a_few_columns_and_rows(tmp_path: Path) -> None:
