@@ -3,7 +3,7 @@
 A grid is data (``experiments/*.json``) loaded into frozen dataclasses and validated on load. Expanding a grid gives
 ``Job`` values: one training run per (scenario, variant, seed), plus evaluation jobs (zero-shot transfer) and
 representation jobs that depend on a training run. A job knows its command line, its directory, its log file and the
-file that marks it complete; it knows nothing about how it is executed (``_compare_exec``).
+file that marks it complete; it knows nothing about how it is executed (``execution``).
 """
 
 from __future__ import annotations

@@ -219,3 +219,23 @@ def test_the_progress_eta_learns_from_runs_that_were_complete_before(tmp_path: P
     progress = GridProgress([done, pending], workers=1, stream=io.StringIO())
     progress.mark_cached(done)
     assert progress.eta_s() == pytest.approx(10.0)  # same scenario, same budget: 10 s more
+
+
+def test_a_section_at_a_shorter_budget_reads_the_longer_run_at_that_budget(tmp_path: Path) -> None:
+    obj = _grid_obj()
+    obj["sections"].append(  # type: ignore[attr-defined]
+        {"name": "short", "scenarios": ["3s5z"], "variants": ["qmix", "vdn"], "budget_steps": 500}
+    )
+    obj["campaign"]["blocks"].append({"name": "c", "sections": ["short"]})  # type: ignore[index]
+    grid = grid_from_json(obj, source=tmp_path / "campaign" / "campaign.json")
+    jobs = expand_jobs(grid, tmp_path / "scratch")
+    for job in jobs:
+        if job.job_id in ("train:3s5z/qmix/seed0", "train:3s5z/qmix/seed1"):
+            folder = job.result_dir
+            folder.mkdir(parents=True)
+            (folder / "eval.csv").write_text("env_step,test_win_rate,test_return\n500,0.25,1\n1000,0.75,2\n")
+            (folder / "COMPLETE.json").write_text("{}")
+    results = collect(grid, tmp_path / "scratch", jobs)
+    qmix = grid.sections[0].variants[0]
+    assert results.summary("3s5z", qmix).median == 0.75
+    assert results.summary("3s5z", qmix, budget_steps=grid.sections[2].budget_steps).median == 0.25
