@@ -13,12 +13,16 @@ import os
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from stsr_train.errors import ConfigError
 
+if TYPE_CHECKING:
+    import torch
+
 __all__ = [
     "ABLATIONS",
+    "Device",
     "METHODS",
     "PRESETS",
     "ExplorationConfig",
@@ -32,6 +36,7 @@ __all__ = [
     "config_from_dict",
     "config_to_dict",
     "load_config",
+    "resolve_device",
     "resolve_threads",
     "save_config",
 ]
@@ -39,6 +44,7 @@ __all__ = [
 Method = Literal["stsr", "qmix", "vdn", "iql", "independent"]
 Ablation = Literal["no-repr-learning", "no-repr-update", "no-re", "no-rd", "no-hard-sharing"]
 MixerKind = Literal["qmix", "vdn", "none"]
+Device = Literal["cpu", "cuda", "auto"]
 Layout = Literal["type", "shared", "agent"]
 
 METHODS: tuple[str, ...] = get_args(Method)
@@ -209,6 +215,10 @@ class TrainConfig:
     made an update 1.3-1.5x faster on an idle 2-core machine but 9x slower while one other busy process ran (threads
     spin waiting for each other; docs/TRAINING.md#speed). 0 = $OMP_NUM_THREADS if set, else the usable cores
     (at most 4)."""
+    device: Device = "cpu"
+    """Where the networks, the learner updates, the rollouts and the evaluation run: cpu, cuda, or auto = cuda if
+    torch.cuda.is_available() else cpu. cuda without a usable GPU stops with a ConfigError. A run-time choice like
+    torch_threads: checkpoints hold CPU tensors, so a run trained on a GPU resumes, evaluates and exports on a CPU."""
     progress: bool = True
     """Show a tqdm progress bar."""
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -291,6 +301,7 @@ class TrainConfig:
             raise ConfigError(
                 "scenario='' is empty; give a scenario name (e.g. '2s3z') or an import path 'module:factory'"
             )
+        _check_choice("device", self.device, get_args(Device))
         _check_choice("learner.optimizer", self.learner.optimizer, ("adam", "rmsprop"))
         _check_choice("intrinsic.schedule", self.intrinsic.schedule, ("linear", "exponential"))
         _check_choice("forward_model.encoder_condition", self.forward_model.encoder_condition, ("type", "agent"))
@@ -384,6 +395,22 @@ def resolve_threads(torch_threads: int) -> int:
         return int(given)
     usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return max(1, min(usable, AUTO_THREADS_CAP))
+
+
+def resolve_device(device: str) -> torch.device:
+    """The torch.device that `TrainConfig.device` stands for on this machine; ConfigError for cuda without a GPU."""
+    import torch
+
+    _check_choice("device", device, get_args(Device))
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(
+            f"device={device!r} needs a CUDA GPU, but torch.cuda.is_available() is False here (torch "
+            f"{torch.__version__}, CUDA build {torch.version.cuda!r}); use --device cpu, or --device auto to take a GPU "
+            "only where there is one, or run on a machine with a GPU and a CUDA build of torch"
+        )
+    return torch.device(device)
 
 
 def _check_choice(name: str, value: object, allowed: tuple[str, ...]) -> None:

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from stsr_train.cli._dataclass_args import Subcommand, positional
+from stsr_train.config import Device
 from stsr_train.errors import StsrTrainError
 
 __all__ = ["COMMAND", "EvalArgs"]
@@ -31,6 +32,9 @@ class EvalArgs:
     trust_run: bool = False
     """Follow a 'package.module:factory' scenario that only the run's config.json names (importing it runs its
     code); without it such a run needs --scenario on the command line."""
+    device: Device = "cpu"
+    """Where the networks play: cpu, cuda, or auto = cuda if torch.cuda.is_available() else cpu. Any device reads
+    any run: checkpoints hold CPU tensors."""
 
 
 def evaluate(args: EvalArgs) -> int:
@@ -40,7 +44,7 @@ def evaluate(args: EvalArgs) -> int:
         raise StsrTrainError(f"--episodes={args.episodes!r} must be positive")
     result = evaluate_run(
         args.run_dir, scenario=args.scenario, episodes=args.episodes, seed=args.seed, step=args.step,
-        trust_run=args.trust_run,
+        trust_run=args.trust_run, device=args.device,
     )
     name = str(result["scenario"]).replace(":", "_").replace("/", "_")
     out = args.out or args.run_dir / f"eval_{name}.json"

@@ -145,7 +145,7 @@ class ForwardModel(nn.Module):
     # ----- encoder -----
     def encode(self) -> tuple[torch.Tensor, torch.Tensor]:
         """mu, log-variance of q(z | identity) for every identity: (n_identities, z)."""
-        stats = self.encoder(torch.eye(self.n_identities))
+        stats = self.encoder(torch.eye(self.n_identities, device=self.reward_scale.device))
         mu, log_var = stats.chunk(2, dim=-1)
         return mu, log_var.clamp(-8.0, 4.0)
 
@@ -154,7 +154,7 @@ class ForwardModel(nn.Module):
         mu, _ = self.encode()
         per_agent = mu[self.agent_identity]
         k = len(self.spec.types)
-        sums = torch.zeros(k, mu.shape[-1]).index_add_(0, self.agent_type, per_agent)
+        sums = torch.zeros(k, mu.shape[-1], device=mu.device).index_add_(0, self.agent_type, per_agent)
         counts = torch.bincount(self.agent_type, minlength=k).clamp_min(1).unsqueeze(-1)
         return sums / counts
 
@@ -163,7 +163,8 @@ class ForwardModel(nn.Module):
         mu, log_var = self.encode()
         kl = 0.5 * (mu.pow(2) + log_var.exp() - 1.0 - log_var).sum(dim=-1).mean()
         mu_a, std_a = mu[self.agent_identity], (0.5 * log_var[self.agent_identity]).exp()
-        noise = torch.randn(*leading, *mu_a.shape)
+        # drawn by the CPU generator on every device: the one a checkpoint saves, so a resume draws the same noise
+        noise = torch.randn(*leading, *mu_a.shape).to(mu_a.device)
         return mu_a + std_a * noise, kl
 
     # ----- representation and decoders -----

@@ -55,7 +55,7 @@ def distinction_reward(
     """
     k = errors_by_type.shape[0]
     if k < 2:
-        return torch.zeros(weights.shape[:-1])
+        return torch.zeros(weights.shape[:-1], device=weights.device)
     own_index = agent_type.view(1, 1, 1, -1).expand(1, *errors_by_type.shape[1:])
     at_own_type = errors_by_type.gather(0, own_index).squeeze(0)
     own = at_own_type if own_errors is None else own_errors

@@ -69,11 +69,16 @@ def td_lambda_targets(
 
 
 class Learner:
-    """Agent network (RL branch), mixer, target copies, and for STSR the forward model (predictor branch)."""
+    """Agent network (RL branch), mixer, target copies, and for STSR the forward model (predictor branch).
 
-    def __init__(self, spec: TeamSpec, config: TrainConfig) -> None:
+    Every module lives on `device` (the trainer passes `resolve_device(config.device)`); batches are moved there by
+    the update itself, and the statistics of `observe` stay numpy on the host.
+    """
+
+    def __init__(self, spec: TeamSpec, config: TrainConfig, device: torch.device | None = None) -> None:
         self.spec = spec
         self.config = config
+        self.device = device if device is not None else torch.device("cpu")
         norm = config.normalization
         self.agent = AgentNetwork(
             spec,
@@ -97,6 +102,10 @@ class Learner:
         )
         if self.forward_model is not None:
             self.forward_model.obs_normalizers = self.agent.obs_normalizers  # Eq. 1 sees what the agents see
+        # on the device before the target copies and the optimisers are made, so that these follow it
+        for module in (self.agent, self.state_normalizer, self.mixer, self.forward_model):
+            if module is not None:
+                module.to(self.device)
         self.forward_model_optimizer = (
             torch.optim.Adam(self.forward_model.parameters(), lr=config.forward_model.lr)
             if self.forward_model is not None
@@ -187,7 +196,7 @@ class Learner:
         losses = []
         batch_size = min(cfg.batch_size, len(buffer))
         for _ in range(cfg.pretrain_updates if batch_size else 0):
-            batch = buffer.sample(batch_size, rng)
+            batch = buffer.sample(batch_size, rng).to(self.device)
             losses.append(self.forward_model_update(Transitions.from_batch(self.spec, batch)))
         if self.config.init_from_forward_model:
             self.initialise_from_forward_model()
@@ -214,6 +223,7 @@ class Learner:
     def train_step(self, batch: EpisodeBatch, env_step: int) -> dict[str, float]:
         """One STSR update from a batch of episodes: predictor branch, intrinsic rewards, TD update of the RL branch."""
         spec, cfg = self.spec, self.config
+        batch = batch.to(self.device)
         rows = batch.batch_size
         data = Transitions.from_batch(spec, batch)
         filled = batch.filled.float().unsqueeze(-1)  # (M, T, 1)
@@ -239,7 +249,7 @@ class Learner:
                 weights = (
                     self.mixer.agent_weights(state[:, :-1])
                     if self.mixer is not None
-                    else torch.full(data.valid.shape, 1.0 / spec.n_agents)
+                    else torch.full(data.valid.shape, 1.0 / spec.n_agents, device=self.device)
                 )
             intrinsic = compute_intrinsic_rewards(
                 self.forward_model, data, weights, cfg.intrinsic.other_type_weight, cfg.use_distinction_reward

@@ -22,7 +22,7 @@ class Mixer(nn.Module):
 
     def agent_weights(self, state: torch.Tensor) -> torch.Tensor:
         """p_i^m: (M, T, N), rows sum to 1. Uniform unless the mixer weighs agents by state."""
-        return torch.full((*state.shape[:-1], self.n_agents), 1.0 / self.n_agents)
+        return torch.full((*state.shape[:-1], self.n_agents), 1.0 / self.n_agents, device=state.device)
 
 
 class QMixer(Mixer):

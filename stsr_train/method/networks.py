@@ -163,7 +163,7 @@ class AgentNetwork(nn.Module):
         return self.trunks["shared" if self.share_trunk else group_name]  # type: ignore[return-value]
 
     def initial_hidden(self, rows: int) -> torch.Tensor:
-        return torch.zeros(rows, self.spec.n_agents, self.hidden_size)
+        return torch.zeros(rows, self.spec.n_agents, self.hidden_size, device=next(self.parameters()).device)
 
     def _group_inputs(
         self, group: PolicyGroup, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor]
@@ -181,7 +181,8 @@ class AgentNetwork(nn.Module):
         o = obs_parts[0] if len(obs_parts) == 1 else torch.cat(obs_parts, dim=2)
         a = action_parts[0] if len(action_parts) == 1 else torch.cat(action_parts, dim=2)
         if group.agent_id_size:
-            ids = torch.eye(group.agent_id_size, dtype=o.dtype)[group.team_offset : group.team_offset + group.n_agents]
+            ids = torch.eye(group.agent_id_size, dtype=o.dtype, device=o.device)
+            ids = ids[group.team_offset : group.team_offset + group.n_agents]
             o = torch.cat([o, ids.expand(o.shape[0], o.shape[1], -1, -1)], dim=-1)
         return o, a
 

@@ -134,7 +134,8 @@ class InputNormalizer(nn.Module):
         """Feed valid rows (R, size); no-op when disabled."""
         if not self.enabled or values.shape[0] == 0:
             return
-        count, mean, m2 = _combine(float(self.count), self.mean64.numpy(), self.m2.numpy(), values.astype(np.float64))
+        mean64, m2_64 = self.mean64.cpu().numpy(), self.m2.cpu().numpy()  # the statistics are numpy on the host
+        count, mean, m2 = _combine(float(self.count), mean64, m2_64, values.astype(np.float64))
         self.count.fill_(count)
         self.mean64.copy_(torch.from_numpy(mean))
         self.m2.copy_(torch.from_numpy(m2))

@@ -80,6 +80,24 @@ class EpisodeBatch:
     def max_steps(self) -> int:
         return int(self.reward.shape[1])
 
+    def to(self, device: torch.device) -> EpisodeBatch:
+        """The batch on `device` (itself when it is there already, as on the CPU)."""
+        if self.reward.device == device:
+            return self
+
+        def move(x: torch.Tensor) -> torch.Tensor:
+            return x.to(device)
+
+        return EpisodeBatch(
+            obs={k: move(v) for k, v in self.obs.items()},
+            avail={k: move(v) for k, v in self.avail.items()},
+            actions={k: move(v) for k, v in self.actions.items()},
+            state=move(self.state),
+            reward=move(self.reward),
+            terminated=move(self.terminated),
+            filled=move(self.filled),
+        )
+
     @classmethod
     def from_arrays(cls, arrays: EpisodeArrays, index: npt.NDArray[np.int64] | None = None) -> EpisodeBatch:
         rows = np.arange(arrays.num_episodes) if index is None else index

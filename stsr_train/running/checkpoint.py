@@ -9,6 +9,10 @@
 checkpoint as the one a resume loads; a diverged update never reaches a checkpoint. The replay snapshot makes a resumed
 run continue exactly as the uninterrupted one would; it is large (episodes x steps x agents x obs), so only the latest
 checkpoint keeps it and a finished run drops it (`drop_replay`).
+
+Tensors are written from CPU copies and read onto the CPU, whatever device trained the run (`TrainConfig.device`):
+`load_state_dict` then copies them to wherever the modules live, so a run trained on a GPU resumes, evaluates and
+exports on a machine without one.
 """
 
 from __future__ import annotations
@@ -86,7 +90,7 @@ def prepare_checkpoint(
     tensors: dict[str, torch.Tensor] = {}
     for name, module in modules.items():
         for key, value in module.state_dict().items():
-            tensors[f"{name}.{key}"] = value.detach().clone().contiguous()
+            tensors[f"{name}.{key}"] = _host_copy(value)
     optimizer_json: dict[str, Any] = {}
     for name, optimizer in optimizers.items():
         saved = optimizer.state_dict()
@@ -94,7 +98,7 @@ def prepare_checkpoint(
         for index, per_param in saved["state"].items():
             for key, value in per_param.items():
                 if isinstance(value, torch.Tensor):
-                    tensors[f"{name}.state.{index}.{key}"] = value.detach().clone().contiguous()
+                    tensors[f"{name}.state.{index}.{key}"] = _host_copy(value)
                 else:
                     scalars.setdefault(str(index), {})[key] = value
         optimizer_json[name] = {
@@ -103,9 +107,14 @@ def prepare_checkpoint(
             "indices": sorted(int(i) for i in saved["state"]),
         }
     for key, value in (extra_tensors or {}).items():
-        tensors[f"extra.{key}"] = value.detach().clone().contiguous()
+        tensors[f"extra.{key}"] = _host_copy(value)
     state_json = json.dumps({"step": step, "state": state, "optimizers": optimizer_json}, indent=1)
     return PreparedCheckpoint(checkpoint_root, step, tensors, state_json, replay)
+
+
+def _host_copy(value: torch.Tensor) -> torch.Tensor:
+    """A contiguous CPU copy, detached from the live module (written while training goes on)."""
+    return value.detach().to("cpu", copy=True).contiguous()
 
 
 def write_checkpoint(prepared: PreparedCheckpoint) -> Path:
@@ -167,7 +176,7 @@ def load_replay(directory: Path) -> dict[str, torch.Tensor] | None:
     if not path.exists():
         return None
     try:
-        return load_file(str(path))
+        return load_file(str(path), device="cpu")
     except Exception as error:  # safetensors raises its own SafetensorError (and OSError) for a damaged file
         raise CheckpointError(
             f"replay snapshot {path} cannot be read ({error}); delete it to resume without it (the run then refills "
@@ -214,8 +223,9 @@ def load_checkpoint(
     modules: dict[str, nn.Module],
     optimizers: dict[str, torch.optim.Optimizer] | None = None,
 ) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
-    """Load module (and optimiser) state in place; returns the JSON state and the extra tensors."""
-    tensors = load_file(str(directory / WEIGHTS))
+    """Load module (and optimiser) state in place, onto the modules' device; returns the JSON state and the extra
+    tensors (on the CPU)."""
+    tensors = load_file(str(directory / WEIGHTS), device="cpu")
     saved = json.loads((directory / STATE).read_text())
     for name, module in modules.items():
         prefix = f"{name}."
@@ -240,8 +250,8 @@ def load_checkpoint(
 
 
 def load_module_tensors(directory: Path, name: str) -> dict[str, torch.Tensor]:
-    """The state dict of one module from a checkpoint (for evaluation and export)."""
-    tensors = load_file(str(directory / WEIGHTS))
+    """The state dict of one module from a checkpoint (for evaluation and export), on the CPU."""
+    tensors = load_file(str(directory / WEIGHTS), device="cpu")
     prefix = f"{name}."
     return {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from stsr_ros.contract import TeamSpec
+from stsr_train.config import resolve_device
 from stsr_train.envs import make_env
 from stsr_train.errors import PolicyInterfaceError
 from stsr_train.method.learner import Learner
@@ -30,19 +31,22 @@ def evaluate_run(
     step: int | None = None,
     num_worlds: int = 32,
     trust_run: bool = False,
+    device: str = "cpu",
 ) -> dict[str, Any]:
     """Win rate and mean return of greedy play over `episodes` seeds starting at `seed`.
 
     `trust_run`: follow an import-path scenario that only the run's config.json names (`scenario_to_play`).
+    `device`: where the networks play (cpu, cuda, auto as `TrainConfig.device`), whatever device trained the run.
     """
-    run = load_run(run_dir, step)
+    on = resolve_device(device)
+    run = load_run(run_dir, step, device=on)
     target = scenario_to_play(run, scenario, trust_run=trust_run)
     env = make_env(target, min(num_worlds, episodes), run.config.env_kwargs)
     learner = run.learner
     transfer = env.spec != run.spec
     if transfer:
         _check_transferable(run.config.layout, run.config.method, run.spec, env.spec, target)
-        learner = Learner(env.spec, run.config)
+        learner = Learner(env.spec, run.config, on)
         learner.agent.load_state_dict(run.learner.agent.state_dict())
         learner.agent.eval()
     result = evaluate(env, learner, [seed + k for k in range(episodes)])
@@ -55,6 +59,7 @@ def evaluate_run(
         "step": run.step,
         "method": run.config.method,
         "team": {t.name: t.n_agents for t in env.spec.types},
+        "device": str(on),
     }
 
 

@@ -2,6 +2,10 @@
 
 All worlds are reset together and the rollout runs until every world is done or the episode limit is reached; a world
 that finished early stays done (env contract) and its steps are not `filled`.
+
+The agent network acts where its parameters are (the trainer's `TrainConfig.device`): each step's observations and
+last actions go there and its Q-values come back to the host for the epsilon-greedy choice, which draws from the
+numpy RNG on every device.
 """
 
 from __future__ import annotations
@@ -89,8 +93,9 @@ def run_episodes(
     worlds = env.num_worlds
     episodes = EpisodeArrays.empty(spec, worlds)
     env.reset(seeds)
+    device = next(agent.parameters()).device if agent is not None else torch.device("cpu")
     hidden = agent.initial_hidden(worlds) if agent is not None else None
-    last_action = {t.name: torch.zeros(worlds, 1, t.n_agents, t.n_actions) for t in spec.types}
+    last_action = {t.name: torch.zeros(worlds, 1, t.n_agents, t.n_actions, device=device) for t in spec.types}
     done = np.zeros(worlds, np.bool_)
     returns = np.zeros(worlds, np.float32)
     invalid = 0
@@ -100,9 +105,9 @@ def run_episodes(
         _record(episodes, step, obs, avail, state)
         q_values: dict[str, torch.Tensor] = {}
         if agent is not None and hidden is not None:
-            obs_t = {k: torch.from_numpy(v).unsqueeze(1) for k, v in obs.items()}
+            obs_t = {k: torch.from_numpy(v).unsqueeze(1).to(device) for k, v in obs.items()}
             q_step, hidden = agent(obs_t, last_action, hidden)
-            q_values = {k: v[:, 0] for k, v in q_step.items()}
+            q_values = {k: v[:, 0].cpu() for k, v in q_step.items()}
         actions = {t.name: select_actions(q_values.get(t.name), avail[t.name], epsilon, rng) for t in spec.types}
         out = env.step(actions)
         playing = ~done
@@ -116,7 +121,8 @@ def run_episodes(
         invalid += int(out.invalid_actions[playing].sum())
         done |= out.terminated | out.truncated
         last_action = {
-            t.name: F.one_hot(torch.from_numpy(actions[t.name]), t.n_actions).float().unsqueeze(1) for t in spec.types
+            t.name: F.one_hot(torch.from_numpy(actions[t.name]).to(device), t.n_actions).float().unsqueeze(1)
+            for t in spec.types
         }
         if done.all():
             break

@@ -6,6 +6,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+
 from stsr_ros.contract import TeamSpec
 from stsr_train.config import TrainConfig, load_config
 from stsr_train.errors import CheckpointError, RetrainError, UntrustedCodeError
@@ -30,8 +32,11 @@ class LoadedRun:
     """The model version loaded (``model_versions/vNNNN``, written by ``retrain-model``); empty: a checkpoint."""
 
 
-def load_run(run_dir: Path | str, step: int | None = None, *, model_versions: bool = False) -> LoadedRun:
-    """Config, spec and every network of the run at checkpoint `step` (None: the latest).
+def load_run(
+    run_dir: Path | str, step: int | None = None, *, model_versions: bool = False, device: torch.device | None = None
+) -> LoadedRun:
+    """Config, spec and every network of the run at checkpoint `step` (None: the latest), on `device` (default: the
+    CPU, whatever device trained the run).
 
     With ``model_versions`` and no ``step``, the latest model version (``model_versions/latest.json``) is loaded
     instead of the latest checkpoint when the run has one: what ``retrain-model`` improved is what gets deployed.
@@ -46,7 +51,7 @@ def load_run(run_dir: Path | str, step: int | None = None, *, model_versions: bo
     if model_versions and step is None:
         version = latest_model_version(run_dir)
     directory = version or find_checkpoint(run_dir / "checkpoints", step)
-    learner = Learner(spec, config)
+    learner = Learner(spec, config, device)
     if learner.forward_model is not None and not config.update_representation:
         learner.freeze_representation()
     load_checkpoint(directory, learner.modules())

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from stsr_ros.contract import TeamEnv
-from stsr_train.config import TrainConfig, config_to_dict, load_config, resolve_threads, save_config
+from stsr_train.config import TrainConfig, config_to_dict, load_config, resolve_device, resolve_threads, save_config
 from stsr_train.envs import make_env
 from stsr_train.errors import CheckpointError, TrainingDivergedError
 from stsr_train.method.learner import Learner
@@ -42,7 +42,7 @@ from stsr_train.running.run_logs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, plo
 __all__ = ["EvalResult", "TrainResult", "evaluate", "train"]
 
 # fields that may differ between an interrupted run and its resume
-_RESUMABLE_CHANGES = {"budget_steps", "checkpoint_replay", "progress", "run_dir", "torch_threads"}
+_RESUMABLE_CHANGES = {"budget_steps", "checkpoint_replay", "device", "progress", "run_dir", "torch_threads"}
 
 
 @dataclass
@@ -113,6 +113,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
     `env_factory(num_worlds)` replaces `make_env(config.scenario, ...)` (tests use it for in-process envs).
     """
     config.validate()
+    device = resolve_device(config.device)  # before anything is written: cuda without a GPU stops here
     run_dir = config.resolved_run_dir()
     checkpoints = run_dir / "checkpoints"
     resume_dir = latest_checkpoint(checkpoints) if checkpoints.exists() else None
@@ -131,7 +132,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
         env, eval_env = env_factory(config.num_worlds), env_factory(min(config.eval_episodes, 64))
     spec = env.spec
     save_spec(spec, run_dir / "spec.json")
-    learner = Learner(spec, config)
+    learner = Learner(spec, config, device)
     buffer = EpisodeBuffer(spec, config.learner.buffer_episodes)
     progress = _Progress()
     eval_seeds = [config.eval_seed + k for k in range(config.eval_episodes)]
@@ -245,6 +246,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
         "pretrain_loss_last": progress.pretrain_loss_last,
         "resumed_from": resumed_from,
         "machine": platform.processor() or platform.machine(),
+        "device": str(device),
     }
     (run_dir / "final_eval.json").write_text(json.dumps(summary, indent=1) + "\n")
     return TrainResult(run_dir, progress.env_step, final, resumed_from)
