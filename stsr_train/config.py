@@ -22,9 +22,9 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ABLATIONS",
-    "Device",
     "METHODS",
     "PRESETS",
+    "Device",
     "ExplorationConfig",
     "ForwardModelConfig",
     "IntrinsicConfig",
@@ -407,8 +407,8 @@ def resolve_device(device: str) -> torch.device:
     if device == "cuda" and not torch.cuda.is_available():
         raise ConfigError(
             f"device={device!r} needs a CUDA GPU, but torch.cuda.is_available() is False here (torch "
-            f"{torch.__version__}, CUDA build {torch.version.cuda!r}); use --device cpu, or --device auto to take a GPU "
-            "only where there is one, or run on a machine with a GPU and a CUDA build of torch"
+            f"{torch.__version__}, CUDA build {torch.version.cuda!r}); use --device cpu, or --device auto to take a "
+            "GPU only where there is one, or run on a machine with a GPU and a CUDA build of torch"
         )
     return torch.device(device)
 
