@@ -17,6 +17,11 @@
    each update is reported as a ratio to it (targets: QMIX <= 1.5x, STSR <= 2.0x).
 
     python bench/bench_train.py --updates-only   # parts 2-3 only, about a minute
+    python bench/bench_train.py --device cuda    # everything on a GPU; writes bench/results/train_cuda.json
+
+`--device` is `TrainConfig.device` of every run and update (cpu, cuda, auto); the figures of a device other than
+the CPU go to bench/results/train_<device>.json, beside the CPU ones. On a GPU, timed sections end with
+torch.cuda.synchronize(), and the CPU time column is the host's share only.
 
 The load average (os.getloadavg) is recorded before and after each measurement: on a shared machine the figures
 are only comparable between runs made under similar load.
@@ -43,8 +48,9 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from stsr_train.config import TrainConfig, resolve_threads  # noqa: E402
+from stsr_train.config import TrainConfig, resolve_device, resolve_threads  # noqa: E402
 from stsr_train.envs import make_env  # noqa: E402
+from stsr_train.errors import ConfigError  # noqa: E402
 from stsr_train.method.intrinsic import compute_intrinsic_rewards  # noqa: E402
 from stsr_train.method.learner import Learner, td_lambda_targets  # noqa: E402
 from stsr_train.method.mixers import QMixer  # noqa: E402
@@ -86,12 +92,20 @@ def _steady_rate(metrics_csv: Path) -> float | None:
     return round((float(last["env_step"]) - float(first["env_step"])) / wall, 1) if wall > 0 else None
 
 
-def end_to_end(label: str, method: str, budget: int, threads: int, **overrides: int) -> dict[str, object]:
+def _synchronize(device: torch.device) -> None:
+    """Wait for the device's queued work, so that a timer read after it covers that work (a no-op on the CPU)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def end_to_end(
+    label: str, method: str, budget: int, threads: int, device: str = "cpu", **overrides: int
+) -> dict[str, object]:
     """One `train()` of 3s5z with the config defaults (evaluation, checkpoints included) except `budget`."""
     load_before = _load()
     with tempfile.TemporaryDirectory() as tmp:
         config = TrainConfig(scenario="3s5z", method=method, budget_steps=budget, run_dir=tmp, progress=False,  # type: ignore[arg-type]
-                             torch_threads=threads, log_interval_steps=2000)  # fmt: skip
+                             torch_threads=threads, log_interval_steps=2000, device=device)  # type: ignore[arg-type]  # fmt: skip
         for key, value in overrides.items():
             if key == "num_worlds":
                 config.num_worlds = value
@@ -108,6 +122,7 @@ def end_to_end(label: str, method: str, budget: int, threads: int, **overrides: 
         "num_worlds": config.num_worlds,
         "updates_per_rollout": config.learner.updates_per_rollout,
         "torch_threads": resolve_threads(threads),
+        "device": str(resolve_device(device)),
         "env_steps": result.env_steps,
         "updates": summary["updates"],
         "wall_s": round(wall, 2),
@@ -118,20 +133,21 @@ def end_to_end(label: str, method: str, budget: int, threads: int, **overrides: 
     }
 
 
-def one_update(method: str, repeats: int, threads: int) -> dict[str, object]:
+def one_update(method: str, repeats: int, threads: int, device: torch.device) -> dict[str, object]:
     torch.set_num_threads(resolve_threads(threads))
     torch.manual_seed(0)
     env = make_env("3s5z_vs_3s6z", 32)
     config = TrainConfig(scenario="3s5z_vs_3s6z", method=method).validate()  # type: ignore[arg-type]
-    learner = Learner(env.spec, config)
+    learner = Learner(env.spec, config, device)
     episodes = run_episodes(env, learner.agent, list(range(32)), 0.5, np.random.default_rng(0)).episodes
-    batch = EpisodeBatch.from_arrays(episodes)
+    batch = EpisodeBatch.from_arrays(episodes).to(device)  # the copy to the device is not part of the timed update
     load_before = _load()
     learner.train_step(batch, 0)  # warm-up
     walls, cpus = [], []
     for _ in range(repeats):
         started, cpu_started = time.perf_counter(), time.process_time()
         learner.train_step(batch, 0)
+        _synchronize(device)
         walls.append(time.perf_counter() - started)
         cpus.append(time.process_time() - cpu_started)
     profiler = cProfile.Profile()
@@ -148,6 +164,7 @@ def one_update(method: str, repeats: int, threads: int) -> dict[str, object]:
     return {
         "method": method,
         "torch_threads": resolve_threads(threads),
+        "device": str(device),
         "episodes": 32,
         "max_steps": batch.max_steps,
         "agents": env.spec.n_agents,
@@ -159,7 +176,9 @@ def one_update(method: str, repeats: int, threads: int) -> dict[str, object]:
     }
 
 
-def gru_floor(rows: int, steps: int, repeats: int, threads: int, input_grad: bool = False) -> dict[str, object]:
+def gru_floor(
+    rows: int, steps: int, repeats: int, threads: int, *, input_grad: bool = False, device: torch.device | None = None
+) -> dict[str, object]:
     """A bare nn.GRU over (rows, steps): forward + backward, and a no-grad forward standing for the target network.
 
     `input_grad` also back-propagates into the GRU's input, as the agent network must (its adapters and shared layer
@@ -168,14 +187,16 @@ def gru_floor(rows: int, steps: int, repeats: int, threads: int, input_grad: boo
     torch.set_num_threads(resolve_threads(threads))
     torch.manual_seed(0)
     network = TrainConfig().network
-    gru = torch.nn.GRU(network.latent_size, network.hidden_size, batch_first=True)
-    x = torch.randn(rows, steps, network.latent_size, requires_grad=input_grad)
+    on = device if device is not None else torch.device("cpu")
+    gru = torch.nn.GRU(network.latent_size, network.hidden_size, batch_first=True).to(on)
+    x = torch.randn(rows, steps, network.latent_size).to(on).requires_grad_(input_grad)
 
     def once() -> None:
         out, _ = gru(x)
         out.pow(2).mean().backward()
         with torch.no_grad():
             gru(x)
+        _synchronize(on)
 
     once()  # warm-up
     walls, cpus = [], []
@@ -190,12 +211,13 @@ def gru_floor(rows: int, steps: int, repeats: int, threads: int, input_grad: boo
         "rows": rows,
         "steps": steps,
         "torch_threads": resolve_threads(threads),
+        "device": str(on),
         "ms": round(1000 * float(np.median(walls)), 1),
         "cpu_ms": round(1000 * float(np.median(cpus)), 1),
     }
 
 
-def update_ratios(repeats: int, threads: int) -> dict[str, object]:
+def update_ratios(repeats: int, threads: int, device: torch.device) -> dict[str, object]:
     """Parts 2-3: each update, then the GRU floor of its shape (rows, steps + 1) and threads, and their ratio.
 
     The floor is measured right after its update, so that both see about the same machine load; the CPU-time ratio
@@ -203,12 +225,12 @@ def update_ratios(repeats: int, threads: int) -> dict[str, object]:
     """
     updates, floors = [], []
     for method, update_threads in (("stsr", threads), ("stsr", 2), ("qmix", threads)):
-        update = one_update(method, repeats, update_threads)
+        update = one_update(method, repeats, update_threads, device)
         rows = int(update["episodes"]) * int(update["agents"])  # type: ignore[call-overload]
         steps = int(update["max_steps"]) + 1  # type: ignore[call-overload]
-        floor = gru_floor(rows, steps, repeats, update_threads)
+        floor = gru_floor(rows, steps, repeats, update_threads, device=device)
         update["gru_floor_ms"], update["gru_floor_cpu_ms"] = floor["ms"], floor["cpu_ms"]
-        with_input_grad = gru_floor(rows, steps, repeats, update_threads, input_grad=True)
+        with_input_grad = gru_floor(rows, steps, repeats, update_threads, input_grad=True, device=device)
         update["gru_floor_with_input_grad_cpu_ms"] = with_input_grad["cpu_ms"]
         update["ratio_vs_gru_floor"] = round(float(update["ms_per_update"]) / float(floor["ms"]), 2)  # type: ignore[arg-type]
         update["cpu_ratio_vs_gru_floor"] = round(
@@ -238,7 +260,10 @@ def main() -> None:
                         help="env steps of the pymarl-style run (pretraining alone takes ~3.5k of them)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=TrainConfig().torch_threads,
                         help="torch threads of every run (default: the config default; 0: automatic)")  # fmt: skip
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "train.json")
+    parser.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu",
+                        help="TrainConfig.device of every run and update (default: cpu)")  # fmt: skip
+    parser.add_argument("--out", type=Path, default=None,
+                        help="default: bench/results/train.json on the CPU, else train_<device>.json")  # fmt: skip
     parser.add_argument(
         "--updates-only",
         action="store_true",
@@ -246,9 +271,16 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=7, help="timed repeats of each update and of the floor")
     args = parser.parse_args()
+    try:
+        device = resolve_device(args.device)
+    except ConfigError as error:  # cuda without a GPU: say what to do, no traceback
+        parser.error(str(error))
+    if args.out is None:
+        name = "train.json" if device.type == "cpu" else f"train_{device.type}.json"
+        args.out = ROOT / "bench" / "results" / name
     if args.updates_only:
         previous = json.loads(args.out.read_text()) if args.out.exists() else {}
-        measured = update_ratios(args.repeats, args.threads)
+        measured = update_ratios(args.repeats, args.threads, device)
         previous.update(
             update_3s5z_vs_3s6z=measured["updates"],
             gru_floor_3s5z_vs_3s6z=measured["gru_floor"],
@@ -264,21 +296,20 @@ def main() -> None:
     default_setting = (defaults.num_worlds, defaults.learner.updates_per_rollout)
     runs = [
         end_to_end("pymarl-style: 1 world, 1 update per episode", "stsr", args.baseline_budget, args.threads,
-                   num_worlds=1, updates_per_rollout=1),
+                   args.device, num_worlds=1, updates_per_rollout=1),
         end_to_end(f"batched, default settings ({default_setting[0]} worlds, {default_setting[1]} update(s) per "
-                   "rollout)", "stsr", args.budget, args.threads),
+                   "rollout)", "stsr", args.budget, args.threads, args.device),
     ]  # fmt: skip
     others = ((16, 2, "one update per 8 episodes, the default before experiments/update_ratio.py"),
               (32, 1, "one update per 32 episodes"))  # fmt: skip
     for worlds, per_rollout, why in others:
         if (worlds, per_rollout) != default_setting:
             label = f"batched, {worlds} worlds, {per_rollout} update(s) per rollout: {why}"
-            runs.append(end_to_end(label, "stsr", args.budget, args.threads, num_worlds=worlds,
+            runs.append(end_to_end(label, "stsr", args.budget, args.threads, args.device, num_worlds=worlds,
                                    updates_per_rollout=per_rollout))  # fmt: skip
-    runs.append(
-        end_to_end("batched, default settings but 2 torch threads (an idle machine only)", "stsr", args.budget, 2)
-    )
-    runs.append(end_to_end("batched, default settings", "qmix", args.budget, args.threads))
+    two_threads = "batched, default settings but 2 torch threads (an idle machine only)"
+    runs.append(end_to_end(two_threads, "stsr", args.budget, 2, args.device))
+    runs.append(end_to_end("batched, default settings", "qmix", args.budget, args.threads, args.device))
     baseline = float(runs[0]["env_steps_per_s"])  # type: ignore[arg-type]
     baseline_rl = runs[0]["rl_phase_env_steps_per_s"]
     for run in runs:
@@ -287,7 +318,7 @@ def main() -> None:
         run["rl_phase_ratio_vs_pymarl_style"] = (
             round(float(rl) / float(baseline_rl), 2) if rl and baseline_rl else None  # type: ignore[arg-type]
         )
-    measured = update_ratios(args.repeats, args.threads)
+    measured = update_ratios(args.repeats, args.threads, device)
     result = {
         "command": " ".join(["python bench/bench_train.py", *sys.argv[1:]]),
         "machine": {
@@ -295,6 +326,8 @@ def main() -> None:
             "usable_cores": resolve_threads(0) if "OMP_NUM_THREADS" not in os.environ else os.cpu_count(),
             "torch_threads": resolve_threads(args.threads),
             "torch": torch.__version__,
+            "device": str(device),
+            "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None,
         },
         "end_to_end_3s5z": runs,
         "update_3s5z_vs_3s6z": measured["updates"],
