@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from stsr_ros.contract import TeamSpec
-from stsr_train.config import resolve_device
+from stsr_train.config import Device, resolve_device
 from stsr_train.envs import make_env
 from stsr_train.errors import PolicyInterfaceError
 from stsr_train.method.learner import Learner
@@ -31,7 +31,7 @@ def evaluate_run(
     step: int | None = None,
     num_worlds: int = 32,
     trust_run: bool = False,
-    device: str = "cpu",
+    device: Device = "cpu",
 ) -> dict[str, Any]:
     """Win rate and mean return of greedy play over `episodes` seeds starting at `seed`.
 
