@@ -316,7 +316,15 @@ class TrainConfig:
             ("forward_model.steps_per_update", self.forward_model.steps_per_update),
         ):
             if value <= 0:
-                raise ConfigError(f"{name}={value!r} must be a positive integer")
+                raise ConfigError(f"{name}={value!r} must be a positive integer; give 1 or more")
+        # a non-negative 31-bit seed fits numpy's SeedSequence, torch.manual_seed and 32-bit env RNGs alike
+        seed_max = 2**31 - 1
+        for name, seed in (("seed", self.seed), ("eval_seed", self.eval_seed)):
+            if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= seed_max:
+                raise ConfigError(
+                    f"{name}={seed!r} is outside 0..{seed_max} (2**31-1), the seeds numpy, torch and the envs all "
+                    "accept; give a non-negative integer below 2**31"
+                )
         if self.torch_threads < 0:
             raise ConfigError(f"torch_threads={self.torch_threads!r} must be 0 (automatic) or a positive integer")
         for name, fvalue, low, high in (

@@ -24,6 +24,7 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 import logging
 import re
 import warnings
@@ -36,15 +37,18 @@ import numpy.typing as npt
 from stsr_ros.contract import AgentTypeSpec, StepOutput, TeamSpec
 from stsr_train.envs.errors import EnvAdapterError
 
-__all__ = ["PettingZooBatch", "import_factory", "type_from_prefix"]
+__all__ = ["ADAPTER_KEYS", "PettingZooBatch", "call_factory", "import_factory", "type_from_prefix"]
 
 F32 = npt.NDArray[np.float32]
 B8 = npt.NDArray[np.bool_]
 _NUMBERED = re.compile(r"^(?P<type>.+?)_\d+$")
 _TYPE_INFO_KEYS = ("agent_type", "unit_type")
+_UNEXPECTED_KEYWORD = re.compile(r"unexpected keyword argument '(?P<key>[^']+)'")
 REWARD_MODES = ("auto", "sum", "mean", "shared")
 STATE_MODES = ("auto", "env", "observations")
 BUILD_MODES = ("env", "worlds", "team_env")
+# the --env-kwargs keys PettingZooBatch takes itself (its keyword arguments); make_env passes every other to the factory
+ADAPTER_KEYS = ("agent_types", "episode_limit", "reward", "strict", "state", "builds")
 log = logging.getLogger(__name__)
 
 
@@ -61,6 +65,36 @@ def import_factory(factory_path: str) -> Callable[..., Any]:
     if not callable(factory):
         raise EnvAdapterError(f"factory_path={factory_path!r} names {type(factory).__name__}, not a callable")
     return factory  # type: ignore[no-any-return]
+
+
+def call_factory(factory: Callable[..., Any], source: str, kwargs: Mapping[str, Any], **ours: Any) -> Any:
+    """``factory(**ours, **kwargs)``; a key of ``kwargs`` (--env-kwargs) the factory does not take is named.
+
+    Only a TypeError that names one of the user's keys as unexpected is translated; any other TypeError (one of ours,
+    such as ``num_worlds``, or a bug inside the factory) propagates as it is.
+    """
+    try:
+        return factory(**ours, **kwargs)
+    except TypeError as error:
+        unexpected = _UNEXPECTED_KEYWORD.search(str(error))
+        if unexpected is None or unexpected["key"] not in kwargs:
+            raise
+        key = unexpected["key"]
+        raise EnvAdapterError(
+            f"--env-kwargs key {key!r} goes to the factory {source!r} as {key}=..., and the factory does not take it "
+            f"({error}); remove it or spell it as one of the factory's keyword arguments{_keywords_of(factory)} "
+            f"(the adapter itself takes {', '.join(ADAPTER_KEYS)})"
+        ) from error
+
+
+def _keywords_of(factory: Callable[..., Any]) -> str:
+    """' (a, b, c)': the factory's named parameters where its signature can be read, else ''."""
+    try:
+        parameters = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):  # builtins and some C extensions have no signature
+        return ""
+    named = [p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    return f" ({', '.join(named)})" if named else ""
 
 
 def type_from_prefix(agent: str) -> str | None:
@@ -210,11 +244,11 @@ class PettingZooBatch:
 
     def _build(self, factory: Callable[..., Any], kwargs: dict[str, Any], builds: str, source: str) -> list[Any]:
         if builds == "env":
-            return [factory(**kwargs) for _ in range(self.num_worlds)]
+            return [call_factory(factory, source, kwargs) for _ in range(self.num_worlds)]
         if builds != "worlds":
             raise EnvAdapterError(f"builds={builds!r} must be 'env' or 'worlds' here ('team_env' goes to make_env)")
         try:
-            envs = factory(num_worlds=self.num_worlds, **kwargs)
+            envs = call_factory(factory, source, kwargs, num_worlds=self.num_worlds)
         except TypeError as error:
             raise EnvAdapterError(f"{source!r} with builds='worlds' is called as factory(num_worlds=B, **kwargs) "
                                   f"and must take num_worlds ({error})") from error  # fmt: skip

@@ -72,6 +72,8 @@ class TrainResult:
     env_steps: int
     final_eval: EvalResult
     resumed_from: int | None
+    already_finished: bool = False
+    """The run had reached budget_steps before this call: nothing was trained and no file was written."""
 
 
 @dataclass
@@ -118,6 +120,9 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
     resume_dir = latest_checkpoint(checkpoints) if checkpoints.exists() else None
     if resume_dir is not None:
         _check_resumable(config, run_dir)
+        finished = _finished_run(config, run_dir, resume_dir)
+        if finished is not None:
+            return finished
     run_dir.mkdir(parents=True, exist_ok=True)
     save_config(config, run_dir / "config.json")
 
@@ -360,6 +365,33 @@ def _check_resumable(config: TrainConfig, run_dir: Path) -> None:
             f"run directory {run_dir} was trained with {k}={_flatten(saved).get(k)!r}, now {k}={_flatten(wanted)[k]!r}"
             f" (differing: {differing!r}); resume with the same config or choose another --run-dir"
         )
+
+
+def _finished_run(config: TrainConfig, run_dir: Path, resume_dir: Path) -> TrainResult | None:
+    """The result of a run that already reached `config.budget_steps`, read from its files; None if it has not.
+
+    Finished means final_eval.json was written for the latest checkpoint's step (a run interrupted after its last
+    checkpoint but before final_eval.json, or one being extended, has a later checkpoint than final_eval.json says)
+    and that step reaches the budget. Re-running it would train one more batch and overwrite its results.
+    """
+    final_path = run_dir / "final_eval.json"
+    if not final_path.exists():
+        return None
+    try:
+        summary = json.loads(final_path.read_text())
+        step = int(json.loads((resume_dir / "state.json").read_text())["step"])
+        env_steps, final = int(summary["env_steps"]), summary["final_eval"]
+        seeds = list(range(int(final["seed_first"]), int(final["seed_last"]) + 1))
+        result = EvalResult(float(final["win_rate"]), float(final["mean_return"]), int(final["episodes"]), seeds,
+                            float(final["mean_length"]))  # fmt: skip
+    except (ValueError, KeyError, TypeError) as error:
+        raise CheckpointError(f"{final_path} or {resume_dir / 'state.json'} cannot be read ({error!r}); the run "
+                              "directory is damaged: delete final_eval.json to resume from the latest checkpoint"
+                              ) from error  # fmt: skip
+    if env_steps != step or env_steps < config.budget_steps:
+        return None
+    resumed = summary.get("resumed_from")
+    return TrainResult(run_dir, env_steps, result, resumed if isinstance(resumed, int) else None, already_finished=True)
 
 
 def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
