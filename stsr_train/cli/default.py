@@ -18,7 +18,11 @@ def default_run(args: TrainArgs) -> int:
     print(f"run directory: {result.run_dir}")
     print(f"test win rate {final.win_rate:.3f}, return {final.mean_return:.2f} ({final.episodes} episodes)")
     print(f"learning curve: {result.run_dir / 'learning_curve.png'}")
-    print(f"exported policies: {export_run(result.run_dir, result.run_dir / 'export')}")
+    export = result.run_dir / "export"
+    if result.already_finished and export.is_dir():
+        print(f"already finished: nothing was trained; the exported policies stay as they were: {export}")
+        return 0
+    print(f"exported policies: {export_run(result.run_dir, export)}")
     return 0
 
 
