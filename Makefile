@@ -1,7 +1,7 @@
 # STSR: set up, run, test. Needs python3.11 (with venv), gcc, g++ and cmake; nothing else, no ROS install, no sourcing.
 #
 #   make run    create .venv if needed, install everything, run the trainer on its default scenario
-#   make test   create .venv if needed, install everything, run ruff, mypy and the three pytest tiers
+#   make test   create .venv if needed, install everything, run ruff (lint and format check), mypy and the pytest tiers
 #
 # Each install step leaves a stamp in .venv and is redone only when its inputs change.
 
@@ -25,8 +25,8 @@ EXTRAS := train,ros,ray,dev
 PROJECT_INPUTS := pyproject.toml $(shell find ros_resources -type f 2>/dev/null) stsr_ros/launch/team.launch.py
 MSGS_INPUTS := $(wildcard msg_schemas/msg/*.msg) msg_schemas/CMakeLists.txt msg_schemas/package.xml msg_schemas/pyproject.toml
 
-# Every test and local run of ROS nodes keeps DDS discovery on loopback. pytest collects the three tiers under
-# tests/ (unit, ros, smoke), which the markers `ros` and `smoke` select.
+# Every test and local run of ROS nodes keeps DDS discovery on loopback. pytest collects the tiers under tests/
+# (unit, ros, smoke, fuzz; tests/helpers holds shared helpers), which the markers `ros`, `smoke` and `fuzz` select.
 TEST_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
 .PHONY: help install run test lint typecheck pytest clean
@@ -72,6 +72,7 @@ run: install
 
 lint: install
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 typecheck: install
 	$(VENV)/bin/mypy sim_node stsr_train stsr_ros

@@ -84,9 +84,12 @@ def bench_rebuild(work: Path, episodes: int, repeats: int) -> dict[str, object]:
             "transitions_per_s": round(transitions / rebuild_s),
             "rebuild_over_raw": round(raw_s / rebuild_s, 3),
         }
-        print(f"{storage}: {messages} messages, {transitions} transitions; raw {messages / raw_s:,.0f} msg/s, "
-              f"rebuild {messages / rebuild_s:,.0f} msg/s = {transitions / rebuild_s:,.0f} transitions/s; "
-              f"ratio {raw_s / rebuild_s:.2f}x raw", flush=True)
+        print(
+            f"{storage}: {messages} messages, {transitions} transitions; raw {messages / raw_s:,.0f} msg/s, "
+            f"rebuild {messages / rebuild_s:,.0f} msg/s = {transitions / rebuild_s:,.0f} transitions/s; "
+            f"ratio {raw_s / rebuild_s:.2f}x raw",
+            flush=True,
+        )
     return results
 
 
@@ -121,20 +124,45 @@ def main() -> int:
     return 0
 
 
-def record_under_load(work: Path, name: str, rate_hz: float, seconds: float, *, storage: str = "mcap",
-                      domain: int = 61) -> dict[str, object]:
+def record_under_load(
+    work: Path, name: str, rate_hz: float, seconds: float, *, storage: str = "mcap", domain: int = 61
+) -> dict[str, object]:
     """Run recorder + load publisher (separate processes, loopback DDS); stop the recorder with SIGINT; count."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain),
-               PYTHONPATH=str(ROOT))  # fmt: skip
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), PYTHONPATH=str(ROOT))
     bag = work / name
     count_file = work / f"{name}.json"
-    recorder = subprocess.Popen([sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", "-p",
-                                 f"output:={bag}", "-p", f"storage:={storage}"], env=env)  # fmt: skip
+    recorder = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.recorder_node",
+            "--ros-args",
+            "-p",
+            f"output:={bag}",
+            "-p",
+            f"storage:={storage}",
+        ],
+        env=env,
+    )
     try:
         publisher = subprocess.run(
-            [sys.executable, "-m", "tests.helpers.load_publisher", "--scenario", SCENARIO, "--rate-hz",
-             str(rate_hz), "--seconds", str(seconds), "--count-file", str(count_file)],
-            env=env, timeout=seconds + 60, check=True)  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "tests.helpers.load_publisher",
+                "--scenario",
+                SCENARIO,
+                "--rate-hz",
+                str(rate_hz),
+                "--seconds",
+                str(seconds),
+                "--count-file",
+                str(count_file),
+            ],
+            env=env,
+            timeout=seconds + 60,
+            check=True,
+        )
         _ = publisher
     finally:
         recorder.send_signal(signal.SIGINT)
@@ -142,9 +170,14 @@ def record_under_load(work: Path, name: str, rate_hz: float, seconds: float, *, 
     sent = json.loads(count_file.read_text())
     with Reader(bag) as reader:
         recorded = reader.message_count
-    return {"rate_hz": rate_hz, "messages_per_s": round(sent["sent"] / sent["elapsed_s"]), "sent": sent["sent"],
-            "recorded": recorded, "loss": round(1.0 - recorded / sent["sent"], 5),
-            "recorder_exit_code": recorder.returncode}  # fmt: skip
+    return {
+        "rate_hz": rate_hz,
+        "messages_per_s": round(sent["sent"] / sent["elapsed_s"]),
+        "sent": sent["sent"],
+        "recorded": recorded,
+        "loss": round(1.0 - recorded / sent["sent"], 5),
+        "recorder_exit_code": recorder.returncode,
+    }
 
 
 def bench_recorder(work: Path, seconds: float) -> dict[str, object]:
@@ -152,8 +185,11 @@ def bench_recorder(work: Path, seconds: float) -> dict[str, object]:
     for factor in (1, 2, 5):
         result = record_under_load(work, f"load_{factor}x", TEAM_RATE_HZ * factor, seconds)
         results[f"{factor}x"] = result
-        print(f"recorder at {factor}x ({result['messages_per_s']} msg/s): sent {result['sent']}, recorded "
-              f"{result['recorded']}, loss {result['loss']:.2%}", flush=True)
+        print(
+            f"recorder at {factor}x ({result['messages_per_s']} msg/s): sent {result['sent']}, recorded "
+            f"{result['recorded']}, loss {result['loss']:.2%}",
+            flush=True,
+        )
     return results
 
 

@@ -103,8 +103,9 @@ def export_untrained(out: Path, scenario: str) -> Path:
     config = NetworkConfig()
     network = AgentNetwork(spec, "type", True, config).eval()
     policies = {t.name: network.type_policy(t.name) for t in spec.types}
-    return export_type_policies(policies, spec, config.hidden_size, out, source_run="bench_soak (untrained)",
-                                source_step=0, scenario=scenario)  # fmt: skip
+    return export_type_policies(
+        policies, spec, config.hidden_size, out, source_run="bench_soak (untrained)", source_step=0, scenario=scenario
+    )
 
 
 def _trace(path: Path) -> list[dict[str, Any]]:
@@ -193,10 +194,32 @@ def soak(args: argparse.Namespace, work: Path) -> dict[str, Any]:
     out_path, err_path = work / "team.stdout", work / "team.stderr"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    command = [sys.executable, "-m", "stsr_ros.team", "--export", str(export), "--scenario", args.scenario,
-               "--with-sim", "--with-recorder", str(bag), "--episodes", "1000000", "--seed", str(args.seed),
-               "--step-period-s", "0.1", "--step-timeout-s", str(args.step_timeout_s), "--start-timeout-s", "300",
-               "--trace-file", str(trace_path), "--summary-file", str(summary_path)]  # fmt: skip
+    command = [
+        sys.executable,
+        "-m",
+        "stsr_ros.team",
+        "--export",
+        str(export),
+        "--scenario",
+        args.scenario,
+        "--with-sim",
+        "--with-recorder",
+        str(bag),
+        "--episodes",
+        "1000000",
+        "--seed",
+        str(args.seed),
+        "--step-period-s",
+        "0.1",
+        "--step-timeout-s",
+        str(args.step_timeout_s),
+        "--start-timeout-s",
+        "300",
+        "--trace-file",
+        str(trace_path),
+        "--summary-file",
+        str(summary_path),
+    ]
     tracks: dict[str, ProcessTrack] = {}
     with out_path.open("wb") as out, err_path.open("wb") as err:
         team = subprocess.Popen(command, stdout=out, stderr=err, env=env, start_new_session=True)
@@ -262,17 +285,33 @@ def soak(args: argparse.Namespace, work: Path) -> dict[str, Any]:
             "restarts": {p["name"]: p["restarts"] for p in per_process if p["restarts"]},
             "per_process": per_process,
         },
-        "simulator": {k: summary[k] for k in ("episodes", "steps", "agent_steps", "missing_actions",
-                                              "steps_with_missing_action", "missing_step_fraction", "late_actions",
-                                              "fallback_actions", "foreign_actions", "invalid_actions", "win_rate",
-                                              "step_round_trip_ms_median", "step_round_trip_ms_p99") if k in summary},
+        "simulator": {
+            k: summary[k]
+            for k in (
+                "episodes",
+                "steps",
+                "agent_steps",
+                "missing_actions",
+                "steps_with_missing_action",
+                "missing_step_fraction",
+                "late_actions",
+                "fallback_actions",
+                "foreign_actions",
+                "invalid_actions",
+                "win_rate",
+                "step_round_trip_ms_median",
+                "step_round_trip_ms_p99",
+            )
+            if k in summary
+        },
         "bag": completeness,
-    }  # fmt: skip
+    }
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)  # fmt: skip
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     parser.add_argument("--minutes", type=float, default=30.0, help="soak length, from the simulator's first step")
     parser.add_argument("--scenario", default=SCENARIO, help="the team to run")
     parser.add_argument("--export", default="", help="export directory for the scenario (default: untrained policies)")
@@ -295,11 +334,15 @@ def main() -> int:
         with tempfile.TemporaryDirectory(prefix="stsr-soak-") as tmp:
             figures = soak(args, Path(tmp))
     rss, bag = figures["rss"], figures["bag"]
-    machine = {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
-               "loadavg_before": [round(x, 2) for x in load_before],
-               "loadavg_after": [round(x, 2) for x in os.getloadavg()],
-               "ros_domain_id": os.environ.get("ROS_DOMAIN_ID", ""),
-               "discovery_range": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")}  # fmt: skip
+    machine = {
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "loadavg_before": [round(x, 2) for x in load_before],
+        "loadavg_after": [round(x, 2) for x in os.getloadavg()],
+        "ros_domain_id": os.environ.get("ROS_DOMAIN_ID", ""),
+        "discovery_range": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"),
+    }
     worst = rss["max_growth_percent"]
     result = {
         "command": " ".join(["bench/bench_soak.py", *sys.argv[1:]]),
@@ -319,11 +362,13 @@ def main() -> int:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
     sim = figures["simulator"]
-    print(f"soak {figures['ran_s']:.0f} s, {sim['episodes']} episodes, {sim['steps']} steps: RSS growth max "
-          f"{rss['max_growth_percent']} % ({rss['max_growth_process']}), agents median "
-          f"{rss['agents_growth_percent_median']} %; missing actions {sim['missing_actions']}/{sim['agent_steps']}; "
-          f"recorder loss {bag['recorder_loss']} (observations {bag['observations_missing_from_bag']}/"
-          f"{bag['observations_published']} missing)")  # fmt: skip
+    print(
+        f"soak {figures['ran_s']:.0f} s, {sim['episodes']} episodes, {sim['steps']} steps: RSS growth max "
+        f"{rss['max_growth_percent']} % ({rss['max_growth_process']}), agents median "
+        f"{rss['agents_growth_percent_median']} %; missing actions {sim['missing_actions']}/{sim['agent_steps']}; "
+        f"recorder loss {bag['recorder_loss']} (observations {bag['observations_missing_from_bag']}/"
+        f"{bag['observations_published']} missing)"
+    )
     print(f"wrote {args.out}")
     return 0
 

@@ -104,8 +104,16 @@ def end_to_end(
     """One `train()` of 3s5z with the config defaults (evaluation, checkpoints included) except `budget`."""
     load_before = _load()
     with tempfile.TemporaryDirectory() as tmp:
-        config = TrainConfig(scenario="3s5z", method=method, budget_steps=budget, run_dir=tmp, progress=False,  # type: ignore[arg-type]
-                             torch_threads=threads, log_interval_steps=2000, device=device)  # type: ignore[arg-type]  # fmt: skip
+        config = TrainConfig(
+            scenario="3s5z",
+            method=method,
+            budget_steps=budget,
+            run_dir=tmp,
+            progress=False,  # type: ignore[arg-type]
+            torch_threads=threads,
+            log_interval_steps=2000,
+            device=device,
+        )  # type: ignore[arg-type]
         for key, value in overrides.items():
             if key == "num_worlds":
                 config.num_worlds = value
@@ -241,29 +249,48 @@ def update_ratios(repeats: int, threads: int, device: torch.device) -> dict[str,
         floors.append(floor)
     targets = {"qmix": 1.5, "stsr": 2.0}
     rows_out = [
-        {"method": u["method"], "torch_threads": u["torch_threads"], "ms_per_update": u["ms_per_update"],
-         "gru_floor_ms": u["gru_floor_ms"], "ratio_vs_gru_floor": u["ratio_vs_gru_floor"],
-         "cpu_ratio_vs_gru_floor": u["cpu_ratio_vs_gru_floor"],
-         # the issue's targets are for one thread; a 2-thread floor swings with the other processes' load
-         "target_ratio": targets[str(u["method"])] if u["torch_threads"] == 1 else None,
-         "meets_target": float(u["ratio_vs_gru_floor"]) <= targets[str(u["method"])]  # type: ignore[arg-type]
-         if u["torch_threads"] == 1 else None}
+        {
+            "method": u["method"],
+            "torch_threads": u["torch_threads"],
+            "ms_per_update": u["ms_per_update"],
+            "gru_floor_ms": u["gru_floor_ms"],
+            "ratio_vs_gru_floor": u["ratio_vs_gru_floor"],
+            "cpu_ratio_vs_gru_floor": u["cpu_ratio_vs_gru_floor"],
+            # the issue's targets are for one thread; a 2-thread floor swings with the other processes' load
+            "target_ratio": targets[str(u["method"])] if u["torch_threads"] == 1 else None,
+            "meets_target": float(u["ratio_vs_gru_floor"]) <= targets[str(u["method"])]  # type: ignore[arg-type]
+            if u["torch_threads"] == 1
+            else None,
+        }
         for u in updates
-    ]  # fmt: skip
+    ]
     return {"updates": updates, "gru_floor": floors, "ratios": rows_out}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--budget", type=int, default=120_000, help="env steps of the batched runs")
-    parser.add_argument("--baseline-budget", type=int, default=12_000,
-                        help="env steps of the pymarl-style run (pretraining alone takes ~3.5k of them)")  # fmt: skip
-    parser.add_argument("--threads", type=int, default=TrainConfig().torch_threads,
-                        help="torch threads of every run (default: the config default; 0: automatic)")  # fmt: skip
-    parser.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu",
-                        help="TrainConfig.device of every run and update (default: cpu)")  # fmt: skip
-    parser.add_argument("--out", type=Path, default=None,
-                        help="default: bench/results/train.json on the CPU, else train_<device>.json")  # fmt: skip
+    parser.add_argument(
+        "--baseline-budget",
+        type=int,
+        default=12_000,
+        help="env steps of the pymarl-style run (pretraining alone takes ~3.5k of them)",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=TrainConfig().torch_threads,
+        help="torch threads of every run (default: the config default; 0: automatic)",
+    )
+    parser.add_argument(
+        "--device",
+        choices=("cpu", "cuda", "auto"),
+        default="cpu",
+        help="TrainConfig.device of every run and update (default: cpu)",
+    )
+    parser.add_argument(
+        "--out", type=Path, default=None, help="default: bench/results/train.json on the CPU, else train_<device>.json"
+    )
     parser.add_argument(
         "--updates-only",
         action="store_true",
@@ -295,18 +322,41 @@ def main() -> None:
     defaults = TrainConfig()
     default_setting = (defaults.num_worlds, defaults.learner.updates_per_rollout)
     runs = [
-        end_to_end("pymarl-style: 1 world, 1 update per episode", "stsr", args.baseline_budget, args.threads,
-                   args.device, num_worlds=1, updates_per_rollout=1),
-        end_to_end(f"batched, default settings ({default_setting[0]} worlds, {default_setting[1]} update(s) per "
-                   "rollout)", "stsr", args.budget, args.threads, args.device),
-    ]  # fmt: skip
-    others = ((16, 2, "one update per 8 episodes, the default before experiments/update_ratio.py"),
-              (32, 1, "one update per 32 episodes"))  # fmt: skip
+        end_to_end(
+            "pymarl-style: 1 world, 1 update per episode",
+            "stsr",
+            args.baseline_budget,
+            args.threads,
+            args.device,
+            num_worlds=1,
+            updates_per_rollout=1,
+        ),
+        end_to_end(
+            f"batched, default settings ({default_setting[0]} worlds, {default_setting[1]} update(s) per rollout)",
+            "stsr",
+            args.budget,
+            args.threads,
+            args.device,
+        ),
+    ]
+    others = (
+        (16, 2, "one update per 8 episodes, the default before experiments/update_ratio.py"),
+        (32, 1, "one update per 32 episodes"),
+    )
     for worlds, per_rollout, why in others:
         if (worlds, per_rollout) != default_setting:
             label = f"batched, {worlds} worlds, {per_rollout} update(s) per rollout: {why}"
-            runs.append(end_to_end(label, "stsr", args.budget, args.threads, args.device, num_worlds=worlds,
-                                   updates_per_rollout=per_rollout))  # fmt: skip
+            runs.append(
+                end_to_end(
+                    label,
+                    "stsr",
+                    args.budget,
+                    args.threads,
+                    args.device,
+                    num_worlds=worlds,
+                    updates_per_rollout=per_rollout,
+                )
+            )
     two_threads = "batched, default settings but 2 torch threads (an idle machine only)"
     runs.append(end_to_end(two_threads, "stsr", args.budget, 2, args.device))
     runs.append(end_to_end("batched, default settings", "qmix", args.budget, args.threads, args.device))
@@ -347,11 +397,13 @@ def main() -> None:
 
 def _print_updates(measured: dict[str, object]) -> None:
     for update in measured["updates"]:  # type: ignore[attr-defined]
-        print(f"update {update['method']} ({update['torch_threads']} threads): {update['ms_per_update']} ms "
-              f"({update['cpu_ms_per_update']} ms CPU) for 32 episodes x {update['max_steps']} steps x "
-              f"{update['agents']} agents, x{update['ratio_vs_gru_floor']} the GRU floor "
-              f"({update['gru_floor_ms']} ms; CPU x{update['cpu_ratio_vs_gru_floor']}); "
-              f"{update['breakdown_ms']}")  # fmt: skip
+        print(
+            f"update {update['method']} ({update['torch_threads']} threads): {update['ms_per_update']} ms "
+            f"({update['cpu_ms_per_update']} ms CPU) for 32 episodes x {update['max_steps']} steps x "
+            f"{update['agents']} agents, x{update['ratio_vs_gru_floor']} the GRU floor "
+            f"({update['gru_floor_ms']} ms; CPU x{update['cpu_ratio_vs_gru_floor']}); "
+            f"{update['breakdown_ms']}"
+        )
 
 
 if __name__ == "__main__":

@@ -98,9 +98,17 @@ def train_one(job: Job, root: Path, budget: int, eval_interval: int) -> None:
     from stsr_train.envs import make_env
     from stsr_train.running.trainer import train
 
-    config = TrainConfig(scenario=job.scenario, method=job.method, seed=job.seed, budget_steps=budget,  # type: ignore[arg-type]
-                         eval_interval_steps=eval_interval, eval_episodes=32, torch_threads=1, progress=False,
-                         run_dir=str(job.run_dir(root)))  # fmt: skip
+    config = TrainConfig(
+        scenario=job.scenario,
+        method=job.method,
+        seed=job.seed,
+        budget_steps=budget,  # type: ignore[arg-type]
+        eval_interval_steps=eval_interval,
+        eval_episodes=32,
+        torch_threads=1,
+        progress=False,
+        run_dir=str(job.run_dir(root)),
+    )
     if job.variant == "old":
         config.normalization.scale_reward = False
         config.normalization.observations = False
@@ -117,8 +125,18 @@ def run_one(job: Job, root: Path, budget: int, eval_interval: int) -> str:
     if (out / "final_eval.json").exists():
         return f"{out.relative_to(root)}: already complete"
     out.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, __file__, "--one", json.dumps(dataclasses.asdict(job)), "--runs", str(root),
-           "--budget", str(budget), "--eval-interval", str(eval_interval)]  # fmt: skip
+    cmd = [
+        sys.executable,
+        __file__,
+        "--one",
+        json.dumps(dataclasses.asdict(job)),
+        "--runs",
+        str(root),
+        "--budget",
+        str(budget),
+        "--eval-interval",
+        str(eval_interval),
+    ]
     with (out / "train.log").open("a") as log:
         code = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
     return f"{out.relative_to(root)}: exit {code}"
@@ -144,8 +162,15 @@ def summarise(root: Path, jobs: list[Job], budget: int) -> dict[str, object]:
             returns[key].append(float(summary["mean_return"]))
             seeds[key].append(job.seed)
     median = {key: float(np.median(values)) if values else None for key, values in wins.items()}
-    table = {key: {"seeds": seeds[key], "final_win_rate": wins[key], "final_return": returns[key],
-                   "final_win_rate_median": median[key]} for key in wins}  # fmt: skip
+    table = {
+        key: {
+            "seeds": seeds[key],
+            "final_win_rate": wins[key],
+            "final_return": returns[key],
+            "final_win_rate_median": median[key],
+        }
+        for key in wins
+    }
     verdicts = {}
     for scenario in sorted({job.scenario for job in jobs}):
         for method in METHODS:
@@ -188,8 +213,14 @@ def main() -> None:
         scenarios, seeds, budget, interval = ("2s3z",), (0,), 3000, 1500
         root = ROOT / "runs" / "scale_invariance_smoke"
         results = root / "results.json"
-    jobs = [Job(sc, m, variant, scale, seed) for sc in reversed(scenarios) for m in METHODS
-            for variant, scales in VARIANTS.items() for scale in scales for seed in seeds]  # fmt: skip
+    jobs = [
+        Job(sc, m, variant, scale, seed)
+        for sc in reversed(scenarios)
+        for m in METHODS
+        for variant, scales in VARIANTS.items()
+        for scale in scales
+        for seed in seeds
+    ]
     if not args.report:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         with ThreadPoolExecutor(args.parallel) as pool:
@@ -199,8 +230,10 @@ def main() -> None:
     results.parent.mkdir(parents=True, exist_ok=True)
     results.write_text(json.dumps(summary, indent=1) + "\n")
     for key, row in summary["table"].items():  # type: ignore[attr-defined]
-        print(f"{key:28s} seeds={row['seeds']} final win rates={row['final_win_rate']} "
-              f"median={row['final_win_rate_median']}")  # fmt: skip
+        print(
+            f"{key:28s} seeds={row['seeds']} final win rates={row['final_win_rate']} "
+            f"median={row['final_win_rate_median']}"
+        )
     print(json.dumps(summary["verdicts"]), "passed" if summary["passed"] else "not passed (or pending)")
     print(f"written: {results}")
 

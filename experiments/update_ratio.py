@@ -55,11 +55,32 @@ def run_dir(scenario: str, setting: str, seed: int) -> Path:
 def command(scenario: str, setting: str, seed: int) -> list[str]:
     worlds, updates, budget = WALL_MATCHED[setting] if setting in WALL_MATCHED else (*SETTINGS[setting], BUDGET)
     return [
-        sys.executable, "-m", "stsr_train", "train", "--scenario", scenario, "--method", "stsr", "--seed", str(seed),
-        "--budget-steps", str(budget), "--eval-interval-steps", str(EVAL_INTERVAL), "--eval-episodes", "32",
-        "--num-worlds", str(worlds), "--learner.updates-per-rollout", str(updates), "--torch-threads", "1",
-        "--no-progress", "--run-dir", str(run_dir(scenario, setting, seed)),
-    ]  # fmt: skip
+        sys.executable,
+        "-m",
+        "stsr_train",
+        "train",
+        "--scenario",
+        scenario,
+        "--method",
+        "stsr",
+        "--seed",
+        str(seed),
+        "--budget-steps",
+        str(budget),
+        "--eval-interval-steps",
+        str(EVAL_INTERVAL),
+        "--eval-episodes",
+        "32",
+        "--num-worlds",
+        str(worlds),
+        "--learner.updates-per-rollout",
+        str(updates),
+        "--torch-threads",
+        "1",
+        "--no-progress",
+        "--run-dir",
+        str(run_dir(scenario, setting, seed)),
+    ]
 
 
 def run_one(job: tuple[str, str, int]) -> str:

@@ -106,8 +106,10 @@ def write_video(frames: list[npt.NDArray[np.uint8]], out: Path, fps: float = 8.0
         iio.imwrite(out, np.stack(frames), duration=1000.0 / fps, loop=0)
     elif suffix == ".mp4":
         if shutil.which("ffmpeg") is None:
-            raise SimError(f"cannot write {str(out)!r}: MP4 needs ffmpeg on PATH (and imageio-ffmpeg or pyav); "
-                           "install it or write a .gif")  # fmt: skip
+            raise SimError(
+                f"cannot write {str(out)!r}: MP4 needs ffmpeg on PATH (and imageio-ffmpeg or pyav); "
+                "install it or write a .gif"
+            )
         iio.imwrite(out, np.stack(frames), fps=fps)
     else:
         raise SimError(f"output {str(out)!r} has suffix {suffix!r}; use .gif (or .mp4 with ffmpeg)")

@@ -28,7 +28,6 @@ INSTALL_HINT = (
 )
 
 
-
 def _missing(what: str, error: ImportError) -> RosNotInstalledError:
     return RosNotInstalledError(
         f"stsr_ros needs {what}, which cannot be imported by {sys.executable!r} ({error}). "

@@ -41,7 +41,6 @@ MSG_TYPES = ("AgentObservation", "AgentAction", "EpisodeStatus", "AgentDiagnosti
 _SOURCE_MSG_DIR = Path(__file__).resolve().parents[1] / "msg_schemas" / "msg"
 
 
-
 def _ament_prefixes() -> list[Path]:
     """AMENT_PREFIX_PATH in order, then sys.prefix (where the pip-built package installs its ROS tree)."""
     raw = os.environ.get("AMENT_PREFIX_PATH", "")

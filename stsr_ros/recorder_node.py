@@ -131,8 +131,12 @@ class RecorderNode(rclpy.node.Node):
 
     def _record(self, topic: str, msgtype: str) -> None:
         message_class, profile = _TYPES[msgtype]
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=_RECORDER_DEPTH, reliability=profile.reliability,
-                         durability=profile.durability)  # fmt: skip
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=_RECORDER_DEPTH,
+            reliability=profile.reliability,
+            durability=profile.durability,
+        )
         connection = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
         is_observation = msgtype == _OBSERVATION_TYPE
 

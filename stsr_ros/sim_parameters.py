@@ -34,8 +34,15 @@ SIM_PARAMETERS = (
     ParameterSpec("summary_file", "", "Write the exit summary as JSON."),
 )
 
-LAUNCHER_PASSES = ("episodes", "seed", "step_timeout_s", "step_period_s", "start_timeout_s", "trace_file",
-                   "summary_file")  # fmt: skip
+LAUNCHER_PASSES = (
+    "episodes",
+    "seed",
+    "step_timeout_s",
+    "step_period_s",
+    "start_timeout_s",
+    "trace_file",
+    "summary_file",
+)
 """The simulator parameters a launcher takes from its user; it sets scenario and recorders itself."""
 
 

@@ -132,9 +132,14 @@ def team_processes(args: argparse.Namespace) -> list[ProcessSpec]:
                 "directory"
             )
         specs.append(
-            ProcessSpec("recorder", _recorder_argv(args.with_recorder, 0), restart=True, ends_team=False,
-                        restart_argv=functools.partial(_recorder_argv, args.with_recorder))
-        )  # fmt: skip
+            ProcessSpec(
+                "recorder",
+                _recorder_argv(args.with_recorder, 0),
+                restart=True,
+                ends_team=False,
+                restart_argv=functools.partial(_recorder_argv, args.with_recorder),
+            )
+        )
     if args.with_sim:
         params = {
             "scenario": scenario,
@@ -253,8 +258,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--with-recorder", default="", metavar="BAG_DIR", help="also record the team into a bag")
     for name in LAUNCHER_PASSES:  # the simulator's own parameters, defaults and meaning (stsr_ros/sim_parameters.py)
         spec = sim_parameter(name)
-        parser.add_argument(f"--{name.replace('_', '-')}", type=type(spec.default), default=spec.default,
-                            help=f"simulator: {spec.description}")  # fmt: skip
+        parser.add_argument(
+            f"--{name.replace('_', '-')}",
+            type=type(spec.default),
+            default=spec.default,
+            help=f"simulator: {spec.description}",
+        )
     parser.add_argument(
         "--agent-param", action="append", default=[], metavar="NAME:=VALUE", help="extra parameter for every agent"
     )

@@ -62,9 +62,27 @@ def _insert(units, dists, count, k, unit, dist):  # type: ignore[no-untyped-def]
 
 @njit(cache=True, error_model="numpy")
 def refresh_views(  # type: ignore[no-untyped-def]
-    positions, alive, health, n_allies, radius, max_health, ally_sight, ally_is_healer, ally_reach, ally_n_targets,
-    dx, dy, distance, edge, ally_unit, ally_dist, enemy_unit, enemy_dist, target_unit, targetable,
-):  # fmt: skip
+    positions,
+    alive,
+    health,
+    n_allies,
+    radius,
+    max_health,
+    ally_sight,
+    ally_is_healer,
+    ally_reach,
+    ally_n_targets,
+    dx,
+    dy,
+    distance,
+    edge,
+    ally_unit,
+    ally_dist,
+    enemy_unit,
+    enemy_dist,
+    target_unit,
+    targetable,
+):
     """Pairwise geometry, then for every ally its nearest visible allies and enemies (sorted) and target slots."""
     B, U = alive.shape
     k_allies = ally_unit.shape[2]
@@ -169,9 +187,20 @@ def _step_toward(positions, b, unit, target, gap, gap_goal, step, move):  # type
 
 @njit(cache=True, error_model="numpy")
 def scripted_commands(  # type: ignore[no-untyped-def]
-    positions, edge, alive, health, n_allies, is_healer, attack_range, heal_range, move_per_step, max_health,
-    attack_target, heal_target, move,
-):  # fmt: skip
+    positions,
+    edge,
+    alive,
+    health,
+    n_allies,
+    is_healer,
+    attack_range,
+    heal_range,
+    move_per_step,
+    max_health,
+    attack_target,
+    heal_target,
+    move,
+):
     """The opponents: attack the nearest living ally in range, else walk toward it (they know where allies are,
     like SMAC's attack-move); healers heal the most hurt teammate in range, else follow the nearest fighter."""
     B, U = alive.shape
@@ -214,12 +243,48 @@ def scripted_commands(  # type: ignore[no-untyped-def]
 
 @njit(cache=True, error_model="numpy")
 def resolve_step(  # type: ignore[no-untyped-def]
-    active, attack_target, heal_target, move, positions, health, shield, cooldown, since_damage, alive, t,
-    terminated, truncated, won, last_attack, last_heal, distance, edge, dx, dy,
-    n_allies, team, damage_table, weapon_cooldown, splash_radius, suicide, heal_per_step, max_health, max_shield,
-    shield_regen_per_step, radius, movable, width, height, dt, regen_delay, episode_limit, kill_bonus, win_bonus,
-    reward_norm, reward,
-):  # fmt: skip
+    active,
+    attack_target,
+    heal_target,
+    move,
+    positions,
+    health,
+    shield,
+    cooldown,
+    since_damage,
+    alive,
+    t,
+    terminated,
+    truncated,
+    won,
+    last_attack,
+    last_heal,
+    distance,
+    edge,
+    dx,
+    dy,
+    n_allies,
+    team,
+    damage_table,
+    weapon_cooldown,
+    splash_radius,
+    suicide,
+    heal_per_step,
+    max_health,
+    max_shield,
+    shield_regen_per_step,
+    radius,
+    movable,
+    width,
+    height,
+    dt,
+    regen_delay,
+    episode_limit,
+    kill_bonus,
+    win_bonus,
+    reward_norm,
+    reward,
+):
     """One step of every running world: attacks (all simultaneous, from the state at the start of the step), deaths,
     heals, moves with soft collision, shield regeneration, cooldowns, then the episode's end and the shaped reward."""
     B, U = alive.shape
@@ -336,10 +401,34 @@ def _unit_features(  # type: ignore[no-untyped-def]
 
 @njit(cache=True, error_model="numpy")
 def fill_observations(  # type: ignore[no-untyped-def]
-    out, start, k_allies, k_enemies, ally_slot_size, enemy_slot_size, has_shield, is_healer, n_targets,
-    positions, health, shield, cooldown, alive, ally_unit, ally_dist, enemy_unit, enemy_dist, targetable,
-    max_health, inverse_max_shield, weapon_cooldown, kind, n_kinds, inverse_ally_sight, centre_x, centre_y,
-):  # fmt: skip
+    out,
+    start,
+    k_allies,
+    k_enemies,
+    ally_slot_size,
+    enemy_slot_size,
+    has_shield,
+    is_healer,
+    n_targets,
+    positions,
+    health,
+    shield,
+    cooldown,
+    alive,
+    ally_unit,
+    ally_dist,
+    enemy_unit,
+    enemy_dist,
+    targetable,
+    max_health,
+    inverse_max_shield,
+    weapon_cooldown,
+    kind,
+    n_kinds,
+    inverse_ally_sight,
+    centre_x,
+    centre_y,
+):
     """Observations of one type (B, n, obs): own state, then ally slots, then enemy slots; zeros if dead.
 
     Own: health, shield (types with shields), cooldown (fighters), x, y relative to the map centre.
@@ -374,8 +463,20 @@ def fill_observations(  # type: ignore[no-untyped-def]
                     row[o + 1] = ally_dist[b, i, k] * sight
                     row[o + 2] = (positions[b, j, 0] - positions[b, i, 0]) * sight
                     row[o + 3] = (positions[b, j, 1] - positions[b, i, 1]) * sight
-                    _unit_features(row, o + 4, b, j, health, shield, cooldown, max_health, inverse_max_shield,
-                                   weapon_cooldown, kind, n_kinds)  # fmt: skip
+                    _unit_features(
+                        row,
+                        o + 4,
+                        b,
+                        j,
+                        health,
+                        shield,
+                        cooldown,
+                        max_health,
+                        inverse_max_shield,
+                        weapon_cooldown,
+                        kind,
+                        n_kinds,
+                    )
                     if is_healer:
                         row[o + ally_slot_size - 2] = 1.0 if k < n_targets and targetable[b, i, k] else 0.0
                         row[o + ally_slot_size - 1] = (max_health[j] - health[b, j]) / MISSING_HEALTH_SCALE
@@ -387,8 +488,20 @@ def fill_observations(  # type: ignore[no-untyped-def]
                     row[o + 1] = enemy_dist[b, i, k] * sight
                     row[o + 2] = (positions[b, j, 0] - positions[b, i, 0]) * sight
                     row[o + 3] = (positions[b, j, 1] - positions[b, i, 1]) * sight
-                    _unit_features(row, o + 4, b, j, health, shield, cooldown, max_health, inverse_max_shield,
-                                   weapon_cooldown, kind, n_kinds)  # fmt: skip
+                    _unit_features(
+                        row,
+                        o + 4,
+                        b,
+                        j,
+                        health,
+                        shield,
+                        cooldown,
+                        max_health,
+                        inverse_max_shield,
+                        weapon_cooldown,
+                        kind,
+                        n_kinds,
+                    )
                     if not is_healer:
                         row[o + enemy_slot_size - 1] = 1.0 if k < n_targets and targetable[b, i, k] else 0.0
                 o += enemy_slot_size
@@ -418,9 +531,20 @@ def fill_masks(mask, alive, done, positions, move_per_step, targetable, width, h
 
 @njit(cache=True, error_model="numpy")
 def fill_state(  # type: ignore[no-untyped-def]
-    out, positions, health, shield, cooldown, alive, max_health, inverse_max_shield, weapon_cooldown, kind, n_kinds,
-    centre_x, centre_y,
-):  # fmt: skip
+    out,
+    positions,
+    health,
+    shield,
+    cooldown,
+    alive,
+    max_health,
+    inverse_max_shield,
+    weapon_cooldown,
+    kind,
+    n_kinds,
+    centre_x,
+    centre_y,
+):
     """(B, U * (5 + n_kinds)): per unit, allies then enemies: health, shield, cooldown, x, y, kind; dead = 0."""
     B, U = alive.shape
     size = 5 + n_kinds
@@ -430,8 +554,20 @@ def fill_state(  # type: ignore[no-untyped-def]
             if not alive[b, j]:
                 continue
             o = j * size
-            _unit_features(out[b], o, b, j, health, shield, cooldown, max_health, inverse_max_shield,
-                           weapon_cooldown, kind, n_kinds)  # fmt: skip
+            _unit_features(
+                out[b],
+                o,
+                b,
+                j,
+                health,
+                shield,
+                cooldown,
+                max_health,
+                inverse_max_shield,
+                weapon_cooldown,
+                kind,
+                n_kinds,
+            )
             # the three fractions stay first; x, y go after them and the kind one-hot moves behind
             for c in range(n_kinds - 1, -1, -1):
                 out[b, o + 5 + c] = out[b, o + 3 + c]

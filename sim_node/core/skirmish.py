@@ -162,9 +162,19 @@ class SkirmishCore:
         u = self.units
         out = np.empty((self.num_worlds, self.spec.state_size), dtype=np.float32)
         kernels.fill_state(
-            out, self.positions, self.health, self.shield, self.cooldown, self.alive, u.max_health,
-            self._inverse_max_shield, u.weapon_cooldown, u.kind, self._n_kinds, *self._centre,
-        )  # fmt: skip
+            out,
+            self.positions,
+            self.health,
+            self.shield,
+            self.cooldown,
+            self.alive,
+            u.max_health,
+            self._inverse_max_shield,
+            u.weapon_cooldown,
+            u.kind,
+            self._n_kinds,
+            *self._centre,
+        )
         return out
 
     def step(self, actions: Mapping[str, npt.ArrayLike]) -> StepOutput:
@@ -175,22 +185,73 @@ class SkirmishCore:
         active = ~self.done
         invalid = self._checked_actions(actions, active)
         kernels.decode_actions(
-            self._chosen, active, self._target_unit, u.is_healer, u.move_per_step,
-            self._attack_target, self._heal_target, self._move,
-        )  # fmt: skip
+            self._chosen,
+            active,
+            self._target_unit,
+            u.is_healer,
+            u.move_per_step,
+            self._attack_target,
+            self._heal_target,
+            self._move,
+        )
         kernels.scripted_commands(
-            self.positions, self._edge, self.alive, self.health, A, u.is_healer, u.attack_range, u.heal_range,
-            u.move_per_step, u.max_health, self._attack_target, self._heal_target, self._move,
-        )  # fmt: skip
+            self.positions,
+            self._edge,
+            self.alive,
+            self.health,
+            A,
+            u.is_healer,
+            u.attack_range,
+            u.heal_range,
+            u.move_per_step,
+            u.max_health,
+            self._attack_target,
+            self._heal_target,
+            self._move,
+        )
         kernels.resolve_step(
-            active, self._attack_target, self._heal_target, self._move, self.positions, self.health, self.shield,
-            self.cooldown, self.since_damage, self.alive, self.t, self.terminated, self.truncated, self.won,
-            self.last_attack, self.last_heal, self._distance, self._edge, self._dx, self._dy,
-            A, u.team, u.damage, u.weapon_cooldown, u.splash_radius, u.suicide, u.heal_per_step, u.max_health,
-            u.max_shield, u.shield_regen_per_step, u.radius, self._movable, self._width, self._height, self._dt,
-            np.float32(s.shield_regen_delay), s.episode_limit, np.float32(s.kill_bonus), np.float32(s.win_bonus),
-            self._reward_norm, self._reward,
-        )  # fmt: skip
+            active,
+            self._attack_target,
+            self._heal_target,
+            self._move,
+            self.positions,
+            self.health,
+            self.shield,
+            self.cooldown,
+            self.since_damage,
+            self.alive,
+            self.t,
+            self.terminated,
+            self.truncated,
+            self.won,
+            self.last_attack,
+            self.last_heal,
+            self._distance,
+            self._edge,
+            self._dx,
+            self._dy,
+            A,
+            u.team,
+            u.damage,
+            u.weapon_cooldown,
+            u.splash_radius,
+            u.suicide,
+            u.heal_per_step,
+            u.max_health,
+            u.max_shield,
+            u.shield_regen_per_step,
+            u.radius,
+            self._movable,
+            self._width,
+            self._height,
+            self._dt,
+            np.float32(s.shield_regen_delay),
+            s.episode_limit,
+            np.float32(s.kill_bonus),
+            np.float32(s.win_bonus),
+            self._reward_norm,
+            self._reward,
+        )
         self._refresh()
         return StepOutput(
             reward=self._reward.copy(),
@@ -210,11 +271,27 @@ class SkirmishCore:
         """
         u = self.units
         kernels.refresh_views(
-            self.positions, self.alive, self.health, u.n_allies, u.radius, u.max_health, u.sight_range[: u.n_allies],
-            u.is_healer, self._ally_reach, self._ally_n_targets,
-            self._dx, self._dy, self._distance, self._edge, self._ally_unit, self._ally_dist, self._enemy_unit,
-            self._enemy_dist, self._target_unit, self._targetable,
-        )  # fmt: skip
+            self.positions,
+            self.alive,
+            self.health,
+            u.n_allies,
+            u.radius,
+            u.max_health,
+            u.sight_range[: u.n_allies],
+            u.is_healer,
+            self._ally_reach,
+            self._ally_n_targets,
+            self._dx,
+            self._dy,
+            self._distance,
+            self._edge,
+            self._ally_unit,
+            self._ally_dist,
+            self._enemy_unit,
+            self._enemy_dist,
+            self._target_unit,
+            self._targetable,
+        )
         self._fresh.clear()
 
     def _observe(self, layout: TypeLayout) -> F32:
@@ -222,13 +299,33 @@ class SkirmishCore:
         if layout.name not in self._fresh:
             u = self.units
             kernels.fill_observations(
-                out, layout.start, layout.k_allies, layout.k_enemies, layout.ally_slot_size,
-                layout.enemy_slot_size, layout.has_shield, layout.archetype.is_healer, layout.n_targets,
-                self.positions, self.health, self.shield, self.cooldown, self.alive, self._ally_unit,
-                self._ally_dist, self._enemy_unit, self._enemy_dist, self._targetable, u.max_health,
-                self._inverse_max_shield, u.weapon_cooldown, u.kind, self._n_kinds, self._inverse_ally_sight,
+                out,
+                layout.start,
+                layout.k_allies,
+                layout.k_enemies,
+                layout.ally_slot_size,
+                layout.enemy_slot_size,
+                layout.has_shield,
+                layout.archetype.is_healer,
+                layout.n_targets,
+                self.positions,
+                self.health,
+                self.shield,
+                self.cooldown,
+                self.alive,
+                self._ally_unit,
+                self._ally_dist,
+                self._enemy_unit,
+                self._enemy_dist,
+                self._targetable,
+                u.max_health,
+                self._inverse_max_shield,
+                u.weapon_cooldown,
+                u.kind,
+                self._n_kinds,
+                self._inverse_ally_sight,
                 *self._centre,
-            )  # fmt: skip
+            )
             self._fresh.add(layout.name)
         return out
 
@@ -236,9 +333,15 @@ class SkirmishCore:
         """(B, A, max_actions) masks of all agents; a type reads its rows and its first n_actions columns."""
         if "_mask" not in self._fresh:
             kernels.fill_masks(
-                self._mask, self.alive, self.done, self.positions, self.units.move_per_step, self._targetable,
-                self._width, self._height,
-            )  # fmt: skip
+                self._mask,
+                self.alive,
+                self.done,
+                self.positions,
+                self.units.move_per_step,
+                self._targetable,
+                self._width,
+                self._height,
+            )
             self._fresh.add("_mask")
         return self._mask
 
@@ -252,14 +355,18 @@ class SkirmishCore:
         B = self.num_worlds
         missing = [name for name in self.spec.type_names if name not in actions]
         if missing:
-            raise InvalidActionError(f"actions lack types {missing!r}; give an int array (B, n_agents) for every "
-                                     f"type of {self.spec.type_names!r}")  # fmt: skip
+            raise InvalidActionError(
+                f"actions lack types {missing!r}; give an int array (B, n_agents) for every "
+                f"type of {self.spec.type_names!r}"
+            )
         for layout in self.layouts:
             given = np.asarray(actions[layout.name])
             expected = (B, layout.n_agents)
             if given.shape != expected or not np.issubdtype(given.dtype, np.integer):
-                raise InvalidActionError(f"actions[{layout.name!r}] has shape {given.shape} dtype {given.dtype}; "
-                                         f"give integers of shape {expected}")  # fmt: skip
+                raise InvalidActionError(
+                    f"actions[{layout.name!r}] has shape {given.shape} dtype {given.dtype}; "
+                    f"give integers of shape {expected}"
+                )
             self._chosen[:, layout.start : layout.stop] = given
         bad = kernels.check_actions(self._chosen, self._n_actions, self._team_mask(), active)
         if not bad.any():

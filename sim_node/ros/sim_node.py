@@ -107,19 +107,18 @@ class SimNode(Node):
         self.core = SkirmishCore(load_scenario(self.scenario_name), num_worlds=1)
         self.spec = self.core.spec
         self.summary = RunSummary(scenario=self.scenario_name)
-        self._stop_action = {
-            t.name: t.safe_action for t in self.spec.types
-        }
+        self._stop_action = {t.name: t.safe_action for t in self.spec.types}
         self._observation_publishers = {
             agent: self.create_publisher(AgentObservation, f"/{agent}/observation", OBSERVATION_QOS)
             for agent in self.spec.agent_names
         }
         # Each robot's action topic accepts that robot's actions only: the callback knows whose topic it serves.
         self._action_subscriptions = [
-            self.create_subscription(AgentAction, f"/{agent}/action", functools.partial(self._on_action, agent),
-                                     ACTION_QOS)
+            self.create_subscription(
+                AgentAction, f"/{agent}/action", functools.partial(self._on_action, agent), ACTION_QOS
+            )
             for agent in self.spec.agent_names
-        ]  # fmt: skip
+        ]
         self._foreign_logged_at = -math.inf
         self._episode_publisher = self.create_publisher(EpisodeStatus, "/episode", EPISODE_QOS)
         self._pending: dict[str, AgentAction] = {}
@@ -130,8 +129,14 @@ class SimNode(Node):
     def _check_parameters(self) -> None:
         """Refuse values that would make the run meaningless or spin a core, before anything is built."""
         # name: (the lowest allowed value, whether it is allowed itself)
-        rules = {"episodes": (0, True), "seed": (0, True), "step_timeout_s": (0, False), "step_period_s": (0, True),
-                 "start_timeout_s": (0, True), "recorders": (0, True)}  # fmt: skip
+        rules = {
+            "episodes": (0, True),
+            "seed": (0, True),
+            "step_timeout_s": (0, False),
+            "step_period_s": (0, True),
+            "start_timeout_s": (0, True),
+            "recorders": (0, True),
+        }
         for name, (lowest, inclusive) in rules.items():
             value = float(self.get_parameter(name).value)
             if not (math.isfinite(value) and (value >= lowest if inclusive else value > lowest)):
@@ -168,10 +173,16 @@ class SimNode(Node):
         if recorders == 0:
             return agents, []
         # Readers beyond the robot's agent (observation), the simulator itself (action) and none (/episode).
-        readers = {f"/{agent}/observation": publisher.get_subscription_count() - 1
-                   for agent, publisher in self._observation_publishers.items()}  # fmt: skip
-        readers.update({f"/{agent}/action": self.count_subscribers(f"/{agent}/action") - 1
-                        for agent in self._observation_publishers})  # fmt: skip
+        readers = {
+            f"/{agent}/observation": publisher.get_subscription_count() - 1
+            for agent, publisher in self._observation_publishers.items()
+        }
+        readers.update(
+            {
+                f"/{agent}/action": self.count_subscribers(f"/{agent}/action") - 1
+                for agent in self._observation_publishers
+            }
+        )
         readers["/episode"] = self._episode_publisher.get_subscription_count()
         return agents, sorted(topic for topic, count in readers.items() if count < recorders)
 

@@ -64,11 +64,15 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     elif text.endswith(".json") or Path(text).is_file():
         path = Path(text)
         if not path.is_file():
-            raise UnknownScenarioError(f"scenario file {text!r} does not exist; give a path to a JSON file or one of "
-                                       f"the built-in scenarios {available_scenarios()}")  # fmt: skip
+            raise UnknownScenarioError(
+                f"scenario file {text!r} does not exist; give a path to a JSON file or one of "
+                f"the built-in scenarios {available_scenarios()}"
+            )
     else:
-        raise UnknownScenarioError(f"unknown scenario {text!r}; available scenarios are {available_scenarios()} "
-                                   "(or give a path to a .json file)")  # fmt: skip
+        raise UnknownScenarioError(
+            f"unknown scenario {text!r}; available scenarios are {available_scenarios()} "
+            "(or give a path to a .json file)"
+        )
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as error:

@@ -35,9 +35,20 @@ _TYPE_NAME = re.compile(r"^[a-z][a-z0-9]*(?:_[a-z][a-z0-9]*)*$")
 _CATALOGUE_PATH = Path(__file__).with_name("archetypes.json")
 
 _NUMBER_FIELDS = (
-    "health", "shield", "shield_regen", "armor", "damage", "attack_range", "cooldown", "splash_radius",
-    "heal_rate", "heal_range", "speed", "sight_range", "radius",
-)  # fmt: skip
+    "health",
+    "shield",
+    "shield_regen",
+    "armor",
+    "damage",
+    "attack_range",
+    "cooldown",
+    "splash_radius",
+    "heal_rate",
+    "heal_range",
+    "speed",
+    "sight_range",
+    "radius",
+)
 _INT_FIELDS = ("obs_allies", "obs_enemies")
 
 # Bounds on what a scenario may ask for. A file is data from anywhere (a shared run directory, a download): without
@@ -251,15 +262,20 @@ def _archetype(reader: _Reader, name: str, raw: object) -> Archetype:
         if values["damage"] <= 0:
             raise reader.fail(f"{field}.damage", "must be > 0 for a fighter", values["damage"])
         if values["obs_enemies"] < 1:
-            raise reader.fail(f"{field}.obs_enemies", "must be >= 1 for a fighter (its attack target slots)",
-                              values["obs_enemies"])  # fmt: skip
+            raise reader.fail(
+                f"{field}.obs_enemies", "must be >= 1 for a fighter (its attack target slots)", values["obs_enemies"]
+            )
     else:
         if values["heal_rate"] <= 0 or values["heal_range"] <= 0:
-            raise reader.fail(f"{field}.heal_rate", "and heal_range must be > 0 for a healer",
-                              (values["heal_rate"], values["heal_range"]))  # fmt: skip
+            raise reader.fail(
+                f"{field}.heal_rate",
+                "and heal_range must be > 0 for a healer",
+                (values["heal_rate"], values["heal_range"]),
+            )
         if values["obs_allies"] < 1:
-            raise reader.fail(f"{field}.obs_allies", "must be >= 1 for a healer (its heal target slots)",
-                              values["obs_allies"])  # fmt: skip
+            raise reader.fail(
+                f"{field}.obs_allies", "must be >= 1 for a healer (its heal target slots)", values["obs_allies"]
+            )
     return Archetype(
         name=name,
         role=role,
@@ -280,17 +296,22 @@ def _team(reader: _Reader, raw: object, field: str, archetypes: dict[str, Archet
         reader.only_keys(data, item_field, ("archetype", "count"))
         name = reader.get(data, "archetype", item_field)
         if name not in archetypes:
-            raise reader.fail(f"{item_field}.archetype", f"must name an archetype of this file {sorted(archetypes)}",
-                              name)  # fmt: skip
+            raise reader.fail(
+                f"{item_field}.archetype", f"must name an archetype of this file {sorted(archetypes)}", name
+            )
         if any(e.archetype == name for e in entries):
-            raise reader.fail(f"{item_field}.archetype", "must appear once per team (give one entry with a count)",
-                              name)  # fmt: skip
+            raise reader.fail(
+                f"{item_field}.archetype", "must appear once per team (give one entry with a count)", name
+            )
         count = reader.integer(reader.get(data, "count", item_field), f"{item_field}.count", 1, MAX_UNITS_PER_TEAM)
         entries.append(TeamEntry(name, count))
     total = sum(e.count for e in entries)
     if total > MAX_UNITS_PER_TEAM:
-        raise reader.fail(field, f"holds {total} units in all; a team may have at most {MAX_UNITS_PER_TEAM}",
-                          [(e.archetype, e.count) for e in entries])  # fmt: skip
+        raise reader.fail(
+            field,
+            f"holds {total} units in all; a team may have at most {MAX_UNITS_PER_TEAM}",
+            [(e.archetype, e.count) for e in entries],
+        )
     return tuple(entries)
 
 
@@ -336,8 +357,23 @@ def parse_scenario(data: object, source: str) -> Scenario:
     check_nesting(data, source)
     reader = _Reader(source)
     top = reader.mapping(data, "<top level>")
-    reader.only_keys(top, "", ("name", "description", "map", "episode_limit", "step_seconds", "shield_regen_delay",
-                               "archetypes", "allies", "enemies", "spawn", "reward"))  # fmt: skip
+    reader.only_keys(
+        top,
+        "",
+        (
+            "name",
+            "description",
+            "map",
+            "episode_limit",
+            "step_seconds",
+            "shield_regen_delay",
+            "archetypes",
+            "allies",
+            "enemies",
+            "spawn",
+            "reward",
+        ),
+    )
     name = reader.get(top, "name", "")
     if not isinstance(name, str) or not name:
         raise reader.fail("name", "must be a non-empty string", name)

@@ -1,7 +1,7 @@
 """``python -m stsr_ros.bags``: repair a bag a killed recorder left, or summarise a team bag.
 
-    python -m stsr_ros.bags repair BAG
-    python -m stsr_ros.bags info BAG
+python -m stsr_ros.bags repair BAG
+python -m stsr_ros.bags info BAG
 """
 
 from __future__ import annotations
@@ -22,12 +22,16 @@ def _print_repair(bag: Path, report: RepairReport) -> None:
     if report.already_complete:
         print(f"{bag}: complete and readable ({report.messages} messages); nothing to do")
         return
-    print(f"{bag}: recovered {report.messages} messages on {len(report.topics)} topics "
-          f"({report.storage}); {report.discarded_bytes} bytes of an unfinished record discarded; "
-          f"the damaged file is kept as {report.damaged_copy}")
+    print(
+        f"{bag}: recovered {report.messages} messages on {len(report.topics)} topics "
+        f"({report.storage}); {report.discarded_bytes} bytes of an unfinished record discarded; "
+        f"the damaged file is kept as {report.damaged_copy}"
+    )
     for damage in report.damaged_chunks:
-        print(f"  dropped the chunk at byte offset {damage.offset} ({damage.reason}): its messages logged "
-              f"{damage.start_time}..{damage.end_time} ns are lost")
+        print(
+            f"  dropped the chunk at byte offset {damage.offset} ({damage.reason}): its messages logged "
+            f"{damage.start_time}..{damage.end_time} ns are lost"
+        )
     if report.unverified_chunks:
         print(f"  {report.unverified_chunks} chunks carry no CRC and were kept unchecked")
     if report.damaged_records:
@@ -44,11 +48,14 @@ def _print_info(bag: Path) -> None:
     for storage_file in sorted(bag.glob("*.mcap")) if bag.is_dir() else [bag] if bag.suffix == ".mcap" else []:
         scan = scan_mcap(storage_file)
         for damage in scan.damaged:
-            print(f"  DAMAGED: {storage_file.name} chunk at byte offset {damage.offset} ({damage.reason}); run "
-                  f"`python -m stsr_ros.bags repair {bag}`")
+            print(
+                f"  DAMAGED: {storage_file.name} chunk at byte offset {damage.offset} ({damage.reason}); run "
+                f"`python -m stsr_ros.bags repair {bag}`"
+            )
         if scan.data_crc_ok is False:
-            print(f"  DAMAGED: {storage_file.name} data section fails its CRC; run `python -m stsr_ros.bags repair "
-                  f"{bag}`")
+            print(
+                f"  DAMAGED: {storage_file.name} data section fails its CRC; run `python -m stsr_ros.bags repair {bag}`"
+            )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -209,9 +209,7 @@ def _decode_with_rosbags(
     return columns
 
 
-def decode_columns(
-    typestore: Typestore, typename: str, datas: Sequence[bytes | memoryview], where: str
-) -> Columns:
+def decode_columns(typestore: Typestore, typename: str, datas: Sequence[bytes | memoryview], where: str) -> Columns:
     """Decode ``datas`` (CDR payloads of ``typename`` as stored in a bag) into columns; ``where`` prefixes errors."""
     try:
         batch = _Batch(datas, where)

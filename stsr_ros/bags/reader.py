@@ -48,8 +48,12 @@ EPISODE_TYPE = "stsr_msgs/msg/EpisodeStatus"
 DIAGNOSTICS_TYPE = "stsr_msgs/msg/AgentDiagnostics"
 
 _FIRST, _SECOND, _THIRD, _ID = itemgetter(0), itemgetter(1), itemgetter(2), attrgetter("id")
-_EXPECTED_TYPE = {"observation": OBSERVATION_TYPE, "action": ACTION_TYPE, "episode": EPISODE_TYPE,
-                  "diagnostics": DIAGNOSTICS_TYPE}
+_EXPECTED_TYPE = {
+    "observation": OBSERVATION_TYPE,
+    "action": ACTION_TYPE,
+    "episode": EPISODE_TYPE,
+    "diagnostics": DIAGNOSTICS_TYPE,
+}
 
 
 @dataclass(frozen=True)
@@ -140,9 +144,11 @@ def open_reader(bag: Path) -> Reader:
         reader.open()
     except (ReaderError, OSError, UnicodeDecodeError) as error:
         # A damaged sqlite3 database can hand rosbags undecodable topic and type names.
-        hint = (f"run `python -m stsr_ros.bags repair {bag}` to recover the complete part"
-                if "magic" in str(error) or "footer" in str(error).lower() else
-                "the bag is truncated or corrupted; repair it or drop it")
+        hint = (
+            f"run `python -m stsr_ros.bags repair {bag}` to recover the complete part"
+            if "magic" in str(error) or "footer" in str(error).lower()
+            else "the bag is truncated or corrupted; repair it or drop it"
+        )
         raise BagFormatError(f"bag {str(bag)!r} cannot be opened ({error}); {hint}") from error
     except Exception as error:
         if type(error).__module__.startswith(("apsw", "sqlite")):
@@ -163,8 +169,11 @@ def _damage_report(bag: Path) -> str:
         except BagFormatError as error:
             found.append(str(error))
             continue
-        found.extend(f"{storage_file.name!r}: chunk at byte offset {d.offset} (log time {d.start_time}..{d.end_time} "
-                     f"ns) {d.reason}" for d in scan.damaged)
+        found.extend(
+            f"{storage_file.name!r}: chunk at byte offset {d.offset} (log time {d.start_time}..{d.end_time} "
+            f"ns) {d.reason}"
+            for d in scan.damaged
+        )
         if scan.data_crc_ok is False:
             found.append(f"{storage_file.name!r}: the data section fails its CRC")
     return "; ".join(found)
@@ -255,20 +264,40 @@ def _bag_typestore(bag: Path, connections: Sequence[Connection]) -> Typestore:
 
 def _empty_observations(obs_size: int, n_actions: int) -> ObservationRows:
     return ObservationRows(
-        np.zeros(0, np.int64), np.zeros(0, np.uint64), np.zeros(0, np.int64), np.zeros((0, obs_size), np.float32),
-        np.zeros((0, n_actions), np.bool_), np.zeros(0, np.float32), np.zeros(0, np.bool_), np.zeros(0, np.bool_),
+        np.zeros(0, np.int64),
+        np.zeros(0, np.uint64),
+        np.zeros(0, np.int64),
+        np.zeros((0, obs_size), np.float32),
+        np.zeros((0, n_actions), np.bool_),
+        np.zeros(0, np.float32),
+        np.zeros(0, np.bool_),
+        np.zeros(0, np.bool_),
         np.zeros(0, np.int64),
     )
 
 
 def _empty_actions() -> ActionRows:
-    return ActionRows(np.zeros(0, np.int64), np.zeros(0, np.uint64), np.zeros(0, np.int64), np.zeros(0, np.int64),
-                      np.zeros(0, np.bool_), np.zeros(0, np.int64))
+    return ActionRows(
+        np.zeros(0, np.int64),
+        np.zeros(0, np.uint64),
+        np.zeros(0, np.int64),
+        np.zeros(0, np.int64),
+        np.zeros(0, np.bool_),
+        np.zeros(0, np.int64),
+    )
 
 
 def _empty_episodes() -> EpisodeRows:
-    return EpisodeRows(np.zeros(0, object), np.zeros(0, np.uint64), np.zeros(0, np.int64), np.zeros(0, np.bool_),
-                       np.zeros(0, np.float32), np.zeros(0, np.int64), np.zeros(0, np.bool_), np.zeros(0, np.int64))
+    return EpisodeRows(
+        np.zeros(0, object),
+        np.zeros(0, np.uint64),
+        np.zeros(0, np.int64),
+        np.zeros(0, np.bool_),
+        np.zeros(0, np.float32),
+        np.zeros(0, np.int64),
+        np.zeros(0, np.bool_),
+        np.zeros(0, np.int64),
+    )
 
 
 def _concat(parts: Sequence[Any], empty: Any) -> Any:
@@ -396,7 +425,8 @@ class TeamBag:
                 key = (role, self.spec.type_of(robot).name if robot else "")
                 groups.setdefault(key, []).append(connection)
         observations: dict[str, ObservationRows] = {
-            t.name: _empty_observations(t.obs_size, t.n_actions) for t in self.spec.types}
+            t.name: _empty_observations(t.obs_size, t.n_actions) for t in self.spec.types
+        }
         actions: list[ActionRows] = []
         episodes = _empty_episodes()
         for (role, type_name), members in groups.items():
@@ -406,22 +436,33 @@ class TeamBag:
             topic = np.repeat(np.array([c.topic for c in members], dtype=object), sizes)
             robots = np.repeat(np.array([_topic_role(c.topic)[1] for c in members], dtype=object), sizes)
             timestamp = stamps[rows]
-            where = f"bag {str(self.path)!r}, topic {members[0].topic!r}" if len(members) == 1 else \
-                f"bag {str(self.path)!r}, topics {sorted({c.topic for c in members})!r}"
+            where = (
+                f"bag {str(self.path)!r}, topic {members[0].topic!r}"
+                if len(members) == 1
+                else f"bag {str(self.path)!r}, topics {sorted({c.topic for c in members})!r}"
+            )
             columns = decode_columns(self._typestore, members[0].msgtype, group_datas, where)
             if role == "observation":
                 agent_type = self.spec[type_name]
                 self._check_strings(topic, columns, "agent_id", robots)
                 self._check_strings(topic, columns, "agent_type", agent_type.name)
-                observation = self._matrix(topic, columns, "observation", agent_type.obs_size,
-                                           type_name=agent_type.name, rule="obs_size")
-                mask = self._matrix(topic, columns, "action_mask", agent_type.n_actions, type_name=agent_type.name,
-                                    rule="n_actions")
+                observation = self._matrix(
+                    topic, columns, "observation", agent_type.obs_size, type_name=agent_type.name, rule="obs_size"
+                )
+                mask = self._matrix(
+                    topic, columns, "action_mask", agent_type.n_actions, type_name=agent_type.name, rule="n_actions"
+                )
                 agent = np.repeat(np.array([agent_index[_topic_role(c.topic)[1]] for c in members], np.int64), sizes)
                 observations[type_name] = ObservationRows(
-                    agent, columns["episode_id"].astype(np.uint64), columns["step"].astype(np.int64),
-                    observation.astype(np.float32, copy=False), mask.astype(np.bool_, copy=False),
-                    columns["reward"].astype(np.float32), columns["terminated"], columns["truncated"], timestamp,
+                    agent,
+                    columns["episode_id"].astype(np.uint64),
+                    columns["step"].astype(np.int64),
+                    observation.astype(np.float32, copy=False),
+                    mask.astype(np.bool_, copy=False),
+                    columns["reward"].astype(np.float32),
+                    columns["terminated"],
+                    columns["truncated"],
+                    timestamp,
                 )
             elif role == "action":
                 agent_type = self.spec[type_name]
@@ -436,36 +477,52 @@ class TeamBag:
                         f"another team or scenario"
                     )
                 agent = np.repeat(np.array([agent_index[_topic_role(c.topic)[1]] for c in members], np.int64), sizes)
-                actions.append(ActionRows(
-                    agent, columns["episode_id"].astype(np.uint64), columns["step"].astype(np.int64), action,
-                    columns["fallback"], timestamp,
-                ))
+                actions.append(
+                    ActionRows(
+                        agent,
+                        columns["episode_id"].astype(np.uint64),
+                        columns["step"].astype(np.int64),
+                        action,
+                        columns["fallback"],
+                        timestamp,
+                    )
+                )
             else:
                 if self.scenario is not None:
                     self._check_strings(topic, columns, "scenario", self.scenario)
                 episodes = EpisodeRows(
-                    columns["scenario"], columns["episode_id"].astype(np.uint64), columns["length"].astype(np.int64),
-                    columns["won"], columns["episode_return"].astype(np.float32),
-                    columns["missing_actions"].astype(np.int64), columns["done"], timestamp,
+                    columns["scenario"],
+                    columns["episode_id"].astype(np.uint64),
+                    columns["length"].astype(np.int64),
+                    columns["won"],
+                    columns["episode_return"].astype(np.float32),
+                    columns["missing_actions"].astype(np.int64),
+                    columns["done"],
+                    timestamp,
                 )
         return Window(observations, _concat(actions, _empty_actions()), episodes, end_time, len(datas))
 
-    def _check_strings(self, topic: npt.NDArray[np.object_], columns: Columns, name: str,
-                       expected: str | npt.NDArray[np.object_]) -> None:
+    def _check_strings(
+        self, topic: npt.NDArray[np.object_], columns: Columns, name: str, expected: str | npt.NDArray[np.object_]
+    ) -> None:
         values = columns[name]
         bad = values != expected
         if np.any(bad):
             row = int(np.flatnonzero(bad)[0])
             wanted = expected if isinstance(expected, str) else expected[row]
-            hint = ("the bag is from another scenario; give a run trained on it (or name its scenario)"
-                    if name in ("scenario", "agent_type") else "the topic and the message disagree; the bag is damaged")
+            hint = (
+                "the bag is from another scenario; give a run trained on it (or name its scenario)"
+                if name in ("scenario", "agent_type")
+                else "the topic and the message disagree; the bag is damaged"
+            )
             raise BagContentError(
                 f"bag {str(self.path)!r}, topic {topic[row]!r}, field {name!r}: {values[row]!r} where {wanted!r} is "
                 f"expected; {hint}"
             )
 
-    def _matrix(self, topic: npt.NDArray[np.object_], columns: Columns, name: str, width: int, *, type_name: str,
-                rule: str) -> npt.NDArray[Any]:
+    def _matrix(
+        self, topic: npt.NDArray[np.object_], columns: Columns, name: str, width: int, *, type_name: str, rule: str
+    ) -> npt.NDArray[Any]:
         values = columns[name]
         if values.dtype == object:
             lengths = np.array([len(v) for v in values])

@@ -35,6 +35,7 @@ from stsr_ros.bags.writer import FlushingWriter
 
 __all__ = ["RepairReport", "repair_bag"]
 
+
 @dataclass
 class RepairReport:
     """What a repair recovered."""
@@ -156,9 +157,12 @@ def _scan_sqlite(path: Path) -> Iterator[tuple[_Channel, int, bytes]]:
         with Reader(path) as reader:
             channels = {
                 c.id: _Channel(
-                    c.topic, c.msgtype, "ros2msg" if c.msgdef.format == MessageDefinitionFormat.MSG else "ros2idl",
+                    c.topic,
+                    c.msgtype,
+                    "ros2msg" if c.msgdef.format == MessageDefinitionFormat.MSG else "ros2idl",
                     c.msgdef.data,
-                    tuple(c.ext.offered_qos_profiles) if isinstance(c.ext, ConnectionExtRosbag2) else ())
+                    tuple(c.ext.offered_qos_profiles) if isinstance(c.ext, ConnectionExtRosbag2) else (),
+                )
                 for c in reader.connections
             }
             for connection, timestamp, data in reader.messages():
@@ -206,7 +210,10 @@ def repair_bag(bag: Path | str) -> RepairReport:
                 connection = connections.get(channel)
                 if connection is None:
                     connection = writer.add_connection(
-                        channel.topic, channel.msgtype, msgdef=channel.msgdef, rihs01=_rihs01(channel) or "unknown",
+                        channel.topic,
+                        channel.msgtype,
+                        msgdef=channel.msgdef,
+                        rihs01=_rihs01(channel) or "unknown",
                         offered_qos_profiles=list(channel.qos),
                     )
                     connections[channel] = connection
@@ -222,8 +229,10 @@ def repair_bag(bag: Path | str) -> RepairReport:
         repaired = target / f"{bag.name}{storage_file.suffix}"
         report.damaged_copy = storage_file.with_name(storage_file.name + ".damaged")
         storage_file.replace(report.damaged_copy)
-        for leftover in (storage_file.with_name(storage_file.name + "-journal"),
-                         storage_file.with_name(storage_file.name + "-wal")):
+        for leftover in (
+            storage_file.with_name(storage_file.name + "-journal"),
+            storage_file.with_name(storage_file.name + "-wal"),
+        ):
             if leftover.exists():
                 leftover.unlink()
         repaired.replace(bag / repaired.name)
@@ -231,4 +240,3 @@ def repair_bag(bag: Path | str) -> RepairReport:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return report
-

@@ -124,15 +124,17 @@ class TransitionBuilder:
         self._emitted: dict[str, npt.NDArray[np.bool_]] = {t: np.zeros(0, np.bool_) for t in spec.type_names}
         self._actions: ActionRows | None = None
 
-    def _keys(self, agent: npt.NDArray[np.int64], episode_id: npt.NDArray[np.uint64],
-              step: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    def _keys(
+        self, agent: npt.NDArray[np.int64], episode_id: npt.NDArray[np.uint64], step: npt.NDArray[np.int64]
+    ) -> npt.NDArray[np.int64]:
         if len(step) and (int(step.max()) >= 1 << _STEP_BITS):
             raise BagContentError(
                 f"{self.where}, field 'step': {int(step.max())!r} is not below {1 << _STEP_BITS}; the bag is damaged"
             )
         unique, inverse = np.unique(episode_id, return_inverse=True)
-        dense = np.fromiter((self._episodes.setdefault(int(e), len(self._episodes)) for e in unique),
-                            dtype=np.int64, count=len(unique))
+        dense = np.fromiter(
+            (self._episodes.setdefault(int(e), len(self._episodes)) for e in unique), dtype=np.int64, count=len(unique)
+        )
         return (dense[inverse] << (_STEP_BITS + _AGENT_BITS)) | (step << _AGENT_BITS) | agent
 
     def add(self, window: Window) -> list[TransitionBatch]:
@@ -170,8 +172,11 @@ class TransitionBuilder:
         expired_observation_keys: list[npt.NDArray[np.int64]] = []
         for agent_type in self.spec.types:
             name = agent_type.name
-            parts = [p for p in (self._observations[name], window.observations[name] if window else None)
-                     if p is not None and len(p.step)]
+            parts = [
+                p
+                for p in (self._observations[name], window.observations[name] if window else None)
+                if p is not None and len(p.step)
+            ]
             emitted_parts = [self._emitted[name]]
             if window is not None and len(window.observations[name].step):
                 emitted_parts.append(np.zeros(len(window.observations[name].step), np.bool_))
@@ -193,12 +198,23 @@ class TransitionBuilder:
                 rows = np.flatnonzero(resolved)
                 following = next_index[rows]
                 assert actions is not None
-                batches.append(TransitionBatch(
-                    name, obs.agent[rows], obs.episode_id[rows], obs.step[rows], obs.observation[rows],
-                    obs.action_mask[rows], actions.action[action_index[rows]], obs.reward[following],
-                    obs.observation[following], obs.action_mask[following], obs.terminated[following],
-                    obs.truncated[following], team_actions[team_index[rows]],
-                ))
+                batches.append(
+                    TransitionBatch(
+                        name,
+                        obs.agent[rows],
+                        obs.episode_id[rows],
+                        obs.step[rows],
+                        obs.observation[rows],
+                        obs.action_mask[rows],
+                        actions.action[action_index[rows]],
+                        obs.reward[following],
+                        obs.observation[following],
+                        obs.action_mask[following],
+                        obs.terminated[following],
+                        obs.truncated[following],
+                        team_actions[team_index[rows]],
+                    )
+                )
                 emitted[rows] = True
                 self.stats.transitions[name] += len(rows)
 
@@ -223,8 +239,9 @@ class TransitionBuilder:
         return batches
 
 
-def _lookup(sorted_keys: npt.NDArray[np.int64], wanted: npt.NDArray[np.int64]) -> tuple[
-        npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
+def _lookup(
+    sorted_keys: npt.NDArray[np.int64], wanted: npt.NDArray[np.int64]
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
     """Index of each wanted key in ``sorted_keys`` and whether it is there."""
     if len(sorted_keys) == 0:
         return np.zeros(len(wanted), np.int64), np.zeros(len(wanted), np.bool_)
@@ -282,9 +299,15 @@ class TeamSteps:
 
     def take(self, rows: npt.NDArray[np.int64]) -> TeamSteps:
         return TeamSteps(
-            self.episode_id[rows], self.step[rows], {k: v[rows] for k, v in self.obs.items()},
-            {k: v[rows] for k, v in self.action_mask.items()}, {k: v[rows] for k, v in self.next_obs.items()},
-            self.actions[rows], self.reward[rows], self.terminated[rows], self.valid[rows],
+            self.episode_id[rows],
+            self.step[rows],
+            {k: v[rows] for k, v in self.obs.items()},
+            {k: v[rows] for k, v in self.action_mask.items()},
+            {k: v[rows] for k, v in self.next_obs.items()},
+            self.actions[rows],
+            self.reward[rows],
+            self.terminated[rows],
+            self.valid[rows],
         )
 
 

@@ -127,8 +127,9 @@ class TeamBagWriter:
     the deployment's: ``/<robot>/observation``, ``/<robot>/action``, ``/episode``.
     """
 
-    def __init__(self, path: Path | str, spec: TeamSpec, scenario: str, *, storage: str = "mcap",
-                 qos: Sequence[Qos] = ()) -> None:
+    def __init__(
+        self, path: Path | str, spec: TeamSpec, scenario: str, *, storage: str = "mcap", qos: Sequence[Qos] = ()
+    ) -> None:
         self.spec = spec
         self.scenario = scenario
         self.typestore = bag_schema.stsr_typestore()
@@ -138,11 +139,14 @@ class TeamBagWriter:
         self._action: dict[str, Connection] = {}
         for agent in spec.agent_names:
             self._observation[agent] = self.writer.add_connection(
-                f"/{agent}/observation", OBSERVATION_TYPE, typestore=self.typestore, offered_qos_profiles=qos)
+                f"/{agent}/observation", OBSERVATION_TYPE, typestore=self.typestore, offered_qos_profiles=qos
+            )
             self._action[agent] = self.writer.add_connection(
-                f"/{agent}/action", ACTION_TYPE, typestore=self.typestore, offered_qos_profiles=qos)
-        self._episode = self.writer.add_connection("/episode", EPISODE_TYPE, typestore=self.typestore,
-                                                   offered_qos_profiles=qos)
+                f"/{agent}/action", ACTION_TYPE, typestore=self.typestore, offered_qos_profiles=qos
+            )
+        self._episode = self.writer.add_connection(
+            "/episode", EPISODE_TYPE, typestore=self.typestore, offered_qos_profiles=qos
+        )
         types = self.typestore.types
         self._Observation = types[OBSERVATION_TYPE]
         self._Action = types[ACTION_TYPE]
@@ -153,12 +157,31 @@ class TeamBagWriter:
     def _header(self, time_ns: int) -> Any:
         return self._Header(self._Time(time_ns // 10**9, time_ns % 10**9), "")
 
-    def observation(self, time_ns: int, agent: str, *, episode_id: int, step: int, observation: npt.NDArray[np.float32],
-                    action_mask: npt.NDArray[np.bool_], reward: float, terminated: bool, truncated: bool) -> None:
+    def observation(
+        self,
+        time_ns: int,
+        agent: str,
+        *,
+        episode_id: int,
+        step: int,
+        observation: npt.NDArray[np.float32],
+        action_mask: npt.NDArray[np.bool_],
+        reward: float,
+        terminated: bool,
+        truncated: bool,
+    ) -> None:
         message = self._Observation(
-            self._header(time_ns), agent, self.spec.type_of(agent).name, episode_id, step,
-            np.asarray(observation, np.float32), np.asarray(action_mask, np.bool_), float(reward), bool(terminated),
-            bool(truncated))
+            self._header(time_ns),
+            agent,
+            self.spec.type_of(agent).name,
+            episode_id,
+            step,
+            np.asarray(observation, np.float32),
+            np.asarray(action_mask, np.bool_),
+            float(reward),
+            bool(terminated),
+            bool(truncated),
+        )
         self.writer.write(self._observation[agent], time_ns, self.typestore.serialize_cdr(message, OBSERVATION_TYPE))
 
     def action(
@@ -167,10 +190,27 @@ class TeamBagWriter:
         message = self._Action(self._header(time_ns), agent, episode_id, step, int(action), bool(fallback))
         self.writer.write(self._action[agent], time_ns, self.typestore.serialize_cdr(message, ACTION_TYPE))
 
-    def episode(self, time_ns: int, *, episode_id: int, length: int, won: bool, episode_return: float,
-                missing_actions: int, done: bool) -> None:
-        message = self._Episode(self._header(time_ns), self.scenario, episode_id, length, bool(won),
-                                float(episode_return), missing_actions, bool(done))
+    def episode(
+        self,
+        time_ns: int,
+        *,
+        episode_id: int,
+        length: int,
+        won: bool,
+        episode_return: float,
+        missing_actions: int,
+        done: bool,
+    ) -> None:
+        message = self._Episode(
+            self._header(time_ns),
+            self.scenario,
+            episode_id,
+            length,
+            bool(won),
+            float(episode_return),
+            missing_actions,
+            bool(done),
+        )
         self.writer.write(self._episode, time_ns, self.typestore.serialize_cdr(message, EPISODE_TYPE))
 
     def close(self) -> None:

@@ -145,6 +145,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DdsProfileError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    print(f"wrote {path}; run nodes with {PROFILES_FILE_VARIABLES[0]}={path.resolve()} "
-          "ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT")
+    print(
+        f"wrote {path}; run nodes with {PROFILES_FILE_VARIABLES[0]}={path.resolve()} "
+        "ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT"
+    )
     return 0

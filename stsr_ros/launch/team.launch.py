@@ -54,8 +54,10 @@ ARGUMENTS = {
     "with_sim": ("false", "also run the simulator node"),
     "with_recorder": ("", "also record the team into this bag directory"),
     # The simulator's own parameters, with its defaults and meaning (stsr_ros/sim_parameters.py).
-    **{name: (str(sim_parameter(name).default), f"simulator: {sim_parameter(name).description}")
-       for name in LAUNCHER_PASSES},
+    **{
+        name: (str(sim_parameter(name).default), f"simulator: {sim_parameter(name).description}")
+        for name in LAUNCHER_PASSES
+    },
 }
 
 

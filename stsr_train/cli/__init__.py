@@ -43,9 +43,13 @@ def _command(module_name: str) -> Any:
 
 
 def _usage() -> str:
-    lines = ["usage: python -m stsr_train [SUBCOMMAND] [ARGS...]", "",
-             "With no subcommand: train STSR on the default scenario with its preset, evaluate, export.", "",
-             "subcommands:"]  # fmt: skip
+    lines = [
+        "usage: python -m stsr_train [SUBCOMMAND] [ARGS...]",
+        "",
+        "With no subcommand: train STSR on the default scenario with its preset, evaluate, export.",
+        "",
+        "subcommands:",
+    ]
     width = max(len(n) for n in SUBCOMMANDS)
     lines += [f"  {name.ljust(width)}  {text}" for name, (_, text) in SUBCOMMANDS.items()]
     lines += ["", "`python -m stsr_train SUBCOMMAND --help` for its arguments."]
@@ -69,6 +73,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted; `python -m stsr_train train` with the same --run-dir resumes from the last checkpoint",
-              file=sys.stderr)  # fmt: skip
+        print(
+            "interrupted; `python -m stsr_train train` with the same --run-dir resumes from the last checkpoint",
+            file=sys.stderr,
+        )
         return 130

@@ -156,8 +156,9 @@ class Subcommand(Generic[A]):
                 metavar = f.name.upper().rstrip("S") if _is_list(kwargs) else f.name.upper()
                 positional_kwargs = {k: v for k, v in kwargs.items() if k != "metavar"}
                 positional_kwargs.setdefault("nargs", "?")
-                group.add_argument(f"{dest}.positional", metavar=metavar, default=None, help=help_text,
-                                   **positional_kwargs)  # fmt: skip
+                group.add_argument(
+                    f"{dest}.positional", metavar=metavar, default=None, help=help_text, **positional_kwargs
+                )
                 help_text = f"the same as {metavar}, as a flag"
             group.add_argument(*flags, dest=dest, default=argparse.SUPPRESS, help=help_text, **kwargs)
 
@@ -234,8 +235,10 @@ def _dataclass_path(cls: type[Any], dotted: str) -> list[str]:
 
 
 def _as_dict(instance: Any) -> dict[str, Any]:
-    return {f.name: _as_dict(v) if dataclasses.is_dataclass(v := getattr(instance, f.name)) else v
-            for f in dataclasses.fields(instance)}  # fmt: skip
+    return {
+        f.name: _as_dict(v) if dataclasses.is_dataclass(v := getattr(instance, f.name)) else v
+        for f in dataclasses.fields(instance)
+    }
 
 
 def _from_dict(cls: type[A], data: dict[str, Any]) -> A:

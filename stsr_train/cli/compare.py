@@ -253,4 +253,3 @@ COMMAND = Subcommand(
     run=compare,
     description="Run a grid of training runs (skipping complete ones), aggregate them and write a results page.",
 )
-

@@ -43,8 +43,13 @@ def evaluate(args: EvalArgs) -> int:
     if args.episodes <= 0:
         raise StsrTrainError(f"--episodes={args.episodes!r} must be positive")
     result = evaluate_run(
-        args.run_dir, scenario=args.scenario, episodes=args.episodes, seed=args.seed, step=args.step,
-        trust_run=args.trust_run, device=args.device,
+        args.run_dir,
+        scenario=args.scenario,
+        episodes=args.episodes,
+        seed=args.seed,
+        step=args.step,
+        trust_run=args.trust_run,
+        device=args.device,
     )
     name = str(result["scenario"]).replace(":", "_").replace("/", "_")
     out = args.out or args.run_dir / f"eval_{name}.json"

@@ -27,8 +27,12 @@ def export(args: ExportArgs) -> int:
 
     out = export_run(args.run_dir, args.out, step=args.step)
     manifest = ExportManifest.read(out)
-    summary = {"export": str(out), "step": manifest.source_step, "model_version": manifest.source_model_version,
-               "types": list(manifest.type_names)}  # fmt: skip
+    summary = {
+        "export": str(out),
+        "step": manifest.source_step,
+        "model_version": manifest.source_model_version,
+        "types": list(manifest.type_names),
+    }
     print(json.dumps(summary))
     return 0
 

@@ -43,8 +43,10 @@ def train(args: TrainArgs) -> int:
     final = result.final_eval
     print(f"run directory: {result.run_dir}")
     if result.already_finished:
-        print(f"already finished: trained {result.env_steps} env steps, budget_steps={args.config.budget_steps}; "
-              "nothing was trained and no file was changed (a larger --budget-steps extends the run)")  # fmt: skip
+        print(
+            f"already finished: trained {result.env_steps} env steps, budget_steps={args.config.budget_steps}; "
+            "nothing was trained and no file was changed (a larger --budget-steps extends the run)"
+        )
     print(
         f"final greedy evaluation at {result.env_steps} env steps: win rate {final.win_rate:.3f}, "
         f"return {final.mean_return:.2f} over {final.episodes} episodes (seeds {final.seeds[0]}..{final.seeds[-1]})"

@@ -65,8 +65,10 @@ def make_env(name_or_import_path: str, num_worlds: int, env_kwargs: Mapping[str,
     try:
         return SkirmishCore(name_or_import_path, num_worlds, **kwargs)  # implements TeamEnv
     except SimError as error:
-        raise EnvAdapterError(f"{name_or_import_path!r} is not a skirmish scenario ({error}); give a scenario name, "
-                              "a .json path or 'package.module:factory' for a PettingZoo env") from error  # fmt: skip
+        raise EnvAdapterError(
+            f"{name_or_import_path!r} is not a skirmish scenario ({error}); give a scenario name, "
+            "a .json path or 'package.module:factory' for a PettingZoo env"
+        ) from error
 
 
 def _team_env(factory_path: str, num_worlds: int, kwargs: Mapping[str, Any]) -> object:
@@ -76,8 +78,10 @@ def _team_env(factory_path: str, num_worlds: int, kwargs: Mapping[str, Any]) -> 
     except TypeError as error:
         if "num_worlds" not in str(error):
             raise
-        raise EnvAdapterError(f"{factory_path!r} with builds='team_env' is called as factory(num_worlds=B, **kwargs) "
-                              f"and must take num_worlds ({error})") from error  # fmt: skip
+        raise EnvAdapterError(
+            f"{factory_path!r} with builds='team_env' is called as factory(num_worlds=B, **kwargs) "
+            f"and must take num_worlds ({error})"
+        ) from error
 
 
 def check_team_env(env: object, source: str) -> TeamEnv:

@@ -60,8 +60,10 @@ def import_factory(factory_path: str) -> Callable[..., Any]:
     try:
         factory = getattr(importlib.import_module(module_name), attribute)
     except (ImportError, AttributeError) as error:
-        raise EnvAdapterError(f"factory_path={factory_path!r}: cannot import {attribute!r} from {module_name!r} "
-                              f"({error}); check the module and the name") from error  # fmt: skip
+        raise EnvAdapterError(
+            f"factory_path={factory_path!r}: cannot import {attribute!r} from {module_name!r} "
+            f"({error}); check the module and the name"
+        ) from error
     if not callable(factory):
         raise EnvAdapterError(f"factory_path={factory_path!r} names {type(factory).__name__}, not a callable")
     return factory  # type: ignore[no-any-return]
@@ -110,12 +112,15 @@ def _space_sizes(env: Any, agent: str) -> tuple[int, int, bool]:
     inner = obs_space["observation"] if is_dict else obs_space
     shape = getattr(inner, "shape", None)
     if shape is None or len(shape) != 1:
-        raise EnvAdapterError(f"agent {agent!r}: observation space {inner!r} is not a flat Box; give a flat vector "
-                              "observation (wrap the env with a flattening wrapper)")  # fmt: skip
+        raise EnvAdapterError(
+            f"agent {agent!r}: observation space {inner!r} is not a flat Box; give a flat vector "
+            "observation (wrap the env with a flattening wrapper)"
+        )
     n = getattr(act_space, "n", None)
     if n is None:
-        raise EnvAdapterError(f"agent {agent!r}: action space {act_space!r} is not Discrete; the trainer needs "
-                              "discrete actions")  # fmt: skip
+        raise EnvAdapterError(
+            f"agent {agent!r}: action space {act_space!r} is not Discrete; the trainer needs discrete actions"
+        )
     return int(shape[0]), int(n), bool(is_dict)
 
 
@@ -159,12 +164,15 @@ class PettingZooBatch:
             sizes = {a: _space_sizes(first, a) for a in members}
             distinct = {s[:2] for s in sizes.values()}
             if len(distinct) > 1:
-                raise EnvAdapterError(f"agents of type {name!r} differ in (observation size, actions): {sizes!r}; "
-                                      "put agents with different sizes in different types")  # fmt: skip
+                raise EnvAdapterError(
+                    f"agents of type {name!r} differ in (observation size, actions): {sizes!r}; "
+                    "put agents with different sizes in different types"
+                )
             self._sizes[name] = sizes[members[0]]
             obs_size, n_actions, _ = self._sizes[name]
-            type_specs.append(AgentTypeSpec(name, tuple(members), obs_size, n_actions,
-                                            tuple(f"action_{i}" for i in range(n_actions))))  # fmt: skip
+            type_specs.append(
+                AgentTypeSpec(name, tuple(members), obs_size, n_actions, tuple(f"action_{i}" for i in range(n_actions)))
+            )
         self._state_from_env = self._state_source(first, state) == "env"
         state_size = (
             int(np.asarray(first.state()).size)
@@ -225,8 +233,10 @@ class PettingZooBatch:
             unknown = sorted(set(mapped) - set(agents))
             missing = [a for a in agents if a not in mapped]
             if unknown or missing or len(mapped) != len(set(mapped)):
-                raise EnvAdapterError(f"agent_types={dict(agent_types)!r} must map every agent of {agents!r} to "
-                                      f"exactly one type (unknown: {unknown!r}, unmapped: {missing!r})")  # fmt: skip
+                raise EnvAdapterError(
+                    f"agent_types={dict(agent_types)!r} must map every agent of {agents!r} to "
+                    f"exactly one type (unknown: {unknown!r}, unmapped: {missing!r})"
+                )
             return {name: list(members) for name, members in agent_types.items()}
         types: dict[str, list[str]] = {}
         untyped = []
@@ -237,9 +247,11 @@ class PettingZooBatch:
             else:
                 types.setdefault(name, []).append(agent)
         if untyped:
-            raise EnvAdapterError(f"{source!r}: agents {untyped!r} have no type prefix ('<type>_<n>'); give "
-                                  "agent_types={'<type>': ['<agent>', ...], ...} mapping every agent of "
-                                  f"{agents!r} to a type")  # fmt: skip
+            raise EnvAdapterError(
+                f"{source!r}: agents {untyped!r} have no type prefix ('<type>_<n>'); give "
+                "agent_types={'<type>': ['<agent>', ...], ...} mapping every agent of "
+                f"{agents!r} to a type"
+            )
         return types
 
     def _build(self, factory: Callable[..., Any], kwargs: dict[str, Any], builds: str, source: str) -> list[Any]:
@@ -250,11 +262,15 @@ class PettingZooBatch:
         try:
             envs = call_factory(factory, source, kwargs, num_worlds=self.num_worlds)
         except TypeError as error:
-            raise EnvAdapterError(f"{source!r} with builds='worlds' is called as factory(num_worlds=B, **kwargs) "
-                                  f"and must take num_worlds ({error})") from error  # fmt: skip
+            raise EnvAdapterError(
+                f"{source!r} with builds='worlds' is called as factory(num_worlds=B, **kwargs) "
+                f"and must take num_worlds ({error})"
+            ) from error
         if not isinstance(envs, Sequence) or len(envs) != self.num_worlds:
-            raise EnvAdapterError(f"{source!r} with builds='worlds' must return a sequence of num_worlds="
-                                  f"{self.num_worlds} ParallelEnvs; it returned {type(envs).__name__}")  # fmt: skip
+            raise EnvAdapterError(
+                f"{source!r} with builds='worlds' must return a sequence of num_worlds="
+                f"{self.num_worlds} ParallelEnvs; it returned {type(envs).__name__}"
+            )
         return list(envs)
 
     def _state_source(self, env: Any, mode: str) -> str:
@@ -276,8 +292,11 @@ class PettingZooBatch:
 
     @staticmethod
     def _episode_limit(env: Any, kwargs: Mapping[str, Any]) -> int:
-        for value in (kwargs.get("max_cycles"), getattr(env, "max_cycles", None),
-                      getattr(getattr(env, "unwrapped", None), "max_cycles", None)):  # fmt: skip
+        for value in (
+            kwargs.get("max_cycles"),
+            getattr(env, "max_cycles", None),
+            getattr(getattr(env, "unwrapped", None), "max_cycles", None),
+        ):
             if isinstance(value, int) and value > 0:
                 return value
         raise EnvAdapterError(
@@ -318,8 +337,9 @@ class PettingZooBatch:
         given = {}
         for t in self.spec.types:
             if t.name not in actions:
-                raise EnvAdapterError(f"actions lack type {t.name!r}; give int arrays (B, n_agents) for "
-                                      f"{self.spec.type_names!r}")  # fmt: skip
+                raise EnvAdapterError(
+                    f"actions lack type {t.name!r}; give int arrays (B, n_agents) for {self.spec.type_names!r}"
+                )
             array = np.asarray(actions[t.name])
             if array.shape != (B, t.n_agents):
                 raise EnvAdapterError(f"actions[{t.name!r}] has shape {array.shape}; give {(B, t.n_agents)}")

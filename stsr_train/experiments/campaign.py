@@ -55,15 +55,37 @@ METRICS_SUMMARY = "metrics_summary.csv"
 """A few columns and at most ``SUMMARY_ROWS`` rows of the run's metrics.csv (a few kB, where the whole is ~100 kB)."""
 SUMMARY_ROWS = 50
 SUMMARY_COLUMNS = (
-    "env_step", "episodes", "updates", "wall_s", "steps_per_s", "epsilon", "train_win_rate", "train_return",
-    "td_loss", "grad_norm", "q_tot_mean", "return_mean", "reward_scale", "intrinsic_ratio", "q_warning",
-)  # fmt: skip
+    "env_step",
+    "episodes",
+    "updates",
+    "wall_s",
+    "steps_per_s",
+    "epsilon",
+    "train_win_rate",
+    "train_return",
+    "td_loss",
+    "grad_norm",
+    "q_tot_mean",
+    "return_mean",
+    "reward_scale",
+    "intrinsic_ratio",
+    "q_warning",
+)
 TRAIN_ARTEFACTS = ("config.json", "eval.csv", "final_eval.json")
 """Files of a training run's directory copied as they are."""
 PER_RUN_KEYS = frozenset(
-    {"scenario", "method", "ablations", "seed", "budget_steps", "run_dir", "eval_interval_steps", "eval_episodes",
-     "progress"}
-)  # fmt: skip
+    {
+        "scenario",
+        "method",
+        "ablations",
+        "seed",
+        "budget_steps",
+        "run_dir",
+        "eval_interval_steps",
+        "eval_episodes",
+        "progress",
+    }
+)
 """Config keys that say which run it is (and where it writes), not how it learns; the rest is declared."""
 
 
@@ -200,9 +222,7 @@ def eta_seconds(
         raise CompareError(f"workers={workers!r}; give at least 1")
 
     def rate(scenario: str | None, variant: str | None) -> float | None:
-        chosen = [
-            f for f in finished if f[3] > 0 and scenario in (None, f[0]) and variant in (None, f[1])
-        ]
+        chosen = [f for f in finished if f[3] > 0 and scenario in (None, f[0]) and variant in (None, f[1])]
         seconds = sum(f[3] for f in chosen)
         return sum(f[2] for f in chosen) / seconds if seconds > 0 else None
 
@@ -352,15 +372,15 @@ def flat_hyperparameters(config: TrainConfig) -> dict[str, Any]:
 
 def _same(declared: Any, resolved: Any) -> bool:
     if isinstance(declared, float) or isinstance(resolved, float):
-        return isinstance(declared, int | float) and isinstance(resolved, int | float) and math.isclose(
-            declared, resolved, rel_tol=1e-12
+        return (
+            isinstance(declared, int | float)
+            and isinstance(resolved, int | float)
+            and math.isclose(declared, resolved, rel_tol=1e-12)
         )
     return bool(declared == resolved)
 
 
-def check_hyperparameters(
-    grid: GridSpec, jobs: Sequence[Job], resolve: Callable[[Sequence[str]], TrainConfig]
-) -> None:
+def check_hyperparameters(grid: GridSpec, jobs: Sequence[Job], resolve: Callable[[Sequence[str]], TrainConfig]) -> None:
     """Refuse a campaign whose runs would not train with the declared hyperparameters.
 
     ``resolve(train_args)`` is the trainer's own reading of a command line (``stsr_train.cli.train``). A changed

@@ -51,7 +51,6 @@ A campaign also writes one into the job's artefact folder, last, once the compac
 _NAME = re.compile(r"^[A-Za-z0-9_.]+$")
 
 
-
 @dataclass(frozen=True)
 class Variant:
     """One line of a comparison: a trainer method, optionally with one STSR ablation switch turned on."""

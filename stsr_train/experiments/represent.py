@@ -92,8 +92,9 @@ def represent_run(
             "branch; the representation plot needs an STSR run (--method stsr)"
         )
     env = make_env(scenario, episodes, run.config.env_kwargs)
-    result = run_episodes(env, run.learner.agent, [run.config.eval_seed + k for k in range(episodes)], 0.0,
-                          np.random.default_rng(seed))  # fmt: skip
+    result = run_episodes(
+        env, run.learner.agent, [run.config.eval_seed + k for k in range(episodes)], 0.0, np.random.default_rng(seed)
+    )
     batch = EpisodeBatch.from_arrays(result.episodes)
     spec = run.spec
     with torch.no_grad():
@@ -132,15 +133,21 @@ def represent_run(
 def _spread(points: F64, labels: npt.NDArray[np.int64]) -> float:
     """Mean distance to the type's centroid over the overall RMS distance to the mean (lower = denser)."""
     overall = np.sqrt(((points - points.mean(axis=0)) ** 2).sum(axis=1).mean()) + 1e-12
-    within = [np.linalg.norm(points[labels == k] - points[labels == k].mean(axis=0), axis=1).mean()
-              for k in np.unique(labels)]  # fmt: skip
+    within = [
+        np.linalg.norm(points[labels == k] - points[labels == k].mean(axis=0), axis=1).mean() for k in np.unique(labels)
+    ]
     return float(np.mean(within) / overall)
 
 
 def _plot(
-    rl_2d: F64, predictor_2d: F64, labels: npt.NDArray[np.int64], names: list[str], *, report: RepresentationReport,
+    rl_2d: F64,
+    predictor_2d: F64,
+    labels: npt.NDArray[np.int64],
+    names: list[str],
+    *,
+    report: RepresentationReport,
     png: Path,
-) -> None:  # fmt: skip
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")

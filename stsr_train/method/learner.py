@@ -364,8 +364,12 @@ class Learner:
                 "mean |Q_tot|=%.4g and mean |observed discounted return|=%.4g differ by %.1fx (> learner.q_check_ratio="
                 "%r) at env step %d: the value estimates are off the return scale; check the reward scale "
                 "(normalization.scale_reward), learner.lr and the intrinsic coefficients (warned once per run)",
-                q_abs, return_abs, ratio, cfg.q_check_ratio, env_step,
-            )  # fmt: skip
+                q_abs,
+                return_abs,
+                ratio,
+                cfg.q_check_ratio,
+                env_step,
+            )
         return {
             "q_tot_mean": float((q_taken * filled).sum() / (played * q_taken.shape[-1])),
             "return_mean": float((observed * filled).sum() / played),

@@ -204,8 +204,9 @@ class AgentNetwork(nn.Module):
         adapter = typing.cast(TypeAdapter, self.adapters[group.name])
         if len(group.segments) == 1 and not group.agent_id_size:
             seg = group.segments[0]
-            embedding: torch.Tensor = adapter(obs[seg.type_name][:, :, seg.start : seg.stop],
-                                              last_action[seg.type_name][:, :, seg.start : seg.stop])  # fmt: skip
+            embedding: torch.Tensor = adapter(
+                obs[seg.type_name][:, :, seg.start : seg.stop], last_action[seg.type_name][:, :, seg.start : seg.stop]
+            )
             return embedding
         obs_weight, action_weight = adapter.obs_embed.weight, adapter.action_embed.weight
         parts = []
@@ -213,8 +214,10 @@ class AgentNetwork(nn.Module):
             agent_type = self.spec[seg.type_name]
             o = obs[seg.type_name][:, :, seg.start : seg.stop]
             a = last_action[seg.type_name][:, :, seg.start : seg.stop]
-            parts.append(F.linear(o, obs_weight[:, : agent_type.obs_size])
-                         + F.linear(a, action_weight[:, : agent_type.n_actions]))  # fmt: skip
+            parts.append(
+                F.linear(o, obs_weight[:, : agent_type.obs_size])
+                + F.linear(a, action_weight[:, : agent_type.n_actions])
+            )
         x = parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)
         bias: torch.Tensor = adapter.obs_embed.bias
         if group.agent_id_size:

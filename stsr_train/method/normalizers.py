@@ -98,8 +98,13 @@ class RewardScaler:
         return self.abs_reward_sum / self.abs_count / self.scale
 
     def state(self) -> dict[str, float]:
-        return {"count": self.count, "mean": self.mean, "m2": self.m2, "abs_count": self.abs_count,
-                "abs_reward_sum": self.abs_reward_sum}  # fmt: skip
+        return {
+            "count": self.count,
+            "mean": self.mean,
+            "m2": self.m2,
+            "abs_count": self.abs_count,
+            "abs_reward_sum": self.abs_reward_sum,
+        }
 
     def load_state(self, state: dict[str, float]) -> None:
         self.count, self.mean, self.m2 = float(state["count"]), float(state["mean"]), float(state["m2"])

@@ -28,7 +28,6 @@ from stsr_train.errors import BagReportError
 __all__ = ["BagReport", "BagReportError", "report_bags"]
 
 
-
 @dataclass
 class EpisodeResult:
     bag: str
@@ -96,13 +95,19 @@ def report_bags(bags: Sequence[Path], spec: TeamSpec, scenario: str | None) -> B
                     seen.add(episode_id)
                     if episodes.done[row]:
                         finals[episode_id] = EpisodeResult(
-                            str(path), episode_id, bool(episodes.won[row]), float(episodes.episode_return[row]),
-                            int(episodes.length[row]), int(episodes.missing_actions[row]))  # fmt: skip
+                            str(path),
+                            episode_id,
+                            bool(episodes.won[row]),
+                            float(episodes.episode_return[row]),
+                            int(episodes.length[row]),
+                            int(episodes.missing_actions[row]),
+                        )
                 for type_index, t in enumerate(spec.types):
                     chosen = window.actions.action[type_of_index[window.actions.agent] == type_index]
                     counts = np.bincount(chosen, minlength=t.n_actions)
-                    report.action_counts[t.name] = [a + int(b) for a, b in zip(report.action_counts[t.name], counts,
-                                                                                 strict=True)]  # fmt: skip
+                    report.action_counts[t.name] = [
+                        a + int(b) for a, b in zip(report.action_counts[t.name], counts, strict=True)
+                    ]
                     fallback = window.actions.fallback[type_of_index[window.actions.agent] == type_index]
                     report.fallbacks[t.name] += int(fallback.sum())
                 seen.update(int(e) for e in np.unique(window.actions.episode_id))

@@ -46,8 +46,6 @@ from stsr_train.running.run_dir import VERSIONS, latest_model_version
 __all__ = ["RetrainConfig", "RetrainError", "RetrainResult", "retrain_model"]
 
 
-
-
 @dataclass
 class RetrainConfig:
     """What ``retrain-model`` does; defaults in code, one docstring per field."""
@@ -97,8 +95,10 @@ def _load_run(run: Path) -> tuple[TrainConfig, TeamSpec, Path]:
     config = load_config(run / "config.json")
     spec = load_spec(run / "spec.json")
     if not config.uses_forward_model:
-        raise RetrainError(f"run {str(run)!r} trained method={config.method!r}, which has no forward model to retrain; "
-                           f"give an STSR run")  # fmt: skip
+        raise RetrainError(
+            f"run {str(run)!r} trained method={config.method!r}, which has no forward model to retrain; "
+            f"give an STSR run"
+        )
     base: Path | None = latest_model_version(run) or latest_checkpoint(run / "checkpoints")
     if base is None:
         raise RetrainError(f"run {str(run)!r} has no checkpoint yet (checkpoints/{LATEST}); train it first")
@@ -107,8 +107,9 @@ def _load_run(run: Path) -> tuple[TrainConfig, TeamSpec, Path]:
 
 def _in_holdout(bag: Path, episode_id: npt.NDArray[np.uint64], fraction: float) -> npt.NDArray[np.bool_]:
     unique, inverse = np.unique(episode_id, return_inverse=True)
-    held = np.array([zlib.crc32(f"{bag.name}:{int(e)}".encode()) % 10_000 < fraction * 10_000 for e in unique],
-                    dtype=np.bool_)  # fmt: skip
+    held = np.array(
+        [zlib.crc32(f"{bag.name}:{int(e)}".encode()) % 10_000 < fraction * 10_000 for e in unique], dtype=np.bool_
+    )
     return held[inverse.reshape(-1)]
 
 
@@ -133,12 +134,15 @@ def _to_transitions(spec: TeamSpec, steps: TeamSteps) -> Transitions:
 def _concat_steps(parts: list[TeamSteps]) -> TeamSteps:
     first = parts[0]
     return TeamSteps(
-        np.concatenate([p.episode_id for p in parts]), np.concatenate([p.step for p in parts]),
+        np.concatenate([p.episode_id for p in parts]),
+        np.concatenate([p.step for p in parts]),
         {k: np.concatenate([p.obs[k] for p in parts]) for k in first.obs},
         {k: np.concatenate([p.action_mask[k] for p in parts]) for k in first.action_mask},
         {k: np.concatenate([p.next_obs[k] for p in parts]) for k in first.next_obs},
-        np.concatenate([p.actions for p in parts]), np.concatenate([p.reward for p in parts]),
-        np.concatenate([p.terminated for p in parts]), np.concatenate([p.valid for p in parts]),
+        np.concatenate([p.actions for p in parts]),
+        np.concatenate([p.reward for p in parts]),
+        np.concatenate([p.terminated for p in parts]),
+        np.concatenate([p.valid for p in parts]),
     )
 
 
@@ -221,11 +225,15 @@ def retrain_model(config: RetrainConfig) -> RetrainResult:
         pass
     error_before, holdout_steps = _holdout_error(model, spec, data)
     if stats.total_transitions == 0:
-        raise RetrainError(f"bags {[str(b) for b in config.bags]!r} hold no complete transition "
-                           f"(dropped: {stats.dropped!r}); record with the team's action topics")  # fmt: skip
+        raise RetrainError(
+            f"bags {[str(b) for b in config.bags]!r} hold no complete transition "
+            f"(dropped: {stats.dropped!r}); record with the team's action topics"
+        )
     if holdout_steps == 0:
-        raise RetrainError(f"no episode fell into the held-out part (holdout={config.holdout}); record more episodes "
-                           f"or raise --holdout")  # fmt: skip
+        raise RetrainError(
+            f"no episode fell into the held-out part (holdout={config.holdout}); record more episodes "
+            f"or raise --holdout"
+        )
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr or train_config.forward_model.lr)
     train_steps = 0
     for epoch in range(config.epochs):
@@ -242,21 +250,27 @@ def retrain_model(config: RetrainConfig) -> RetrainResult:
         raise RetrainError(f"the held-out error after retraining is {error_after!r}; lower --lr. Nothing was written")
     if config.representation == "sync":
         learner.initialise_from_forward_model()
-    version_dir = _write_version(run, base, learner, {
-        "base": str(base.relative_to(run)),
-        "bags": [str(b) for b in config.bags],
-        "scenario": scenario,
-        "holdout": config.holdout,
-        "epochs": config.epochs,
-        "representation": config.representation,
-        "error_before": error_before,
-        "error_after": error_after,
-        "train_team_steps": train_steps,
-        "holdout_team_steps": holdout_steps,
-        "transitions": stats.as_dict(),
-    })
-    return RetrainResult(version_dir, str(base.relative_to(run)), train_steps, holdout_steps, error_before,
-                         error_after, stats.as_dict())
+    version_dir = _write_version(
+        run,
+        base,
+        learner,
+        {
+            "base": str(base.relative_to(run)),
+            "bags": [str(b) for b in config.bags],
+            "scenario": scenario,
+            "holdout": config.holdout,
+            "epochs": config.epochs,
+            "representation": config.representation,
+            "error_before": error_before,
+            "error_after": error_after,
+            "train_team_steps": train_steps,
+            "holdout_team_steps": holdout_steps,
+            "transitions": stats.as_dict(),
+        },
+    )
+    return RetrainResult(
+        version_dir, str(base.relative_to(run)), train_steps, holdout_steps, error_before, error_after, stats.as_dict()
+    )
 
 
 def _write_version(run: Path, base: Path, learner: Learner, record: dict[str, Any]) -> Path:

@@ -68,8 +68,10 @@ def latest_model_version(run: Path) -> Path | None:
         return None
     directory: Path = run / VERSIONS / str(json.loads(pointer.read_text())["dir"])
     if not (directory / WEIGHTS).exists():
-        raise RetrainError(f"{pointer} names {directory.name!r}, which lacks {WEIGHTS}; delete {pointer} to fall back "
-                           f"to the latest checkpoint")  # fmt: skip
+        raise RetrainError(
+            f"{pointer} names {directory.name!r}, which lacks {WEIGHTS}; delete {pointer} to fall back "
+            f"to the latest checkpoint"
+        )
     return directory
 
 

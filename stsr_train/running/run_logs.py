@@ -10,11 +10,31 @@ from pathlib import Path
 __all__ = ["EVAL_COLUMNS", "TRAIN_COLUMNS", "CsvLog", "plot_learning_curves", "read_csv"]
 
 TRAIN_COLUMNS = (
-    "env_step", "episodes", "updates", "wall_s", "steps_per_s", "epsilon", "train_win_rate", "train_return",
-    "td_loss", "grad_norm", "q_taken_mean", "target_mean", "reward_total_mean", "forward_model_loss", "r_e", "r_d",
-    "coef_e", "coef_d", "reward_scale", "intrinsic_ratio", "q_tot_mean", "return_mean", "q_return_ratio",
+    "env_step",
+    "episodes",
+    "updates",
+    "wall_s",
+    "steps_per_s",
+    "epsilon",
+    "train_win_rate",
+    "train_return",
+    "td_loss",
+    "grad_norm",
+    "q_taken_mean",
+    "target_mean",
+    "reward_total_mean",
+    "forward_model_loss",
+    "r_e",
+    "r_d",
+    "coef_e",
+    "coef_d",
+    "reward_scale",
+    "intrinsic_ratio",
+    "q_tot_mean",
+    "return_mean",
+    "q_return_ratio",
     "q_warning",
-)  # fmt: skip
+)
 EVAL_COLUMNS = ("env_step", "episodes", "wall_s", "test_win_rate", "test_return", "test_episodes", "eval_seed")
 
 

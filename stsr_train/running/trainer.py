@@ -272,9 +272,17 @@ def _window(progress: _Progress, key: str, value: float) -> None:
 
 
 def _evaluate_and_log(
-    config: TrainConfig, eval_env: TeamEnv, learner: Learner, seeds: list[int], progress: _Progress, *,
-    log: CsvLog, writer: Any, started: float, bar: Any,
-) -> EvalResult:  # fmt: skip
+    config: TrainConfig,
+    eval_env: TeamEnv,
+    learner: Learner,
+    seeds: list[int],
+    progress: _Progress,
+    *,
+    log: CsvLog,
+    writer: Any,
+    started: float,
+    bar: Any,
+) -> EvalResult:
     result = evaluate(eval_env, learner, seeds)
     progress.last_test_win_rate = result.win_rate
     progress.next_eval = progress.env_step + config.eval_interval_steps
@@ -300,9 +308,13 @@ def _log_train(
 ) -> None:
     wall = time.perf_counter() - started
     row: dict[str, float | int | str] = {
-        "env_step": progress.env_step, "episodes": progress.episodes, "updates": learner.updates,
-        "wall_s": wall, "steps_per_s": progress.env_step / max(wall, 1e-9), "epsilon": epsilon,
-    }  # fmt: skip
+        "env_step": progress.env_step,
+        "episodes": progress.episodes,
+        "updates": learner.updates,
+        "wall_s": wall,
+        "steps_per_s": progress.env_step / max(wall, 1e-9),
+        "epsilon": epsilon,
+    }
     for key, values in progress.window.items():
         row[key] = float(np.mean(values))
         writer.add_scalar(f"train/{key}", row[key], progress.env_step)
@@ -313,9 +325,15 @@ def _log_train(
 
 
 def _checkpoint(
-    saver: CheckpointWriter, run_dir: Path, learner: Learner, progress: _Progress, rng: np.random.Generator, *,
-    started: float, buffer: EpisodeBuffer | None,
-) -> None:  # fmt: skip
+    saver: CheckpointWriter,
+    run_dir: Path,
+    learner: Learner,
+    progress: _Progress,
+    rng: np.random.Generator,
+    *,
+    started: float,
+    buffer: EpisodeBuffer | None,
+) -> None:
     progress.wall_s = time.perf_counter() - started
     progress.next_checkpoint = progress.env_step + learner.config.checkpoint_interval_steps
     state = {
@@ -339,9 +357,12 @@ def _checkpoint(
 
 
 def _restore(
-    progress: _Progress, learner: Learner, rng: np.random.Generator, state: dict[str, Any],
+    progress: _Progress,
+    learner: Learner,
+    rng: np.random.Generator,
+    state: dict[str, Any],
     extras: dict[str, torch.Tensor],
-) -> None:  # fmt: skip
+) -> None:
     for key, value in state["progress"].items():
         setattr(progress, key, value)
     progress.window = {}
@@ -384,12 +405,18 @@ def _finished_run(config: TrainConfig, run_dir: Path, resume_dir: Path) -> Train
         step = int(json.loads((resume_dir / "state.json").read_text())["step"])
         env_steps, final = int(summary["env_steps"]), summary["final_eval"]
         seeds = list(range(int(final["seed_first"]), int(final["seed_last"]) + 1))
-        result = EvalResult(float(final["win_rate"]), float(final["mean_return"]), int(final["episodes"]), seeds,
-                            float(final["mean_length"]))  # fmt: skip
+        result = EvalResult(
+            float(final["win_rate"]),
+            float(final["mean_return"]),
+            int(final["episodes"]),
+            seeds,
+            float(final["mean_length"]),
+        )
     except (ValueError, KeyError, TypeError) as error:
-        raise CheckpointError(f"{final_path} or {resume_dir / 'state.json'} cannot be read ({error!r}); the run "
-                              "directory is damaged: delete final_eval.json to resume from the latest checkpoint"
-                              ) from error  # fmt: skip
+        raise CheckpointError(
+            f"{final_path} or {resume_dir / 'state.json'} cannot be read ({error!r}); the run "
+            "directory is damaged: delete final_eval.json to resume from the latest checkpoint"
+        ) from error
     if env_steps != step or env_steps < config.budget_steps:
         return None
     resumed = summary.get("resumed_from")

@@ -62,8 +62,19 @@ FLOAT32_MAX = float(np.finfo(np.float32).max)
 SCALES = (1.0, 1.0, 1e3, 1e10, 1e30, 1e38, 3.4e38)
 # How the next message's (episode, step) relates to the last one sent: mostly the lock-step order, then every kind
 # of disorder a network or a second publisher produces.
-MOVES = ("next_step", "next_step", "next_step", "next_step", "repeat", "older_step", "skip", "next_episode",
-         "older_episode", "step_zero_again", "random")  # fmt: skip
+MOVES = (
+    "next_step",
+    "next_step",
+    "next_step",
+    "next_step",
+    "repeat",
+    "older_step",
+    "skip",
+    "next_episode",
+    "older_episode",
+    "step_zero_again",
+    "random",
+)
 
 
 @pytest.fixture(scope="module")
@@ -274,9 +285,14 @@ def test_fuzzed_observations_in_process(ros_context: rclpy.Context, export_dir: 
     every_message: list[AgentObservation] = []
 
     # No shrinking: a failure is reported as drawn (a list of ~40 messages), so a failing CI run stays bounded too.
-    @settings(max_examples=IN_PROCESS_EXAMPLES, derandomize=True, database=None, deadline=None,
-              phases=(Phase.explicit, Phase.generate),
-              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])  # fmt: skip
+    @settings(
+        max_examples=IN_PROCESS_EXAMPLES,
+        derandomize=True,
+        database=None,
+        deadline=None,
+        phases=(Phase.explicit, Phase.generate),
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
     @given(moves=st.lists(st.tuples(st.sampled_from(MOVES), _content()), min_size=20, max_size=60))
     def run(moves: list[tuple[str, FuzzedContent]]) -> None:
         node = _active_node(ros_context, export_dir)
@@ -352,10 +368,23 @@ def test_fuzzed_observations_over_dds(processes: Processes, export_dir: Path) ->
     contents = _owed_contents()
     agent = processes.start(
         "agent",
-        [sys.executable, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{ROBOT}",
-         "-p", f"policy:={export_dir}", "-p", f"agent_id:={ROBOT}", "-p", "diagnostics_period_s:=0.2",
-         "-p", "log_throttle_s:=60.0"],
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.agent_node",
+            "--ros-args",
+            "-r",
+            f"__ns:=/{ROBOT}",
+            "-p",
+            f"policy:={export_dir}",
+            "-p",
+            f"agent_id:={ROBOT}",
+            "-p",
+            "diagnostics_period_s:=0.2",
+            "-p",
+            "log_throttle_s:=60.0",
+        ],
+    )
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.node.Node("fuzzer", context=context)
@@ -413,8 +442,13 @@ def _owed_contents() -> list[FuzzedContent]:
     drawn: list[FuzzedContent] = []
     per_example = 50
 
-    @settings(max_examples=DDS_MESSAGES // per_example, derandomize=True, database=None, deadline=None,
-              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])  # fmt: skip
+    @settings(
+        max_examples=DDS_MESSAGES // per_example,
+        derandomize=True,
+        database=None,
+        deadline=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
     @given(st.lists(_content(), min_size=per_example, max_size=per_example))
     def draw(contents: list[FuzzedContent]) -> None:
         drawn.extend(contents)

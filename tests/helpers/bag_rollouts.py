@@ -30,8 +30,9 @@ def random_policy(seed: int) -> Policy:
     """Uniformly random among each agent's allowed actions."""
     rng = np.random.default_rng(seed)
 
-    def act(_: Mapping[str, npt.NDArray[np.float32]], masks: Mapping[str, npt.NDArray[np.bool_]]) -> dict[
-            str, npt.NDArray[np.int64]]:
+    def act(
+        _: Mapping[str, npt.NDArray[np.float32]], masks: Mapping[str, npt.NDArray[np.bool_]]
+    ) -> dict[str, npt.NDArray[np.int64]]:
         actions = {}
         for name, mask in masks.items():
             scores = rng.random(mask.shape) * mask
@@ -74,9 +75,14 @@ def write_rollout_bag(
                 for agent_type in spec.types:
                     for index, agent in enumerate(agent_type.agent_names):
                         writer.observation(
-                            time_ns, agent, episode_id=episode, step=step,
+                            time_ns,
+                            agent,
+                            episode_id=episode,
+                            step=step,
                             observation=observations[agent_type.name][0, index],
-                            action_mask=masks[agent_type.name][0, index], reward=reward, terminated=terminated,
+                            action_mask=masks[agent_type.name][0, index],
+                            reward=reward,
+                            terminated=terminated,
                             truncated=truncated,
                         )
                 if terminated or truncated:
@@ -84,8 +90,13 @@ def write_rollout_bag(
                 actions = act(observations, masks)
                 for agent_type in spec.types:
                     for index, agent in enumerate(agent_type.agent_names):
-                        writer.action(time_ns + period_ns // 10, agent, episode_id=episode, step=step,
-                                      action=int(actions[agent_type.name][0, index]))
+                        writer.action(
+                            time_ns + period_ns // 10,
+                            agent,
+                            episode_id=episode,
+                            step=step,
+                            action=int(actions[agent_type.name][0, index]),
+                        )
                 out = core.step(actions)
                 reward = float(out.reward[0])
                 terminated, truncated, won = bool(out.terminated[0]), bool(out.truncated[0]), bool(out.won[0])
@@ -93,7 +104,14 @@ def write_rollout_bag(
                 step += 1
                 total_steps += 1
                 time_ns += period_ns
-            writer.episode(time_ns + period_ns // 5, episode_id=episode, length=step, won=won,
-                           episode_return=episode_return, missing_actions=0, done=True)
+            writer.episode(
+                time_ns + period_ns // 5,
+                episode_id=episode,
+                length=step,
+                won=won,
+                episode_return=episode_return,
+                missing_actions=0,
+                done=True,
+            )
             time_ns += period_ns
     return total_steps

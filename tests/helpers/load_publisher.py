@@ -34,8 +34,9 @@ def main() -> int:
     spec = SkirmishCore(args.scenario, num_worlds=1).spec
     rclpy.init()
     node = rclpy.node.Node("load_publisher")
-    observation_publishers = {a: node.create_publisher(AgentObservation, f"/{a}/observation", OBSERVATION_QOS)
-                              for a in spec.agent_names}  # fmt: skip
+    observation_publishers = {
+        a: node.create_publisher(AgentObservation, f"/{a}/observation", OBSERVATION_QOS) for a in spec.agent_names
+    }
     action_publishers = {a: node.create_publisher(AgentAction, f"/{a}/action", ACTION_QOS) for a in spec.agent_names}
     deadline = time.monotonic() + args.wait_s
     publishers = [*observation_publishers.values(), *action_publishers.values()]

@@ -18,10 +18,31 @@ def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     Shared by the session, so a test that changes the run (retraining, re-exporting) works on a copy.
     """
     run_dir = tmp_path_factory.mktemp("run") / "tiny"
-    train = [sys.executable, "-m", "stsr_train", "train", "--scenario", TINY_RUN_SCENARIO, "--budget-steps", "3000",
-             "--num-worlds", "8", "--eval-interval-steps", "1500", "--eval-episodes", "8", "--seed", "3",
-             "--run-dir", str(run_dir), "--no-progress", "--forward-model.pretrain-episodes", "8",
-             "--forward-model.pretrain-updates", "10"]  # fmt: skip
+    train = [
+        sys.executable,
+        "-m",
+        "stsr_train",
+        "train",
+        "--scenario",
+        TINY_RUN_SCENARIO,
+        "--budget-steps",
+        "3000",
+        "--num-worlds",
+        "8",
+        "--eval-interval-steps",
+        "1500",
+        "--eval-episodes",
+        "8",
+        "--seed",
+        "3",
+        "--run-dir",
+        str(run_dir),
+        "--no-progress",
+        "--forward-model.pretrain-episodes",
+        "8",
+        "--forward-model.pretrain-updates",
+        "10",
+    ]
     done = subprocess.run(train, capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 0, done.stdout + done.stderr
     export = [sys.executable, "-m", "stsr_train", "export", str(run_dir), "--out", str(run_dir / "export")]

@@ -79,30 +79,46 @@ time.sleep(1.0)
 
 
 def _decoded_fields(message: Any, names: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {"sec": message.header.stamp.sec, "nanosec": message.header.stamp.nanosec,
-                           "frame_id": message.header.frame_id}  # fmt: skip
+    out: dict[str, Any] = {
+        "sec": message.header.stamp.sec,
+        "nanosec": message.header.stamp.nanosec,
+        "frame_id": message.header.frame_id,
+    }
     for name in names:
         if name != "header":
             value = getattr(message, name)
-            out[name] = [v.item() if isinstance(v, np.generic) else v for v in value] if isinstance(
-                value, list | np.ndarray) else value  # fmt: skip
+            out[name] = (
+                [v.item() if isinstance(v, np.generic) else v for v in value]
+                if isinstance(value, list | np.ndarray)
+                else value
+            )
     return out
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
-def test_recorded_bag_decodes_field_by_field_with_another_reader(
-    tmp_path: Path, ros_domain: Any, storage: str
-) -> None:
+def test_recorded_bag_decodes_field_by_field_with_another_reader(tmp_path: Path, ros_domain: Any, storage: str) -> None:
     bag = tmp_path / "bag"
     env = ros_domain.env()
     recorder = subprocess.Popen(
-        [sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", "-p", f"output:={bag}",
-         "-p", f"storage:={storage}"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.recorder_node",
+            "--ros-args",
+            "-p",
+            f"output:={bag}",
+            "-p",
+            f"storage:={storage}",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
-        source = subprocess.run([sys.executable, "-c", _PUBLISHER], env=env, capture_output=True, text=True,
-                                timeout=120, check=False)  # fmt: skip
+        source = subprocess.run(
+            [sys.executable, "-c", _PUBLISHER], env=env, capture_output=True, text=True, timeout=120, check=False
+        )
         recorder.send_signal(signal.SIGINT)
         recorder_output, _ = recorder.communicate(timeout=30)
     finally:
@@ -141,7 +157,9 @@ def test_recorded_bag_decodes_field_by_field_with_another_reader(
     assert set(decoded) == {*RELIABLE_TOPICS, DIAGNOSTICS_TOPIC}
 
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    recorded_hashes = {t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
-                       for t in info["topics_with_message_count"]}  # fmt: skip
+    recorded_hashes = {
+        t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
+        for t in info["topics_with_message_count"]
+    }
     assert recorded_hashes == hashes  # what `ros2 bag play` checks a type against
     assert info["ros_distro"] == "jazzy"

@@ -34,7 +34,9 @@ def loaded():
     return {"module": stsr_msgs.__file__, "libs": sorted(libs)}
 """
 
-_LISTENER = _REPORT_LOADED + """
+_LISTENER = (
+    _REPORT_LOADED
+    + """
 import rclpy
 from stsr_msgs.msg import AgentObservation
 rclpy.init()
@@ -48,8 +50,11 @@ print(json.dumps({**loaded(), "agent_id": msg.agent_id, "agent_type": msg.agent_
                   "observation": [float(x) for x in msg.observation], "action_mask": [bool(x) for x in msg.action_mask],
                   "reward": msg.reward, "truncated": msg.truncated}), flush=True)
 """
+)
 
-_TALKER = _REPORT_LOADED + """
+_TALKER = (
+    _REPORT_LOADED
+    + """
 import time, rclpy
 from stsr_msgs.msg import AgentObservation
 rclpy.init()
@@ -62,6 +67,7 @@ while True:
     publisher.publish(msg)
     time.sleep(0.1)
 """
+)
 
 
 @pytest.fixture(scope="module")
@@ -70,19 +76,21 @@ def colcon_workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
     workspace = tmp_path_factory.mktemp("colcon_ws")
     shutil.copytree(REPO_ROOT / "msg_schemas", workspace / "msg_schemas")
     venv_bin = str(Path(sys.executable).parent)
-    env = {
-        key: value for key, value in os.environ.items() if not key.startswith(("AMENT_", "CMAKE_", "COLCON_"))
-    }
+    env = {key: value for key, value in os.environ.items() if not key.startswith(("AMENT_", "CMAKE_", "COLCON_"))}
     env.update(
         PATH=f"{venv_bin}:{env.get('PATH', '/usr/bin:/bin')}",
         AMENT_PREFIX_PATH=sys.prefix,
         CMAKE_PREFIX_PATH=sys.prefix,
     )
     done = subprocess.run(
-        [str(Path(venv_bin) / "colcon"), "build", "--base-paths", "msg_schemas", "--event-handlers",
-         "console_direct-"],
-        cwd=workspace, env=env, capture_output=True, text=True, timeout=420, check=False,
-    )  # fmt: skip
+        [str(Path(venv_bin) / "colcon"), "build", "--base-paths", "msg_schemas", "--event-handlers", "console_direct-"],
+        cwd=workspace,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=420,
+        check=False,
+    )
     logs = "\n".join(p.read_text(errors="replace") for p in (workspace / "log").rglob("stderr.log"))
     assert done.returncode == 0, done.stdout + done.stderr + logs
     return workspace
@@ -99,9 +107,7 @@ def test_colcon_build_installs_the_interface_package(colcon_workspace: Path) -> 
     assert list((package / "lib").glob("python3.11/site-packages/stsr_msgs/msg/_agent_observation.py"))
 
 
-def test_messages_pass_between_two_processes_of_the_colcon_build(
-    processes: Processes, colcon_workspace: Path
-) -> None:
+def test_messages_pass_between_two_processes_of_the_colcon_build(processes: Processes, colcon_workspace: Path) -> None:
     setup = colcon_workspace / "install" / "setup.bash"
     built = str(colcon_workspace / "install" / "stsr_msgs")
 

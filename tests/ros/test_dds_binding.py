@@ -57,8 +57,20 @@ def _udp_addresses(pid: int) -> set[str]:
 
 def _start_pair(processes: Processes, env: dict[str, str], tag: str) -> tuple[StartedProcess, StartedProcess]:
     # An agent with no policy runs in fallback mode: it answers every observation with its safe action.
-    agent = processes.start(f"agent_{tag}", [sys.executable, "-m", "stsr_ros.agent_node", "--ros-args", "-r",
-                                             "__ns:=/probe_0", "-p", "policy:=/nonexistent"], env=env)  # fmt: skip
+    agent = processes.start(
+        f"agent_{tag}",
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.agent_node",
+            "--ros-args",
+            "-r",
+            "__ns:=/probe_0",
+            "-p",
+            "policy:=/nonexistent",
+        ],
+        env=env,
+    )
     probe = processes.start(f"probe_{tag}", [sys.executable, "-c", PROBE], env=env)
     probe.wait_for_output("action", 60.0)
     assert "action 1 fallback True" in probe.stdout(), probe.output() + agent.output()

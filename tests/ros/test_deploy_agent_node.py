@@ -72,8 +72,15 @@ class Probe:
             self.executor.spin_once(timeout_sec=0.05)
         pytest.fail(f"timed out waiting for {what}\n{agent.output()}")
 
-    def send(self, step: int, *, obs: np.ndarray | None = None, mask: list[bool] | None = None,
-             agent_id: str = ROBOT, episode: int = 7) -> None:  # fmt: skip
+    def send(
+        self,
+        step: int,
+        *,
+        obs: np.ndarray | None = None,
+        mask: list[bool] | None = None,
+        agent_id: str = ROBOT,
+        episode: int = 7,
+    ) -> None:
         msg = AgentObservation()
         msg.agent_id, msg.agent_type, msg.episode_id, msg.step = agent_id, "zealot", episode, step
         msg.observation = (obs if obs is not None else np.full(OBS_SIZE, 0.1, np.float32)).tolist()
@@ -97,17 +104,34 @@ def probe() -> Iterator[Probe]:
 def _start_agent(processes: Processes, export_dir: Path) -> StartedProcess:
     return processes.start(
         "agent",
-        [sys.executable, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{ROBOT}",
-         "-p", f"policy:={export_dir}", "-p", "agent_type:=zealot", "-p", f"agent_id:={ROBOT}",
-         "-p", "diagnostics_period_s:=0.2", "-p", "log_throttle_s:=60.0"],
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.agent_node",
+            "--ros-args",
+            "-r",
+            f"__ns:=/{ROBOT}",
+            "-p",
+            f"policy:={export_dir}",
+            "-p",
+            "agent_type:=zealot",
+            "-p",
+            f"agent_id:={ROBOT}",
+            "-p",
+            "diagnostics_period_s:=0.2",
+            "-p",
+            "log_throttle_s:=60.0",
+        ],
+    )
 
 
 def _connect(probe: Probe, agent: StartedProcess) -> None:
     probe.spin_until(
         lambda: probe.publisher.get_subscription_count() > 0 and probe.node.count_publishers(f"/{ROBOT}/action") > 0,
-        30.0, "the agent to connect", agent,
-    )  # fmt: skip
+        30.0,
+        "the agent to connect",
+        agent,
+    )
     probe.spin_until(lambda: probe.diagnostics, 30.0, "the first diagnostics", agent)
 
 
@@ -151,10 +175,18 @@ def test_bad_input_gets_safe_answers_counters_and_one_log_line_per_kind(
         (9, probe.actions[-1].action, False),
     ]
     expected = {
-        "bad_observation_size": 2, "non_finite_observation": 1, "empty_action_mask": 1, "bad_action_mask_size": 1,
-        "foreign_observations": 1, "repeated_steps": 1, "out_of_order_steps": 1, "skipped_steps": 1,
-        "fallbacks": 5, "actions_sent": 9, "episodes": 1,
-    }  # fmt: skip
+        "bad_observation_size": 2,
+        "non_finite_observation": 1,
+        "empty_action_mask": 1,
+        "bad_action_mask_size": 1,
+        "foreign_observations": 1,
+        "repeated_steps": 1,
+        "out_of_order_steps": 1,
+        "skipped_steps": 1,
+        "fallbacks": 5,
+        "actions_sent": 9,
+        "episodes": 1,
+    }
 
     def counters() -> dict[str, int]:
         last = probe.diagnostics[-1]
@@ -195,12 +227,17 @@ def test_policy_failing_its_sha256_leaves_the_robot_in_fallback_mode(
     answer = _answer(probe, agent, 0)
     assert (answer.action, answer.fallback) == (STOP, True)
     probe.spin_until(
-        lambda: "sha256" in probe.diagnostics[-1].last_error
-        and dict(zip(probe.diagnostics[-1].counter_names, probe.diagnostics[-1].counter_values, strict=True))[
-            "policy_unavailable"
-        ] >= 1,
-        10.0, "policy_unavailable on diagnostics", agent,
-    )  # fmt: skip
+        lambda: (
+            "sha256" in probe.diagnostics[-1].last_error
+            and dict(zip(probe.diagnostics[-1].counter_names, probe.diagnostics[-1].counter_values, strict=True))[
+                "policy_unavailable"
+            ]
+            >= 1
+        ),
+        10.0,
+        "policy_unavailable on diagnostics",
+        agent,
+    )
     assert agent.popen.poll() is None
     assert "[policy_unavailable] fallback mode, every answer is stop: graph" in agent.stderr() + agent.stdout()
 
@@ -260,10 +297,15 @@ def test_late_messages_of_an_older_episode_or_step_zero_do_not_reset_the_recurre
     assert [(a.episode_id, a.step) for a in probe.actions[answers_before:]] == [(5, s) for s in range(6)]
     assert [a.action for a in probe.actions[answers_before:]] == undisturbed
     probe.spin_until(
-        lambda: _counters(probe)["episodes"] == 2 and _counters(probe)["stale_episode"] == 1
-        and _counters(probe)["out_of_order_steps"] == 1,
-        10.0, "episodes=2, stale_episode=1, out_of_order_steps=1", agent,
-    )  # fmt: skip
+        lambda: (
+            _counters(probe)["episodes"] == 2
+            and _counters(probe)["stale_episode"] == 1
+            and _counters(probe)["out_of_order_steps"] == 1
+        ),
+        10.0,
+        "episodes=2, stale_episode=1, out_of_order_steps=1",
+        agent,
+    )
 
 
 def test_a_restarted_simulator_may_start_again_at_episode_zero(
@@ -289,8 +331,10 @@ def test_a_restarted_simulator_may_start_again_at_episode_zero(
     assert (_answer(probe, agent, 1).episode_id, len(probe.actions)) == (1, 4)
     probe.spin_until(
         lambda: _counters(probe)["episodes"] == 3 and _counters(probe)["stale_episode"] == 1,
-        10.0, "episodes=3, stale_episode=1", agent,
-    )  # fmt: skip
+        10.0,
+        "episodes=3, stale_episode=1",
+        agent,
+    )
 
 
 @pytest.mark.parametrize(
@@ -326,8 +370,10 @@ def test_a_policy_that_cannot_be_loaded_leaves_the_robot_up_in_fallback_mode(  #
     assert (_answer(probe, agent, 1).action, probe.actions[-1].fallback) == (0, True)
     probe.spin_until(
         lambda: _counters(probe)["policy_unavailable"] == 2 and reason in probe.diagnostics[-1].last_error,
-        10.0, "policy_unavailable=2 and the reason in last_error", agent,
-    )  # fmt: skip
+        10.0,
+        "policy_unavailable=2 and the reason in last_error",
+        agent,
+    )
     assert agent.popen.poll() is None, agent.output()
     log = agent.stderr() + agent.stdout()
     assert log.count("[policy_unavailable] fallback mode, every answer is stop:") == 1, log
@@ -345,9 +391,21 @@ def test_a_zero_diagnostics_period_is_refused_instead_of_busy_looping(
 ) -> None:
     agent = processes.start(
         "agent",
-        [sys.executable, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{ROBOT}",
-         "-p", f"policy:={export_dir}", "-p", "agent_type:=zealot", "-p", "diagnostics_period_s:=0.0"],
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.agent_node",
+            "--ros-args",
+            "-r",
+            f"__ns:=/{ROBOT}",
+            "-p",
+            f"policy:={export_dir}",
+            "-p",
+            "agent_type:=zealot",
+            "-p",
+            "diagnostics_period_s:=0.0",
+        ],
+    )
     _connect(probe, agent)
     before = _cpu_seconds(agent.popen.pid)
     time.sleep(3.0)

@@ -75,10 +75,25 @@ def test_recorded_team_replays_retrains_and_exports_the_new_version(
 
     team = processes.start(
         "team",
-        [sys.executable, "-m", "stsr_ros.team", "--export", str(run / "export"), "--with-sim",
-         "--episodes", str(EPISODES), "--seed", "300", "--step-timeout-s", "5.0", "--with-recorder", str(bag),
-         "--summary-file", str(summary_file)],
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.team",
+            "--export",
+            str(run / "export"),
+            "--with-sim",
+            "--episodes",
+            str(EPISODES),
+            "--seed",
+            "300",
+            "--step-timeout-s",
+            "5.0",
+            "--with-recorder",
+            str(bag),
+            "--summary-file",
+            str(summary_file),
+        ],
+    )
     assert team.wait(120.0) == 0, team.output()
     # The team stopped the recorder with SIGINT: the bag is closed, and nothing logged through a shut-down context.
     assert "[recorder]: closed bag" in team.stderr(), team.output()
@@ -126,17 +141,35 @@ def test_simulator_holds_episode_0_until_the_recorder_subscribes(
     summary_file, bag = tmp_path / "summary.json", tmp_path / "late_bag"
     sim = processes.start(
         "sim",
-        [sys.executable, "-m", "sim_node.ros.sim_node", "--ros-args", "-p", f"scenario:={manifest.scenario}",
-         "-p", "episodes:=2", "-p", "seed:=40", "-p", "step_timeout_s:=5.0", "-p", "start_timeout_s:=60.0",
-         "-p", "recorders:=1", "-p", f"summary_file:={summary_file}"],
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "sim_node.ros.sim_node",
+            "--ros-args",
+            "-p",
+            f"scenario:={manifest.scenario}",
+            "-p",
+            "episodes:=2",
+            "-p",
+            "seed:=40",
+            "-p",
+            "step_timeout_s:=5.0",
+            "-p",
+            "start_timeout_s:=60.0",
+            "-p",
+            "recorders:=1",
+            "-p",
+            f"summary_file:={summary_file}",
+        ],
+    )
     # Long enough for the simulator to see the agents and, were it not waiting, to play both episodes (~0.1 s each).
     time.sleep(3.0)
     assert sim.popen.poll() is None, f"the simulator ran without the recorder\n{sim.output()}"
     assert "episode 0" not in sim.stderr()
 
-    recorder = processes.start("recorder", [sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args",
-                                            "-p", f"output:={bag}"])  # fmt: skip
+    recorder = processes.start(
+        "recorder", [sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", "-p", f"output:={bag}"]
+    )
     assert sim.wait(60.0) == 0, sim.output()
     recorder.popen.send_signal(signal.SIGINT)
     assert recorder.wait(30.0) == 0, recorder.output()

@@ -35,10 +35,25 @@ def test_dds_episodes_reproduce_offline_greedy_evaluation(
     trace, summary = tmp_path / "trace.jsonl", tmp_path / "summary.json"
     team = processes.start(
         "team",
-        [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), "--with-sim",
-         "--episodes", str(len(SEEDS)), "--seed", str(SEEDS[0]), "--step-timeout-s", "5.0",
-         "--trace-file", str(trace), "--summary-file", str(summary)],
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.team",
+            "--export",
+            str(export_dir),
+            "--with-sim",
+            "--episodes",
+            str(len(SEEDS)),
+            "--seed",
+            str(SEEDS[0]),
+            "--step-timeout-s",
+            "5.0",
+            "--trace-file",
+            str(trace),
+            "--summary-file",
+            str(summary),
+        ],
+    )
     assert team.wait(100.0) == 0, team.output()
     # One process per robot.
     for agent in manifest.agent_names:

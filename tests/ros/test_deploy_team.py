@@ -68,10 +68,27 @@ def test_killed_agent_is_restarted_and_rejoins(processes: Processes, export_dir:
     trace, summary = tmp_path / "trace.jsonl", tmp_path / "summary.json"
     team = processes.start(
         "team",
-        [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), "--with-sim", "--episodes", "3",
-         "--seed", "5", "--step-period-s", "0.05", "--step-timeout-s", "0.05", "--trace-file", str(trace),
-         "--summary-file", str(summary)],
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.team",
+            "--export",
+            str(export_dir),
+            "--with-sim",
+            "--episodes",
+            "3",
+            "--seed",
+            "5",
+            "--step-period-s",
+            "0.05",
+            "--step-timeout-s",
+            "0.05",
+            "--trace-file",
+            str(trace),
+            "--summary-file",
+            str(summary),
+        ],
+    )
     _wait_for(lambda: trace.exists() and trace.stat().st_size > 0, 60.0, "the first steps", team)
     victim = _agent_pids(team)["zealot_0"][0]
     os.kill(victim, signal.SIGKILL)
@@ -125,10 +142,27 @@ def test_killed_recorder_is_restarted_into_a_new_bag_and_the_first_is_kept(
     bag, trace = tmp_path / "bag", tmp_path / "trace.jsonl"
     team = processes.start(
         "team",
-        [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), "--with-sim", "--episodes", "4",
-         "--seed", "5", "--step-period-s", "0.05", "--step-timeout-s", "0.1", "--with-recorder", str(bag),
-         "--trace-file", str(trace)],
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.team",
+            "--export",
+            str(export_dir),
+            "--with-sim",
+            "--episodes",
+            "4",
+            "--seed",
+            "5",
+            "--step-period-s",
+            "0.05",
+            "--step-timeout-s",
+            "0.1",
+            "--with-recorder",
+            str(bag),
+            "--trace-file",
+            str(trace),
+        ],
+    )
     _wait_for(lambda: trace.exists() and len(trace.read_text().splitlines()) > 20, 60.0, "the first steps", team)
     time.sleep(1.5)  # at least one flush of the first bag
     recorder = int(re.findall(r"\[team\] started recorder \(pid (\d+)\)", team.stderr())[0])
@@ -151,8 +185,13 @@ def test_launch_errors_are_one_clear_line_and_exit_code_2(export_dir: Path, tmp_
         ("--with-recorder", str(tmp_path)): f"--with-recorder {str(tmp_path)!r} already exists",
     }
     for extra, message in cases.items():
-        done = subprocess.run([sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), *extra],
-                              capture_output=True, text=True, timeout=60, check=False)  # fmt: skip
+        done = subprocess.run(
+            [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), *extra],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
         assert done.returncode == 2, done.stderr
         assert done.stderr.startswith("error: "), done.stderr
         assert message in done.stderr, done.stderr

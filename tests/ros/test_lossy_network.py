@@ -71,8 +71,13 @@ class Link:
     devices: dict[str, str] = field(default_factory=dict)
 
     def iptables(self, namespace: str, *args: str) -> str:
-        done = subprocess.run(["ip", "netns", "exec", namespace, "iptables", *args], check=True, capture_output=True,
-                              text=True, timeout=20)  # fmt: skip
+        done = subprocess.run(
+            ["ip", "netns", "exec", namespace, "iptables", *args],
+            check=True,
+            capture_output=True,
+            text=True,
+            timeout=20,
+        )
         return done.stdout
 
     def set_rules(self, *rule: str) -> int:
@@ -108,10 +113,24 @@ def link() -> Iterator[Link]:
         pytest.skip(f"`ip netns add` is not available here ({error.stderr.decode().strip()})")
     try:
         _ip("netns", "add", created.agents_ns)
-        _ip("link", "add", created.devices["sim"], "netns", created.sim_ns, "type", "veth", "peer", "name",
-            created.devices["agents"], "netns", created.agents_ns)  # fmt: skip
-        for side, namespace, address in (("sim", created.sim_ns, SIM_ADDRESS),
-                                         ("agents", created.agents_ns, AGENTS_ADDRESS)):  # fmt: skip
+        _ip(
+            "link",
+            "add",
+            created.devices["sim"],
+            "netns",
+            created.sim_ns,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            created.devices["agents"],
+            "netns",
+            created.agents_ns,
+        )
+        for side, namespace, address in (
+            ("sim", created.sim_ns, SIM_ADDRESS),
+            ("agents", created.agents_ns, AGENTS_ADDRESS),
+        ):
             _ip("-n", namespace, "link", "set", "lo", "up")
             _ip("-n", namespace, "addr", "add", f"{address}/24", "dev", created.devices[side])
             _ip("-n", namespace, "link", "set", created.devices[side], "up")
@@ -121,8 +140,16 @@ def link() -> Iterator[Link]:
         # for the carrier of both ends.
         for side, namespace in (("sim", created.sim_ns), ("agents", created.agents_ns)):
             deadline = time.monotonic() + 10.0
-            while "state UP" not in subprocess.run(["ip", "-n", namespace, "-o", "link", "show", created.devices[side]],
-                                                   capture_output=True, text=True, timeout=20, check=True).stdout:
+            while (
+                "state UP"
+                not in subprocess.run(
+                    ["ip", "-n", namespace, "-o", "link", "show", created.devices[side]],
+                    capture_output=True,
+                    text=True,
+                    timeout=20,
+                    check=True,
+                ).stdout
+            ):
                 if time.monotonic() > deadline:
                     pytest.fail(f"veth {created.devices[side]} in {namespace} did not come up within 10 s")
                 time.sleep(0.05)
@@ -146,24 +173,70 @@ def _trace(path: Path) -> list[dict[str, object]]:
     if not path.exists():
         return []
     lines = path.read_text().splitlines()
-    return [json.loads(line) for line in lines[:-1]] if lines and not lines[-1].endswith("}") else \
-        [json.loads(line) for line in lines]  # fmt: skip
+    return (
+        [json.loads(line) for line in lines[:-1]]
+        if lines and not lines[-1].endswith("}")
+        else [json.loads(line) for line in lines]
+    )
 
 
-def test_lossy_and_cut_link(link: Link, processes: Processes, ros_domain: RosDomain, export_dir: Path,
-                            tmp_path: Path) -> None:
+def test_lossy_and_cut_link(
+    link: Link, processes: Processes, ros_domain: RosDomain, export_dir: Path, tmp_path: Path
+) -> None:
     trace_path, summary_path, bag = tmp_path / "trace.jsonl", tmp_path / "summary.json", tmp_path / "bag"
-    sim_env = bound_environment(write_profile(tmp_path / "sim.xml", [SIM_ADDRESS], [AGENTS_ADDRESS]),
-                                ros_domain.env())  # fmt: skip
-    agents_env = bound_environment(write_profile(tmp_path / "agents.xml", [AGENTS_ADDRESS], [SIM_ADDRESS]),
-                                   ros_domain.env())  # fmt: skip
-    team = processes.start("team", ["ip", "netns", "exec", link.agents_ns, sys.executable, "-m", "stsr_ros.team",
-                                    "--export", str(export_dir), "--with-recorder", str(bag)], env=agents_env)
-    sim = processes.start("sim", [
-        "ip", "netns", "exec", link.sim_ns, sys.executable, "-m", "sim_node.ros.sim_node", "--ros-args",
-        "-p", f"scenario:={SCENARIO}", "-p", f"episodes:={len(LOSS)}", "-p", "seed:=7", "-p", "step_timeout_s:=0.2",
-        "-p", "step_period_s:=0.1", "-p", "start_timeout_s:=90.0", "-p", "recorders:=1",
-        "-p", f"trace_file:={trace_path}", "-p", f"summary_file:={summary_path}"], env=sim_env)  # fmt: skip
+    sim_env = bound_environment(write_profile(tmp_path / "sim.xml", [SIM_ADDRESS], [AGENTS_ADDRESS]), ros_domain.env())
+    agents_env = bound_environment(
+        write_profile(tmp_path / "agents.xml", [AGENTS_ADDRESS], [SIM_ADDRESS]), ros_domain.env()
+    )
+    team = processes.start(
+        "team",
+        [
+            "ip",
+            "netns",
+            "exec",
+            link.agents_ns,
+            sys.executable,
+            "-m",
+            "stsr_ros.team",
+            "--export",
+            str(export_dir),
+            "--with-recorder",
+            str(bag),
+        ],
+        env=agents_env,
+    )
+    sim = processes.start(
+        "sim",
+        [
+            "ip",
+            "netns",
+            "exec",
+            link.sim_ns,
+            sys.executable,
+            "-m",
+            "sim_node.ros.sim_node",
+            "--ros-args",
+            "-p",
+            f"scenario:={SCENARIO}",
+            "-p",
+            f"episodes:={len(LOSS)}",
+            "-p",
+            "seed:=7",
+            "-p",
+            "step_timeout_s:=0.2",
+            "-p",
+            "step_period_s:=0.1",
+            "-p",
+            "start_timeout_s:=90.0",
+            "-p",
+            "recorders:=1",
+            "-p",
+            f"trace_file:={trace_path}",
+            "-p",
+            f"summary_file:={summary_path}",
+        ],
+        env=sim_env,
+    )
 
     # Episode boundaries come from the simulator's log line at the end of each episode (stderr is line-buffered;
     # its trace file is written in blocks and would tell the test an episode late).
@@ -201,8 +274,9 @@ def test_lossy_and_cut_link(link: Link, processes: Processes, ros_domain: RosDom
     # Recovery: once the link is back every step is answered again: the end of the cut episode (steps from
     # RECOVERED_BY_STEP on, over a second after the link came back even at full step rate) and the whole next one.
     assert cut_ended is not None, f"the run ended before the cut in episode {CUT_EPISODE}"
-    late_in_cut_episode = [line for line in steps if line["episode"] == CUT_EPISODE and
-                           int(str(line["step"])) >= RECOVERED_BY_STEP]  # fmt: skip
+    late_in_cut_episode = [
+        line for line in steps if line["episode"] == CUT_EPISODE and int(str(line["step"])) >= RECOVERED_BY_STEP
+    ]
     assert all(not line["missing"] for line in late_in_cut_episode), [x for x in late_in_cut_episode if x["missing"]]
     assert sum(len(line["missing"]) for line in steps if line["episode"] == CUT_EPISODE + 1) == 0
 
@@ -219,8 +293,7 @@ def test_lossy_and_cut_link(link: Link, processes: Processes, ros_domain: RosDom
             for agent, ep, step, mask in zip(rows.agent, rows.episode_id, rows.step, rows.action_mask, strict=True):
                 observed[int(agent), int(ep), int(step)] = mask
         a = window.actions
-        for agent, ep, step, action, fallback in zip(a.agent, a.episode_id, a.step, a.action, a.fallback,
-                                                     strict=True):  # fmt: skip
+        for agent, ep, step, action, fallback in zip(a.agent, a.episode_id, a.step, a.action, a.fallback, strict=True):
             actions[int(agent), int(ep), int(step)] = (int(action), bool(fallback))
         episodes_in_bag += len(window.episodes.episode_id)
     with closing(open_reader(bag)) as reader:
@@ -232,8 +305,11 @@ def test_lossy_and_cut_link(link: Link, processes: Processes, ros_domain: RosDom
     unrecorded: dict[int, int] = {}
     for done in dones:
         ep = int(str(done["episode"]))
-        unrecorded[ep] = sum((agent, ep, s) not in observed
-                             for agent in range(spec.n_agents) for s in range(int(str(done["length"])) + 1))
+        unrecorded[ep] = sum(
+            (agent, ep, s) not in observed
+            for agent in range(spec.n_agents)
+            for s in range(int(str(done["length"])) + 1)
+        )
         if LOSS[ep] == 0 and ep != CUT_EPISODE:
             assert unrecorded[ep] == 0, f"episode {ep} on a clean link: {unrecorded[ep]} observations not in the bag"
     last = dones[-1]
@@ -250,15 +326,19 @@ def test_lossy_and_cut_link(link: Link, processes: Processes, ros_domain: RosDom
 
     # The figures of docs/DEPLOYMENT.md.
     print(f"\nlossy link, {SCENARIO}, 10 Hz, step timeout 0.2 s; dropped packets counted by iptables")
-    print("| episode | link | steps | missing actions | steps with a missing action | fallbacks | dropped packets | "
-          "observations not recorded | outcome |")
+    print(
+        "| episode | link | steps | missing actions | steps with a missing action | fallbacks | dropped packets | "
+        "observations not recorded | outcome |"
+    )
     for done in dones:
         ep = int(str(done["episode"]))
         ep_steps = [line for line in steps if line["episode"] == ep]
         fallbacks = sum(1 for (_, e, _), (_, fb) in actions.items() if e == ep and fb)
         where = f"{LOSS[ep]:.0%} loss" + (f", cut {CUT_S:g} s" if ep == CUT_EPISODE else "")
         drops = dropped.get(ep, 0) + (dropped.get(-1, 0) if ep == CUT_EPISODE else 0)
-        print(f"| {ep} | {where} | {len(ep_steps)} | {sum(len(line['missing']) for line in ep_steps)} | "
-              f"{sum(1 for line in ep_steps if line['missing'])} | {fallbacks} | {drops} | {unrecorded[ep]} | "
-              f"{'won' if done['won'] else 'lost'} in {done['length']} |")
+        print(
+            f"| {ep} | {where} | {len(ep_steps)} | {sum(len(line['missing']) for line in ep_steps)} | "
+            f"{sum(1 for line in ep_steps if line['missing'])} | {fallbacks} | {drops} | {unrecorded[ep]} | "
+            f"{'won' if done['won'] else 'lost'} in {done['length']} |"
+        )
     print(f"late actions (all episodes): {summary['late_actions']}")

@@ -73,8 +73,11 @@ def ros2_cli(tmp_path_factory: pytest.TempPathFactory) -> Ros2Cli:
     target = tmp_path_factory.mktemp("ros2-clients")
     done = subprocess.run(
         ["bash", str(folder / "install.sh"), sys.executable, str(target)],
-        capture_output=True, text=True, timeout=300, check=False,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     if not (target / "ros2service").exists():
         _write_ros2service_api(target)
@@ -117,9 +120,13 @@ def export_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _run(ros2_cli: Ros2Cli, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        ros2_cli.argv(*args), capture_output=True, text=True, timeout=timeout, env=ros2_cli.env(dict(os.environ)),
+        ros2_cli.argv(*args),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=ros2_cli.env(dict(os.environ)),
         check=False,
-    )  # fmt: skip
+    )
 
 
 def _run_until(
@@ -140,8 +147,11 @@ def _node_parameters(module: str) -> tuple[ParameterSpec, ...]:
 
 
 def test_ros2_pkg_executables_lists_every_executable(ros2_cli: Ros2Cli) -> None:
-    listed = [line for package in ("stsr_ros", "sim_node")
-              for line in _run(ros2_cli, "pkg", "executables", package).stdout.splitlines()]  # fmt: skip
+    listed = [
+        line
+        for package in ("stsr_ros", "sim_node")
+        for line in _run(ros2_cli, "pkg", "executables", package).stdout.splitlines()
+    ]
     assert sorted(listed) == ["sim_node sim", "stsr_ros agent", "stsr_ros recorder", "stsr_ros team"], listed
 
 
@@ -195,8 +205,9 @@ def test_ros2_run_agents_and_sim_for_real(
     agents = [
         processes.start(
             f"agent-{agent}",
-            ros2_cli.argv("run", "stsr_ros", "agent", "--ros-args", "-r", f"__ns:=/{agent}",
-                          "-p", f"policy:={export_dir}"),
+            ros2_cli.argv(
+                "run", "stsr_ros", "agent", "--ros-args", "-r", f"__ns:=/{agent}", "-p", f"policy:={export_dir}"
+            ),
             env=env,
         )
         for agent in AGENTS
@@ -204,28 +215,59 @@ def test_ros2_run_agents_and_sim_for_real(
     # Subscribed before the simulator starts, so the first observation reaches it however loaded the machine is.
     echo = processes.start(
         "echo",
-        ros2_cli.argv("topic", "echo", "--once", "--no-daemon", "/stalker_0/observation",
-                      "stsr_msgs/msg/AgentObservation"),
+        ros2_cli.argv(
+            "topic", "echo", "--once", "--no-daemon", "/stalker_0/observation", "stsr_msgs/msg/AgentObservation"
+        ),
         env=env,
-    )  # fmt: skip
+    )
     sim = processes.start(
         "sim",
-        ros2_cli.argv("run", "sim_node", "sim", "--ros-args", "-p", f"scenario:={SCENARIO}", "-p", "episodes:=5",
-                      "-p", "step_period_s:=0.05", "-p", "step_timeout_s:=5.0", "-p", "start_timeout_s:=60.0",
-                      "-p", f"summary_file:={summary}"),
+        ros2_cli.argv(
+            "run",
+            "sim_node",
+            "sim",
+            "--ros-args",
+            "-p",
+            f"scenario:={SCENARIO}",
+            "-p",
+            "episodes:=5",
+            "-p",
+            "step_period_s:=0.05",
+            "-p",
+            "step_timeout_s:=5.0",
+            "-p",
+            "start_timeout_s:=60.0",
+            "-p",
+            f"summary_file:={summary}",
+        ),
         env=env,
-    )  # fmt: skip
+    )
 
     # The agents take a moment to start, and without a daemon each CLI call discovers the graph itself during
     # --spin-time: retry until the answer comes (bounded), then check it.
-    state = _run_until(ros2_cli, lambda done: done.returncode == 0,
-                       "lifecycle", "get", "/zealot_0/agent", "--no-daemon", "--spin-time", "2")  # fmt: skip
+    state = _run_until(
+        ros2_cli,
+        lambda done: done.returncode == 0,
+        "lifecycle",
+        "get",
+        "/zealot_0/agent",
+        "--no-daemon",
+        "--spin-time",
+        "2",
+    )
     assert state.returncode == 0, state.stdout + state.stderr + agents[1].output()
     assert state.stdout.strip() == "active [3]", state.stdout
 
     expected_nodes = {"/stalker_0/agent", "/zealot_0/agent", "/sim"}
-    nodes = _run_until(ros2_cli, lambda done: expected_nodes <= set(done.stdout.split()),
-                       "node", "list", "--no-daemon", "--spin-time", "2")  # fmt: skip
+    nodes = _run_until(
+        ros2_cli,
+        lambda done: expected_nodes <= set(done.stdout.split()),
+        "node",
+        "list",
+        "--no-daemon",
+        "--spin-time",
+        "2",
+    )
     assert expected_nodes <= set(nodes.stdout.split()), nodes.stdout + nodes.stderr
 
     assert echo.wait(120.0) == 0, echo.output() + sim.output()

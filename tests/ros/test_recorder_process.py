@@ -24,12 +24,40 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(180)]
 def run_load(tmp_path: Path, ros_env: dict[str, str], *, storage: str, stop: signal.Signals) -> tuple[Path, int]:
     env = dict(ros_env, PYTHONPATH=str(ROOT))
     bag = tmp_path / "bag"
-    recorder = subprocess.Popen([sys.executable, "-m", "stsr_ros.recorder_node", "--ros-args", "-p", f"output:={bag}",
-                                 "-p", f"storage:={storage}", "-p", "flush_period_s:=0.2"], env=env)  # fmt: skip
+    recorder = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.recorder_node",
+            "--ros-args",
+            "-p",
+            f"output:={bag}",
+            "-p",
+            f"storage:={storage}",
+            "-p",
+            "flush_period_s:=0.2",
+        ],
+        env=env,
+    )
     try:
-        subprocess.run([sys.executable, "-m", "tests.helpers.load_publisher", "--scenario", "27m_vs_30m",
-                        "--rate-hz", "20", "--seconds", "2", "--count-file", str(tmp_path / "sent.json")],
-                       env=env, timeout=90, check=True)  # fmt: skip
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "tests.helpers.load_publisher",
+                "--scenario",
+                "27m_vs_30m",
+                "--rate-hz",
+                "20",
+                "--seconds",
+                "2",
+                "--count-file",
+                str(tmp_path / "sent.json"),
+            ],
+            env=env,
+            timeout=90,
+            check=True,
+        )
         time.sleep(0.6)  # three flush periods
         recorder.send_signal(stop)
         recorder.wait(timeout=30)

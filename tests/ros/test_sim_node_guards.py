@@ -38,8 +38,14 @@ SIM = [sys.executable, "-m", "sim_node.ros.sim_node", "--ros-args", "-p", "scena
 def test_bad_parameters_are_refused_with_one_line_and_exit_code_2(
     ros_domain: RosDomain, params: list[str], message: str
 ) -> None:
-    done = subprocess.run([*SIM, "-p", "start_timeout_s:=0.5", *params], capture_output=True, text=True,
-                          timeout=60, env=ros_domain.env(), check=False)  # fmt: skip
+    done = subprocess.run(
+        [*SIM, "-p", "start_timeout_s:=0.5", *params],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=ros_domain.env(),
+        check=False,
+    )
     assert done.returncode == 2, done.stdout + done.stderr
     assert f"sim: {message}" in done.stderr
     assert "Traceback" not in done.stderr
@@ -58,8 +64,20 @@ def test_a_second_simulator_on_the_domain_is_refused(processes: Processes) -> No
 def test_an_action_naming_another_robot_is_refused(processes: Processes, tmp_path: Path) -> None:
     """A rogue node answers zealot_0's observations on /stalker_0/action: the old simulator applied those actions."""
     trace, summary = tmp_path / "trace.jsonl", tmp_path / "summary.json"
-    sim = processes.start("sim", [*SIM, "-p", "start_timeout_s:=2.0", "-p", "step_timeout_s:=0.1",
-                                  "-p", f"trace_file:={trace}", "-p", f"summary_file:={summary}"])  # fmt: skip
+    sim = processes.start(
+        "sim",
+        [
+            *SIM,
+            "-p",
+            "start_timeout_s:=2.0",
+            "-p",
+            "step_timeout_s:=0.1",
+            "-p",
+            f"trace_file:={trace}",
+            "-p",
+            f"summary_file:={summary}",
+        ],
+    )
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.node.Node("rogue", context=context)
@@ -71,8 +89,12 @@ def test_an_action_naming_another_robot_is_refused(processes: Processes, tmp_pat
         if observation.terminated or observation.truncated:
             return
         action = AgentAction()
-        action.agent_id, action.episode_id, action.step, action.action = "zealot_0", observation.episode_id, \
-            observation.step, 1  # fmt: skip
+        action.agent_id, action.episode_id, action.step, action.action = (
+            "zealot_0",
+            observation.episode_id,
+            observation.step,
+            1,
+        )
         publisher.publish(action)
 
     node.create_subscription(AgentObservation, "/zealot_0/observation", answer, OBSERVATION_QOS)

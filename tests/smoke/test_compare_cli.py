@@ -50,9 +50,22 @@ def test_compare_reports_a_failed_run_and_finishes_the_rest(tmp_path: Path) -> N
     out = tmp_path / "grid"
     # a scenario that does not exist fails at start-up; the good run must still complete
     result = _compare(
-        "--scenarios", "1s1z_vs_1z", "no_such_scenario", "--budget-steps", "1500", "--eval-episodes", "4",
-        "--methods", "qmix", "--seeds", "0", "--out", str(out), "--workers", "2",
-    )  # fmt: skip
+        "--scenarios",
+        "1s1z_vs_1z",
+        "no_such_scenario",
+        "--budget-steps",
+        "1500",
+        "--eval-episodes",
+        "4",
+        "--methods",
+        "qmix",
+        "--seeds",
+        "0",
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+    )
     assert result.returncode == 1
     assert "FAILED train:no_such_scenario/qmix/seed0" in result.stderr
     assert "no_such_scenario" in result.stderr.split("FAILED", 1)[1]  # the tail of its log names the bad value

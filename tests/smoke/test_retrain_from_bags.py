@@ -20,8 +20,15 @@ pytestmark = pytest.mark.smoke
 
 
 def cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "stsr_train", *args], cwd=ROOT, capture_output=True, text=True,
-                          env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=600, check=False)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "stsr_train", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        timeout=600,
+        check=False,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -30,10 +37,21 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from stsr_train.running.trainer import train
 
     run = tmp_path_factory.mktemp("run") / "run"
-    train(TrainConfig(scenario=BASE, method="stsr", budget_steps=2000, run_dir=str(run), num_worlds=8,
-                      eval_interval_steps=2000, eval_episodes=2, checkpoint_interval_steps=2000,
-                      log_interval_steps=1000, progress=False,
-                      forward_model=ForwardModelConfig(pretrain_episodes=16, pretrain_updates=50)))  # fmt: skip
+    train(
+        TrainConfig(
+            scenario=BASE,
+            method="stsr",
+            budget_steps=2000,
+            run_dir=str(run),
+            num_worlds=8,
+            eval_interval_steps=2000,
+            eval_episodes=2,
+            checkpoint_interval_steps=2000,
+            log_interval_steps=1000,
+            progress=False,
+            forward_model=ForwardModelConfig(pretrain_episodes=16, pretrain_updates=50),
+        )
+    )
     return run
 
 
@@ -41,8 +59,10 @@ def variant_file(directory: Path) -> Path:
     """The base scenario with other unit stats: a slow, hard-hitting stalker and fast, tough zealots."""
     data = json.loads((ROOT / "sim_node" / "scenarios" / f"{BASE}.json").read_text())
     data["name"] = f"{BASE}_variant"
-    data["archetypes"] = {"stalker": {"from": "stalker", "speed": 1.5, "damage": 40},
-                          "zealot": {"from": "zealot", "speed": 6.0, "health": 300}}  # fmt: skip
+    data["archetypes"] = {
+        "stalker": {"from": "stalker", "speed": 1.5, "damage": 40},
+        "zealot": {"from": "zealot", "speed": 6.0, "health": 300},
+    }
     path = directory / "variant.json"
     path.write_text(json.dumps(data))
     return path
@@ -53,26 +73,47 @@ def test_retraining_on_variant_bags_lowers_held_out_error(trained: Path, tmp_pat
     bags = [tmp_path / f"bag{i}" for i in range(2)]
     for index, bag in enumerate(bags):
         write_rollout_bag(bag, variant, episodes=12, seed=100 * index, storage=("mcap", "sqlite3")[index])
-    result = cli("retrain-model", "--run", str(trained), "--bags", *map(str, bags), "--scenario", f"{BASE}_variant",
-                 "--epochs", "15", "--holdout", "0.3")  # fmt: skip
+    result = cli(
+        "retrain-model",
+        "--run",
+        str(trained),
+        "--bags",
+        *map(str, bags),
+        "--scenario",
+        f"{BASE}_variant",
+        "--epochs",
+        "15",
+        "--holdout",
+        "0.3",
+    )
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout.strip().splitlines()[-1])
-    assert report["stats"]["dropped"] == {"missing_action": 0, "missing_next_observation": 0,
-                                          "missing_team_action": 0}  # fmt: skip
+    assert report["stats"]["dropped"] == {"missing_action": 0, "missing_next_observation": 0, "missing_team_action": 0}
     assert report["holdout_team_steps"] > 0
     assert report["error_after"] < 0.9 * report["error_before"]
     versions = trained / "model_versions"
     assert json.loads((versions / "latest.json").read_text())["dir"] == "v0001"
     weights = load_file(str(versions / "v0001" / "weights.safetensors"))
-    base = load_file(str(trained / "checkpoints" / json.loads((trained / "checkpoints" / "latest.json").read_text())[
-        "dir"] / "weights.safetensors"))  # fmt: skip
+    base = load_file(
+        str(
+            trained
+            / "checkpoints"
+            / json.loads((trained / "checkpoints" / "latest.json").read_text())["dir"]
+            / "weights.safetensors"
+        )
+    )
     assert set(weights) == set(base)
     changed = [k for k in weights if k.startswith("forward_model.") and not (weights[k] == base[k]).all()]
     assert changed
     # representation=sync: the agents' RL branch now holds the fine-tuned representation.
-    assert (weights["agent.shared_layer.weight" if "agent.shared_layer.weight" in weights else
-            next(k for k in weights if k.startswith("agent.") and "shared_layer.weight" in k)]
-            == weights["forward_model.shared_layer.weight"]).all()  # fmt: skip
+    assert (
+        weights[
+            "agent.shared_layer.weight"
+            if "agent.shared_layer.weight" in weights
+            else next(k for k in weights if k.startswith("agent.") and "shared_layer.weight" in k)
+        ]
+        == weights["forward_model.shared_layer.weight"]
+    ).all()
 
     replay = cli("bag-report", str(bags[0]), "--run", str(trained), "--scenario", f"{BASE}_variant")
     assert replay.returncode == 0, replay.stderr
@@ -82,11 +123,13 @@ def test_retraining_on_variant_bags_lowers_held_out_error(trained: Path, tmp_pat
 def test_bags_from_another_scenario_write_nothing(trained: Path, tmp_path: Path) -> None:
     bag = tmp_path / "bag"
     write_rollout_bag(bag, variant_file(tmp_path), episodes=2, seed=0)
-    before = sorted(p.name for p in (trained / "model_versions").glob("*")) if (trained / "model_versions").exists() \
-        else []  # fmt: skip
+    before = (
+        sorted(p.name for p in (trained / "model_versions").glob("*")) if (trained / "model_versions").exists() else []
+    )
     result = cli("retrain-model", "--run", str(trained), "--bags", str(bag), "--epochs", "1")
     assert result.returncode == 2
     assert f"topic '/episode', field 'scenario': '{BASE}_variant' where '{BASE}' is expected" in result.stderr
-    after = sorted(p.name for p in (trained / "model_versions").glob("*")) if (trained / "model_versions").exists() \
-        else []  # fmt: skip
+    after = (
+        sorted(p.name for p in (trained / "model_versions").glob("*")) if (trained / "model_versions").exists() else []
+    )
     assert after == before

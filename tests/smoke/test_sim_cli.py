@@ -13,8 +13,9 @@ pytestmark = pytest.mark.smoke
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "sim_node", *args], capture_output=True, text=True, timeout=300,
-                          check=False)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "sim_node", *args], capture_output=True, text=True, timeout=300, check=False
+    )
 
 
 def test_render_writes_an_animated_gif(tmp_path: Path) -> None:

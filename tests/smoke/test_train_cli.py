@@ -12,15 +12,39 @@ import pytest
 
 pytestmark = pytest.mark.smoke
 
-TINY = ["--scenario", "1s1z_vs_1z", "--budget-steps", "1200", "--num-worlds", "8", "--eval-interval-steps", "600",
-        "--eval-episodes", "4", "--checkpoint-interval-steps", "600", "--no-progress", "--learner.batch-size", "8",
-        "--forward-model.pretrain-episodes", "8", "--forward-model.pretrain-updates", "5"]  # fmt: skip
+TINY = [
+    "--scenario",
+    "1s1z_vs_1z",
+    "--budget-steps",
+    "1200",
+    "--num-worlds",
+    "8",
+    "--eval-interval-steps",
+    "600",
+    "--eval-episodes",
+    "4",
+    "--checkpoint-interval-steps",
+    "600",
+    "--no-progress",
+    "--learner.batch-size",
+    "8",
+    "--forward-model.pretrain-episodes",
+    "8",
+    "--forward-model.pretrain-updates",
+    "5",
+]
 
 
 def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.run([sys.executable, "-m", "stsr_train", *args], capture_output=True, text=True,
-                          timeout=timeout, env=env, check=False)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "stsr_train", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+        check=False,
+    )
 
 
 def _assert_run_dir(run_dir: Path) -> None:
@@ -46,8 +70,18 @@ def test_train_every_method(tmp_path: Path, method: str) -> None:
 
 def test_all_ablations_together(tmp_path: Path) -> None:
     run_dir = tmp_path / "ablated"
-    done = _cli("train", *TINY, "--ablations", "no-repr-learning", "no-repr-update", "no-re", "no-rd",
-                "no-hard-sharing", "--run-dir", str(run_dir))  # fmt: skip
+    done = _cli(
+        "train",
+        *TINY,
+        "--ablations",
+        "no-repr-learning",
+        "no-repr-update",
+        "no-re",
+        "no-rd",
+        "no-hard-sharing",
+        "--run-dir",
+        str(run_dir),
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     _assert_run_dir(run_dir)
 
@@ -66,10 +100,28 @@ def test_resume_after_interruption(tmp_path: Path) -> None:
 
 def test_eval_transfer_plot_and_represent(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-    trained = _cli("train", "--scenario", "3s5z_vs_3s6z", "--budget-steps", "300", "--num-worlds", "4",
-                   "--eval-interval-steps", "100000", "--eval-episodes", "2", "--no-progress", "--learner.batch-size",
-                   "4", "--forward-model.pretrain-episodes", "4", "--forward-model.pretrain-updates", "2",
-                   "--run-dir", str(run_dir))  # fmt: skip
+    trained = _cli(
+        "train",
+        "--scenario",
+        "3s5z_vs_3s6z",
+        "--budget-steps",
+        "300",
+        "--num-worlds",
+        "4",
+        "--eval-interval-steps",
+        "100000",
+        "--eval-episodes",
+        "2",
+        "--no-progress",
+        "--learner.batch-size",
+        "4",
+        "--forward-model.pretrain-episodes",
+        "4",
+        "--forward-model.pretrain-updates",
+        "2",
+        "--run-dir",
+        str(run_dir),
+    )
     assert trained.returncode == 0, trained.stderr[-3000:]
     out = tmp_path / "transfer.json"
     done = _cli("eval", str(run_dir), "--scenario", "4s5z_vs_4s6z", "--episodes", "2", "--out", str(out))

@@ -12,19 +12,44 @@ import pytest
 
 pytestmark = pytest.mark.smoke
 
-TINY = ["train", "--scenario", "1s1z_vs_1z", "--num-worlds", "4", "--eval-interval-steps", "300", "--eval-episodes",
-        "2", "--checkpoint-interval-steps", "300", "--no-progress", "--learner.batch-size", "4",
-        "--forward-model.pretrain-episodes", "4", "--forward-model.pretrain-updates", "2"]  # fmt: skip
+TINY = [
+    "train",
+    "--scenario",
+    "1s1z_vs_1z",
+    "--num-worlds",
+    "4",
+    "--eval-interval-steps",
+    "300",
+    "--eval-episodes",
+    "2",
+    "--checkpoint-interval-steps",
+    "300",
+    "--no-progress",
+    "--learner.batch-size",
+    "4",
+    "--forward-model.pretrain-episodes",
+    "4",
+    "--forward-model.pretrain-updates",
+    "2",
+]
 
 
 def _train(run_dir: Path, budget: int) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "stsr_train", *TINY, "--budget-steps", str(budget), "--run-dir",
-                           str(run_dir)], capture_output=True, text=True, timeout=240, check=False)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "stsr_train", *TINY, "--budget-steps", str(budget), "--run-dir", str(run_dir)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        check=False,
+    )
 
 
 def _hashes(run_dir: Path) -> dict[str, str]:
-    return {str(p.relative_to(run_dir)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(run_dir.rglob("*")) if p.is_file()}  # fmt: skip
+    return {
+        str(p.relative_to(run_dir)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(run_dir.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_train_again_on_a_finished_run_changes_nothing_and_a_larger_budget_extends_it(tmp_path: Path) -> None:

@@ -23,13 +23,21 @@ SOURCE_MSG_DIR = REPO / "msg_schemas" / "msg"
 # The field contract of docs/ARCHITECTURE.md and the deployment issues.
 EXPECTED_FIELDS = {
     "AgentObservation": [
-        "header", "agent_id", "agent_type", "episode_id", "step", "observation", "action_mask", "reward",
-        "terminated", "truncated",
+        "header",
+        "agent_id",
+        "agent_type",
+        "episode_id",
+        "step",
+        "observation",
+        "action_mask",
+        "reward",
+        "terminated",
+        "truncated",
     ],
     "AgentAction": ["header", "agent_id", "episode_id", "step", "action", "fallback"],
     "EpisodeStatus": ["header", "scenario", "episode_id", "length", "won", "episode_return", "missing_actions", "done"],
     "AgentDiagnostics": ["header", "agent_id", "counter_names", "counter_values", "last_error"],
-}  # fmt: skip
+}
 
 
 def installed_prefix(root: Path, msg_dir: Path) -> Path:

@@ -21,9 +21,20 @@ SCENARIO = "1s1z_vs_1z"
 
 # The keys rosbag2's YAML encoder (rosbag2_storage/yaml.hpp, convert<BagMetadata/TopicInformation/TopicMetadata/
 # FileInformation>::encode) writes in a version 9 metadata.yaml.
-BAG_FIELDS = {"version", "storage_identifier", "duration", "starting_time", "message_count",
-              "topics_with_message_count", "compression_format", "compression_mode", "relative_file_paths", "files",
-              "custom_data", "ros_distro"}  # fmt: skip
+BAG_FIELDS = {
+    "version",
+    "storage_identifier",
+    "duration",
+    "starting_time",
+    "message_count",
+    "topics_with_message_count",
+    "compression_format",
+    "compression_mode",
+    "relative_file_paths",
+    "files",
+    "custom_data",
+    "ros_distro",
+}
 TOPIC_INFORMATION_FIELDS = {"topic_metadata", "message_count"}
 TOPIC_FIELDS = {"name", "type", "serialization_format", "offered_qos_profiles", "type_description_hash"}
 FILE_FIELDS = {"path", "starting_time", "duration", "message_count"}
@@ -41,19 +52,51 @@ def _published(spec: Any) -> list[tuple[str, int, dict[str, Any]]]:
                 time_ns += 1_000_003
                 mask = rng.random(kind.n_actions) < 0.6
                 mask[0] = True
-                messages.append(("observation", time_ns, dict(
-                    agent=agent, episode_id=episode_id, step=step,
-                    observation=rng.standard_normal(kind.obs_size).astype(np.float32), action_mask=mask,
-                    reward=float(np.float32(rng.standard_normal())), terminated=False,
-                    truncated=step == 2)))  # fmt: skip
+                messages.append(
+                    (
+                        "observation",
+                        time_ns,
+                        dict(
+                            agent=agent,
+                            episode_id=episode_id,
+                            step=step,
+                            observation=rng.standard_normal(kind.obs_size).astype(np.float32),
+                            action_mask=mask,
+                            reward=float(np.float32(rng.standard_normal())),
+                            terminated=False,
+                            truncated=step == 2,
+                        ),
+                    )
+                )
                 time_ns += 517
-                messages.append(("action", time_ns, dict(agent=agent, episode_id=episode_id, step=step,
-                                                         action=int(rng.integers(kind.n_actions)),
-                                                         fallback=bool(step % 2))))  # fmt: skip
+                messages.append(
+                    (
+                        "action",
+                        time_ns,
+                        dict(
+                            agent=agent,
+                            episode_id=episode_id,
+                            step=step,
+                            action=int(rng.integers(kind.n_actions)),
+                            fallback=bool(step % 2),
+                        ),
+                    )
+                )
         time_ns += 999
-        messages.append(("episode", time_ns, dict(episode_id=episode_id, length=3, won=episode_id == 12,
-                                                  episode_return=float(np.float32(1.25 * episode_id)),
-                                                  missing_actions=episode_id - 11, done=episode_id == 12)))  # fmt: skip
+        messages.append(
+            (
+                "episode",
+                time_ns,
+                dict(
+                    episode_id=episode_id,
+                    length=3,
+                    won=episode_id == 12,
+                    episode_return=float(np.float32(1.25 * episode_id)),
+                    missing_actions=episode_id - 11,
+                    done=episode_id == 12,
+                ),
+            )
+        )
     return messages
 
 
@@ -72,23 +115,38 @@ def _expected(kind: str, time_ns: int, fields: dict[str, Any], spec: Any) -> tup
     if kind == "observation":
         agent = fields["agent"]
         return f"/{agent}/observation", {
-            **header, "agent_id": agent, "agent_type": spec.type_of(agent).name, "episode_id": fields["episode_id"],
-            "step": fields["step"], "observation": [float(x) for x in fields["observation"]],
-            "action_mask": [bool(x) for x in fields["action_mask"]], "reward": fields["reward"],
-            "terminated": fields["terminated"], "truncated": fields["truncated"]}  # fmt: skip
+            **header,
+            "agent_id": agent,
+            "agent_type": spec.type_of(agent).name,
+            "episode_id": fields["episode_id"],
+            "step": fields["step"],
+            "observation": [float(x) for x in fields["observation"]],
+            "action_mask": [bool(x) for x in fields["action_mask"]],
+            "reward": fields["reward"],
+            "terminated": fields["terminated"],
+            "truncated": fields["truncated"],
+        }
     if kind == "action":
         agent = fields["agent"]
-        return f"/{agent}/action", {**header, "agent_id": agent, "episode_id": fields["episode_id"],
-                                    "step": fields["step"], "action": fields["action"],
-                                    "fallback": fields["fallback"]}  # fmt: skip
+        return f"/{agent}/action", {
+            **header,
+            "agent_id": agent,
+            "episode_id": fields["episode_id"],
+            "step": fields["step"],
+            "action": fields["action"],
+            "fallback": fields["fallback"],
+        }
     return "/episode", {**header, "scenario": SCENARIO, **fields}
 
 
 def _fields(message: Any) -> dict[str, Any]:
     """The fields of a decoded message (mcap_ros2 or rosbags object), flattened like :func:`_expected`."""
     names = [name for name in dir(message) if not name.startswith("_") and name not in {"header", "__msgtype__"}]
-    out: dict[str, Any] = {"sec": message.header.stamp.sec, "nanosec": message.header.stamp.nanosec,
-                           "frame_id": message.header.frame_id}  # fmt: skip
+    out: dict[str, Any] = {
+        "sec": message.header.stamp.sec,
+        "nanosec": message.header.stamp.nanosec,
+        "frame_id": message.header.frame_id,
+    }
     for name in names:
         value = getattr(message, name)
         if callable(value):
@@ -105,9 +163,10 @@ def test_mcap_library_decodes_every_message_as_written(tmp_path: Path) -> None:
     written = _write(bag, "mcap")
     with next(bag.glob("*.mcap")).open("rb") as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        decoded = [(channel.topic, message.log_time, schema.name, _fields(ros_message))
-                   for schema, channel, message, ros_message
-                   in reader.iter_decoded_messages(log_time_order=True)]  # fmt: skip
+        decoded = [
+            (channel.topic, message.log_time, schema.name, _fields(ros_message))
+            for schema, channel, message, ros_message in reader.iter_decoded_messages(log_time_order=True)
+        ]
     assert len(decoded) == len(written) == 2 * (3 * 2 * 2 + 1)
     for (kind, time_ns, fields), (topic, log_time, schema_name, got) in zip(written, decoded, strict=True):
         want_topic, want = _expected(kind, time_ns, fields, spec)
@@ -121,8 +180,10 @@ def test_rosbags_anyreader_reads_every_sqlite3_message_as_written(tmp_path: Path
     bag = tmp_path / "bag"
     written = _write(bag, "sqlite3")
     with AnyReader([bag]) as reader:
-        decoded = [(connection.topic, timestamp, _fields(reader.deserialize(raw, connection.msgtype)))
-                   for connection, timestamp, raw in reader.messages()]  # fmt: skip
+        decoded = [
+            (connection.topic, timestamp, _fields(reader.deserialize(raw, connection.msgtype)))
+            for connection, timestamp, raw in reader.messages()
+        ]
     assert len(decoded) == len(written)
     for (kind, time_ns, fields), (topic, timestamp, got) in zip(written, decoded, strict=True):
         want_topic, want = _expected(kind, time_ns, fields, spec)

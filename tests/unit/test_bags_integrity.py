@@ -24,12 +24,17 @@ def read_all(bag: Path) -> list[tuple[str, int, int, int, bytes]]:
     rows: list[tuple[str, int, int, int, bytes]] = []
     for window in TeamBag(bag, SPEC, scenario="tiny").windows():
         a = window.actions
-        rows += [("action", int(g), int(e), int(s), int(v).to_bytes(8, "little"))
-                 for g, e, s, v in zip(a.agent, a.episode_id, a.step, a.action, strict=True)]  # fmt: skip
+        rows += [
+            ("action", int(g), int(e), int(s), int(v).to_bytes(8, "little"))
+            for g, e, s, v in zip(a.agent, a.episode_id, a.step, a.action, strict=True)
+        ]
         for table in window.observations.values():
-            rows += [("observation", int(g), int(e), int(s), o.tobytes() + m.tobytes())
-                     for g, e, s, o, m in zip(table.agent, table.episode_id, table.step, table.observation,
-                                              table.action_mask, strict=True)]  # fmt: skip
+            rows += [
+                ("observation", int(g), int(e), int(s), o.tobytes() + m.tobytes())
+                for g, e, s, o, m in zip(
+                    table.agent, table.episode_id, table.step, table.observation, table.action_mask, strict=True
+                )
+            ]
     return sorted(rows)
 
 
@@ -40,15 +45,22 @@ def write_chunked_bag(path: Path, episodes: int = 6) -> None:
         for episode in range(episodes):
             for step in range(5):
                 for agent in SPEC.agent_names:
-                    writer.observation(time_ns, agent, episode_id=episode, step=step,
-                                       observation=np.full(SPEC.type_of(agent).obs_size, 100 * episode + step,
-                                                           np.float32),
-                                       action_mask=np.ones(SPEC.type_of(agent).n_actions, bool), reward=0.0,
-                                       terminated=step == 4, truncated=False)  # fmt: skip
+                    writer.observation(
+                        time_ns,
+                        agent,
+                        episode_id=episode,
+                        step=step,
+                        observation=np.full(SPEC.type_of(agent).obs_size, 100 * episode + step, np.float32),
+                        action_mask=np.ones(SPEC.type_of(agent).n_actions, bool),
+                        reward=0.0,
+                        terminated=step == 4,
+                        truncated=False,
+                    )
                     writer.action(time_ns + 1000, agent, episode_id=episode, step=step, action=step % 2)
                 time_ns += 50_000_000
-            writer.episode(time_ns, episode_id=episode, length=4, won=True, episode_return=1.0, missing_actions=0,
-                           done=True)  # fmt: skip
+            writer.episode(
+                time_ns, episode_id=episode, length=4, won=True, episode_return=1.0, missing_actions=0, done=True
+            )
             writer.writer.flush()  # closes the chunk
 
 
@@ -99,12 +111,22 @@ def test_damaged_chunk_is_named_and_repair_drops_only_it(tmp_path: Path) -> None
     write_chunked_bag(bag)
     reference = read_all(bag)
     offset = _damage_chunk(bag / "bag.mcap", 2)
-    with pytest.raises(BagFormatError, match=rf"bag '{bag}': reading failed .*Chunk checksum mismatch.*'bag.mcap': "
-                                             rf"chunk at byte offset {offset} .*python -m stsr_ros.bags repair {bag}"):
+    with pytest.raises(
+        BagFormatError,
+        match=rf"bag '{bag}': reading failed .*Chunk checksum mismatch.*'bag.mcap': "
+        rf"chunk at byte offset {offset} .*python -m stsr_ros.bags repair {bag}",
+    ):
         read_all(bag)
 
-    info = subprocess.run([sys.executable, "-m", "stsr_ros.bags", "info", str(bag)], cwd=ROOT, capture_output=True,
-                          text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)), check=False, timeout=60)
+    info = subprocess.run(
+        [sys.executable, "-m", "stsr_ros.bags", "info", str(bag)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        check=False,
+        timeout=60,
+    )
     assert info.returncode == 0, info.stderr
     assert f"DAMAGED: bag.mcap chunk at byte offset {offset}" in info.stdout
 
@@ -123,8 +145,11 @@ def test_damaged_summary_is_refused_before_reading(tmp_path: Path) -> None:
     data = bytearray(storage.read_bytes())
     data[-60] ^= 0x01  # inside the summary (statistics and summary offsets precede the 37-byte footer)
     storage.write_bytes(bytes(data))
-    with pytest.raises(BagFormatError, match=rf"bag file '{storage}': the summary section .* fails its CRC check.*"
-                                             rf"repair {bag}"):
+    with pytest.raises(
+        BagFormatError,
+        match=rf"bag file '{storage}': the summary section .* fails its CRC check.*"
+        rf"repair {bag}",
+    ):
         TeamBag(bag, SPEC)
     assert repair_bag(bag).messages == len(read_all(bag)) + 6  # rebuilt from the intact chunks, + /episode
 
@@ -133,8 +158,15 @@ def test_info_on_an_unrepaired_bag_says_what_to_do(tmp_path: Path) -> None:
     bag = tmp_path / "bag"
     write_chunked_bag(bag)
     (bag / "metadata.yaml").unlink()  # what a killed recorder leaves
-    result = subprocess.run([sys.executable, "-m", "stsr_ros.bags", "info", str(bag)], cwd=ROOT, capture_output=True,
-                            text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)), check=False, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "stsr_ros.bags", "info", str(bag)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        check=False,
+        timeout=60,
+    )
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
     assert "has no metadata.yaml" in result.stderr
@@ -179,6 +211,13 @@ def test_data_section_crc_is_checked_where_present(tmp_path: Path) -> None:
     data[8 + 9 + 8 + 4 + 2] ^= 0x20  # inside the header record's library string ("rosbags-...")
     storage.write_bytes(bytes(data))
     assert scan_mcap(storage).data_crc_ok is False
-    info = subprocess.run([sys.executable, "-m", "stsr_ros.bags", "info", str(bag)], cwd=ROOT, capture_output=True,
-                          text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)), check=False, timeout=60)
+    info = subprocess.run(
+        [sys.executable, "-m", "stsr_ros.bags", "info", str(bag)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        check=False,
+        timeout=60,
+    )
     assert "DAMAGED: bag.mcap data section fails its CRC" in info.stdout + info.stderr, info.stdout + info.stderr

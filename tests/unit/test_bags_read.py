@@ -28,14 +28,25 @@ from stsr_ros.contract import AgentTypeSpec, TeamSpec
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEC = TeamSpec(
-    (AgentTypeSpec("scout", ("scout_0", "scout_1"), 5, 3, ("no_op", "stop", "north")),
-     AgentTypeSpec("medic", ("medic_0",), 4, 2, ("no_op", "stop"))),
-    state_size=10, episode_limit=20,
-)  # fmt: skip
+    (
+        AgentTypeSpec("scout", ("scout_0", "scout_1"), 5, 3, ("no_op", "stop", "north")),
+        AgentTypeSpec("medic", ("medic_0",), 4, 2, ("no_op", "stop")),
+    ),
+    state_size=10,
+    episode_limit=20,
+)
 
 
-def write_team_bag(path: Path, *, episodes: int = 3, length: int = 6, skip: tuple[int, int, str] | None = None,
-                   storage: str = "mcap", scenario: str = "tiny", obs_extra: int = 0) -> None:
+def write_team_bag(
+    path: Path,
+    *,
+    episodes: int = 3,
+    length: int = 6,
+    skip: tuple[int, int, str] | None = None,
+    storage: str = "mcap",
+    scenario: str = "tiny",
+    obs_extra: int = 0,
+) -> None:
     """Observation value = 100 * episode + step; reward of step t -> t + 1 is t + 1; action = step % 2."""
     with TeamBagWriter(path, SPEC, scenario, storage=storage) as writer:
         time_ns = 10**9
@@ -43,17 +54,25 @@ def write_team_bag(path: Path, *, episodes: int = 3, length: int = 6, skip: tupl
             for step in range(length + 1):
                 for agent in SPEC.agent_names:
                     size = SPEC.type_of(agent).obs_size + obs_extra
-                    writer.observation(time_ns, agent, episode_id=episode, step=step,
-                                       observation=np.full(size, 100 * episode + step, np.float32),
-                                       action_mask=np.ones(SPEC.type_of(agent).n_actions, bool), reward=float(step),
-                                       terminated=step == length, truncated=False)  # fmt: skip
+                    writer.observation(
+                        time_ns,
+                        agent,
+                        episode_id=episode,
+                        step=step,
+                        observation=np.full(size, 100 * episode + step, np.float32),
+                        action_mask=np.ones(SPEC.type_of(agent).n_actions, bool),
+                        reward=float(step),
+                        terminated=step == length,
+                        truncated=False,
+                    )
                 if step < length:
                     for agent in SPEC.agent_names:
                         if skip != (episode, step, agent):
                             writer.action(time_ns + 1000, agent, episode_id=episode, step=step, action=step % 2)
                 time_ns += 50_000_000
-            writer.episode(time_ns, episode_id=episode, length=length, won=True, episode_return=1.0,
-                           missing_actions=0, done=True)  # fmt: skip
+            writer.episode(
+                time_ns, episode_id=episode, length=length, won=True, episode_return=1.0, missing_actions=0, done=True
+            )
 
 
 def rebuild(path: Path, scenario: str | None = "tiny") -> tuple[int, TransitionStats]:
@@ -74,12 +93,23 @@ def test_columnar_decoder_matches_rosbags() -> None:
     rng = np.random.default_rng(0)
     name = "stsr_msgs/msg/AgentObservation"
     messages = [
-        store.serialize_cdr(types[name](
-            types["std_msgs/msg/Header"](types["builtin_interfaces/msg/Time"](i, 7), "f" * (i % 3)), f"a_{i % 11}",
-            "scout", 2**40 + i, i, rng.random(i % 4 + 3).astype(np.float32), rng.random(i % 5) > 0.5, 0.5,
-            bool(i % 2), False), name)
+        store.serialize_cdr(
+            types[name](
+                types["std_msgs/msg/Header"](types["builtin_interfaces/msg/Time"](i, 7), "f" * (i % 3)),
+                f"a_{i % 11}",
+                "scout",
+                2**40 + i,
+                i,
+                rng.random(i % 4 + 3).astype(np.float32),
+                rng.random(i % 5) > 0.5,
+                0.5,
+                bool(i % 2),
+                False,
+            ),
+            name,
+        )
         for i in range(40)
-    ]  # fmt: skip
+    ]
     ours, reference = decode_columns(store, name, messages, "x"), _decode_with_rosbags(store, name, messages, "x")
     assert set(ours) == set(reference)
     for field, expected in reference.items():
@@ -108,8 +138,11 @@ def test_missing_action_drops_and_counts(tmp_path: Path) -> None:
 
 def test_wrong_observation_size_names_bag_topic_and_field(tmp_path: Path) -> None:
     write_team_bag(tmp_path / "bag", obs_extra=2)
-    with pytest.raises(BagContentError, match=r"bag '.*bag', topic '/scout_0/observation', field 'observation': "
-                                              r"length 7 where type 'scout' of the run has obs_size=5"):
+    with pytest.raises(
+        BagContentError,
+        match=r"bag '.*bag', topic '/scout_0/observation', field 'observation': "
+        r"length 7 where type 'scout' of the run has obs_size=5",
+    ):
         rebuild(tmp_path / "bag")
 
 
@@ -147,8 +180,12 @@ def test_mismatched_stored_definition_is_named(tmp_path: Path) -> None:
     store = bag_schema.stsr_typestore()
     definition, _ = store.generate_msgdef("stsr_msgs/msg/AgentAction", ros_version=2)
     with FlushingWriter(tmp_path / "bag", storage="mcap") as writer:
-        writer.add_connection("/scout_0/action", "stsr_msgs/msg/AgentAction",
-                              msgdef=definition.replace("int32 action", "int64 action"), rihs01="unknown")
+        writer.add_connection(
+            "/scout_0/action",
+            "stsr_msgs/msg/AgentAction",
+            msgdef=definition.replace("int32 action", "int64 action"),
+            rihs01="unknown",
+        )
     with pytest.raises(BagSchemaError, match=r"bag '.*bag': topic '/scout_0/action'.*'stsr_msgs/msg/AgentAction'"):
         rebuild(tmp_path / "bag")
 
@@ -177,8 +214,9 @@ def test_repair_recovers_the_flushed_part_after_kill_9(tmp_path: Path, storage: 
             if step == 900:
                 os.kill(os.getpid(), 9)
     """)
-    result = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
-                            check=False)  # fmt: skip
+    result = subprocess.run(
+        [sys.executable, "-c", script], cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), check=False
+    )
     assert result.returncode == -9
     assert not (tmp_path / "bag" / "metadata.yaml").exists()
     report = repair_bag(tmp_path / "bag")

@@ -80,8 +80,12 @@ def test_a_campaign_job_keeps_its_artefacts_beside_the_campaign_file(tmp_path: P
     folder = tmp_path / "campaign" / "runs" / "3s5z" / "qmix" / "seed0"
     assert jobs[0].artefact_dir == folder
     assert sorted(p.name for p in folder.iterdir()) == [
-        "COMPLETE.json", "config.json", "eval.csv", "final_eval.json", "metrics_summary.csv",
-    ]  # fmt: skip
+        "COMPLETE.json",
+        "config.json",
+        "eval.csv",
+        "final_eval.json",
+        "metrics_summary.csv",
+    ]
     marker = json.loads((folder / "COMPLETE.json").read_text())
     assert marker["env_steps"] == 1000
     assert marker["env_steps_per_s"] == pytest.approx(1000 / marker["duration_s"], rel=0.01)
@@ -128,8 +132,13 @@ def test_metrics_summary_keeps_a_few_columns_and_rows(tmp_path: Path) -> None:
     (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
     summarise_metrics(tmp_path / "metrics.csv", tmp_path / "summary.csv", rows=5)
     assert (tmp_path / "summary.csv").read_text().split() == [
-        "env_step,td_loss", "0,0.0", "250,25.0", "500,50.0", "749,74.9", "999,99.9",
-    ]  # fmt: skip
+        "env_step,td_loss",
+        "0,0.0",
+        "250,25.0",
+        "500,50.0",
+        "749,74.9",
+        "999,99.9",
+    ]
 
 
 def test_eta_uses_the_measured_rate_of_the_same_scenario_and_variant() -> None:
@@ -183,8 +192,11 @@ def test_the_declared_hyperparameters_are_what_every_run_trains_with(tmp_path: P
 
     check(_grid_obj(["--preset", "none"]))
     # without --preset none, 3s5z_vs_3s6z's preset would change the exploration schedule of those runs
-    with pytest.raises(CompareError, match=r"3s5z_vs_3s6z/qmix/seed0 would train with "
-                       r"exploration.epsilon_anneal_steps=100000, the declaration fixes 50000"):  # fmt: skip
+    with pytest.raises(
+        CompareError,
+        match=r"3s5z_vs_3s6z/qmix/seed0 would train with "
+        r"exploration.epsilon_anneal_steps=100000, the declaration fixes 50000",
+    ):
         check(_grid_obj())
     changed = _grid_obj(["--preset", "none"])
     changed["campaign"]["hyperparameters"]["learner.lr"] = 5e-4  # type: ignore[index]

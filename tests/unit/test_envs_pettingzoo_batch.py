@@ -22,9 +22,11 @@ def _random(masks: dict[str, np.ndarray], rng: np.random.Generator) -> dict[str,
 def test_world_comm_has_three_types_of_different_sizes_and_matches_a_single_env() -> None:
     batch = PettingZooBatch(WORLD_COMM, kwargs={"max_cycles": 10}, num_worlds=3)
     spec = batch.spec
-    assert spec.agent_types() == {"leadadversary": ["leadadversary_0"],
-                                  "adversary": ["adversary_0", "adversary_1", "adversary_2"],
-                                  "agent": ["agent_0", "agent_1"]}  # fmt: skip
+    assert spec.agent_types() == {
+        "leadadversary": ["leadadversary_0"],
+        "adversary": ["adversary_0", "adversary_1", "adversary_2"],
+        "agent": ["agent_0", "agent_1"],
+    }
     assert [(t.obs_size, t.n_actions) for t in spec.types] == [(34, 20), (34, 5), (28, 5)]
     assert spec.episode_limit == 10
     assert spec.state_size == 192
@@ -127,8 +129,9 @@ def test_agents_that_leave_get_zero_obs_only_noop_and_their_actions_are_ignored(
 def test_agents_without_a_type_prefix_need_a_mapping() -> None:
     with pytest.raises(EnvAdapterError, match=r"agents \['alice', 'bob'\] have no type prefix .*give agent_types="):
         PettingZooBatch(f"{__name__}:_dwindling", kwargs={"typed": False}, episode_limit=3)
-    batch = PettingZooBatch(f"{__name__}:_dwindling", kwargs={"typed": False}, episode_limit=3,
-                            agent_types={"robot": ["alice", "bob"]})  # fmt: skip
+    batch = PettingZooBatch(
+        f"{__name__}:_dwindling", kwargs={"typed": False}, episode_limit=3, agent_types={"robot": ["alice", "bob"]}
+    )
     assert batch.spec.agent_types() == {"robot": ["alice", "bob"]}
 
 

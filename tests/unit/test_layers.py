@@ -33,8 +33,9 @@ def _violations_of_copy(tmp_path: Path, edits: dict[str, str]) -> list[str]:
         print(json.dumps([str(v) for v in layer_violations(build_graph())]))
     """) % str(tmp_path)
     env = {"PYTHONPATH": f"{tmp_path}:{ROOT}", "PATH": "/usr/bin:/bin"}
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=tmp_path,
-                          timeout=120, check=False)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120, check=False
+    )
     assert done.returncode == 0, done.stderr
     return list(json.loads(done.stdout))
 
@@ -74,8 +75,9 @@ print(sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED))
 
 
 def test_the_robot_runtime_imports_with_torch_numba_and_the_simulator_blocked() -> None:
-    done = subprocess.run([sys.executable, "-c", BLOCKED_IMPORTS], capture_output=True, text=True, timeout=120,
-                          check=False)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-c", BLOCKED_IMPORTS], capture_output=True, text=True, timeout=120, check=False
+    )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
 

@@ -41,11 +41,19 @@ def test_help_text_lists_type_default_and_meaning() -> None:
             ParameterSpec("threads", 1, "Threads."),
         ),
     )
-    assert text.splitlines()[:3] == ["usage: ros2 run p exe [--ros-args -p NAME:=VALUE ... -r __ns:=/NAMESPACE]", "",
-                                     "What it does."]  # fmt: skip
-    for line in ["  policy (string, default '')", "  autostart (bool, default true)",
-                 "  topics (string[], default [''])", "  period_s (double, default 0.5)", "  threads (int, default 1)",
-                 "      Export directory."]:  # fmt: skip
+    assert text.splitlines()[:3] == [
+        "usage: ros2 run p exe [--ros-args -p NAME:=VALUE ... -r __ns:=/NAMESPACE]",
+        "",
+        "What it does.",
+    ]
+    for line in [
+        "  policy (string, default '')",
+        "  autostart (bool, default true)",
+        "  topics (string[], default [''])",
+        "  period_s (double, default 0.5)",
+        "  threads (int, default 1)",
+        "      Export directory.",
+    ]:
         assert line in text.splitlines(), line
 
 
@@ -54,8 +62,9 @@ def test_every_node_answers_help_without_starting_ros(module: str) -> None:
     imported = __import__(module, fromlist=["PARAMETERS"])
     # A domain id rclpy.init cannot parse: if --help started ROS, the process would fail.
     env = {"ROS_DOMAIN_ID": "not-a-domain", "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PATH": "/usr/bin:/bin"}
-    done = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=120,
-                          env=env, check=False)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=120, env=env, check=False
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     assert done.stdout.startswith("usage: ros2 run ")
     for parameter in imported.PARAMETERS:
@@ -65,15 +74,22 @@ def test_every_node_answers_help_without_starting_ros(module: str) -> None:
 def test_rclpy_init_really_fails_with_that_domain_id() -> None:
     """The check above means something: with that domain id, starting the simulator node fails."""
     env = {"ROS_DOMAIN_ID": "not-a-domain", "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PATH": "/usr/bin:/bin"}
-    done = subprocess.run([sys.executable, "-m", "sim_node.ros.sim_node", "--ros-args", "-p", "start_timeout_s:=0.1"],
-                          capture_output=True, text=True, timeout=120, env=env, check=False)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "sim_node.ros.sim_node", "--ros-args", "-p", "start_timeout_s:=0.1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        check=False,
+    )
     assert done.returncode != 0, done.stdout + done.stderr
     assert "ROS_DOMAIN_ID is not an integral number" in done.stderr
 
 
 def test_team_help_shows_every_default() -> None:
-    done = subprocess.run([sys.executable, "-m", "stsr_ros.team", "--help"], capture_output=True, text=True,
-                          timeout=60, check=False)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "stsr_ros.team", "--help"], capture_output=True, text=True, timeout=60, check=False
+    )
     assert done.returncode == 0, done.stderr
     flat = " ".join(done.stdout.split())
     for text in ["(default: 1)", "(default: 60.0)", "(default: 5)", "(default: 5.0)"]:

@@ -17,8 +17,15 @@ from tests.helpers.toy_env import ToyTeamEnv
 def poisoned_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """A real (toy) run whose config.json was then edited to name os:system with a command."""
     run = tmp_path_factory.mktemp("shared") / "run"
-    config = TrainConfig(scenario="toy", budget_steps=200, run_dir=str(run), num_worlds=4, eval_interval_steps=200,
-                         eval_episodes=2, progress=False)  # fmt: skip
+    config = TrainConfig(
+        scenario="toy",
+        budget_steps=200,
+        run_dir=str(run),
+        num_worlds=4,
+        eval_interval_steps=200,
+        eval_episodes=2,
+        progress=False,
+    )
     config.learner.batch_size = 4
     config.forward_model.pretrain_episodes = 4
     config.forward_model.pretrain_updates = 1

@@ -42,8 +42,9 @@ def signed_export(keys: tuple[Path, Path], tmp_path_factory: pytest.TempPathFact
     torch.manual_seed(5)
     network = AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=16)).eval()
     policies = {t.name: network.type_policy(t.name) for t in spec.types}
-    export_dir = export_type_policies(policies, spec, 16, tmp_path_factory.mktemp("export"), source_run="r",
-                                      source_step=1, scenario=SCENARIO)  # fmt: skip
+    export_dir = export_type_policies(
+        policies, spec, 16, tmp_path_factory.mktemp("export"), source_run="r", source_step=1, scenario=SCENARIO
+    )
     sign_export(export_dir, keys[0])
     return export_dir
 
@@ -85,20 +86,27 @@ def test_negated_weights_with_updated_hash_pass_without_key_but_not_with_it(
     tampered = _tamper(signed_export, tmp_path / "tampered")
     type_name = ExportManifest.read(tampered).types[0].type_name
     TypePolicyRuntime(tampered, type_name)  # the sha256 check alone accepts it (integrity, not authenticity)
-    with pytest.raises(PolicySignatureError, match=rf"export '{tampered}': manifest.json does not match its signature "
-                                                   r"by key [0-9a-f]{16}; it was changed after signing"):
+    with pytest.raises(
+        PolicySignatureError,
+        match=rf"export '{tampered}': manifest.json does not match its signature "
+        r"by key [0-9a-f]{16}; it was changed after signing",
+    ):
         TypePolicyRuntime(tampered, type_name, trusted_key=keys[1])
     with pytest.raises(PolicySignatureError, match="does not match its signature"):
         ExportManifest.read(tampered, trusted_key=keys[1])
 
 
-def test_unsigned_and_foreign_signatures_are_refused(signed_export: Path, keys: tuple[Path, Path],
-                                                     tmp_path: Path) -> None:
+def test_unsigned_and_foreign_signatures_are_refused(
+    signed_export: Path, keys: tuple[Path, Path], tmp_path: Path
+) -> None:
     unsigned = tmp_path / "unsigned"
     shutil.copytree(signed_export, unsigned)
     (unsigned / SIGNATURE_FILE).unlink()
-    with pytest.raises(PolicySignatureError, match=rf"export '{unsigned}' has no manifest.json.sig and key "
-                                                   r"[0-9a-f]{16} is trusted: unsigned exports are refused"):
+    with pytest.raises(
+        PolicySignatureError,
+        match=rf"export '{unsigned}' has no manifest.json.sig and key "
+        r"[0-9a-f]{16} is trusted: unsigned exports are refused",
+    ):
         ExportManifest.read(unsigned, trusted_key=keys[1])
     other_public = generate_key(tmp_path / "other_key")
     with pytest.raises(PolicySignatureError, match=r"is signed by key '[0-9a-f]{16}', not by the trusted key"):
@@ -110,8 +118,9 @@ def test_unsigned_and_foreign_signatures_are_refused(signed_export: Path, keys: 
         ExportManifest.read(signed_export, trusted_key=tmp_path / "missing.pub")
 
 
-def test_signing_refuses_an_export_whose_graph_does_not_match(signed_export: Path, keys: tuple[Path, Path],
-                                                              tmp_path: Path) -> None:
+def test_signing_refuses_an_export_whose_graph_does_not_match(
+    signed_export: Path, keys: tuple[Path, Path], tmp_path: Path
+) -> None:
     broken = tmp_path / "broken"
     shutil.copytree(signed_export, broken)
     graph = broken / ExportManifest.read(broken).types[0].graph_file
@@ -126,8 +135,15 @@ def test_cli_keygen_sign_verify(signed_export: Path, tmp_path: Path) -> None:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
 
     def cli(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-m", "stsr_ros.signing", *args], cwd=ROOT, env=env, text=True,
-                              capture_output=True, check=False, timeout=60)  # fmt: skip
+        return subprocess.run(
+            [sys.executable, "-m", "stsr_ros.signing", *args],
+            cwd=ROOT,
+            env=env,
+            text=True,
+            capture_output=True,
+            check=False,
+            timeout=60,
+        )
 
     assert cli("keygen", str(tmp_path / "k")).returncode == 0
     assert cli("sign", str(export), "--key", str(tmp_path / "k")).returncode == 0

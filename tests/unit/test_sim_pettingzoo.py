@@ -25,8 +25,10 @@ def test_infos_spaces_state_and_sparse_win() -> None:
     policy = HeuristicPolicy(env.core.layouts)
     won = False
     while env.agents:
-        masks = {t.name: np.stack([infos[a]["action_mask"].astype(bool) for a in t.agent_names])[None]
-                 for t in env.spec.types}  # fmt: skip
+        masks = {
+            t.name: np.stack([infos[a]["action_mask"].astype(bool) for a in t.agent_names])[None]
+            for t in env.spec.types
+        }
         batched = {t.name: np.stack([obs[a] for a in t.agent_names])[None] for t in env.spec.types}
         actions = policy(batched, masks)
         flat = {a: int(actions[t.name][0, i]) for t in env.spec.types for i, a in enumerate(t.agent_names)}

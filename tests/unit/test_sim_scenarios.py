@@ -13,9 +13,23 @@ from sim_node.errors import ScenarioError, UnknownScenarioError
 from sim_node.scenarios import available_scenarios, check_core_memory, load_scenario
 
 REQUIRED = (
-    "2s3z", "3s5z", "1c3s5z", "MMM2", "3s5z_vs_3s6z", "bane_vs_bane", "5m_vs_6m", "10m_vs_11m", "27m_vs_30m",
-    "3s_vs_5z", "2s_vs_1sc", "6h_vs_8z", "corridor", "4s5z_vs_4s6z", "3s6z_vs_3s7z", "1s1z_vs_1z",
-)  # fmt: skip
+    "2s3z",
+    "3s5z",
+    "1c3s5z",
+    "MMM2",
+    "3s5z_vs_3s6z",
+    "bane_vs_bane",
+    "5m_vs_6m",
+    "10m_vs_11m",
+    "27m_vs_30m",
+    "3s_vs_5z",
+    "2s_vs_1sc",
+    "6h_vs_8z",
+    "corridor",
+    "4s5z_vs_4s6z",
+    "3s6z_vs_3s7z",
+    "1s1z_vs_1z",
+)
 
 
 def test_built_in_scenarios_are_all_there_and_load() -> None:
@@ -60,14 +74,23 @@ def _write(tmp_path: Path, change: dict[str, object]) -> Path:
         ({"episode_limit": "long"}, r"field 'episode_limit' must be an integer; got 'long'"),
         ({"allies": [{"archetype": "tank", "count": 2}]}, r"field 'allies\[0\].archetype' must name an archetype"),
         ({"map": {"width": 32}}, r"field 'map.height' is required"),
-        ({"archetypes": {"stalker": {"from": "stalker", "speed": -1}, "zealot": {"from": "zealot"}}},
-         r"field 'archetypes.stalker.speed' must be >= 0.0; got -1"),
+        (
+            {"archetypes": {"stalker": {"from": "stalker", "speed": -1}, "zealot": {"from": "zealot"}}},
+            r"field 'archetypes.stalker.speed' must be >= 0.0; got -1",
+        ),
         ({"archetypes": {"stalker": {"from": "drone"}}}, r"field 'archetypes.stalker.from' must name a catalogue"),
-        ({"spawn": {"allies": {"centre": [99, 1], "spread": [1, 1]}, "enemies": {"centre": [1, 1], "spread": [1, 1]}}},
-         r"field 'spawn.allies.centre' must lie on the map"),
+        (
+            {
+                "spawn": {
+                    "allies": {"centre": [99, 1], "spread": [1, 1]},
+                    "enemies": {"centre": [1, 1], "spread": [1, 1]},
+                }
+            },
+            r"field 'spawn.allies.centre' must lie on the map",
+        ),
         ({"colour": "red"}, r"field 'colour' is not a known field"),
     ],
-)  # fmt: skip
+)
 def test_malformed_file_names_file_field_and_rule(tmp_path: Path, change: dict[str, object], message: str) -> None:
     path = _write(tmp_path, change)
     with pytest.raises(ScenarioError, match=rf"scenario file {path}: {message}"):
@@ -90,16 +113,22 @@ def test_missing_file_path_is_reported(tmp_path: Path) -> None:
     ("change", "message"),
     [
         # A billion units passed validation before and the simulator ran into the kernel's OOM killer.
-        ({"allies": [{"archetype": "stalker", "count": 1_000_000_000}]},
-         r"field 'allies\[0\].count' must be <= 256 \(the documented bound\); got 1000000000"),
-        ({"enemies": [{"archetype": "stalker", "count": 200}, {"archetype": "zealot", "count": 100}]},
-         r"field 'enemies' holds 300 units in all; a team may have at most 256"),
+        (
+            {"allies": [{"archetype": "stalker", "count": 1_000_000_000}]},
+            r"field 'allies\[0\].count' must be <= 256 \(the documented bound\); got 1000000000",
+        ),
+        (
+            {"enemies": [{"archetype": "stalker", "count": 200}, {"archetype": "zealot", "count": 100}]},
+            r"field 'enemies' holds 300 units in all; a team may have at most 256",
+        ),
         ({"map": {"width": 1e9, "height": 32}}, r"field 'map.width' must be <= 4096 \(the documented bound\)"),
         ({"episode_limit": 10**12}, r"field 'episode_limit' must be <= 100000 \(the documented bound\)"),
-        ({"archetypes": {"stalker": {"from": "stalker", "obs_enemies": 10**6}, "zealot": {"from": "zealot"}}},
-         r"field 'archetypes.stalker.obs_enemies' must be <= 64 \(the documented bound\)"),
+        (
+            {"archetypes": {"stalker": {"from": "stalker", "obs_enemies": 10**6}, "zealot": {"from": "zealot"}}},
+            r"field 'archetypes.stalker.obs_enemies' must be <= 64 \(the documented bound\)",
+        ),
     ],
-)  # fmt: skip
+)
 def test_unbounded_sizes_are_refused(tmp_path: Path, change: dict[str, object], message: str) -> None:
     path = _write(tmp_path, change)
     with pytest.raises(ScenarioError, match=rf"scenario file {path}: {message}"):

@@ -51,10 +51,18 @@ def test_a_negative_seed_on_the_command_line_is_one_line_and_exit_2(
 # ----- counts and intervals -----
 @pytest.mark.parametrize(
     ("flag", "value"),
-    [("--budget-steps", -5), ("--budget-steps", 0), ("--num-worlds", 0), ("--num-worlds", -2),
-     ("--eval-episodes", 0), ("--eval-episodes", -1), ("--eval-interval-steps", 0), ("--log-interval-steps", -3),
-     ("--checkpoint-interval-steps", 0)],
-)  # fmt: skip
+    [
+        ("--budget-steps", -5),
+        ("--budget-steps", 0),
+        ("--num-worlds", 0),
+        ("--num-worlds", -2),
+        ("--eval-episodes", 0),
+        ("--eval-episodes", -1),
+        ("--eval-interval-steps", 0),
+        ("--log-interval-steps", -3),
+        ("--checkpoint-interval-steps", 0),
+    ],
+)
 def test_a_count_below_one_is_refused_saying_what_to_give(flag: str, value: int) -> None:
     name = flag.removeprefix("--").replace("-", "_")
     with pytest.raises(ConfigError, match=rf"^{name}={value} must be a positive integer; give 1 or more$"):
@@ -63,8 +71,10 @@ def test_a_count_below_one_is_refused_saying_what_to_give(flag: str, value: int)
 
 # ----- env keyword arguments -----
 def test_unknown_env_kwargs_of_a_skirmish_scenario_are_named_with_the_allowed_ones() -> None:
-    refusal = (r"env_kwargs keys \['agent_types', 'bogus'\] are not keyword arguments of the skirmish scenario "
-               r"'1s1z_vs_1z'; it takes only \['strict'\]")  # fmt: skip
+    refusal = (
+        r"env_kwargs keys \['agent_types', 'bogus'\] are not keyword arguments of the skirmish scenario "
+        r"'1s1z_vs_1z'; it takes only \['strict'\]"
+    )
     with pytest.raises(EnvAdapterError, match=refusal):
         make_env("1s1z_vs_1z", 2, {"bogus": 1, "agent_types": {}, "strict": True})
     assert make_env("1s1z_vs_1z", 2, {"strict": True}).strict is True  # type: ignore[attr-defined]
@@ -73,8 +83,23 @@ def test_unknown_env_kwargs_of_a_skirmish_scenario_are_named_with_the_allowed_on
 def test_unknown_env_kwargs_on_the_command_line_are_one_line_and_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    code = main(["train", *SCENARIO, "--env-kwargs", '{"stric": true}', "--budget-steps", "50", "--num-worlds", "2",
-                 "--eval-episodes", "2", "--no-progress", "--run-dir", str(tmp_path / "run")])  # fmt: skip
+    code = main(
+        [
+            "train",
+            *SCENARIO,
+            "--env-kwargs",
+            '{"stric": true}',
+            "--budget-steps",
+            "50",
+            "--num-worlds",
+            "2",
+            "--eval-episodes",
+            "2",
+            "--no-progress",
+            "--run-dir",
+            str(tmp_path / "run"),
+        ]
+    )
     assert code == 2
     err = capsys.readouterr().err
     assert "env_kwargs keys ['stric'] are not keyword arguments" in err
@@ -82,16 +107,20 @@ def test_unknown_env_kwargs_on_the_command_line_are_one_line_and_exit_2(
 
 
 def test_a_key_a_pettingzoo_factory_does_not_take_is_named_as_going_to_the_factory() -> None:
-    refusal = (r"--env-kwargs key 'max_cyclez' goes to the factory 'mpe2\.simple_speaker_listener_v4:parallel_env' "
-               r"as max_cyclez=\.\.\., and the factory does not take it .*unexpected keyword argument")  # fmt: skip
+    refusal = (
+        r"--env-kwargs key 'max_cyclez' goes to the factory 'mpe2\.simple_speaker_listener_v4:parallel_env' "
+        r"as max_cyclez=\.\.\., and the factory does not take it .*unexpected keyword argument"
+    )
     with pytest.raises(EnvAdapterError, match=refusal):
         make_env("mpe2.simple_speaker_listener_v4:parallel_env", 2, {"max_cyclez": 5})
 
 
 @pytest.mark.parametrize("builds", ["worlds", "team_env"])
 def test_a_key_a_batched_factory_does_not_take_is_named_with_the_factory_keywords(builds: str) -> None:
-    refusal = (r"--env-kwargs key 'episode_limt' goes to the factory .*does not take it .*keyword arguments "
-               r"\(num_worlds, episode_limit, win_streak\)")  # fmt: skip
+    refusal = (
+        r"--env-kwargs key 'episode_limt' goes to the factory .*does not take it .*keyword arguments "
+        r"\(num_worlds, episode_limit, win_streak\)"
+    )
     with pytest.raises(EnvAdapterError, match=refusal):
         make_env("tests.helpers.toy_env:ToyTeamEnv", 2, {"builds": builds, "episode_limt": 4})
 
@@ -119,9 +148,16 @@ def test_the_adapter_keys_are_the_adapters_keyword_arguments() -> None:
 
 # ----- a finished run -----
 def _config(run_dir: Path, budget: int) -> TrainConfig:
-    config = TrainConfig(scenario="toy", budget_steps=budget, run_dir=str(run_dir), num_worlds=4,
-                         eval_interval_steps=200, eval_episodes=2, checkpoint_interval_steps=200,
-                         progress=False)  # fmt: skip
+    config = TrainConfig(
+        scenario="toy",
+        budget_steps=budget,
+        run_dir=str(run_dir),
+        num_worlds=4,
+        eval_interval_steps=200,
+        eval_episodes=2,
+        checkpoint_interval_steps=200,
+        progress=False,
+    )
     config.learner.batch_size = 4
     config.forward_model.pretrain_episodes = 4
     config.forward_model.pretrain_updates = 1
@@ -133,8 +169,11 @@ def _toy(num_worlds: int) -> ToyTeamEnv:
 
 
 def _hashes(run_dir: Path) -> dict[str, str]:
-    return {str(p.relative_to(run_dir)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(run_dir.rglob("*")) if p.is_file()}  # fmt: skip
+    return {
+        str(p.relative_to(run_dir)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(run_dir.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_training_a_finished_run_again_touches_no_file_and_extending_still_trains(tmp_path: Path) -> None:

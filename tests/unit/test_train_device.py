@@ -192,9 +192,16 @@ def test_every_learner_tensor_and_the_update_s_forward_passes_are_on_the_learner
         mixed = learner.mixer(agent_qs, state[:, :-1])
         weights = learner.mixer.agent_weights(state[:, :-1])
         outputs += [mixed, weights, learner.target_mixer(agent_qs, state[:, 1:])]
-        outputs.append(td_lambda_targets(reward=batch.reward.unsqueeze(-1), terminated=batch.terminated.unsqueeze(-1),
-                                         filled=batch.filled.float().unsqueeze(-1), next_values=mixed, gamma=0.99,
-                                         td_lambda=0.6))  # fmt: skip
+        outputs.append(
+            td_lambda_targets(
+                reward=batch.reward.unsqueeze(-1),
+                terminated=batch.terminated.unsqueeze(-1),
+                filled=batch.filled.float().unsqueeze(-1),
+                next_values=mixed,
+                gamma=0.99,
+                td_lambda=0.6,
+            )
+        )
     if learner.forward_model is not None:
         data = Transitions.from_batch(env.spec, batch)
         # (select_rows, not sample_steps: meta cannot count the valid rows that sample_steps draws from)

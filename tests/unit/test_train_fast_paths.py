@@ -142,6 +142,7 @@ def test_train_step_equals_the_reference_formulation(monkeypatch: pytest.MonkeyP
         for key, value in slow_metrics.items():
             assert fast_metrics[key] == pytest.approx(value, rel=1e-5, abs=1e-5), key
     for name, module in fast.modules().items():
-        for (key, p_fast), p_slow in zip(module.state_dict().items(), slow.modules()[name].state_dict().values(),
-                                         strict=True):  # fmt: skip
+        for (key, p_fast), p_slow in zip(
+            module.state_dict().items(), slow.modules()[name].state_dict().values(), strict=True
+        ):
             torch.testing.assert_close(p_fast, p_slow, **_TOLERANCE, msg=f"{name}.{key}")

@@ -21,8 +21,9 @@ def test_distinction_reward_rewards_own_type_predicting_better() -> None:
     errors_by_type = torch.tensor([[[[1.0, 3.0, 2.0]]], [[[3.0, 1.0, 6.0]]]])
     weights = torch.tensor([[[0.5, 0.25, 0.25]]])
     valid = torch.ones(1, 1, 3)
-    r_d = distinction_reward(errors_by_type=errors_by_type, agent_type=agent_type, weights=weights, valid=valid,
-                             other_type_weight=1.0)  # fmt: skip
+    r_d = distinction_reward(
+        errors_by_type=errors_by_type, agent_type=agent_type, weights=weights, valid=valid, other_type_weight=1.0
+    )
     # agent 0: own 1 other 3 -> (3-1)/(3+1) = 0.5; agent 1: own 3 other 1 -> -0.5; agent 2: own 6 other 2 -> -0.5
     expected = 0.5 * 0.5 + 0.25 * -0.5 + 0.25 * -0.5
     assert r_d.item() == pytest.approx(expected, abs=1e-5)
@@ -30,13 +31,21 @@ def test_distinction_reward_rewards_own_type_predicting_better() -> None:
 
 def test_distinction_reward_is_bounded_and_zero_for_one_type() -> None:
     errors = torch.rand(2, 4, 5, 3) * 100
-    r_d = distinction_reward(errors_by_type=errors, agent_type=torch.tensor([0, 1, 1]),
-                             weights=torch.full((4, 5, 3), 1 / 3), valid=torch.ones(4, 5, 3),
-                             other_type_weight=2.0)  # fmt: skip
+    r_d = distinction_reward(
+        errors_by_type=errors,
+        agent_type=torch.tensor([0, 1, 1]),
+        weights=torch.full((4, 5, 3), 1 / 3),
+        valid=torch.ones(4, 5, 3),
+        other_type_weight=2.0,
+    )
     assert (r_d.abs() <= 1.0).all()
-    single = distinction_reward(errors_by_type=errors[:1], agent_type=torch.zeros(3, dtype=torch.long),
-                                weights=torch.full((4, 5, 3), 1 / 3), valid=torch.ones(4, 5, 3),
-                                other_type_weight=1.0)  # fmt: skip
+    single = distinction_reward(
+        errors_by_type=errors[:1],
+        agent_type=torch.zeros(3, dtype=torch.long),
+        weights=torch.full((4, 5, 3), 1 / 3),
+        valid=torch.ones(4, 5, 3),
+        other_type_weight=1.0,
+    )
     assert (single == 0).all()
 
 

@@ -19,12 +19,19 @@ def test_one_step_targets_bootstrap_on_truncation_not_on_termination() -> None:
     next_values = torch.tensor([[10.0, 20.0, 30.0]]).unsqueeze(-1)
     filled = torch.tensor([[1.0, 1.0, 0.0]]).unsqueeze(-1)
     terminated = torch.tensor([[0.0, 1.0, 0.0]]).unsqueeze(-1)
-    out = td_lambda_targets(reward=reward, terminated=terminated, filled=filled, next_values=next_values, gamma=0.5,
-                            td_lambda=0.0)  # fmt: skip
+    out = td_lambda_targets(
+        reward=reward, terminated=terminated, filled=filled, next_values=next_values, gamma=0.5, td_lambda=0.0
+    )
     assert out[0, 0, 0].item() == pytest.approx(1 + 0.5 * 10)
     assert out[0, 1, 0].item() == pytest.approx(2.0)  # terminated: no bootstrap
-    truncated = td_lambda_targets(reward=reward, terminated=torch.zeros_like(terminated), filled=filled,
-                                  next_values=next_values, gamma=0.5, td_lambda=0.0)  # fmt: skip
+    truncated = td_lambda_targets(
+        reward=reward,
+        terminated=torch.zeros_like(terminated),
+        filled=filled,
+        next_values=next_values,
+        gamma=0.5,
+        td_lambda=0.0,
+    )
     assert truncated[0, 1, 0].item() == pytest.approx(2 + 0.5 * 20)  # cut by the time limit: bootstrap from s_T
 
 
@@ -33,8 +40,9 @@ def test_lambda_returns_match_the_recursion() -> None:
     reward = torch.tensor([[1.0, 0.5, 2.0]]).unsqueeze(-1)
     values = torch.tensor([[3.0, 4.0, 5.0]]).unsqueeze(-1)  # V(s_1), V(s_2), V(s_3)
     filled = torch.ones(1, 3, 1)
-    out = td_lambda_targets(reward=reward, terminated=torch.zeros(1, 3, 1), filled=filled, next_values=values,
-                            gamma=gamma, td_lambda=lam)  # fmt: skip
+    out = td_lambda_targets(
+        reward=reward, terminated=torch.zeros(1, 3, 1), filled=filled, next_values=values, gamma=gamma, td_lambda=lam
+    )
     g2 = 2.0 + gamma * 5.0
     g1 = 0.5 + gamma * ((1 - lam) * 4.0 + lam * g2)
     g0 = 1.0 + gamma * ((1 - lam) * 3.0 + lam * g1)
@@ -140,8 +148,9 @@ def test_diverged_update_is_refused_and_not_applied() -> None:
     env, buffer = _batch()
     learner = Learner(env.spec, _config("qmix"))
     batch = buffer.sample(8, np.random.default_rng(1))
-    poisoned = EpisodeBatch(batch.obs, batch.avail, batch.actions, batch.state, batch.reward * float("nan"),
-                            batch.terminated, batch.filled)  # fmt: skip
+    poisoned = EpisodeBatch(
+        batch.obs, batch.avail, batch.actions, batch.state, batch.reward * float("nan"), batch.terminated, batch.filled
+    )
     before = [p.detach().clone() for p in learner.agent.parameters()]
     with pytest.raises(TrainingDivergedError, match=r"TD loss=nan.*the update was not applied"):
         learner.train_step(poisoned, env_step=5)

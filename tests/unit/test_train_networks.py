@@ -61,8 +61,9 @@ def test_hidden_state_is_carried_through_the_episode() -> None:
     whole, _ = net(obs, last, net.initial_hidden(1))
     hidden = net.initial_hidden(1)
     for t in range(4):
-        q, hidden = net({k: v[:, t : t + 1] for k, v in obs.items()}, {k: v[:, t : t + 1] for k, v in last.items()},
-                        hidden)  # fmt: skip
+        q, hidden = net(
+            {k: v[:, t : t + 1] for k, v in obs.items()}, {k: v[:, t : t + 1] for k, v in last.items()}, hidden
+        )
         torch.testing.assert_close(q["scout"][:, 0], whole["scout"][:, t])
 
 
@@ -85,8 +86,10 @@ def test_embedding_equals_the_adapter_on_zero_padded_inputs_with_agent_ids(layou
     """The shared layout's per-type embedding is the adapter on [padded obs, one-hot id] and the padded action."""
     net = AgentNetwork(SPEC, layout, share, NET)  # type: ignore[arg-type]
     obs, _ = _inputs()
-    last = {t.name: torch.nn.functional.one_hot(torch.randint(0, t.n_actions, (2, 3, t.n_agents)), t.n_actions).float()
-            for t in SPEC.types}  # fmt: skip
+    last = {
+        t.name: torch.nn.functional.one_hot(torch.randint(0, t.n_actions, (2, 3, t.n_agents)), t.n_actions).float()
+        for t in SPEC.types
+    }
     with torch.no_grad():
         fast = net.embed(obs, last)
         for group, embedding in zip(net.groups, fast, strict=True):

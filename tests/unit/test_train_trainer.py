@@ -22,9 +22,19 @@ from tests.helpers.toy_env import ToyTeamEnv
 
 
 def _config(run_dir: Path, method: str = "stsr", budget: int = 1200, seed: int = 0) -> TrainConfig:
-    config = TrainConfig(scenario="toy", method=method, budget_steps=budget, seed=seed, run_dir=str(run_dir),  # type: ignore[arg-type]
-                         num_worlds=8, eval_interval_steps=400, eval_episodes=8, checkpoint_interval_steps=600,
-                         log_interval_steps=200, progress=False)  # fmt: skip
+    config = TrainConfig(
+        scenario="toy",
+        method=method,
+        budget_steps=budget,
+        seed=seed,
+        run_dir=str(run_dir),  # type: ignore[arg-type]
+        num_worlds=8,
+        eval_interval_steps=400,
+        eval_episodes=8,
+        checkpoint_interval_steps=600,
+        log_interval_steps=200,
+        progress=False,
+    )
     config.learner.batch_size = 8
     config.forward_model.pretrain_episodes = 16
     config.forward_model.pretrain_updates = 5
