@@ -121,7 +121,11 @@ class NormalizationConfig:
     """What puts the env's reward and inputs on a known scale, for every method alike (docs/METHOD.md)."""
 
     scale_reward: bool = True
-    """Divide the extrinsic reward by the running std of the discounted return before the TD target (and Eq. 1)."""
+    """Divide the extrinsic reward by the std of the discounted return before the TD target (and Eq. 1)."""
+    reward_scale_steps: int = 50_000
+    """Env steps over which that std is estimated; then it stays fixed. A scale that keeps growing with the policy's
+    returns keeps shrinking the TD targets under the Q values already learned (measured on 2s3z: docs/TRAINING.md);
+    fixed after a warm-up it is still proportional to the env's reward scale. 0: never fixed."""
     observations: bool = True
     """Per-type running normalisation of observations; the statistics are frozen into the exported graphs."""
     state: bool = True
@@ -371,6 +375,11 @@ class TrainConfig:
                 raise ConfigError(f"{name}={fvalue!r} must be >= 0")
         if self.learner.q_check_after_steps < 0:
             raise ConfigError(f"learner.q_check_after_steps={self.learner.q_check_after_steps!r} must be >= 0")
+        if self.normalization.reward_scale_steps < 0:
+            raise ConfigError(
+                f"normalization.reward_scale_steps={self.normalization.reward_scale_steps!r} must be >= 0 "
+                "(0: the scale is never fixed)"
+            )
         if self.exploration.epsilon_anneal_steps < 0:
             raise ConfigError(
                 f"exploration.epsilon_anneal_steps={self.exploration.epsilon_anneal_steps!r} must be >= 0"

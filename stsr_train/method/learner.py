@@ -158,13 +158,14 @@ class Learner:
         return out
 
     # ----- reward and input statistics (every method) -----
-    def observe(self, episodes: EpisodeArrays) -> None:
-        """Update the reward scale and the observation/state statistics with a training rollout's episodes.
-
-        Observations count where the step was played and the agent acts (not dead); the state where played.
+    def observe(self, episodes: EpisodeArrays, *, update_reward_scale: bool = True) -> None:
+        """Update the reward scale (while `update_reward_scale`) and the observation/state statistics with a training
+        rollout's episodes. Observations count where the step was played and the agent acts (not dead); the state
+        where played.
         """
         filled = episodes.filled
-        self.reward_scaler.update(episodes.reward, filled)
+        if update_reward_scale:
+            self.reward_scaler.update(episodes.reward, filled)
         played_obs = {name: obs[:, :-1] for name, obs in episodes.obs.items()}
         for t in self.spec.types:
             avail = episodes.avail[t.name][:, :-1]

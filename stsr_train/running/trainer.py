@@ -163,7 +163,9 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
         seeds = [(config.seed + 1) * 100_000_000 + progress.episodes + b for b in range(env.num_worlds)]
         result = run_episodes(env, None if epsilon is None else learner.agent, seeds, epsilon or 0.0, rng)
         buffer.insert(result.episodes)
-        learner.observe(result.episodes)  # reward scale and input statistics: training rollouts only
+        # Reward scale (fixed after its warm-up) and input statistics: training rollouts only.
+        scale_steps = config.normalization.reward_scale_steps
+        learner.observe(result.episodes, update_reward_scale=scale_steps == 0 or progress.env_step < scale_steps)
         progress.env_step += result.env_steps
         progress.episodes += env.num_worlds
         progress.rollouts += 1

@@ -239,3 +239,17 @@ def test_a_run_written_before_input_normalisation_still_loads_as_it_was_trained(
     assert old.intrinsic.relative_to_reward is False
     q_after, _ = load_type_policies(run)["scout"](obs, torch.zeros(5, 4), torch.zeros(5, config.network.hidden_size))
     assert torch.equal(q_before, q_after)
+
+
+def test_the_reward_scale_is_fixed_after_its_warm_up(tmp_path: Path) -> None:
+    short, long = _config(tmp_path / "short", budget=800), _config(tmp_path / "long", budget=1600)
+    for config in (short, long):
+        config.normalization.reward_scale_steps = 300
+        train(config, env_factory=_toy)
+    fixed = _final_state(tmp_path / "short")["reward_scale"]
+    assert 0 < fixed["count"] < 800  # episodes seen before 300 env steps, not all of them
+    assert _final_state(tmp_path / "long")["reward_scale"] == fixed  # nothing more after the warm-up
+    never_fixed = _config(tmp_path / "never", budget=800)
+    never_fixed.normalization.reward_scale_steps = 0
+    train(never_fixed, env_factory=_toy)
+    assert _final_state(tmp_path / "never")["reward_scale"]["count"] > fixed["count"]
