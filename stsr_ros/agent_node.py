@@ -34,12 +34,14 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from stsr_ros._rclpy import rclpy
 
 from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState, TransitionCallbackReturn
+from rclpy.parameter_service import ParameterService
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 from rclpy.utilities import try_shutdown
@@ -48,8 +50,10 @@ from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
 from stsr_ros._params import AWAITING_CONFIGURE, ParameterSpec, declare_parameters, help_text, wants_help
 from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyOutputError, PolicyRuntimeError
 from stsr_ros.export_manifest import MANIFEST_FILE, ExportManifest
-from stsr_ros.policy_runtime import TypePolicyRuntime, safe_action_for
 from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS
+
+if TYPE_CHECKING:
+    from stsr_ros.policy_runtime import TypePolicyRuntime
 
 __all__ = ["PARAMETERS", "AgentNode", "main"]
 
@@ -84,7 +88,15 @@ PARAMETERS = (
     ParameterSpec("autostart", True, "Configure and activate at start-up (false: a lifecycle manager drives it)."),
     ParameterSpec("diagnostics_period_s", DEFAULT_DIAGNOSTICS_PERIOD_S, "Seconds between diagnostics messages (> 0)."),
     ParameterSpec("log_throttle_s", 5.0, "At most one log line per fault kind in this many seconds."),
-    ParameterSpec("intra_op_threads", 1, "onnxruntime intra-op threads (1 is fastest for one small policy)."),
+    ParameterSpec(
+        "backend", "numpy", "Policy evaluation: numpy (the export's weights file) or onnxruntime (its ONNX graph)."
+    ),
+    ParameterSpec("intra_op_threads", 1, "onnxruntime intra-op threads, backend onnxruntime only (1 is fastest)."),
+    ParameterSpec(
+        "parameter_services",
+        False,
+        "Offer the ROS parameter services (ros2 param list/get/set); off: 6 fewer services in every wait of the loop.",
+    ),
     ParameterSpec(
         "trusted_key",
         "",
@@ -93,13 +105,24 @@ PARAMETERS = (
 )
 
 
+def _fallback_action(action_mask: Sequence[bool], safe_action: int, n_actions: int | None = None) -> int:
+    """``policy_runtime.safe_action_for``, imported on first use: the module needs numpy, which the node loads only
+    after its topics exist (a sys.modules lookup from then on)."""
+    from stsr_ros.policy_runtime import safe_action_for
+
+    return safe_action_for(action_mask, safe_action, n_actions)
+
 
 class AgentNode(LifecycleNode):
     """One robot's agent: observation in, greedy action of its type policy out."""
 
     def __init__(self, **kwargs: object) -> None:
-        super().__init__("agent", **kwargs)  # type: ignore[arg-type]
+        # Without the parameter services the executor waits on 6 fewer services at every observation (bench_deploy);
+        # the parameters are given at launch and read at configure, so only `ros2 param` is lost, unless asked for.
+        super().__init__("agent", start_parameter_services=False, **kwargs)  # type: ignore[arg-type]
         declare_parameters(self, PARAMETERS)
+        if self.get_parameter("parameter_services").value:
+            self._parameter_service = ParameterService(self)
         self.counters: Counter[str] = Counter({name: 0 for name in COUNTER_NAMES})
         self.last_error = ""
         self.policy_error = ""
@@ -128,33 +151,7 @@ class AgentNode(LifecycleNode):
         if not self.agent_id:
             self.get_logger().error("no agent_id: set -p agent_id:=<name> or run the node in the robot's namespace")
             return TransitionCallbackReturn.FAILURE
-        trusted_key = str(self.get_parameter("trusted_key").value) or None
-        try:
-            manifest = ExportManifest.read(Path(policy_dir), trusted_key=trusted_key)
-            type_policy = manifest.type_policy(agent_type) if agent_type else manifest.type_of_agent(self.agent_id)
-            self.safe_action = type_policy.safe_action
-            self.runtime = TypePolicyRuntime(
-                policy_dir,
-                type_policy.type_name,
-                intra_op_threads=int(self.get_parameter("intra_op_threads").value),
-                trusted_key=trusted_key,
-            )
-            self.get_logger().info(
-                f"agent {self.agent_id!r}: type {type_policy.type_name!r} policy from {policy_dir!r} "
-                f"(run {manifest.source_run!r} step {manifest.source_step})"
-            )
-        except PolicyExportError as error:
-            # The robot stays on the team in fallback mode: it answers with stop, and says why on diagnostics.
-            self.runtime = None
-            self.policy_error = str(error)
-        except Exception as error:  # whatever a damaged file raises, the robot stays up in fallback mode
-            self.runtime = None
-            self.policy_error = (
-                f"policy {policy_dir!r} ({MANIFEST_FILE} and its graphs) cannot be loaded: "
-                f"{type(error).__name__}: {error}; re-export or re-copy the directory"
-            )
-        if self.runtime is None:
-            self._fault("policy_unavailable", f"fallback mode, every answer is stop: {self.policy_error}", count=False)
+        # The topics first: DDS discovery of them (in its own threads) then overlaps with loading numpy and the policy.
         self._action_publisher = self.create_lifecycle_publisher(AgentAction, "action", ACTION_QOS)
         self._diagnostics_publisher = self.create_lifecycle_publisher(AgentDiagnostics, "diagnostics", DIAGNOSTICS_QOS)
         self._observation_subscription = self.create_subscription(
@@ -164,6 +161,36 @@ class AgentNode(LifecycleNode):
             OBSERVATION_QOS,
             event_callbacks=SubscriptionEventCallbacks(matched=self.on_observation_writers_changed),
         )
+        from stsr_ros.policy_runtime import TypePolicyRuntime  # numpy: imported once the topics exist (see above)
+
+        trusted_key = str(self.get_parameter("trusted_key").value) or None
+        try:
+            manifest = ExportManifest.read(Path(policy_dir), trusted_key=trusted_key)
+            type_policy = manifest.type_policy(agent_type) if agent_type else manifest.type_of_agent(self.agent_id)
+            self.safe_action = type_policy.safe_action
+            self.runtime = TypePolicyRuntime(
+                policy_dir,
+                type_policy.type_name,
+                backend=str(self.get_parameter("backend").value),
+                intra_op_threads=int(self.get_parameter("intra_op_threads").value),
+                trusted_key=trusted_key,
+            )
+            self.get_logger().info(
+                f"agent {self.agent_id!r}: type {type_policy.type_name!r} policy from {policy_dir!r} "
+                f"(run {manifest.source_run!r} step {manifest.source_step}, backend {self.runtime.backend})"
+            )
+        except PolicyExportError as error:
+            # The robot stays on the team in fallback mode: it answers with stop, and says why on diagnostics.
+            self.runtime = None
+            self.policy_error = str(error)
+        except Exception as error:  # whatever a damaged file raises, the robot stays up in fallback mode
+            self.runtime = None
+            self.policy_error = (
+                f"policy {policy_dir!r} ({MANIFEST_FILE} and its weights or graphs) cannot be loaded: "
+                f"{type(error).__name__}: {error}; re-export or re-copy the directory"
+            )
+        if self.runtime is None:
+            self._fault("policy_unavailable", f"fallback mode, every answer is stop: {self.policy_error}", count=False)
         return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -252,7 +279,7 @@ class AgentNode(LifecycleNode):
                 action, fallback = self._last_answer
                 if self._mask_allows(msg.action_mask, action):
                     return self._answer(msg, action, fallback)
-                return self._answer(msg, safe_action_for(msg.action_mask, self.safe_action, self._n_actions()), True)
+                return self._answer(msg, _fallback_action(msg.action_mask, self.safe_action, self._n_actions()), True)
             self._fault(
                 "out_of_order_steps",
                 f"step {step} of episode {episode_id} arrived after step {self._last_step}; ignored",
@@ -282,14 +309,14 @@ class AgentNode(LifecycleNode):
     def _decide(self, msg: AgentObservation) -> tuple[int, bool]:
         if self.runtime is None:
             self._fault("policy_unavailable", f"no usable policy: {self.policy_error}")
-            return safe_action_for(msg.action_mask, self.safe_action), True
+            return _fallback_action(msg.action_mask, self.safe_action), True
         try:
             return self.runtime.act(msg.observation, msg.action_mask), False
         except (InputFaultError, PolicyOutputError) as fault:
             self._fault(fault.counter, str(fault))
         except PolicyRuntimeError as error:
             self._fault("policy_errors", str(error))
-        action = safe_action_for(msg.action_mask, self.safe_action, self.runtime.n_actions)
+        action = _fallback_action(msg.action_mask, self.safe_action, self.runtime.n_actions)
         self.runtime.record_action(action)
         return action, True
 

@@ -1,9 +1,10 @@
 """The manifest of an exported policy directory: what the exporter writes and what a robot reads.
 
-An export directory holds one ONNX graph per agent type and ``manifest.json``. The manifest is plain JSON (nothing in
-it can execute code) and is the single description of the graphs' interface, so ``stsr_train.robots.export``
-writes it with these classes and ``stsr_ros.policy_runtime`` reads it with them. numpy and json only: no torch, no
-rclpy.
+An export directory holds per agent type one ONNX graph and the same policy's weights as an npz (the robot's numpy
+backend, ``stsr_ros.numpy_policy``), and ``manifest.json`` with the sha256 of each file. The manifest is plain JSON
+(nothing in it can execute code) and is the single description of the policies' interface, so
+``stsr_train.robots.export`` writes it with these classes and ``stsr_ros.policy_runtime`` reads it with them. numpy
+and json only: no torch, no rclpy.
 
 Every graph has the same interface, with a batch axis B of any size:
 
@@ -23,7 +24,6 @@ from pathlib import Path
 from typing import Any
 
 from stsr_ros.errors import PolicyExportError
-from stsr_ros.signing import verify_manifest
 
 __all__ = [
     "INPUT_NAMES",
@@ -68,6 +68,11 @@ class TypePolicyManifest:
     graph_file: str
     """File name of the ONNX graph, relative to the export directory."""
     sha256: str
+    weights_file: str = ""
+    """File name of the same policy's weights as an npz of float32 arrays (``stsr_ros.numpy_policy``, the robot's
+    default backend); empty in exports written before it existed, which run with onnxruntime only."""
+    weights_sha256: str = ""
+    """The hex sha256 of ``weights_file``."""
 
     def __post_init__(self) -> None:
         if len(self.action_names) != self.n_actions:
@@ -84,11 +89,11 @@ class TypePolicyManifest:
             raise PolicyExportError(
                 f"type {self.type_name!r}: safe_action={self.safe_action} is outside 0..{self.n_actions - 1}"
             )
-        if Path(self.graph_file).name != self.graph_file:
-            raise PolicyExportError(
-                f"type {self.type_name!r}: graph_file={self.graph_file!r} must be a bare file name inside the export "
-                "directory"
-            )
+        for kind, name in (("graph_file", self.graph_file), ("weights_file", self.weights_file)):
+            if Path(name).name != name:
+                raise PolicyExportError(
+                    f"type {self.type_name!r}: {kind}={name!r} must be a bare file name inside the export directory"
+                )
 
 
 @dataclass(frozen=True)
@@ -154,6 +159,9 @@ class ExportManifest:
             )
         data = path.read_bytes()
         if trusted_key is not None:
+            # Imported here: cryptography is needed only with a key, and a robot without one starts faster.
+            from stsr_ros.signing import verify_manifest
+
             # Verified and parsed from the same bytes: the file cannot change between the check and the use.
             verify_manifest(export_dir, data, trusted_key)
         return cls.parse(data, path)

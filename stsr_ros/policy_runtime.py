@@ -1,9 +1,11 @@
-"""Run one agent type's exported policy on a robot: onnxruntime and numpy, never torch.
+"""Run one agent type's exported policy on a robot: numpy (default) or onnxruntime, never torch.
 
-``TypePolicyRuntime`` loads the type's ONNX graph from an export directory after checking its sha256 against the
-manifest, and carries the recurrent state of one agent from step to step, exactly as the trainer's greedy evaluation
-does: at the first step of an episode the hidden state and the last action are zeros; after each step the hidden
-state is the graph's ``hidden_out`` and the last action is the one-hot of the action that was sent.
+``TypePolicyRuntime`` loads the type's policy from an export directory after checking its sha256 against the
+manifest: with ``backend="numpy"`` the weights file (``stsr_ros.numpy_policy``; onnxruntime is then never imported),
+with ``backend="onnxruntime"`` the ONNX graph. Both compute the same function (to 1e-5, tested) and every check below
+applies to both. It carries the recurrent state of one agent from step to step, exactly as the trainer's greedy
+evaluation does: at the first step of an episode the hidden state and the last action are zeros; after each step the
+hidden state is the policy's ``hidden_out`` and the last action is the one-hot of the action that was sent.
 
 The outputs are checked as well as the inputs: a finite observation can still drive the network out of float32 range
 (all values 3.4e38 give NaN Q values and a NaN hidden state). Then the recurrent state is reset to zeros, since NaN
@@ -13,11 +15,11 @@ forbids raises ``ForbiddenActionError``. ``safe_action_for`` gives the fallback 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
-import onnxruntime
 
 from stsr_ros.errors import (
     BadActionMaskError,
@@ -31,8 +33,18 @@ from stsr_ros.errors import (
     PolicyRuntimeError,
 )
 from stsr_ros.export_manifest import ExportManifest, TypePolicyManifest, file_sha256
+from stsr_ros.numpy_policy import NumpyTypePolicy
 
-__all__ = ["TypePolicyRuntime", "safe_action_for"]
+__all__ = ["BACKENDS", "TypePolicyRuntime", "safe_action_for"]
+
+BACKENDS = ("numpy", "onnxruntime")
+"""How a runtime evaluates the policy: the export's weights with numpy (default), or its ONNX graph."""
+
+# (observation, last_action, action_mask, hidden) -> (q, action, hidden_out), each with a batch axis of 1
+_Step = Callable[
+    [npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.bool_], npt.NDArray[np.float32]],
+    tuple[npt.NDArray[np.float32], npt.NDArray[np.int64], npt.NDArray[np.float32]],
+]
 
 
 def safe_action_for(action_mask: npt.ArrayLike, safe_action: int, n_actions: int | None = None) -> int:
@@ -57,42 +69,92 @@ class TypePolicyRuntime:
     robot sent something else (a fallback), so the next step sees what was really executed.
     """
 
-    def __init__(self, export_dir: Path | str, agent_type: str, *, intra_op_threads: int = 1,
-                 trusted_key: Path | str | None = None) -> None:
+    def __init__(self, export_dir: Path | str, agent_type: str, *, backend: str = "numpy", intra_op_threads: int = 1,
+                 trusted_key: Path | str | None = None) -> None:  # fmt: skip
         self.export_dir = Path(export_dir)
-        # With a trusted key the graph's sha256 below comes from a manifest whose signature was checked.
+        # With a trusted key the sha256 below comes from a manifest whose signature was checked.
         self.manifest = ExportManifest.read(self.export_dir, trusted_key=trusted_key)
         self.type_policy: TypePolicyManifest = self.manifest.type_policy(agent_type)
-        graph_path = self.export_dir / self.type_policy.graph_file
-        if not graph_path.is_file():
+        spec = self.type_policy
+        if backend == "numpy":
+            self._run = self._numpy_backend()
+        elif backend == "onnxruntime":
+            self._run = self._onnxruntime_backend(intra_op_threads)
+        else:
+            raise PolicyExportError(f"backend {backend!r} is not one of {BACKENDS!r}; pass numpy (the default) or "
+                                    "onnxruntime")  # fmt: skip
+        self.backend = backend
+        self._hidden = np.zeros((1, spec.hidden_size), dtype=np.float32)
+        self._last_action = np.zeros((1, spec.n_actions), dtype=np.float32)
+        self.last_q: npt.NDArray[np.float32] = np.zeros(spec.n_actions, dtype=np.float32)
+
+    def _verified_file(self, file_name: str, what: str) -> Path:
+        """``export_dir/file_name`` after checking it against the manifest's sha256 (``what`` names its field)."""
+        spec = self.type_policy
+        path = self.export_dir / file_name
+        if not path.is_file():
             raise PolicyExportError(
-                f"graph {str(graph_path)!r} of type {agent_type!r} is missing; re-export the run into this directory"
+                f"{what} {str(path)!r} of type {spec.type_name!r} is missing; re-export the run into this directory"
             )
-        digest = file_sha256(graph_path)
-        if digest != self.type_policy.sha256:
+        expected = spec.sha256 if what == "graph" else spec.weights_sha256
+        digest = file_sha256(path)
+        if digest != expected:
             raise PolicyIntegrityError(
-                f"graph {str(graph_path)!r} has sha256 {digest!r} but the manifest records "
-                f"{self.type_policy.sha256!r}; the file was changed or corrupted: re-export or re-copy the directory"
+                f"{what} {str(path)!r} has sha256 {digest!r} but the manifest records {expected!r}; the file was "
+                "changed or corrupted: re-export or re-copy the directory"
             )
+        return path
+
+    def _numpy_backend(self) -> _Step:
+        spec = self.type_policy
+        if not spec.weights_file:
+            raise PolicyExportError(
+                f"export {str(self.export_dir)!r} has no weights file for type {spec.type_name!r} (it was written "
+                "before exports carried one); re-export the run, or run this export with backend onnxruntime"
+            )
+        weights = self._verified_file(spec.weights_file, "weights")
+        return NumpyTypePolicy.load(weights, spec.obs_size, spec.n_actions, spec.hidden_size).step
+
+    def _onnxruntime_backend(self, intra_op_threads: int) -> _Step:
+        # Imported here: a robot on the numpy backend never loads onnxruntime (about 35 MB and 0.1 s of its start).
+        import onnxruntime
+
+        spec = self.type_policy
+        graph_path = self._verified_file(spec.graph_file, "graph")
         options = onnxruntime.SessionOptions()
         # One robot runs one small policy per step; a thread pool only adds wake-up latency and memory.
         options.intra_op_num_threads = intra_op_threads
         options.inter_op_num_threads = 1
         options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
         try:
-            self._session = onnxruntime.InferenceSession(
+            session = onnxruntime.InferenceSession(
                 str(graph_path), sess_options=options, providers=["CPUExecutionProvider"]
             )
         except Exception as error:  # onnxruntime raises its own unexported exception classes
             raise PolicyExportError(
-                f"graph {str(graph_path)!r} of type {agent_type!r} matches its sha256 but onnxruntime cannot load it "
-                f"({type(error).__name__}: {error}); the export is damaged or from an incompatible exporter: "
+                f"graph {str(graph_path)!r} of type {spec.type_name!r} matches its sha256 but onnxruntime cannot load "
+                f"it ({type(error).__name__}: {error}); the export is damaged or from an incompatible exporter: "
                 "re-export the run"
             ) from error
-        spec = self.type_policy
-        self._hidden = np.zeros((1, spec.hidden_size), dtype=np.float32)
-        self._last_action = np.zeros((1, spec.n_actions), dtype=np.float32)
-        self.last_q: npt.NDArray[np.float32] = np.zeros(spec.n_actions, dtype=np.float32)
+
+        def run(
+            obs: npt.NDArray[np.float32],
+            last_action: npt.NDArray[np.float32],
+            mask: npt.NDArray[np.bool_],
+            hidden: npt.NDArray[np.float32],
+        ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64], npt.NDArray[np.float32]]:
+            try:
+                q, action, hidden_out = session.run(
+                    None, {"observation": obs, "last_action": last_action, "action_mask": mask, "hidden": hidden}
+                )
+            except Exception as error:  # onnxruntime raises its own unexported exception classes
+                raise PolicyRuntimeError(
+                    f"onnxruntime failed on type {spec.type_name!r}: {error}; the export may not match "
+                    "this onnxruntime version: re-export the run"
+                ) from error
+            return q, action, hidden_out
+
+        return run
 
     @property
     def obs_size(self) -> int:
@@ -149,16 +211,7 @@ class TypePolicyRuntime:
         the greedy action is not allowed by the mask. The caller then sends and records a fallback action.
         """
         obs, mask = self.check_input(observation, action_mask)
-        try:
-            q, action, hidden_out = self._session.run(
-                None,
-                {"observation": obs, "last_action": self._last_action, "action_mask": mask, "hidden": self._hidden},
-            )
-        except Exception as error:  # onnxruntime raises its own unexported exception classes
-            raise PolicyRuntimeError(
-                f"onnxruntime failed on type {self.type_policy.type_name!r}: {error}; the export may not match "
-                "this onnxruntime version: re-export the run"
-            ) from error
+        q, action, hidden_out = self._run(obs, self._last_action, mask, self._hidden)
         name = self.type_policy.type_name
         q_row = np.asarray(q[0], dtype=np.float32)
         next_hidden = np.ascontiguousarray(hidden_out, dtype=np.float32)

@@ -1,12 +1,14 @@
-"""Export a trained run's type policies for robots: one ONNX graph per agent type plus ``manifest.json``.
+"""Export a trained run's type policies for robots: per agent type an ONNX graph and an npz of its weights, plus
+``manifest.json``.
 
 ``python -m stsr_train export RUN_DIR [--out DIR] [--step N]`` exports the run's latest model version (written by
 ``retrain-model``) or, without one or with ``--step``, a training checkpoint. It writes, per type, a graph of the type
 policy with the recurrent state as explicit input and output and the action mask applied inside the graph (the
 interface is described in ``stsr_ros.export_manifest``), and a JSON manifest with sizes, action names, hidden size,
-opset, source run, step and model version, scenario and the sha256 of every graph. Nothing is pickled. Each graph is
-checked against the torch policy on random inputs before the manifest is written, so a directory with a manifest is a
-verified export.
+opset, source run, step and model version, scenario and the sha256 of every file. The weights (float32 arrays, no
+pickle) are what the robot's default numpy backend runs (``stsr_ros.numpy_policy``); the graph is for onnxruntime and
+other runtimes. Nothing is pickled. Each graph and each weights file is checked against the torch policy on random
+inputs before the manifest is written, so a directory with a manifest is a verified export.
 """
 
 from __future__ import annotations
@@ -20,10 +22,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import torch
 from torch import nn
 
-from stsr_ros.contract import TeamSpec
+from stsr_ros.contract import AgentTypeSpec, TeamSpec
 from stsr_ros.export_manifest import (
     INPUT_NAMES,
     OUTPUT_NAMES,
@@ -31,6 +34,7 @@ from stsr_ros.export_manifest import (
     TypePolicyManifest,
     file_sha256,
 )
+from stsr_ros.numpy_policy import WEIGHT_NAMES, NumpyTypePolicy
 from stsr_train.envs import make_env
 from stsr_train.errors import PolicyInterfaceError
 from stsr_train.method.networks import TypePolicy
@@ -45,6 +49,7 @@ __all__ = [
     "export_run",
     "export_type_policies",
     "greedy_reference",
+    "policy_weights",
 ]
 
 OPSET = 18
@@ -110,21 +115,50 @@ def _export_graph(model: MaskedTypePolicy, example: tuple[torch.Tensor, ...], pa
         registration_log.setLevel(level)
 
 
-def _check_graph(model: MaskedTypePolicy, example: tuple[torch.Tensor, ...], path: Path, type_name: str) -> None:
-    import onnxruntime
-
-    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    feeds = {name: tensor.numpy() for name, tensor in zip(INPUT_NAMES, example, strict=True)}
-    q, action, hidden_out = session.run(None, feeds)
+def _check_outputs(
+    model: MaskedTypePolicy, example: tuple[torch.Tensor, ...], outputs: Sequence[Any], what: str
+) -> None:
+    """``outputs`` (q, action, hidden_out) of an exported form of ``model`` on ``example`` are the torch module's."""
+    q, action, hidden_out = (np.asarray(output) for output in outputs)
     with torch.no_grad():
         q_ref, action_ref, hidden_ref = (t.numpy() for t in model(*example))
     finite = np.isfinite(q_ref)
     error = max(float(np.abs(q[finite] - q_ref[finite]).max()), float(np.abs(hidden_out - hidden_ref).max()))
     if error > _CHECK_TOLERANCE or not np.array_equal(action, action_ref) or not np.array_equal(finite, np.isfinite(q)):
         raise PolicyInterfaceError(
-            f"exported graph of type {type_name!r} differs from the torch policy (max error {error:.3g}, tolerance "
-            f"{_CHECK_TOLERANCE}); the policy uses an operation that does not export faithfully: report it"
+            f"exported {what} differs from the torch policy (max error {error:.3g}, tolerance {_CHECK_TOLERANCE}); "
+            "the policy uses an operation that does not export faithfully: report it"
         )
+
+
+def _check_graph(model: MaskedTypePolicy, example: tuple[torch.Tensor, ...], path: Path, type_name: str) -> None:
+    import onnxruntime
+
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    feeds = {name: tensor.numpy() for name, tensor in zip(INPUT_NAMES, example, strict=True)}
+    _check_outputs(model, example, session.run(None, feeds), f"graph of type {type_name!r}")
+
+
+def policy_weights(policy: TypePolicy) -> dict[str, npt.NDArray[np.float32]]:
+    """The arrays of a type policy that ``stsr_ros.numpy_policy`` runs: its parameters under their torch names, and
+    the frozen normaliser (shift, divisor, clip) when the run normalised observations."""
+    state = policy.state_dict()
+    arrays = {name: state[name].detach().to(torch.float32).numpy().copy() for name in WEIGHT_NAMES}
+    if policy.normalizer.enabled:
+        arrays["normalizer.shift"] = policy.normalizer.shift.detach().numpy().copy()
+        arrays["normalizer.divisor"] = policy.normalizer.divisor.detach().numpy().copy()
+        arrays["normalizer.clip"] = np.asarray(policy.normalizer.clip, dtype=np.float32)
+    return arrays
+
+
+def _write_weights(model: MaskedTypePolicy, policy: TypePolicy, agent_type: AgentTypeSpec, path: Path,
+                   example: tuple[torch.Tensor, ...]) -> None:  # fmt: skip
+    """Write the weights as an npz (no pickle) and check the numpy policy read back from it against torch."""
+    with path.open("wb") as stream:
+        np.savez(stream, allow_pickle=False, **policy_weights(policy))
+    numpy_policy = NumpyTypePolicy.load(path, agent_type.obs_size, agent_type.n_actions, policy.hidden_size)
+    inputs = [tensor.numpy() for tensor in example]
+    _check_outputs(model, example, numpy_policy.step(*inputs), f"weights of type {agent_type.name!r}")
 
 
 def export_type_policies(
@@ -155,12 +189,13 @@ def export_type_policies(
         example = _example_inputs(agent_type.obs_size, agent_type.n_actions, hidden_size, 4, generator)
         graph_path = out_dir / f"{agent_type.name}.onnx"
         _export_graph(model, example, graph_path)
-        _check_graph(
-            model,
-            _example_inputs(agent_type.obs_size, agent_type.n_actions, hidden_size, 7, generator),
-            graph_path,
-            agent_type.name,
-        )
+        check_inputs = _example_inputs(agent_type.obs_size, agent_type.n_actions, hidden_size, 7, generator)
+        _check_graph(model, check_inputs, graph_path, agent_type.name)
+        policy = policies[agent_type.name]
+        weights_path = out_dir / f"{agent_type.name}.npz"
+        weights_path.unlink(missing_ok=True)
+        if isinstance(policy, TypePolicy):  # any other module exports as a graph only (onnxruntime on the robot)
+            _write_weights(model, policy, agent_type, weights_path, check_inputs)
         entries.append(
             TypePolicyManifest(
                 type_name=agent_type.name,
@@ -172,6 +207,8 @@ def export_type_policies(
                 safe_action=agent_type.safe_action,
                 graph_file=graph_path.name,
                 sha256=file_sha256(graph_path),
+                weights_file=weights_path.name if weights_path.is_file() else "",
+                weights_sha256=file_sha256(weights_path) if weights_path.is_file() else "",
             )
         )
     normalization = {

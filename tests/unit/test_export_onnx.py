@@ -1,4 +1,5 @@
-"""The exported ONNX graphs are the torch type policies: same Q values (1e-5), same greedy actions, same hidden state.
+"""The exported ONNX graphs and weights files are the torch type policies: same Q values (1e-5), same greedy actions,
+same hidden state, for onnxruntime and for the robot's numpy backend.
 
 The networks are the trainer's own classes (``AgentNetwork.type_policy``) for the tiny heterogeneous scenario
 1s1z_vs_1z; the weights are a seeded initialisation, which is all an equivalence check needs, and the observation
@@ -22,6 +23,7 @@ import torch
 from sim_node.core import SkirmishCore
 from stsr_ros.contract import TeamSpec
 from stsr_ros.export_manifest import INPUT_NAMES, OUTPUT_NAMES, ExportManifest, file_sha256
+from stsr_ros.numpy_policy import NumpyTypePolicy
 from stsr_train.config import NetworkConfig
 from stsr_train.errors import PolicyInterfaceError
 from stsr_train.method.networks import AgentNetwork
@@ -69,8 +71,11 @@ def test_manifest_describes_every_type(team: tuple[TeamSpec, AgentNetwork], expo
         assert entry.action_names == agent_type.action_names
         assert entry.safe_action == agent_type.action_names.index("stop")
         assert entry.sha256 == file_sha256(export_dir / entry.graph_file)
-    # Only data formats that cannot execute code: the graphs and the JSON manifest.
-    assert sorted(p.suffix for p in export_dir.iterdir()) == [".json"] + [".onnx"] * len(spec.types)
+        assert entry.weights_file == f"{agent_type.name}.npz"
+        assert entry.weights_sha256 == file_sha256(export_dir / entry.weights_file)
+    # Only data formats that cannot execute code: the graphs, the weights (arrays, no pickle) and the JSON manifest.
+    suffixes = sorted(p.suffix for p in export_dir.iterdir())
+    assert suffixes == [".json"] + [".npz"] * len(spec.types) + [".onnx"] * len(spec.types)
     assert json.loads((export_dir / "manifest.json").read_text())["format"] == "stsr-type-policies"
 
 
@@ -200,3 +205,60 @@ def test_onnxruntime_matches_the_training_network_on_raw_observations(
             hidden, hidden_team[:, offset : offset + t.n_agents].reshape(rows, -1).numpy(), atol=1e-5, rtol=0
         )
         offset += t.n_agents
+
+
+def test_weights_files_hold_float32_arrays_only_with_the_training_normaliser(
+    team: tuple[TeamSpec, AgentNetwork], export_dir: Path
+) -> None:
+    spec, network = team
+    for t in spec.types:
+        with np.load(export_dir / f"{t.name}.npz", allow_pickle=False) as archive:  # refuses any pickled object
+            arrays = {name: archive[name] for name in archive.files}
+        assert {a.dtype for a in arrays.values()} == {np.dtype(np.float32)}
+        policy = network.type_policy(t.name)
+        for name, tensor in policy.state_dict().items():
+            if name in arrays:
+                np.testing.assert_array_equal(arrays[name], tensor.numpy())
+        normalizer = network.obs_normalizer(t.name)
+        np.testing.assert_array_equal(arrays["normalizer.shift"], normalizer.shift.numpy())
+        np.testing.assert_array_equal(arrays["normalizer.divisor"], normalizer.divisor.numpy())
+        assert float(arrays["normalizer.clip"]) == normalizer.clip
+
+
+def test_numpy_policy_matches_torch_and_onnxruntime_on_random_sequences(
+    team: tuple[TeamSpec, AgentNetwork], export_dir: Path
+) -> None:
+    """Raw observations far from unit scale, some beyond the normaliser's clip, hidden state carried for 25 steps."""
+    spec, network = team
+    rng = np.random.default_rng(8)
+    batch, steps = 5, 25
+    for agent_type in spec.types:
+        torch_policy = MaskedTypePolicy(network.type_policy(agent_type.name)).eval()
+        session = onnxruntime.InferenceSession(str(export_dir / f"{agent_type.name}.onnx"))
+        numpy_policy = NumpyTypePolicy.load(
+            export_dir / f"{agent_type.name}.npz", agent_type.obs_size, agent_type.n_actions, 32
+        )
+        hidden = np.zeros((batch, 32), np.float32)
+        last_action = np.zeros((batch, agent_type.n_actions), np.float32)
+        clipped = 0
+        for _ in range(steps):
+            obs = _raw_obs(rng, batch, agent_type.obs_size) * np.float32(rng.choice([1.0, 30.0]))
+            mask = rng.random((batch, agent_type.n_actions)) < 0.5
+            mask[np.arange(batch), rng.integers(0, agent_type.n_actions, batch)] = True
+            feeds = {"observation": obs, "last_action": last_action, "action_mask": mask, "hidden": hidden}
+            q, action, hidden_out = numpy_policy.step(obs, last_action, mask, hidden)
+            q_onnx, action_onnx, hidden_onnx = session.run(None, feeds)
+            with torch.no_grad():
+                q_ref, action_ref, hidden_ref = (t.numpy() for t in torch_policy(
+                    *(torch.from_numpy(feeds[name]) for name in INPUT_NAMES)))  # fmt: skip
+            for reference_q, reference_action, reference_hidden in (
+                (q_ref, action_ref, hidden_ref), (q_onnx, action_onnx, hidden_onnx)
+            ):  # fmt: skip
+                np.testing.assert_allclose(q[mask], reference_q[mask], atol=1e-5, rtol=0)
+                np.testing.assert_array_equal(action, reference_action)
+                np.testing.assert_allclose(hidden_out, reference_hidden, atol=1e-5, rtol=0)
+            assert np.all(q[~mask] == -math.inf)
+            normalizer = network.obs_normalizer(agent_type.name)
+            clipped += int((np.abs((obs - normalizer.shift.numpy()) / normalizer.divisor.numpy()) > 10).sum())
+            hidden, last_action = hidden_out, np.eye(agent_type.n_actions, dtype=np.float32)[action]
+        assert clipped > 0  # the clip of the normaliser was exercised

@@ -1,5 +1,6 @@
-"""The robot-side runtime: same greedy actions as the torch policy, input faults that leave its state intact,
-integrity and manifest errors that say what to do, and no torch anywhere on the robot."""
+"""The robot-side runtime, on both backends (numpy, the default, and onnxruntime): same greedy actions as the torch
+policy, input faults that leave its state intact, integrity and manifest errors that say what to do, and no torch
+(nor, on the numpy backend, onnxruntime) anywhere on the robot."""
 
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ from stsr_train.robots.export import MaskedTypePolicy, export_type_policies
 
 SCENARIO = "1s1z_vs_1z"
 HIDDEN = 16
+BACKENDS = ("numpy", "onnxruntime")
 
 
 @pytest.fixture(scope="module")
@@ -71,13 +73,14 @@ def _episode(rng: np.random.Generator, obs_size: int, n_actions: int, steps: int
     return observations, masks
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_runtime_reproduces_torch_greedy_actions_across_episodes(
-    team: tuple[TeamSpec, AgentNetwork], export_dir: Path
+    team: tuple[TeamSpec, AgentNetwork], export_dir: Path, backend: str
 ) -> None:
     spec, network = team
     rng = np.random.default_rng(0)
     for agent_type in spec.types:
-        runtime = TypePolicyRuntime(export_dir, agent_type.name)
+        runtime = TypePolicyRuntime(export_dir, agent_type.name, backend=backend)
         policy = MaskedTypePolicy(network.type_policy(agent_type.name)).eval()
         for _ in range(2):  # the second episode checks that reset() really restarts the recurrent state
             observations, masks = _episode(rng, agent_type.obs_size, agent_type.n_actions, 30)
@@ -87,10 +90,49 @@ def test_runtime_reproduces_torch_greedy_actions_across_episodes(
             assert len(set(got)) > 1  # a policy that always answers the same would make this test vacuous
 
 
-def test_input_faults_name_the_problem_and_leave_the_state_untouched(export_dir: Path) -> None:
-    runtime = TypePolicyRuntime(export_dir, "stalker")
+def test_backends_agree_with_torch_on_observations_recorded_from_the_simulator(
+    team: tuple[TeamSpec, AgentNetwork], export_dir: Path
+) -> None:
+    """Whole episodes of the simulator, driven by the numpy runtime: at every step both backends' Q values equal the
+    torch module's (1e-5) with the recurrent state carried, and the actions are the same."""
+    spec, network = team
+    core = SkirmishCore(SCENARIO, num_worlds=1)
+    runtimes = {backend: {t.name: TypePolicyRuntime(export_dir, t.name, backend=backend) for t in spec.types}
+                for backend in BACKENDS}  # fmt: skip
+    policies = {t.name: MaskedTypePolicy(network.type_policy(t.name)).eval() for t in spec.types}
+    steps = 0
+    for seed in (0, 1):
+        core.reset([seed])
+        for by_type in runtimes.values():
+            for runtime in by_type.values():
+                runtime.reset()
+        hidden = {t.name: torch.zeros(1, HIDDEN) for t in spec.types}
+        last = {t.name: torch.zeros(1, t.n_actions) for t in spec.types}
+        while not core.done[0]:
+            observations, masks = core.observations(), core.action_masks()
+            actions = {}
+            for t in spec.types:
+                obs, mask = observations[t.name][0, 0], masks[t.name][0, 0]
+                chosen = {backend: by_type[t.name].act(obs, mask) for backend, by_type in runtimes.items()}
+                with torch.no_grad():
+                    q_ref, action_ref, hidden[t.name] = policies[t.name](
+                        torch.from_numpy(obs[None]), last[t.name], torch.from_numpy(mask[None]), hidden[t.name]
+                    )
+                assert chosen == dict.fromkeys(BACKENDS, int(action_ref[0]))
+                for by_type in runtimes.values():
+                    np.testing.assert_allclose(by_type[t.name].last_q[mask], q_ref[0].numpy()[mask], atol=1e-5, rtol=0)
+                last[t.name] = torch.nn.functional.one_hot(action_ref, t.n_actions).float()
+                actions[t.name] = np.array([[chosen["numpy"]]])
+            core.step(actions)
+            steps += 1
+    assert steps > 20
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_input_faults_name_the_problem_and_leave_the_state_untouched(export_dir: Path, backend: str) -> None:
+    runtime = TypePolicyRuntime(export_dir, "stalker", backend=backend)
     good_obs, good_mask = np.zeros(runtime.obs_size, np.float32), np.ones(runtime.n_actions, bool)
-    reference = TypePolicyRuntime(export_dir, "stalker")
+    reference = TypePolicyRuntime(export_dir, "stalker", backend=backend)
     with pytest.raises(BadObservationError, match=r"observation of length 3 for type 'stalker', which observes 91"):
         runtime.act(np.zeros(3), good_mask)
     with pytest.raises(BadActionMaskError, match=r"action mask of length 2 for type 'stalker', which has 11 actions"):
@@ -108,14 +150,71 @@ def test_input_faults_name_the_problem_and_leave_the_state_untouched(export_dir:
     ]
 
 
-def test_changed_graph_fails_its_sha256(export_dir: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize(("backend", "suffix", "what"), [("numpy", "npz", "weights"), ("onnxruntime", "onnx", "graph")])
+def test_a_changed_policy_file_fails_its_sha256(
+    export_dir: Path, tmp_path: Path, backend: str, suffix: str, what: str
+) -> None:
     copy = tmp_path / "export"
     shutil.copytree(export_dir, copy)
-    graph = copy / "zealot.onnx"
-    graph.write_bytes(graph.read_bytes()[:-1] + b"\x00")
-    with pytest.raises(PolicyIntegrityError, match=r"zealot\.onnx' has sha256 '[0-9a-f]{64}' but the manifest records"):
+    changed = copy / f"zealot.{suffix}"
+    data = changed.read_bytes()
+    changed.write_bytes(data[:-1] + bytes([data[-1] ^ 0xFF]))
+    with pytest.raises(PolicyIntegrityError, match=rf"^{what} '.*zealot\.{suffix}' has sha256 '[0-9a-f]{{64}}' but the "
+                       "manifest records"):  # fmt: skip
+        TypePolicyRuntime(copy, "zealot", backend=backend)
+    TypePolicyRuntime(copy, "stalker", backend=backend)  # the other type's file is intact and still loads
+    (copy / f"stalker.{suffix}").unlink()
+    with pytest.raises(PolicyExportError, match=rf"^{what} '.*stalker\.{suffix}' of type 'stalker' is missing"):
+        TypePolicyRuntime(copy, "stalker", backend=backend)
+
+
+def _with_manifest(export_dir: Path, destination: Path, **changes: str) -> Path:
+    """A copy of the export whose manifest entry of type zealot has ``changes``."""
+    shutil.copytree(export_dir, destination)
+    manifest = json.loads((destination / "manifest.json").read_text())
+    for entry in manifest["types"]:
+        if entry["type_name"] == "zealot":
+            entry.update(changes)
+    (destination / "manifest.json").write_text(json.dumps(manifest))
+    return destination
+
+
+def test_an_export_without_weights_runs_with_onnxruntime_and_the_numpy_backend_says_so(
+    export_dir: Path, tmp_path: Path
+) -> None:
+    """An export written before the weights files existed (no weights entry in its manifest)."""
+    old = _with_manifest(export_dir, tmp_path / "old", weights_file="", weights_sha256="")
+    with pytest.raises(PolicyExportError, match=r"has no weights file for type 'zealot' .*; re-export the run, or run "
+                       "this export with backend onnxruntime"):  # fmt: skip
+        TypePolicyRuntime(old, "zealot")
+    runtime = TypePolicyRuntime(old, "zealot", backend="onnxruntime")
+    assert runtime.act(np.zeros(runtime.obs_size, np.float32), np.ones(runtime.n_actions, bool)) >= 0
+    with pytest.raises(PolicyExportError, match=r"backend 'torch' is not one of \('numpy', 'onnxruntime'\)"):
+        TypePolicyRuntime(export_dir, "zealot", backend="torch")
+
+
+def test_weights_that_are_not_plain_arrays_are_refused(export_dir: Path, tmp_path: Path) -> None:
+    """A weights file that matches its sha256 but holds a pickled object (which could run code when loaded) or is
+    not an npz at all is refused with the reason; it never runs."""
+    pickled = tmp_path / "pickled.npz"
+    np.savez(pickled, **{"head.bias": np.array([{"code": "run me"}], dtype=object)})
+    not_npz = tmp_path / "not_npz.npz"
+    not_npz.write_bytes(b"not an npz")
+    for source, message in ((pickled, r"Object arrays cannot be loaded when allow_pickle=False"),
+                            (not_npz, r"cannot be read as an npz of arrays")):  # fmt: skip
+        copy = _with_manifest(export_dir, tmp_path / source.stem, weights_sha256=file_sha256(source))
+        shutil.copyfile(source, copy / "zealot.npz")
+        with pytest.raises(PolicyExportError, match=message):
+            TypePolicyRuntime(copy, "zealot")
+    wrong_shape = dict(np.load(export_dir / "zealot.npz", allow_pickle=False))
+    wrong_shape["head.bias"] = wrong_shape["head.bias"][:-1]
+    copy = tmp_path / "wrong_shape"
+    shutil.copytree(export_dir, copy)
+    np.savez(copy / "zealot.npz", **wrong_shape)
+    copy = _with_manifest(copy, tmp_path / "wrong_shape_hashed", weights_sha256=file_sha256(copy / "zealot.npz"))
+    with pytest.raises(PolicyExportError, match=r"policy weight 'head.bias' is float32 \(8,\), expected float32 "
+                       r"\(9,\) for obs_size=62, n_actions=9, hidden_size=16: re-export"):  # fmt: skip
         TypePolicyRuntime(copy, "zealot")
-    TypePolicyRuntime(copy, "stalker")  # the other type's graph is intact and still loads
 
 
 def test_manifest_errors_say_what_to_do(export_dir: Path, tmp_path: Path) -> None:
@@ -134,11 +233,14 @@ def test_manifest_errors_say_what_to_do(export_dir: Path, tmp_path: Path) -> Non
         TypePolicyRuntime(copy, "stalker")
 
 
-def test_a_finite_but_huge_observation_raises_a_non_finite_output_and_resets_the_state(export_dir: Path) -> None:
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_finite_but_huge_observation_raises_a_non_finite_output_and_resets_the_state(
+    export_dir: Path, backend: str
+) -> None:
     """3.4e38 everywhere passes the input check; Q and the GRU state became NaN and the graph's argmax picked a
     forbidden action (0) that the old runtime returned, with the NaN state carried into every later step."""
-    runtime = TypePolicyRuntime(export_dir, "zealot")
-    reference = TypePolicyRuntime(export_dir, "zealot")
+    runtime = TypePolicyRuntime(export_dir, "zealot", backend=backend)
+    reference = TypePolicyRuntime(export_dir, "zealot", backend=backend)
     rng = np.random.default_rng(3)
     observations, masks = _episode(rng, runtime.obs_size, runtime.n_actions, 8)
     masks[:, 0] = False
@@ -177,7 +279,9 @@ def _with_constant_action(export_dir: Path, tmp_path: Path, type_name: str, acti
 
 
 def test_a_greedy_action_that_the_mask_forbids_is_never_returned(export_dir: Path, tmp_path: Path) -> None:
-    runtime = TypePolicyRuntime(_with_constant_action(export_dir, tmp_path, "zealot", 0), "zealot")
+    # The graph is the one that could choose anything; the numpy backend takes its argmax over allowed actions only.
+    runtime = TypePolicyRuntime(_with_constant_action(export_dir, tmp_path, "zealot", 0), "zealot",
+                                backend="onnxruntime")  # fmt: skip
     mask = np.ones(runtime.n_actions, bool)
     assert runtime.act(np.zeros(runtime.obs_size, np.float32), mask) == 0
     mask[0] = False
@@ -203,19 +307,25 @@ def test_a_graph_that_onnxruntime_cannot_load_is_an_export_error(export_dir: Pat
     (copy / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(PolicyExportError, match=r"zealot\.onnx' of type 'zealot' matches its sha256 but onnxruntime "
                        r"cannot load it \(.*\); the export is damaged"):  # fmt: skip
-        TypePolicyRuntime(copy, "zealot")
+        TypePolicyRuntime(copy, "zealot", backend="onnxruntime")
 
 
-# Torch is made unimportable before anything else runs, so any import of it on the robot path fails loudly.
+# Torch (and onnxruntime, for the default numpy backend) are made unimportable before anything else runs, so any
+# import of them on the robot path fails loudly. The node module itself loads neither numpy nor cryptography: numpy
+# comes with the policy at configure, cryptography only with a trusted key.
 _NO_TORCH = """
 import sys
 sys.modules["torch"] = None
+sys.modules["onnxruntime"] = None
+import stsr_ros.agent_node
+assert "numpy" not in sys.modules and "cryptography" not in sys.modules, "the node module imports numpy/cryptography"
 import numpy as np
-import stsr_ros.agent_node, stsr_ros.team
+import stsr_ros.team
 from stsr_ros.policy_runtime import TypePolicyRuntime
 runtime = TypePolicyRuntime(sys.argv[1], "zealot")
 action = runtime.act(np.zeros(runtime.obs_size, np.float32), np.ones(runtime.n_actions, bool))
 assert sys.modules["torch"] is None and not [m for m in sys.modules if m.startswith("torch.")]
+assert sys.modules["onnxruntime"] is None and not [m for m in sys.modules if m.startswith("onnxruntime.")]
 print("action", action)
 """
 

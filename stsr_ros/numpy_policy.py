@@ -1,0 +1,168 @@
+"""One agent type's exported policy evaluated with numpy: the function of its ONNX graph, without onnxruntime.
+
+The exporter writes each type's weights as ``<type>.npz`` (arrays only, read with ``allow_pickle=False``, so the file
+cannot execute code; its sha256 is in the manifest, which a signature covers). The policy is small and fixed
+(``stsr_train.method.networks.TypePolicy``), so its step is a few lines here:
+
+    x      = clip((observation - shift) / divisor, -clip, clip)        (only when the run normalised observations)
+    e      = relu(x W_obs^T + b_obs + last_action W_act^T)             (the type's adapter)
+    latent = relu(e W_shared^T + b_shared)                             (the shared layer)
+    hidden_out = GRUCell(latent, hidden)                               (torch's gate layout: r, z, n)
+    q      = hidden_out W_head^T + b_head, -inf where the mask forbids; action = first index of the largest q
+
+which is what the graph computes (checked against the torch module and onnxruntime at export and in the tests, to
+1e-5). Without onnxruntime a robot process starts faster and holds about 35 MB less; a step costs less than the
+graph's ``session.run`` with its per-call feeds.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from stsr_ros.errors import PolicyExportError
+
+__all__ = ["WEIGHT_NAMES", "NumpyTypePolicy", "weight_shapes"]
+
+Float32Array = npt.NDArray[np.float32]
+
+# The torch state-dict names of the type policy's parameters (the normaliser's only when it is enabled).
+WEIGHT_NAMES = (
+    "adapter.obs_embed.weight",
+    "adapter.obs_embed.bias",
+    "adapter.action_embed.weight",
+    "shared_layer.weight",
+    "shared_layer.bias",
+    "cell.weight_ih",
+    "cell.weight_hh",
+    "cell.bias_ih",
+    "cell.bias_hh",
+    "head.weight",
+    "head.bias",
+)
+NORMALIZER_NAMES = ("normalizer.shift", "normalizer.divisor", "normalizer.clip")
+
+
+def weight_shapes(arrays: dict[str, Float32Array], obs_size: int, n_actions: int,
+                  hidden_size: int) -> dict[str, tuple[int, ...]]:  # fmt: skip
+    """The shape every array must have for these interface sizes (embedding and latent widths read from the file)."""
+    embed = arrays["adapter.obs_embed.weight"].shape[0] if "adapter.obs_embed.weight" in arrays else 0
+    latent = arrays["shared_layer.weight"].shape[0] if "shared_layer.weight" in arrays else 0
+    shapes: dict[str, tuple[int, ...]] = {
+        "adapter.obs_embed.weight": (embed, obs_size),
+        "adapter.obs_embed.bias": (embed,),
+        "adapter.action_embed.weight": (embed, n_actions),
+        "shared_layer.weight": (latent, embed),
+        "shared_layer.bias": (latent,),
+        "cell.weight_ih": (3 * hidden_size, latent),
+        "cell.weight_hh": (3 * hidden_size, hidden_size),
+        "cell.bias_ih": (3 * hidden_size,),
+        "cell.bias_hh": (3 * hidden_size,),
+        "head.weight": (n_actions, hidden_size),
+        "head.bias": (n_actions,),
+    }
+    if any(name in arrays for name in NORMALIZER_NAMES):
+        shapes.update({"normalizer.shift": (obs_size,), "normalizer.divisor": (obs_size,), "normalizer.clip": ()})
+    return shapes
+
+
+class NumpyTypePolicy:
+    """The exported graph's step, ``(observation, last_action, action_mask, hidden) -> (q, action, hidden_out)``,
+    on arrays with a batch axis, as the graph's interface (``stsr_ros.export_manifest``) describes."""
+
+    def __init__(self, arrays: dict[str, Float32Array], obs_size: int, n_actions: int, hidden_size: int) -> None:
+        expected = weight_shapes(arrays, obs_size, n_actions, hidden_size)
+        missing = sorted(set(expected) - set(arrays))
+        unexpected = sorted(set(arrays) - set(expected))
+        if missing or unexpected:
+            raise PolicyExportError(
+                f"policy weights lack {missing!r} and hold unknown arrays {unexpected!r}; the file was not written by "
+                "this exporter: re-export the run"
+            )
+        for name, shape in expected.items():
+            if arrays[name].shape != shape or arrays[name].dtype != np.float32:
+                raise PolicyExportError(
+                    f"policy weight {name!r} is {arrays[name].dtype} {arrays[name].shape!r}, expected float32 "
+                    f"{shape!r} for obs_size={obs_size}, n_actions={n_actions}, hidden_size={hidden_size}: re-export "
+                    "the run"
+                )
+        self.hidden_size = hidden_size
+        self._normalize = "normalizer.shift" in arrays
+        self._shift = arrays.get("normalizer.shift", np.zeros(obs_size, np.float32))
+        self._divisor = arrays.get("normalizer.divisor", np.ones(obs_size, np.float32))
+        self._clip = float(arrays.get("normalizer.clip", np.float32(np.inf)))
+        # Transposed once, contiguous, so that every step is row-vector @ matrix.
+        self._obs_embed = np.ascontiguousarray(arrays["adapter.obs_embed.weight"].T)
+        self._obs_bias = arrays["adapter.obs_embed.bias"]
+        self._action_embed = np.ascontiguousarray(arrays["adapter.action_embed.weight"].T)
+        self._shared = np.ascontiguousarray(arrays["shared_layer.weight"].T)
+        self._shared_bias = arrays["shared_layer.bias"]
+        self._input_gates = np.ascontiguousarray(arrays["cell.weight_ih"].T)
+        self._input_bias = arrays["cell.bias_ih"]
+        self._hidden_gates = np.ascontiguousarray(arrays["cell.weight_hh"].T)
+        self._hidden_bias = arrays["cell.bias_hh"]
+        self._head = np.ascontiguousarray(arrays["head.weight"].T)
+        self._head_bias = arrays["head.bias"]
+
+    @classmethod
+    def load(cls, path: Path, obs_size: int, n_actions: int, hidden_size: int) -> NumpyTypePolicy:
+        """Read ``path`` (an .npz of float32 arrays; pickled objects are refused)."""
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                arrays = {name: archive[name] for name in archive.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+            raise PolicyExportError(
+                f"weights {str(path)!r} cannot be read as an npz of arrays ({type(error).__name__}: {error}); the "
+                "export is damaged or was not written by this exporter: re-export the run"
+            ) from error
+        return cls(arrays, obs_size, n_actions, hidden_size)
+
+    def step(
+        self,
+        observation: Float32Array,
+        last_action: Float32Array,
+        action_mask: npt.NDArray[np.bool_],
+        hidden: Float32Array,
+    ) -> tuple[Float32Array, npt.NDArray[np.int64], Float32Array]:
+        """One step for a batch: masked Q (-inf where forbidden), greedy action, next hidden state."""
+        # Overflow to inf or NaN is a possible outcome for extreme inputs; the caller checks the outputs.
+        with np.errstate(all="ignore"):
+            x = observation
+            if self._normalize:
+                x = x - self._shift
+                x /= self._divisor
+                # maximum/minimum rather than np.clip: the same result (NaN stays NaN), without its ~9 us of checks
+                np.maximum(x, -self._clip, out=x)
+                np.minimum(x, self._clip, out=x)
+            embedding = x @ self._obs_embed
+            embedding += self._obs_bias
+            embedding += last_action @ self._action_embed
+            np.maximum(embedding, 0.0, out=embedding)
+            latent = embedding @ self._shared
+            latent += self._shared_bias
+            np.maximum(latent, 0.0, out=latent)
+            size = self.hidden_size
+            input_gates = latent @ self._input_gates
+            input_gates += self._input_bias
+            hidden_gates = hidden @ self._hidden_gates
+            hidden_gates += self._hidden_bias
+            # sigmoid(v) = (1 + tanh(v / 2)) / 2: the same function, and tanh cannot overflow
+            reset_update = input_gates[:, : 2 * size] + hidden_gates[:, : 2 * size]
+            reset_update *= 0.5
+            np.tanh(reset_update, out=reset_update)
+            reset_update += 1.0
+            reset_update *= 0.5
+            reset, update = reset_update[:, :size], reset_update[:, size:]
+            candidate = reset * hidden_gates[:, 2 * size :]
+            candidate += input_gates[:, 2 * size :]
+            np.tanh(candidate, out=candidate)
+            hidden_out = hidden - candidate  # h' = (1 - z) n + z h = n + z (h - n)
+            hidden_out *= update
+            hidden_out += candidate
+            q = hidden_out @ self._head
+            q += self._head_bias
+            q[~action_mask] = -np.inf
+        return q, np.argmax(q, axis=-1), hidden_out
