@@ -94,12 +94,12 @@ def probe() -> Iterator[Probe]:
         started.close()
 
 
-def _start_agent(processes: Processes, export_dir: Path) -> StartedProcess:
+def _start_agent(processes: Processes, export_dir: Path, backend: str = "numpy") -> StartedProcess:
     return processes.start(
         "agent",
         [sys.executable, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{ROBOT}",
          "-p", f"policy:={export_dir}", "-p", "agent_type:=zealot", "-p", f"agent_id:={ROBOT}",
-         "-p", "diagnostics_period_s:=0.2", "-p", "log_throttle_s:=60.0"],
+         "-p", "diagnostics_period_s:=0.2", "-p", "log_throttle_s:=60.0", "-p", f"backend:={backend}"],
     )  # fmt: skip
 
 
@@ -182,14 +182,16 @@ def test_new_episode_resets_the_recurrent_state(processes: Processes, probe: Pro
     assert runs[0] == runs[1]
 
 
-def test_policy_failing_its_sha256_leaves_the_robot_in_fallback_mode(
-    processes: Processes, probe: Probe, export_dir: Path, tmp_path: Path
+@pytest.mark.parametrize(("backend", "policy_file"), [("numpy", "weights"), ("onnxruntime", "graph")])
+def test_policy_failing_its_sha256_leaves_the_robot_in_fallback_mode(  # noqa: PLR0917
+    processes: Processes, probe: Probe, export_dir: Path, tmp_path: Path, backend: str, policy_file: str
 ) -> None:
     broken = tmp_path / "broken"
     shutil.copytree(export_dir, broken)
-    graph = broken / "zealot.onnx"
-    graph.write_bytes(b"\x00" + graph.read_bytes()[1:])
-    agent = _start_agent(processes, broken)
+    damaged = broken / ("zealot.npz" if backend == "numpy" else "zealot.onnx")
+    data = damaged.read_bytes()
+    damaged.write_bytes(bytes([data[0] ^ 0xFF]) + data[1:])
+    agent = _start_agent(processes, broken, backend)
     _connect(probe, agent)
     probe.send(0)
     answer = _answer(probe, agent, 0)
@@ -202,7 +204,7 @@ def test_policy_failing_its_sha256_leaves_the_robot_in_fallback_mode(
         10.0, "policy_unavailable on diagnostics", agent,
     )  # fmt: skip
     assert agent.popen.poll() is None
-    assert "[policy_unavailable] fallback mode, every answer is stop: graph" in agent.stderr() + agent.stdout()
+    assert f"[policy_unavailable] fallback mode, every answer is stop: {policy_file}" in agent.stderr() + agent.stdout()
 
 
 def _counters(probe: Probe) -> dict[str, int]:
@@ -298,6 +300,7 @@ def test_a_restarted_simulator_may_start_again_at_episode_zero(
     [
         ("manifest_not_utf8", "UnicodeDecodeError"),
         ("graph_not_onnx_with_matching_sha256", "onnxruntime cannot load it"),
+        ("weights_not_npz_with_matching_sha256", "cannot be read as an npz of arrays"),
     ],
 )
 def test_a_policy_that_cannot_be_loaded_leaves_the_robot_up_in_fallback_mode(  # noqa: PLR0917
@@ -310,15 +313,16 @@ def test_a_policy_that_cannot_be_loaded_leaves_the_robot_up_in_fallback_mode(  #
     if damage == "manifest_not_utf8":
         manifest_path.write_bytes(manifest_path.read_bytes().replace(b'"r"', b'"\xff\xfe"', 1))
     else:
-        graph = broken / "zealot.onnx"
-        graph.write_bytes(b"not an onnx graph")
-        digest = hashlib.sha256(graph.read_bytes()).hexdigest()
+        suffix, field = ("onnx", "sha256") if damage.startswith("graph") else ("npz", "weights_sha256")
+        policy_file = broken / f"zealot.{suffix}"
+        policy_file.write_bytes(b"not a policy file")
+        digest = hashlib.sha256(policy_file.read_bytes()).hexdigest()
         manifest = json.loads(manifest_path.read_text())
         for entry in manifest["types"]:
-            if entry["graph_file"] == "zealot.onnx":
-                entry["sha256"] = digest
+            if entry["type_name"] == "zealot":
+                entry[field] = digest
         manifest_path.write_text(json.dumps(manifest))
-    agent = _start_agent(processes, broken)
+    agent = _start_agent(processes, broken, "onnxruntime" if damage.startswith("graph") else "numpy")
     _connect(probe, agent)
     probe.send(0, mask=[True] * N_ACTIONS)
     assert (_answer(probe, agent, 0).action, probe.actions[-1].fallback) == (STOP, True)
