@@ -94,16 +94,27 @@ class NumpyTypePolicy:
         self._shift = arrays.get("normalizer.shift", np.zeros(obs_size, np.float32))
         self._divisor = arrays.get("normalizer.divisor", np.ones(obs_size, np.float32))
         self._clip = float(arrays.get("normalizer.clip", np.float32(np.inf)))
-        # Transposed once, contiguous, so that every step is row-vector @ matrix.
-        self._obs_embed = np.ascontiguousarray(arrays["adapter.obs_embed.weight"].T)
-        self._obs_bias = arrays["adapter.obs_embed.bias"]
-        self._action_embed = np.ascontiguousarray(arrays["adapter.action_embed.weight"].T)
+        # Fewer, larger products, since each numpy call costs about a microsecond whatever its size: the adapter's two
+        # Linear layers as one on [x, last_action], and the GRU's two on [latent, hidden], whose columns are
+        # [r and z gates (input + hidden parts summed by the product), n's input part, n's hidden part]. The r and z
+        # columns are halved so that sigmoid(v) = (1 + tanh(v / 2)) / 2 needs no extra scaling (and cannot overflow).
+        h = hidden_size
+        self._adapter = np.ascontiguousarray(
+            np.concatenate([arrays["adapter.obs_embed.weight"], arrays["adapter.action_embed.weight"]], axis=1).T
+        )
+        self._adapter_bias = arrays["adapter.obs_embed.bias"]
         self._shared = np.ascontiguousarray(arrays["shared_layer.weight"].T)
         self._shared_bias = arrays["shared_layer.bias"]
-        self._input_gates = np.ascontiguousarray(arrays["cell.weight_ih"].T)
-        self._input_bias = arrays["cell.bias_ih"]
-        self._hidden_gates = np.ascontiguousarray(arrays["cell.weight_hh"].T)
-        self._hidden_bias = arrays["cell.bias_hh"]
+        w_ih, w_hh = arrays["cell.weight_ih"].T, arrays["cell.weight_hh"].T  # (latent, 3H), (H, 3H)
+        b_ih, b_hh = arrays["cell.bias_ih"], arrays["cell.bias_hh"]
+        latent = w_ih.shape[0]
+        gates = np.zeros((latent + h, 4 * h), np.float32)
+        gates[:latent, : 2 * h] = w_ih[:, : 2 * h] * 0.5
+        gates[latent:, : 2 * h] = w_hh[:, : 2 * h] * 0.5
+        gates[:latent, 2 * h : 3 * h] = w_ih[:, 2 * h :]
+        gates[latent:, 3 * h :] = w_hh[:, 2 * h :]
+        self._gates = gates
+        self._gates_bias = np.concatenate([(b_ih[: 2 * h] + b_hh[: 2 * h]) * 0.5, b_ih[2 * h :], b_hh[2 * h :]])
         self._head = np.ascontiguousarray(arrays["head.weight"].T)
         self._head_bias = arrays["head.bias"]
 
@@ -137,32 +148,26 @@ class NumpyTypePolicy:
                 # maximum/minimum rather than np.clip: the same result (NaN stays NaN), without its ~9 us of checks
                 np.maximum(x, -self._clip, out=x)
                 np.minimum(x, self._clip, out=x)
-            embedding = x @ self._obs_embed
-            embedding += self._obs_bias
-            embedding += last_action @ self._action_embed
+            embedding = np.concatenate([x, last_action], axis=1) @ self._adapter
+            embedding += self._adapter_bias
             np.maximum(embedding, 0.0, out=embedding)
             latent = embedding @ self._shared
             latent += self._shared_bias
             np.maximum(latent, 0.0, out=latent)
             size = self.hidden_size
-            input_gates = latent @ self._input_gates
-            input_gates += self._input_bias
-            hidden_gates = hidden @ self._hidden_gates
-            hidden_gates += self._hidden_bias
-            # sigmoid(v) = (1 + tanh(v / 2)) / 2: the same function, and tanh cannot overflow
-            reset_update = input_gates[:, : 2 * size] + hidden_gates[:, : 2 * size]
-            reset_update *= 0.5
+            gates = np.concatenate([latent, hidden], axis=1) @ self._gates
+            gates += self._gates_bias
+            reset_update = gates[:, : 2 * size]
             np.tanh(reset_update, out=reset_update)
             reset_update += 1.0
             reset_update *= 0.5
-            reset, update = reset_update[:, :size], reset_update[:, size:]
-            candidate = reset * hidden_gates[:, 2 * size :]
-            candidate += input_gates[:, 2 * size :]
+            candidate = reset_update[:, :size] * gates[:, 3 * size :]  # r * (W_hn h + b_hn)
+            candidate += gates[:, 2 * size : 3 * size]
             np.tanh(candidate, out=candidate)
             hidden_out = hidden - candidate  # h' = (1 - z) n + z h = n + z (h - n)
-            hidden_out *= update
+            hidden_out *= reset_update[:, size:]
             hidden_out += candidate
             q = hidden_out @ self._head
             q += self._head_bias
-            q[~action_mask] = -np.inf
+            q = np.where(action_mask, q, np.float32(-np.inf))
         return q, np.argmax(q, axis=-1), hidden_out
