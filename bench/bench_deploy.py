@@ -2,11 +2,15 @@
 win rate over DDS against offline evaluation.
 
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=77 python bench/bench_deploy.py \
-        --export runs/<run>/export [--team-export <export with a 'marine' type>] [--run runs/<run>] [--episodes 20]
+        --export runs/<run>/export [--team-export <export with a 'marine' type>] [--run runs/<run>] [--episodes 20] \
+        [--busy-processes 1] [--backend numpy]
 
 1. Round trip observation -> action between two processes: the agent node (policy included) against a bare rclpy
    echo of the same messages with the same QoS (the floor), in alternating blocks in the same run; median and p99.
-2. Agent node resident memory after warm-up, and cold start: process start to the first action received.
+   With ``--busy-processes N`` it is measured a second time while N CPU-bound processes (a Python busy loop each)
+   run, as on a robot whose cores do other work.
+2. Agent node resident memory after warm-up, and cold start: process start to the first action received; both
+   against the echo's, measured in the same blocks.
 3. 27m_vs_30m: one agent process per robot plus the simulator stepping at 10 Hz (step timeout 0.1 s) on this
    machine's cores; fraction of steps with at least one missing action.
 4. With ``--run``: DDS win rate (team launcher + simulator) against offline greedy evaluation on the same seeds.
@@ -122,9 +126,10 @@ class Driver:
         rclpy.shutdown()
 
 
-def _agent_argv(export_dir: Path, robot: str, agent_type: str) -> list[str]:
+def _agent_argv(export_dir: Path, robot: str, agent_type: str, backend: str = "numpy") -> list[str]:
     return [sys.executable, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{robot}",
-            "-p", f"policy:={export_dir}", "-p", f"agent_type:={agent_type}", "-p", f"agent_id:={robot}"]  # fmt: skip
+            "-p", f"policy:={export_dir}", "-p", f"agent_type:={agent_type}", "-p", f"agent_id:={robot}",
+            "-p", f"backend:={backend}"]  # fmt: skip
 
 
 def _stop(process: subprocess.Popen[bytes]) -> None:
@@ -154,7 +159,7 @@ def _stats(samples: list[float]) -> dict[str, float]:
     }
 
 
-def bench_round_trip(export_dir: Path, samples: int, blocks: int) -> dict[str, Any]:
+def bench_round_trip(export_dir: Path, samples: int, blocks: int, backend: str = "numpy") -> dict[str, Any]:
     manifest = ExportManifest.read(export_dir)
     entry = manifest.types[0]
     robot = entry.agent_names[0]
@@ -165,7 +170,7 @@ def bench_round_trip(export_dir: Path, samples: int, blocks: int) -> dict[str, A
         # The very first start of a process reads onnxruntime and rclpy from disk; it is reported on its own and the
         # blocks below measure starts with a warm file cache (what a robot that restarts a node sees).
         started = time.monotonic()
-        process = subprocess.Popen(_agent_argv(export_dir, robot, entry.type_name), stderr=subprocess.DEVNULL)
+        process = subprocess.Popen(_agent_argv(export_dir, robot, entry.type_name, backend), stderr=subprocess.DEVNULL)
         try:
             footprint["agent_first_start_s"] = driver.first_answer_after(started, 60.0)
         finally:
@@ -176,7 +181,7 @@ def bench_round_trip(export_dir: Path, samples: int, blocks: int) -> dict[str, A
                 argv = (
                     [sys.executable, "-c", ECHO, robot]
                     if name == "echo"
-                    else _agent_argv(export_dir, robot, entry.type_name)
+                    else _agent_argv(export_dir, robot, entry.type_name, backend)
                 )
                 started = time.monotonic()
                 process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -194,19 +199,37 @@ def bench_round_trip(export_dir: Path, samples: int, blocks: int) -> dict[str, A
     finally:
         driver.close()
     echo, agent = _stats(results["echo"]), _stats(results["agent"])
+    rss_mb = {name: float(np.median(footprint[f"{name}_rss_mb"])) for name in ("agent", "echo")}
+    cold_s = {name: float(np.median(footprint[f"{name}_cold_start_s"])) for name in ("agent", "echo")}
     return {
         "type": entry.type_name,
         "obs_size": entry.obs_size,
+        "backend": backend,
         "echo_floor": echo,
         "agent_node": agent,
         "median_ratio_to_floor": agent["median_ms"] / echo["median_ms"],
         "p99_ratio_to_floor": agent["p99_ms"] / echo["p99_ms"],
-        "agent_rss_mb_median": float(np.median(footprint["agent_rss_mb"])),
-        "echo_rss_mb_median": float(np.median(footprint["echo_rss_mb"])),
-        "agent_cold_start_s_median": float(np.median(footprint["agent_cold_start_s"])),
-        "echo_cold_start_s_median": float(np.median(footprint["echo_cold_start_s"])),
+        "agent_rss_mb_median": rss_mb["agent"],
+        "echo_rss_mb_median": rss_mb["echo"],
+        "rss_ratio_to_floor": rss_mb["agent"] / rss_mb["echo"],
+        "agent_cold_start_s_median": cold_s["agent"],
+        "echo_cold_start_s_median": cold_s["echo"],
+        "cold_start_ratio_to_floor": cold_s["agent"] / cold_s["echo"],
         "agent_first_start_s": footprint["agent_first_start_s"],
     }
+
+
+def bench_round_trip_busy(
+    export_dir: Path, samples: int, blocks: int, busy_processes: int, backend: str
+) -> dict[str, Any]:
+    """The round trip again while ``busy_processes`` Python busy loops compete for the cores."""
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy_processes)]
+    try:
+        return {"busy_processes": busy_processes, **bench_round_trip(export_dir, samples, blocks, backend)}
+    finally:
+        for process in busy:
+            process.kill()
+            process.wait()
 
 
 def _team(
@@ -278,16 +301,24 @@ def main() -> None:
     parser.add_argument("--blocks", type=int, default=4)
     parser.add_argument("--team-episodes", type=int, default=2)
     parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--busy-processes", type=int, default=0, help="also measure the round trip under N busy loops")
+    parser.add_argument("--backend", choices=("numpy", "onnxruntime"), default="numpy", help="the agent's backend")
     args = parser.parse_args()
     for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
         if key not in os.environ:
             parser.error(f"set {key} (e.g. ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=77)")
     results: dict[str, Any] = {
         "command": " ".join(sys.argv),
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
-        "round_trip": bench_round_trip(args.export, args.samples, args.blocks),
-    }
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
+                    "load_average_1min_at_start": os.getloadavg()[0]},
+        "round_trip": bench_round_trip(args.export, args.samples, args.blocks, args.backend),
+    }  # fmt: skip
     print(json.dumps(results["round_trip"], indent=2), flush=True)
+    if args.busy_processes > 0:
+        results["round_trip_busy"] = bench_round_trip_busy(
+            args.export, args.samples, args.blocks, args.busy_processes, args.backend
+        )
+        print(json.dumps(results["round_trip_busy"], indent=2), flush=True)
     if args.team_export is not None:
         results["team_27m_vs_30m_10hz"] = bench_big_team(args.team_export, args.team_episodes)
         print(json.dumps(results["team_27m_vs_30m_10hz"], indent=2), flush=True)
