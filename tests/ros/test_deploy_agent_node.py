@@ -358,3 +358,33 @@ def test_a_zero_diagnostics_period_is_refused_instead_of_busy_looping(
     used = _cpu_seconds(agent.popen.pid) - before
     assert used < 1.0, f"the agent used {used:.2f} s of CPU in 3 s idle: the diagnostics timer busy-loops"
     assert "parameter diagnostics_period_s=0.0 must be > 0; using 1.0 s" in agent.stderr() + agent.stdout()
+
+
+@pytest.mark.parametrize("parameter_services", [False, True])
+def test_parameter_services_only_when_asked_for(export_dir: Path, parameter_services: bool) -> None:
+    """Issue 15: rclpy's six parameter services were in every wait of the agent's executor; the lifecycle services
+    (``ros2 lifecycle``, team.launch.py) stay in any case."""
+    from rclpy.parameter import Parameter
+
+    from stsr_ros.agent_node import AgentNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = AgentNode(
+            context=context,
+            namespace=f"/{ROBOT}",
+            parameter_overrides=[
+                Parameter("policy", value=str(export_dir)),
+                Parameter("parameter_services", value=parameter_services),
+            ],
+        )
+        names = {service.srv_name.rsplit("/", 1)[-1] for service in node.services}
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    parameter_names = {"describe_parameters", "get_parameter_types", "get_parameters", "list_parameters",
+                       "set_parameters", "set_parameters_atomically"}  # fmt: skip
+    assert (parameter_names <= names) is parameter_services
+    assert not parameter_services or len(parameter_names & names) == 6
+    assert {"change_state", "get_state", "get_available_states", "get_available_transitions"} <= names
