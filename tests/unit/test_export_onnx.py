@@ -26,7 +26,7 @@ from stsr_ros.export_manifest import INPUT_NAMES, OUTPUT_NAMES, ExportManifest, 
 from stsr_ros.numpy_policy import NumpyTypePolicy
 from stsr_train.config import NetworkConfig
 from stsr_train.errors import PolicyInterfaceError
-from stsr_train.method.networks import AgentNetwork
+from stsr_train.method.networks import AgentNetwork, TypePolicy
 from stsr_train.robots.export import OPSET, MaskedTypePolicy, export_type_policies
 
 SCENARIO = "1s1z_vs_1z"
@@ -262,3 +262,31 @@ def test_numpy_policy_matches_torch_and_onnxruntime_on_random_sequences(
             clipped += int((np.abs((obs - normalizer.shift.numpy()) / normalizer.divisor.numpy()) > 10).sum())
             hidden, last_action = hidden_out, np.eye(agent_type.n_actions, dtype=np.float32)[action]
         assert clipped > 0  # the clip of the normaliser was exercised
+
+
+class _DoubledQPolicy(TypePolicy):
+    """A type policy whose forward pass does one thing more than the numpy backend knows (Q times 2)."""
+
+    def forward(
+        self, obs: torch.Tensor, last_action_onehot: torch.Tensor, hidden: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        q, hidden_out = super().forward(obs, last_action_onehot, hidden)
+        return 2 * q, hidden_out
+
+
+def test_a_policy_that_the_numpy_backend_does_not_compute_is_refused_at_export(
+    team: tuple[TeamSpec, AgentNetwork], tmp_path: Path
+) -> None:
+    """The export runs the weights it wrote through the numpy backend against the torch module, so a change of the
+    policy's forward pass that stsr_ros.numpy_policy does not follow cannot reach a robot (its graph alone passes)."""
+    spec, network = team
+    policies = {}
+    for t in spec.types:
+        policy = network.type_policy(t.name)
+        policies[t.name] = _DoubledQPolicy(policy.adapter, network.trunk_of(t.name), policy.head,
+                                           policy.normalizer).eval()  # fmt: skip
+    with pytest.raises(PolicyInterfaceError, match=r"exported weights of type 'stalker' differs from the torch policy "
+                       r"\(max error .*tolerance 1e-05\)"):  # fmt: skip
+        export_type_policies(policies, spec, 32, tmp_path, source_run="r", source_step=0, scenario=SCENARIO)
+    assert (tmp_path / "stalker.onnx").is_file()  # the graph of the doubled policy exported and passed its check
+    assert not (tmp_path / "manifest.json").exists()
