@@ -11,8 +11,8 @@ cannot execute code; its sha256 is in the manifest, which a signature covers). T
     q      = hidden_out W_head^T + b_head, -inf where the mask forbids; action = first index of the largest q
 
 which is what the graph computes (checked against the torch module and onnxruntime at export and in the tests, to
-1e-5). Without onnxruntime a robot process starts faster and holds about 35 MB less; a step costs less than the
-graph's ``session.run`` with its per-call feeds.
+1e-5). Without onnxruntime a robot process starts sooner and holds about 30 MB less (bench/bench_deploy.py); a step
+costs about the same CPU as the graph's ``session.run``.
 """
 
 from __future__ import annotations
