@@ -251,3 +251,13 @@ def test_a_section_at_a_shorter_budget_reads_the_longer_run_at_that_budget(tmp_p
     qmix = grid.sections[0].variants[0]
     assert results.summary("3s5z", qmix).median == 0.75
     assert results.summary("3s5z", qmix, budget_steps=grid.sections[2].budget_steps).median == 0.25
+
+
+def test_the_committed_paper_2m_declaration_matches_the_trainer_defaults(tmp_path: Path) -> None:
+    """A trainer default changed without an entry in the campaign's change log fails here, not hours into a run."""
+    from stsr_train.experiments.grid import load_grid
+
+    root = Path(__file__).resolve().parents[2]
+    grid = load_grid(root / "experiments" / "campaigns" / "paper_2m" / "campaign.json")
+    jobs = expand_jobs(grid, tmp_path / "out")
+    check_hyperparameters(grid, jobs, lambda argv: config_from_args(list(argv)))
