@@ -37,7 +37,7 @@ class EvalArgs:
     any run: checkpoints hold CPU tensors."""
 
 
-def evaluate(args: EvalArgs) -> int:
+def evaluate_saved_run(args: EvalArgs) -> int:
     from stsr_train.running.evaluation import evaluate_run, write_eval
 
     if args.episodes <= 0:
@@ -61,7 +61,7 @@ def evaluate(args: EvalArgs) -> int:
 
 COMMAND = Subcommand(
     args=EvalArgs,
-    run=evaluate,
+    run=evaluate_saved_run,
     description="Greedy evaluation of a trained run. With --scenario of a team with more units of the same types "
     "(e.g. 4s5z_vs_4s6z for a 3s5z_vs_3s6z run) the type policies are copied onto the new agents: zero-shot transfer.",
 )

@@ -6,7 +6,7 @@ evaluation of the same policy.
 Episodes come from the ``/episode`` status messages (win, return, length, missing actions); action statistics from
 the action topics (how often each type chose each action, and the fallback rate). The team is the run's when
 ``--run``/``--compare`` is given, else the scenario's (``--scenario``, or the one the bag's /episode names).
-``--compare RUN_DIR`` plays the run's greedy policy offline on as many episodes (the trainer's ``evaluate``) and
+``--compare RUN_DIR`` plays the run's greedy policy offline on as many episodes (the trainer's ``evaluate_learner``) and
 prints both side by side: a gap in win rate that the bags show is what deployment cost.
 """
 
@@ -122,10 +122,10 @@ def offline_evaluation(run: Path, episodes: int, *, trust_run: bool = False) -> 
     """The run's greedy policy (its latest model version, else checkpoint) played offline on ``episodes`` episodes."""
     from stsr_train.envs import make_env
     from stsr_train.running.run_dir import load_run, scenario_to_play
-    from stsr_train.running.trainer import evaluate
+    from stsr_train.running.trainer import evaluate_learner
 
     loaded = load_run(run, model_versions=True)
     config = loaded.config
     env = make_env(scenario_to_play(loaded, None, trust_run=trust_run), min(max(episodes, 1), 32), config.env_kwargs)
-    result = evaluate(env, loaded.learner, [config.eval_seed + i for i in range(max(episodes, 1))])
+    result = evaluate_learner(env, loaded.learner, [config.eval_seed + i for i in range(max(episodes, 1))])
     return {"checkpoint": str(loaded.checkpoint_dir), **result.as_dict()}

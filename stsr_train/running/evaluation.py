@@ -17,7 +17,7 @@ from stsr_train.envs import make_env
 from stsr_train.errors import PolicyInterfaceError
 from stsr_train.method.learner import Learner
 from stsr_train.running.run_dir import load_run, scenario_to_play
-from stsr_train.running.trainer import evaluate
+from stsr_train.running.trainer import evaluate_learner
 
 __all__ = ["evaluate_run"]
 
@@ -49,7 +49,7 @@ def evaluate_run(
         learner = Learner(env.spec, run.config, on)
         learner.agent.load_state_dict(run.learner.agent.state_dict())
         learner.agent.eval()
-    result = evaluate(env, learner, [seed + k for k in range(episodes)])
+    result = evaluate_learner(env, learner, [seed + k for k in range(episodes)])
     return {
         **result.as_dict(),
         "run_dir": str(run.run_dir),

@@ -39,7 +39,7 @@ from stsr_train.running.checkpoint import (
 from stsr_train.running.rollout import run_episodes
 from stsr_train.running.run_logs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, plot_learning_curves
 
-__all__ = ["EvalResult", "TrainResult", "evaluate", "train"]
+__all__ = ["EvalResult", "TrainResult", "evaluate_learner", "train"]
 
 # fields that may differ between an interrupted run and its resume
 _RESUMABLE_CHANGES = {"budget_steps", "checkpoint_replay", "device", "progress", "run_dir", "torch_threads"}
@@ -93,7 +93,7 @@ class _Progress:
     window: dict[str, list[float]] = field(default_factory=dict)
 
 
-def evaluate(env: TeamEnv, learner: Learner, seeds: list[int]) -> EvalResult:
+def evaluate_learner(env: TeamEnv, learner: Learner, seeds: list[int]) -> EvalResult:
     """Greedy episodes (epsilon 0), played as one batched rollout per num_worlds seeds."""
     rng = np.random.default_rng(0)  # unused by greedy play; keeps the training RNG stream untouched
     wins, returns, lengths = [], [], []
@@ -285,7 +285,7 @@ def _evaluate_and_log(
     started: float,
     bar: Any,
 ) -> EvalResult:
-    result = evaluate(eval_env, learner, seeds)
+    result = evaluate_learner(eval_env, learner, seeds)
     progress.last_test_win_rate = result.win_rate
     progress.next_eval = progress.env_step + config.eval_interval_steps
     log.write(
