@@ -199,7 +199,7 @@ def _wait_for(condition: object, timeout: float, what: str, process: StartedProc
 def test_ros2_run_agents_and_sim_for_real(
     processes: Processes, ros2_cli: Ros2Cli, export_dir: Path, tmp_path: Path
 ) -> None:
-    """`ros2 run` of the agents and the simulator; `ros2 lifecycle get` and `ros2 topic echo --once` meanwhile."""
+    """`ros2 run` of the agents and the simulator; `ros2 lifecycle get`, `ros2 node list`, `ros2 topic echo --once`."""
     env = ros2_cli.env(dict(os.environ))
     summary = tmp_path / "summary.json"
     agents = [
@@ -220,6 +220,36 @@ def test_ros2_run_agents_and_sim_for_real(
         ),
         env=env,
     )
+
+    # The agents take a moment to start, and without a daemon each CLI call discovers the graph itself during
+    # --spin-time: retry until the answer comes (bounded), then check it.
+    state = _run_until(
+        ros2_cli,
+        lambda done: done.returncode == 0,
+        "lifecycle",
+        "get",
+        "/zealot_0/agent",
+        "--no-daemon",
+        "--spin-time",
+        "2",
+    )
+    assert state.returncode == 0, state.stdout + state.stderr + agents[1].output()
+    assert state.stdout.strip() == "active [3]", state.stdout
+
+    expected_nodes = {"/stalker_0/agent", "/zealot_0/agent"}
+    nodes = _run_until(
+        ros2_cli,
+        lambda done: expected_nodes <= set(done.stdout.split()),
+        "node",
+        "list",
+        "--no-daemon",
+        "--spin-time",
+        "2",
+    )
+    assert expected_nodes <= set(nodes.stdout.split()), nodes.stdout + nodes.stderr
+
+    # The simulator starts after those checks: five short episodes can be over before a CLI call discovers it (seen
+    # on a quiet machine). It holds episode 0 until both agents are connected; its summary proves it ran.
     sim = processes.start(
         "sim",
         ros2_cli.argv(
@@ -242,33 +272,6 @@ def test_ros2_run_agents_and_sim_for_real(
         ),
         env=env,
     )
-
-    # The agents take a moment to start, and without a daemon each CLI call discovers the graph itself during
-    # --spin-time: retry until the answer comes (bounded), then check it.
-    state = _run_until(
-        ros2_cli,
-        lambda done: done.returncode == 0,
-        "lifecycle",
-        "get",
-        "/zealot_0/agent",
-        "--no-daemon",
-        "--spin-time",
-        "2",
-    )
-    assert state.returncode == 0, state.stdout + state.stderr + agents[1].output()
-    assert state.stdout.strip() == "active [3]", state.stdout
-
-    expected_nodes = {"/stalker_0/agent", "/zealot_0/agent", "/sim"}
-    nodes = _run_until(
-        ros2_cli,
-        lambda done: expected_nodes <= set(done.stdout.split()),
-        "node",
-        "list",
-        "--no-daemon",
-        "--spin-time",
-        "2",
-    )
-    assert expected_nodes <= set(nodes.stdout.split()), nodes.stdout + nodes.stderr
 
     assert echo.wait(120.0) == 0, echo.output() + sim.output()
     echoed = echo.stdout()
