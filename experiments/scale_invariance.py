@@ -20,6 +20,13 @@ at x0.01 and at x100 each lies within 0.1 of the "new" x1 median. The "old" rows
 nothing. Every run is resumable: an interrupted call picks each run up from its last checkpoint (the trainer's exact
 resume), and finished runs are skipped.
 
+Results outlive the machine (added 2026-12-15 19:20 UTC, before the first full run; nothing about the runs changed):
+a finished run's compact artefacts (config.json, eval.csv, final_eval.json, experiment.json, a metrics summary and
+COMPLETE.json with the code commit it ran on) are copied to experiments/scale_invariance/runs/<scenario>/<method>/
+<variant>-x<scale>/seed<k>/ and committed at once (only that folder); a job whose COMPLETE.json is committed is done
+on any clone, and the table is built from those folders. Jobs run in this order: every "new" run first (the pass
+rule needs only those), 3s5z before 2s3z, then the "old" rows.
+
 Status: declared and smoke-tested only (docs/TRAINING.md); the full runs are pending.
 """
 
@@ -29,8 +36,11 @@ import argparse
 import dataclasses
 import json
 import os
+import shutil
 import subprocess
 import sys
+import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -43,7 +53,13 @@ sys.path.insert(0, str(ROOT))
 from stsr_ros.contract import StepOutput, TeamEnv, TeamSpec  # noqa: E402
 
 RUNS = ROOT / "runs" / "scale_invariance"
+"""Scratch directories of the runs (git-ignored: checkpoints, replay, full logs)."""
+ARTEFACTS = ROOT / "experiments" / "scale_invariance" / "runs"
+"""Committed compact artefacts of finished runs: what says a job is done, on any clone."""
 RESULTS = ROOT / "experiments" / "scale_invariance_results.json"
+COPIED = ("config.json", "eval.csv", "final_eval.json", "experiment.json")
+COMPLETE = "COMPLETE.json"
+_GIT = threading.Lock()  # two workers finish at about the same time; git allows one index writer
 SCENARIOS = ("2s3z", "3s5z")
 METHODS = ("stsr", "qmix")
 SCALES = (0.01, 1.0, 100.0)
@@ -120,10 +136,50 @@ def train_one(job: Job, root: Path, budget: int, eval_interval: int) -> None:
     train(config.validate(), env_factory=lambda n: RewardScaledEnv(make_env(job.scenario, n), job.scale))
 
 
-def run_one(job: Job, root: Path, budget: int, eval_interval: int) -> str:
+def _git(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
+
+
+def store(job: Job, scratch: Path, artefacts: Path, duration_s: float, *, commit: bool) -> str:
+    """Copy a finished run's compact artefacts beside the script, COMPLETE.json last, and commit that folder."""
+    from stsr_train.experiments.campaign import summarise_metrics
+
+    dest = job.run_dir(artefacts)
+    tmp = dest.with_name(f".{dest.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for name in COPIED:
+        shutil.copy2(scratch / name, tmp / name)
+    summarise_metrics(scratch / "metrics.csv", tmp / "metrics_summary.csv")
+    head = _git("rev-parse", "HEAD").stdout.strip()
+    dirty = _git("status", "--porcelain", "--", "stsr_train", "sim_node", "stsr_ros", "experiments/scale_invariance.py")
+    final = json.loads((scratch / "final_eval.json").read_text())
+    marker = {
+        "commit": head,
+        "code_differs_from_commit": bool(dirty.stdout.strip()),
+        "duration_s": round(duration_s, 1),
+        "env_steps": final.get("env_steps"),
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    (tmp / COMPLETE).write_text(json.dumps(marker, indent=2) + "\n")
+    shutil.rmtree(dest, ignore_errors=True)
+    tmp.replace(dest)
+    if not commit:
+        return "stored"
+    with _GIT:  # the whole artefact root: a folder whose commit failed earlier goes in with this one
+        _git("add", "--", str(artefacts))
+        if _git("diff", "--cached", "--quiet", "--", str(artefacts)).returncode == 0:
+            return "stored, already committed"
+        label = dest.relative_to(artefacts)
+        done = _git("commit", "--only", "-m", f"scale_invariance: {label} done", "--", str(artefacts))
+    return "committed" if done.returncode == 0 else f"stored, not committed: {(done.stderr or done.stdout).strip()}"
+
+
+def run_one(job: Job, root: Path, artefacts: Path, budget: int, eval_interval: int, *, commit: bool) -> str:
     out = job.run_dir(root)
-    if (out / "final_eval.json").exists():
-        return f"{out.relative_to(root)}: already complete"
+    name = out.relative_to(root)
+    if (job.run_dir(artefacts) / COMPLETE).exists():
+        return f"{name}: already complete"
     out.mkdir(parents=True, exist_ok=True)
     cmd = [
         sys.executable,
@@ -137,9 +193,12 @@ def run_one(job: Job, root: Path, budget: int, eval_interval: int) -> str:
         "--eval-interval",
         str(eval_interval),
     ]
+    start = time.monotonic()
     with (out / "train.log").open("a") as log:
         code = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
-    return f"{out.relative_to(root)}: exit {code}"
+    if code != 0 or not (out / "final_eval.json").exists():
+        return f"{name}: exit {code}, see {out / 'train.log'}"
+    return f"{name}: {store(job, out, artefacts, time.monotonic() - start, commit=commit)}"
 
 
 def _key(scenario: str, method: str, variant: str, scale: float) -> str:
@@ -155,7 +214,7 @@ def summarise(root: Path, jobs: list[Job], budget: int) -> dict[str, object]:
         wins.setdefault(key, [])
         returns.setdefault(key, [])
         seeds.setdefault(key, [])
-        final = job.run_dir(root) / "final_eval.json"
+        final = job.run_dir(root) / "final_eval.json"  # root: the committed artefacts
         if final.exists():
             summary = json.loads(final.read_text())["final_eval"]
             wins[key].append(float(summary["win_rate"]))
@@ -215,18 +274,20 @@ def main() -> None:
         results = root / "results.json"
     jobs = [
         Job(sc, m, variant, scale, seed)
+        for variant, scales in VARIANTS.items()
         for sc in reversed(scenarios)
         for m in METHODS
-        for variant, scales in VARIANTS.items()
         for scale in scales
         for seed in seeds
     ]
+    artefacts = ARTEFACTS if not args.smoke else root / "artefacts"
     if not args.report:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         with ThreadPoolExecutor(args.parallel) as pool:
-            for line in pool.map(lambda job: run_one(job, root, budget, interval), jobs):
+            lines = pool.map(lambda job: run_one(job, root, artefacts, budget, interval, commit=not args.smoke), jobs)
+            for line in lines:
                 print(line, flush=True)
-    summary = summarise(root, jobs, budget)
+    summary = summarise(artefacts, jobs, budget)
     results.parent.mkdir(parents=True, exist_ok=True)
     results.write_text(json.dumps(summary, indent=1) + "\n")
     for key, row in summary["table"].items():  # type: ignore[attr-defined]
