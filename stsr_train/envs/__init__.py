@@ -18,6 +18,7 @@ from stsr_train.envs.pettingzoo_batch import (
     import_factory,
     type_from_prefix,
 )
+from stsr_train.envs.workers import WorkerTeamEnv, check_workers
 from stsr_train.errors import TeamSpecError
 
 __all__ = [
@@ -37,13 +38,17 @@ def make_env(name_or_import_path: str, num_worlds: int, env_kwargs: Mapping[str,
     ``env_kwargs`` (``--env-kwargs`` of train) is a mapping, never keyword arguments of this function, so an env
     whose own arguments are called ``scenario`` cannot collide with ours. For a PettingZoo factory, `agent_types`,
     `episode_limit`, `reward`, `strict`, `state` and `builds` go to the adapter (stsr_train/envs/pettingzoo_batch.py)
-    and every other key to the factory. With ``builds="team_env"`` the factory is called once as
+    and every other key to the factory; ``workers`` (default 1) splits the worlds across that many env processes
+    stepping at the same time (stsr_train/envs/workers.py). With ``builds="team_env"`` the factory is called once as
     ``factory(num_worlds=B, **kwargs)`` and returns a natively batched TeamEnv, used as it is. A key the factory does
     not take is an EnvAdapterError naming it; for a skirmish scenario, only `SkirmishCore`'s own keyword arguments
     (``strict``) are accepted.
     """
     kwargs = dict(env_kwargs or {})
     if ":" in name_or_import_path:
+        workers = min(check_workers(kwargs.pop("workers", 1)), num_worlds)
+        if workers > 1:
+            return check_team_env(WorkerTeamEnv(name_or_import_path, num_worlds, kwargs, workers), name_or_import_path)
         if kwargs.get("builds") == "team_env":
             del kwargs["builds"]
             return check_team_env(_team_env(name_or_import_path, num_worlds, kwargs), name_or_import_path)

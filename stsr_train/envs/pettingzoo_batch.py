@@ -85,7 +85,7 @@ def call_factory(factory: Callable[..., Any], source: str, kwargs: Mapping[str, 
         raise EnvAdapterError(
             f"--env-kwargs key {key!r} goes to the factory {source!r} as {key}=..., and the factory does not take it "
             f"({error}); remove it or spell it as one of the factory's keyword arguments{_keywords_of(factory)} "
-            f"(the adapter itself takes {', '.join(ADAPTER_KEYS)})"
+            f"(the adapter itself takes {', '.join(ADAPTER_KEYS)}, and make_env workers)"
         ) from error
 
 

@@ -242,6 +242,10 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
         saver.wait()  # also on Ctrl-C: a checkpoint being written is completed, not left half-written
         bar.close()
         writer.close()
+        for opened in (env, eval_env):  # env worker processes (env_kwargs workers) stop here, not at exit
+            close = getattr(opened, "close", None)
+            if callable(close):
+                close()
     plot_learning_curves([run_dir], run_dir / "learning_curve.png", labels=[_label(config)])
     summary = {
         "env_steps": progress.env_step,

@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from stsr_ros.contract import AgentTypeSpec, StepOutput, TeamSpec
 
-__all__ = ["ToyTeamEnv", "make_toy_env"]
+__all__ = ["FaultyToyTeamEnv", "ToyTeamEnv", "make_toy_env"]
 
 _TYPES = (("scout", 2, 4), ("medic", 1, 3))  # name, agents, actions (action 0 = no_op)
 
@@ -99,3 +99,21 @@ class ToyTeamEnv:
 def make_toy_env(num_worlds: int, **kwargs: int) -> ToyTeamEnv:
     """Factory with the `make_env` signature."""
     return ToyTeamEnv(num_worlds, **kwargs)
+
+
+class FaultyToyTeamEnv(ToyTeamEnv):
+    """The cue game, failing at its `fail_at`-th step: raising ("raise") or killing its process ("exit", code 3)."""
+
+    def __init__(self, num_worlds: int, fail_at: int = 3, how: str = "raise") -> None:
+        super().__init__(num_worlds)
+        self.fail_at, self.how, self.steps = fail_at, how, 0
+
+    def step(self, actions: dict[str, npt.NDArray[np.int64]]) -> StepOutput:
+        self.steps += 1
+        if self.steps == self.fail_at:
+            if self.how == "exit":
+                import os
+
+                os._exit(3)
+            raise ValueError(f"sensor bus timeout at step {self.steps}")
+        return super().step(actions)
