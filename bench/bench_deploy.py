@@ -39,6 +39,7 @@ from rclpy.executors import SingleThreadedExecutor
 from stsr_msgs.msg import AgentAction, AgentObservation
 
 from stsr_ros.export_manifest import ExportManifest
+from stsr_ros.policy_runtime import BACKENDS
 from stsr_ros.qos import ACTION_QOS, OBSERVATION_QOS
 
 RESULTS = Path(__file__).parent / "results" / "deploy.json"
@@ -126,7 +127,7 @@ class Driver:
         rclpy.shutdown()
 
 
-def _agent_argv(export_dir: Path, robot: str, agent_type: str, backend: str = "numpy") -> list[str]:
+def _agent_argv(export_dir: Path, robot: str, agent_type: str, backend: str = "auto") -> list[str]:
     return [
         sys.executable,
         "-m",
@@ -172,7 +173,7 @@ def _stats(samples: list[float]) -> dict[str, float]:
     }
 
 
-def bench_round_trip(export_dir: Path, samples: int, blocks: int, backend: str = "numpy") -> dict[str, Any]:
+def bench_round_trip(export_dir: Path, samples: int, blocks: int, backend: str = "auto") -> dict[str, Any]:
     manifest = ExportManifest.read(export_dir)
     entry = manifest.types[0]
     robot = entry.agent_names[0]
@@ -329,7 +330,7 @@ def main() -> None:
     parser.add_argument("--team-episodes", type=int, default=2)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--busy-processes", type=int, default=0, help="also measure the round trip under N busy loops")
-    parser.add_argument("--backend", choices=("numpy", "onnxruntime"), default="numpy", help="the agent's backend")
+    parser.add_argument("--backend", choices=BACKENDS, default="auto", help="the agent's backend (its default: auto)")
     args = parser.parse_args()
     for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
         if key not in os.environ:

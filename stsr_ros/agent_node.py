@@ -89,7 +89,10 @@ PARAMETERS = (
     ParameterSpec("diagnostics_period_s", DEFAULT_DIAGNOSTICS_PERIOD_S, "Seconds between diagnostics messages (> 0)."),
     ParameterSpec("log_throttle_s", 5.0, "At most one log line per fault kind in this many seconds."),
     ParameterSpec(
-        "backend", "numpy", "Policy evaluation: numpy (the export's weights file) or onnxruntime (its ONNX graph)."
+        "backend",
+        "auto",
+        "Policy evaluation: native (the weights file in one compiled C call, built on first use), numpy (the same "
+        "with numpy), onnxruntime (the ONNX graph); auto: native where a C compiler builds it, else numpy.",
     ),
     ParameterSpec("intra_op_threads", 1, "onnxruntime intra-op threads, backend onnxruntime only (1 is fastest)."),
     ParameterSpec(
@@ -179,6 +182,8 @@ class AgentNode(LifecycleNode):
                 f"agent {self.agent_id!r}: type {type_policy.type_name!r} policy from {policy_dir!r} "
                 f"(run {manifest.source_run!r} step {manifest.source_step}, backend {self.runtime.backend})"
             )
+            if self.runtime.backend_note:
+                self.get_logger().warning(self.runtime.backend_note)
         except PolicyExportError as error:
             # The robot stays on the team in fallback mode: it answers with stop, and says why on diagnostics.
             self.runtime = None

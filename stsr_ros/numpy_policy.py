@@ -122,15 +122,19 @@ class NumpyTypePolicy:
     @classmethod
     def load(cls, path: Path, obs_size: int, n_actions: int, hidden_size: int) -> NumpyTypePolicy:
         """Read ``path`` (an .npz of float32 arrays; pickled objects are refused)."""
+        return cls(cls.read_arrays(path), obs_size, n_actions, hidden_size)
+
+    @staticmethod
+    def read_arrays(path: Path) -> dict[str, Float32Array]:
+        """The arrays of an export's weights file, or a PolicyExportError (pickled objects are refused)."""
         try:
             with np.load(path, allow_pickle=False) as archive:
-                arrays = {name: archive[name] for name in archive.files}
+                return {name: archive[name] for name in archive.files}
         except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
             raise PolicyExportError(
                 f"weights {str(path)!r} cannot be read as an npz of arrays ({type(error).__name__}: {error}); the "
                 "export is damaged or was not written by this exporter: re-export the run"
             ) from error
-        return cls(arrays, obs_size, n_actions, hidden_size)
 
     def step(
         self,

@@ -1,11 +1,14 @@
-"""Run one agent type's exported policy on a robot: numpy (default) or onnxruntime, never torch.
+"""Run one agent type's exported policy on a robot: compiled C, numpy or onnxruntime, never torch.
 
 ``TypePolicyRuntime`` loads the type's policy from an export directory after checking its sha256 against the
-manifest: with ``backend="numpy"`` the weights file (``stsr_ros.numpy_policy``; onnxruntime is then never imported),
-with ``backend="onnxruntime"`` the ONNX graph. Both compute the same function (to 1e-5, tested) and every check below
-applies to both. It carries the recurrent state of one agent from step to step, exactly as the trainer's greedy
-evaluation does: at the first step of an episode the hidden state and the last action are zeros; after each step the
-hidden state is the policy's ``hidden_out`` and the last action is the one-hot of the action that was sent.
+manifest: with ``backend="native"`` the weights file in one compiled call per step (``stsr_ros.native_policy``, built
+on first use with the system's C compiler), with ``backend="numpy"`` the same weights with numpy
+(``stsr_ros.numpy_policy``), with ``backend="onnxruntime"`` the ONNX graph; ``"auto"`` (default) is native where it
+builds, else numpy, and says why in ``backend_note``. onnxruntime is imported only by its own backend. All compute
+the same function (to 1e-5, the same greedy actions; tested) and every check below applies to each. It carries the
+recurrent state of one agent from step to step, exactly as the trainer's greedy evaluation does: at the first step
+of an episode the hidden state and the last action are zeros; after each step the hidden state is the policy's
+``hidden_out`` and the last action is the one-hot of the action that was sent.
 
 The outputs are checked as well as the inputs: a finite observation can still drive the network out of float32 range
 (all values 3.4e38 give NaN Q values and a NaN hidden state). Then the recurrent state is reset to zeros, since NaN
@@ -15,6 +18,7 @@ forbids raises ``ForbiddenActionError``. ``safe_action_for`` gives the fallback 
 
 from __future__ import annotations
 
+import array
 from collections.abc import Callable
 from pathlib import Path
 
@@ -33,12 +37,14 @@ from stsr_ros.errors import (
     PolicyRuntimeError,
 )
 from stsr_ros.export_manifest import ExportManifest, TypePolicyManifest, file_sha256
+from stsr_ros.native_policy import BAD_OBSERVATION, BAD_OUTPUT, EMPTY_MASK, NativeTypePolicy, NativeUnavailableError
 from stsr_ros.numpy_policy import NumpyTypePolicy
 
 __all__ = ["BACKENDS", "TypePolicyRuntime", "safe_action_for"]
 
-BACKENDS = ("numpy", "onnxruntime")
-"""How a runtime evaluates the policy: the export's weights with numpy (default), or its ONNX graph."""
+BACKENDS = ("auto", "native", "numpy", "onnxruntime")
+"""How a runtime evaluates the policy: the export's weights in one compiled call (native, stsr_ros.native_policy),
+with numpy, or its ONNX graph; auto (default) is native where it builds here, else numpy."""
 
 # (observation, last_action, action_mask, hidden) -> (q, action, hidden_out), each with a batch axis of 1
 _Step = Callable[
@@ -61,6 +67,10 @@ def safe_action_for(action_mask: npt.ArrayLike, safe_action: int, n_actions: int
     return int(np.flatnonzero(mask)[0])
 
 
+def _mask_bytes(action_mask: npt.ArrayLike) -> bytes:
+    return np.asarray(action_mask, dtype=np.bool_).reshape(-1).tobytes()
+
+
 class TypePolicyRuntime:
     """The greedy policy of one agent of one type, with its recurrent state.
 
@@ -74,7 +84,7 @@ class TypePolicyRuntime:
         export_dir: Path | str,
         agent_type: str,
         *,
-        backend: str = "numpy",
+        backend: str = "auto",
         intra_op_threads: int = 1,
         trusted_key: Path | str | None = None,
     ) -> None:
@@ -83,18 +93,36 @@ class TypePolicyRuntime:
         self.manifest = ExportManifest.read(self.export_dir, trusted_key=trusted_key)
         self.type_policy: TypePolicyManifest = self.manifest.type_policy(agent_type)
         spec = self.type_policy
+        self._native: NativeTypePolicy | None = None
+        self.backend_note = ""
+        """Why ``auto`` fell back to numpy (empty otherwise)."""
+        if backend in ("auto", "native"):
+            try:
+                self._native = self._native_backend()
+                backend = "native"
+            except NativeUnavailableError as error:
+                if backend == "native":
+                    raise
+                self.backend_note = f"native step unavailable, numpy used: {error}"
+                backend = "numpy"
         if backend == "numpy":
             self._run = self._numpy_backend()
         elif backend == "onnxruntime":
             self._run = self._onnxruntime_backend(intra_op_threads)
-        else:
+        elif backend != "native":
             raise PolicyExportError(
-                f"backend {backend!r} is not one of {BACKENDS!r}; pass numpy (the default) or onnxruntime"
+                f"backend {backend!r} is not one of {BACKENDS!r}; pass auto (the default), native, numpy or onnxruntime"
             )
         self.backend = backend
         self._hidden = np.zeros((1, spec.hidden_size), dtype=np.float32)
+        self._hidden_next = np.zeros((1, spec.hidden_size), dtype=np.float32)
         self._last_action = np.zeros((1, spec.n_actions), dtype=np.float32)
+        self._last_index = -1
         self.last_q: npt.NDArray[np.float32] = np.zeros(spec.n_actions, dtype=np.float32)
+        self._q = np.zeros(spec.n_actions, dtype=np.float32)
+        # The native step's buffers by address (fixed arrays; the two hidden states swap after each step).
+        self._addresses = (self._hidden.ctypes.data, self._hidden_next.ctypes.data)
+        self._q_address = self._q.ctypes.data
 
     def _verified_file(self, file_name: str, what: str) -> Path:
         """``export_dir/file_name`` after checking it against the manifest's sha256 (``what`` names its field)."""
@@ -113,15 +141,24 @@ class TypePolicyRuntime:
             )
         return path
 
-    def _numpy_backend(self) -> _Step:
+    def _weights(self) -> Path:
         spec = self.type_policy
         if not spec.weights_file:
             raise PolicyExportError(
                 f"export {str(self.export_dir)!r} has no weights file for type {spec.type_name!r} (it was written "
                 "before exports carried one); re-export the run, or run this export with backend onnxruntime"
             )
-        weights = self._verified_file(spec.weights_file, "weights")
-        return NumpyTypePolicy.load(weights, spec.obs_size, spec.n_actions, spec.hidden_size).step
+        return self._verified_file(spec.weights_file, "weights")
+
+    def _numpy_backend(self) -> _Step:
+        spec = self.type_policy
+        return NumpyTypePolicy.load(self._weights(), spec.obs_size, spec.n_actions, spec.hidden_size).step
+
+    def _native_backend(self) -> NativeTypePolicy:
+        spec = self.type_policy
+        if not spec.weights_file:  # an old export: auto falls back to numpy, which then says to re-export
+            raise NativeUnavailableError(f"export {str(self.export_dir)!r} has no weights file")
+        return NativeTypePolicy.load(self._weights(), spec.obs_size, spec.n_actions, spec.hidden_size)
 
     def _onnxruntime_backend(self, intra_op_threads: int) -> _Step:
         # Imported here: a robot on the numpy backend never loads onnxruntime (about 35 MB and 0.1 s of its start).
@@ -180,6 +217,7 @@ class TypePolicyRuntime:
         """Start a new episode: zero hidden state, no last action."""
         self._hidden[:] = 0.0
         self._last_action[:] = 0.0
+        self._last_index = -1
 
     def check_input(
         self, observation: npt.ArrayLike, action_mask: npt.ArrayLike
@@ -218,6 +256,8 @@ class TypePolicyRuntime:
         of an allowed action or the next hidden state is not finite, ``ForbiddenActionError`` (state untouched) when
         the greedy action is not allowed by the mask. The caller then sends and records a fallback action.
         """
+        if self._native is not None:
+            return self._act_native(observation, action_mask)
         obs, mask = self.check_input(observation, action_mask)
         q, action, hidden_out = self._run(obs, self._last_action, mask, self._hidden)
         name = self.type_policy.type_name
@@ -244,11 +284,51 @@ class TypePolicyRuntime:
         self.record_action(chosen)
         return chosen
 
+    def _act_native(self, observation: npt.ArrayLike, action_mask: npt.ArrayLike) -> int:
+        """`act` in one compiled call: the same checks, errors and state rules (the C file returns a code)."""
+        if isinstance(observation, array.array) and observation.typecode == "f":
+            obs_address, obs_size = observation.buffer_info()  # a message's float32[] field: no copy
+        else:
+            obs = np.ascontiguousarray(observation, dtype=np.float32).reshape(-1)
+            obs_address, obs_size = obs.ctypes.data, obs.size
+        try:  # a message's bool[] field is a list of bools: one byte each; anything else as numpy reads it
+            mask = bytes(action_mask) if isinstance(action_mask, list) else _mask_bytes(action_mask)
+        except (TypeError, ValueError):
+            mask = _mask_bytes(action_mask)
+        if obs_size != self.obs_size or len(mask) != self.n_actions:
+            self.check_input(observation, action_mask)  # raises the error that names what is wrong
+        assert self._native is not None
+        hidden, hidden_next = self._addresses
+        code = self._native.step(
+            obs_address, mask, self._last_index, hidden=hidden, hidden_out=hidden_next, q=self._q_address
+        )
+        if code in {BAD_OBSERVATION, EMPTY_MASK}:
+            self.check_input(observation, action_mask)  # raises NonFiniteObservationError / EmptyActionMaskError
+            raise PolicyRuntimeError(f"native step refused an input that check_input accepts (code {code})")
+        if code == BAD_OUTPUT or code < 0:
+            allowed = np.frombuffer(mask, dtype=np.uint8) != 0
+            bad_q = np.flatnonzero(allowed & ~np.isfinite(self._q))
+            bad_hidden = int((~np.isfinite(self._hidden_next)).sum())
+            largest = float(np.abs(np.asarray(observation, dtype=np.float32)).max())
+            self.reset()
+            raise NonFiniteOutputError(
+                f"type {self.type_policy.type_name!r}: the policy output is not finite (Q of allowed actions "
+                f"{bad_q[:8].tolist()!r}, {bad_hidden} of {self._hidden_next.size} hidden values) for an observation "
+                f"with max |value| {largest!r}; the recurrent state was reset: check the sensor pipeline's scaling"
+            )
+        self._hidden, self._hidden_next = self._hidden_next, self._hidden
+        self._addresses = self._addresses[::-1]
+        self.last_q = self._q.copy()
+        self.record_action(code)
+        return code
+
     def record_action(self, action: int) -> None:
         """Make ``action`` the last action seen by the next step (the one-hot input of the graph)."""
         if not 0 <= action < self.n_actions:
             raise PolicyRuntimeError(
                 f"action {action!r} is outside 0..{self.n_actions - 1} of type {self.type_policy.type_name!r}"
             )
-        self._last_action[:] = 0.0
-        self._last_action[0, action] = 1.0
+        self._last_index = action
+        if self._native is None:  # the one-hot input of the numpy and onnxruntime steps
+            self._last_action[:] = 0.0
+            self._last_action[0, action] = 1.0

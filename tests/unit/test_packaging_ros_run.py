@@ -175,3 +175,10 @@ def test_regular_install_resolves_the_launch_file(
 def test_unknown_launch_file_does_not_resolve() -> None:
     with pytest.raises(ResolutionError, match=r"stsr_ros robots.launch.py: 0 candidates"):
         resolve_launch_file_like_ros2launch("stsr_ros", "robots.launch.py", sys.prefix)
+
+
+def test_regular_install_carries_the_native_policy_source(regular_prefix: Path) -> None:
+    """The wheel holds stsr_ros/native/policy_step.c, which the robot's default backend compiles on first use."""
+    site = Path(sysconfig.get_path("purelib", vars={"base": str(regular_prefix)}))
+    installed = site / "stsr_ros" / "native" / "policy_step.c"
+    assert installed.read_bytes() == (REPO / "stsr_ros" / "native" / "policy_step.c").read_bytes()

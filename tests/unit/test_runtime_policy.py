@@ -1,6 +1,6 @@
-"""The robot-side runtime, on both backends (numpy, the default, and onnxruntime): same greedy actions as the torch
-policy, input faults that leave its state intact, integrity and manifest errors that say what to do, and no torch
-(nor, on the numpy backend, onnxruntime) anywhere on the robot."""
+"""The robot-side runtime, on every backend (native, the default where a C compiler builds it; numpy; onnxruntime):
+same greedy actions as the torch policy, input faults that leave its state intact, integrity and manifest errors
+that say what to do, and no torch (nor, on the native and numpy backends, onnxruntime) anywhere on the robot."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import json
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ from stsr_train.robots.export import MaskedTypePolicy, export_type_policies
 
 SCENARIO = "1s1z_vs_1z"
 HIDDEN = 16
-BACKENDS = ("numpy", "onnxruntime")
+BACKENDS = ("native", "numpy", "onnxruntime")
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +153,10 @@ def test_input_faults_name_the_problem_and_leave_the_state_untouched(export_dir:
     ]
 
 
-@pytest.mark.parametrize(("backend", "suffix", "what"), [("numpy", "npz", "weights"), ("onnxruntime", "onnx", "graph")])
+@pytest.mark.parametrize(
+    ("backend", "suffix", "what"),
+    [("native", "npz", "weights"), ("numpy", "npz", "weights"), ("onnxruntime", "onnx", "graph")],
+)
 def test_a_changed_policy_file_fails_its_sha256(
     export_dir: Path, tmp_path: Path, backend: str, suffix: str, what: str
 ) -> None:
@@ -197,7 +201,8 @@ def test_an_export_without_weights_runs_with_onnxruntime_and_the_numpy_backend_s
         TypePolicyRuntime(old, "zealot")
     runtime = TypePolicyRuntime(old, "zealot", backend="onnxruntime")
     assert runtime.act(np.zeros(runtime.obs_size, np.float32), np.ones(runtime.n_actions, bool)) >= 0
-    with pytest.raises(PolicyExportError, match=r"backend 'torch' is not one of \('numpy', 'onnxruntime'\)"):
+    refused = r"backend 'torch' is not one of \('auto', 'native', 'numpy', 'onnxruntime'\)"
+    with pytest.raises(PolicyExportError, match=refused):
         TypePolicyRuntime(export_dir, "zealot", backend="torch")
 
 
@@ -366,3 +371,74 @@ def test_robot_side_runs_where_torch_cannot_be_imported(export_dir: Path) -> Non
     )
     assert probe.returncode != 0
     assert "ModuleNotFoundError" in probe.stderr or "ImportError" in probe.stderr
+
+
+@pytest.fixture
+def fresh_native(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Iterator[Path]:
+    """The native step built anew into a cache directory of this test (and the process's usual one again after)."""
+    from stsr_ros import native_policy
+
+    monkeypatch.setenv("STSR_NATIVE_CACHE", str(tmp_path / "cache"))
+    native_policy.library.cache_clear()
+    yield tmp_path / "cache"
+    native_policy.library.cache_clear()
+
+
+def test_the_native_step_is_built_once_into_its_cache(export_dir: Path, fresh_native: Path) -> None:
+    from stsr_ros import native_policy
+
+    runtime = TypePolicyRuntime(export_dir, "stalker")  # auto
+    assert runtime.backend == "native"
+    assert runtime.backend_note == ""
+    built = sorted(fresh_native.glob("policy_step-*.so"))
+    assert len(built) == 1
+    assert list(fresh_native.iterdir()) == built  # no temporary left beside it
+    assert native_policy.library() is native_policy.library()
+    stamp = built[0].stat().st_mtime_ns
+    native_policy.library.cache_clear()
+    TypePolicyRuntime(export_dir, "stalker", backend="native")  # a new process loads the cached file, no rebuild
+    assert built[0].stat().st_mtime_ns == stamp
+
+
+def test_without_a_compiler_auto_runs_numpy_and_says_why(
+    export_dir: Path, fresh_native: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    from stsr_ros.native_policy import NativeUnavailableError
+
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    with pytest.raises(NativeUnavailableError, match=r"no C compiler .*no-such-cc.* on PATH"):
+        TypePolicyRuntime(export_dir, "stalker", backend="native")
+    runtime = TypePolicyRuntime(export_dir, "stalker")
+    assert runtime.backend == "numpy"
+    assert "native step unavailable, numpy used: no C compiler" in runtime.backend_note
+    assert runtime.act(np.zeros(runtime.obs_size, np.float32), [True] * runtime.n_actions) >= 0
+
+
+def test_a_failing_compiler_is_reported_and_leaves_no_file(
+    export_dir: Path, fresh_native: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    from stsr_ros.native_policy import NativeUnavailableError
+
+    broken = tmp_path / "broken-cc"
+    broken.write_text(
+        '#!/bin/sh\n[ "$1" = --version ] && echo broken 1.0 && exit 0\necho "internal error" >&2\nexit 4\n'
+    )
+    broken.chmod(0o755)
+    monkeypatch.setenv("CC", str(broken))
+    with pytest.raises(NativeUnavailableError, match=r"failed \(4\): internal error"):
+        TypePolicyRuntime(export_dir, "stalker", backend="native")
+    assert not any(fresh_native.glob("**/*.so"))
+
+
+def test_native_masks_given_as_lists_of_ints_or_arrays_mean_what_numpy_reads(export_dir: Path) -> None:
+    native = TypePolicyRuntime(export_dir, "zealot", backend="native")
+    numpy_runtime = TypePolicyRuntime(export_dir, "zealot", backend="numpy")
+    rng = np.random.default_rng(3)
+    for step in range(20):
+        obs = rng.normal(size=native.obs_size).astype(np.float32)
+        allowed = rng.random(native.n_actions) < 0.5
+        allowed[1] = True
+        mask: object = [int(v) * 2 for v in allowed] if step % 2 else allowed  # 2 is allowed, as bool(2) is True
+        assert native.act(obs, mask) == numpy_runtime.act(obs, allowed)  # type: ignore[arg-type]
+    with pytest.raises(BadActionMaskError):
+        native.act(np.zeros(native.obs_size, np.float32), [True] * (native.n_actions + 1))
