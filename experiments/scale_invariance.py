@@ -36,12 +36,7 @@ import argparse
 import dataclasses
 import json
 import os
-import shutil
-import subprocess
 import sys
-import threading
-import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -51,15 +46,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from stsr_ros.contract import StepOutput, TeamEnv, TeamSpec  # noqa: E402
+from stsr_train.experiments.committed_runs import is_complete, run_child, run_jobs, store_run  # noqa: E402
 
 RUNS = ROOT / "runs" / "scale_invariance"
 """Scratch directories of the runs (git-ignored: checkpoints, replay, full logs)."""
 ARTEFACTS = ROOT / "experiments" / "scale_invariance" / "runs"
 """Committed compact artefacts of finished runs: what says a job is done, on any clone."""
 RESULTS = ROOT / "experiments" / "scale_invariance_results.json"
-COPIED = ("config.json", "eval.csv", "final_eval.json", "experiment.json")
-COMPLETE = "COMPLETE.json"
-_GIT = threading.Lock()  # two workers finish at about the same time; git allows one index writer
 SCENARIOS = ("2s3z", "3s5z")
 METHODS = ("stsr", "qmix")
 SCALES = (0.01, 1.0, 100.0)
@@ -136,51 +129,11 @@ def train_one(job: Job, root: Path, budget: int, eval_interval: int) -> None:
     train(config.validate(), env_factory=lambda n: RewardScaledEnv(make_env(job.scenario, n), job.scale))
 
 
-def _git(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
-
-
-def store(job: Job, scratch: Path, artefacts: Path, duration_s: float, *, commit: bool) -> str:
-    """Copy a finished run's compact artefacts beside the script, COMPLETE.json last, and commit that folder."""
-    from stsr_train.experiments.campaign import summarise_metrics
-
-    dest = job.run_dir(artefacts)
-    tmp = dest.with_name(f".{dest.name}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    for name in COPIED:
-        shutil.copy2(scratch / name, tmp / name)
-    summarise_metrics(scratch / "metrics.csv", tmp / "metrics_summary.csv")
-    head = _git("rev-parse", "HEAD").stdout.strip()
-    dirty = _git("status", "--porcelain", "--", "stsr_train", "sim_node", "stsr_ros", "experiments/scale_invariance.py")
-    final = json.loads((scratch / "final_eval.json").read_text())
-    marker = {
-        "commit": head,
-        "code_differs_from_commit": bool(dirty.stdout.strip()),
-        "duration_s": round(duration_s, 1),
-        "env_steps": final.get("env_steps"),
-        "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }
-    (tmp / COMPLETE).write_text(json.dumps(marker, indent=2) + "\n")
-    shutil.rmtree(dest, ignore_errors=True)
-    tmp.replace(dest)
-    if not commit:
-        return "stored"
-    with _GIT:  # the whole artefact root: a folder whose commit failed earlier goes in with this one
-        _git("add", "--", str(artefacts))
-        if _git("diff", "--cached", "--quiet", "--", str(artefacts)).returncode == 0:
-            return "stored, already committed"
-        label = dest.relative_to(artefacts)
-        done = _git("commit", "--only", "-m", f"scale_invariance: {label} done", "--", str(artefacts))
-    return "committed" if done.returncode == 0 else f"stored, not committed: {(done.stderr or done.stdout).strip()}"
-
-
 def run_one(job: Job, root: Path, artefacts: Path, budget: int, eval_interval: int, *, commit: bool) -> str:
     out = job.run_dir(root)
     name = out.relative_to(root)
-    if (job.run_dir(artefacts) / COMPLETE).exists():
+    if is_complete(job.run_dir(artefacts)):
         return f"{name}: already complete"
-    out.mkdir(parents=True, exist_ok=True)
     cmd = [
         sys.executable,
         __file__,
@@ -193,12 +146,19 @@ def run_one(job: Job, root: Path, artefacts: Path, budget: int, eval_interval: i
         "--eval-interval",
         str(eval_interval),
     ]
-    start = time.monotonic()
-    with (out / "train.log").open("a") as log:
-        code = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+    code, seconds = run_child(cmd, out, cwd=ROOT)
     if code != 0 or not (out / "final_eval.json").exists():
         return f"{name}: exit {code}, see {out / 'train.log'}"
-    return f"{name}: {store(job, out, artefacts, time.monotonic() - start, commit=commit)}"
+    stored = store_run(
+        out,
+        job.run_dir(artefacts),
+        repo=ROOT,
+        artefact_root=artefacts,
+        duration_s=seconds,
+        commit=commit,
+        message=f"scale_invariance: {name} done",
+    )
+    return f"{name}: {stored}"
 
 
 def _key(scenario: str, method: str, variant: str, scale: float) -> str:
@@ -283,10 +243,8 @@ def main() -> None:
     artefacts = ARTEFACTS if not args.smoke else root / "artefacts"
     if not args.report:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
-        with ThreadPoolExecutor(args.parallel) as pool:
-            lines = pool.map(lambda job: run_one(job, root, artefacts, budget, interval, commit=not args.smoke), jobs)
-            for line in lines:
-                print(line, flush=True)
+        commit = not args.smoke
+        run_jobs(jobs, lambda job: run_one(job, root, artefacts, budget, interval, commit=commit), args.parallel)
     summary = summarise(artefacts, jobs, budget)
     results.parent.mkdir(parents=True, exist_ok=True)
     results.write_text(json.dumps(summary, indent=1) + "\n")
