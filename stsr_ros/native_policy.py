@@ -81,17 +81,13 @@ def library() -> ctypes.CDLL:
     key = hashlib.sha256(source + version.encode() + platform.platform().encode() + sys.version.encode()).hexdigest()
     target = _cache_dir() / f"policy_step-{key[:16]}.so"
     if not target.is_file():
-        target.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-            built = Path(tmp) / target.name
-            command = [compiler, "-O3", "-std=c99", "-shared", "-fPIC", str(SOURCE), "-o", str(built), "-lm"]
-            try:
-                done = subprocess.run(command, check=False, capture_output=True, text=True, timeout=120)
-            except (OSError, subprocess.SubprocessError) as error:
-                raise NativeUnavailableError(f"{' '.join(command)} failed: {error}") from error
-            if done.returncode != 0:
-                raise NativeUnavailableError(f"{' '.join(command)} failed ({done.returncode}): {done.stderr.strip()}")
-            built.replace(target)
+        try:
+            _build(compiler, target)
+        except OSError as error:  # a read-only or full cache directory: numpy still runs the policy
+            raise NativeUnavailableError(
+                f"cannot build {target.name} in {str(target.parent)!r} ({type(error).__name__}: {error}); set "
+                "STSR_NATIVE_CACHE to a writable directory"
+            ) from error
     try:
         loaded = ctypes.CDLL(str(target))
     except OSError as error:
@@ -108,6 +104,21 @@ def library() -> ctypes.CDLL:
         ctypes.c_void_p,
     ]
     return loaded
+
+
+def _build(compiler: str, target: Path) -> None:
+    """Compile the C file into ``target``: written under a temporary name in the same directory, then renamed."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+        built = Path(tmp) / target.name
+        command = [compiler, "-O3", "-std=c99", "-shared", "-fPIC", str(SOURCE), "-o", str(built), "-lm"]
+        try:
+            done = subprocess.run(command, check=False, capture_output=True, text=True, timeout=120)
+        except subprocess.SubprocessError as error:
+            raise NativeUnavailableError(f"{' '.join(command)} failed: {error}") from error
+        if done.returncode != 0:
+            raise NativeUnavailableError(f"{' '.join(command)} failed ({done.returncode}): {done.stderr.strip()}")
+        built.replace(target)
 
 
 def _f32(array: npt.ArrayLike) -> Float32Array:

@@ -442,3 +442,14 @@ def test_native_masks_given_as_lists_of_ints_or_arrays_mean_what_numpy_reads(exp
         assert native.act(obs, mask) == numpy_runtime.act(obs, allowed)  # type: ignore[arg-type]
     with pytest.raises(BadActionMaskError):
         native.act(np.zeros(native.obs_size, np.float32), [True] * (native.n_actions + 1))
+
+
+def test_an_unwritable_cache_falls_back_to_numpy_and_names_the_variable(
+    export_dir: Path, fresh_native: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    blocker = tmp_path / "not-a-directory"
+    blocker.write_text("a file where the cache directory should be\n")
+    monkeypatch.setenv("STSR_NATIVE_CACHE", str(blocker / "cache"))
+    runtime = TypePolicyRuntime(export_dir, "stalker")
+    assert runtime.backend == "numpy"
+    assert "STSR_NATIVE_CACHE" in runtime.backend_note
