@@ -75,9 +75,10 @@ def test_compare_reports_a_failed_run_and_finishes_the_rest(tmp_path: Path) -> N
 def test_compare_on_local_ray(tmp_path: Path) -> None:
     pytest.importorskip("ray")
     out = tmp_path / "grid"
-    result = _compare(
-        *TINY, "--methods", "vdn", "--seeds", "0", "1", "--out", str(out), "--ray", "local", "--workers", "2"
-    )
+    # The frozen code copy is a new path, so numba compiles the simulator's kernels again in each run (~1 min of CPU):
+    # on a machine shared with other jobs that alone took 200 s, hence the longer bound.
+    ray_args = ["--methods", "vdn", "--seeds", "0", "1", "--out", str(out), "--ray", "local", "--workers", "2"]
+    result = _compare(*TINY, *ray_args, timeout=900)
     assert result.returncode == 0, result.stderr
     assert "2/2 done" in result.stderr
     assert (out / "runs" / "1s1z_vs_1z" / "vdn" / "seed1" / "COMPLETE.json").is_file()
