@@ -27,6 +27,15 @@ COMPLETE.json with the code commit it ran on) are copied to experiments/scale_in
 on any clone, and the table is built from those folders. Jobs run in this order: every "new" run first (the pass
 rule needs only those), 3s5z before 2s3z, then the "old" rows.
 
+Addition of 2026-12-15 21:10 UTC, after the first 25 runs (3s5z STSR passed; 3s5z QMIX and 2s3z STSR x0.01 failed)
+and before any run of it; the pass rule and every job above are unchanged. The committed metrics show the reward
+handling exact until float32 rounding of the multiplies splits the trajectories (same TD loss at 12.6k steps, apart
+by 50k), so each scale is in effect another trajectory of the same seed. To measure what rounding alone does to the
+final medians, a "control" variant trains exactly as "new" at reward x1.000001 (float32 1.00000095: a change of the
+same kind as the x0.01 multiply, far below any scale effect), 3 seeds, both maps and methods, run after the "new"
+jobs and before the "old" ones. Its distance from the "new" x1 median is reported as `rounding_spread`; it decides
+nothing, it says how to read a fail.
+
 Status: declared and smoke-tested only (docs/TRAINING.md); the full runs are pending.
 """
 
@@ -56,7 +65,9 @@ RESULTS = ROOT / "experiments" / "scale_invariance_results.json"
 SCENARIOS = ("2s3z", "3s5z")
 METHODS = ("stsr", "qmix")
 SCALES = (0.01, 1.0, 100.0)
-VARIANTS = {"new": SCALES, "old": (0.01, 1.0)}  # variant: the reward scales it runs at
+CONTROL_SCALE = 1.000001
+# variant: the reward scales it runs at ("control" trains as "new"; see the docstring's addition of 21:10 UTC)
+VARIANTS = {"new": SCALES, "control": (CONTROL_SCALE,), "old": (0.01, 1.0)}
 SEEDS = (0, 1, 2)
 BUDGET = 500_000
 EVAL_INTERVAL = 25_000
@@ -98,7 +109,7 @@ class Job:
     seed: int
 
     def run_dir(self, root: Path) -> Path:
-        return root / self.scenario / self.method / f"{self.variant}-x{self.scale:g}" / f"seed{self.seed}"
+        return root / self.scenario / self.method / f"{self.variant}-x{self.scale:.7g}" / f"seed{self.seed}"
 
 
 def train_one(job: Job, root: Path, budget: int, eval_interval: int) -> None:
@@ -162,7 +173,7 @@ def run_one(job: Job, root: Path, artefacts: Path, budget: int, eval_interval: i
 
 
 def _key(scenario: str, method: str, variant: str, scale: float) -> str:
-    return f"{scenario} {method} {variant} x{scale:g}"
+    return f"{scenario} {method} {variant} x{scale:.7g}"
 
 
 def summarise(root: Path, jobs: list[Job], budget: int) -> dict[str, object]:
@@ -180,7 +191,9 @@ def summarise(root: Path, jobs: list[Job], budget: int) -> dict[str, object]:
             wins[key].append(float(summary["win_rate"]))
             returns[key].append(float(summary["mean_return"]))
             seeds[key].append(job.seed)
-    median = {key: float(np.median(values)) if values else None for key, values in wins.items()}
+    # a median only over every declared seed: a verdict on part of the seeds would be another rule
+    n_seeds = len({job.seed for job in jobs})
+    median = {key: float(np.median(values)) if len(values) == n_seeds else None for key, values in wins.items()}
     table = {
         key: {
             "seeds": seeds[key],
@@ -201,12 +214,19 @@ def summarise(root: Path, jobs: list[Job], budget: int) -> dict[str, object]:
                     verdicts[name] = "pending"
                 else:
                     verdicts[name] = "pass" if abs(got - ref) <= TOLERANCE else "fail"
+    spread = {}
+    for scenario in sorted({job.scenario for job in jobs}):
+        for method in METHODS:
+            ref = median.get(_key(scenario, method, "new", 1.0))
+            got = median.get(_key(scenario, method, "control", CONTROL_SCALE))
+            spread[f"{scenario} {method}"] = None if ref is None or got is None else round(abs(got - ref), 4)
     complete = [v for v in verdicts.values() if v != "pending"]
     return {
         "command": "python experiments/scale_invariance.py",
         "budget_steps": budget,
         "pass_rule": f"new median final test win rate at x0.01 and x100 within {TOLERANCE} of new x1",
         "verdicts": verdicts,
+        "rounding_spread": spread,
         "passed": bool(complete) and len(complete) == len(verdicts) and all(v == "pass" for v in complete),
         "table": table,
     }
