@@ -33,7 +33,6 @@ Status: declared and smoke-tested only; the full runs are pending.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import json
@@ -47,7 +46,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from stsr_train.experiments.committed_runs import COPIED, is_complete, run_child, run_jobs, store_run  # noqa: E402
+from stsr_train.experiments.committed_runs import (  # noqa: E402
+    COPIED,
+    child_command,
+    experiment_parser,
+    is_complete,
+    run_child,
+    run_jobs,
+    store_run,
+)
 
 RUNS = ROOT / "runs" / "mpe2_stability"
 ARTEFACTS = ROOT / "experiments" / "mpe2_stability" / "runs"
@@ -128,8 +135,7 @@ def run_one(job: Job, root: Path, artefacts: Path, budget: int, eval_interval: i
     name = out.relative_to(root)
     if is_complete(job.run_dir(artefacts)):
         return f"{name}: already complete"
-    cmd = [sys.executable, __file__, "--one", json.dumps(dataclasses.asdict(job)), "--runs", str(root)]
-    cmd += ["--budget", str(budget), "--eval-interval", str(eval_interval)]
+    cmd = child_command(__file__, dataclasses.asdict(job), root, budget, eval_interval)
     code, seconds = run_child(cmd, out, cwd=ROOT)
     if code != 0 or not (out / "checks.json").exists():
         return f"{name}: exit {code}, see {out / 'train.log'}"
@@ -206,14 +212,8 @@ def summarise(artefacts: Path, jobs: list[Job]) -> dict[str, object]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--report", action="store_true", help="only summarise the committed runs")
-    parser.add_argument("--parallel", type=int, default=2, help="runs at a time (default 2: one per core)")
-    parser.add_argument("--smoke", action="store_true", help="one task, STSR and QMIX new, seed 0, 2000 env steps")
-    parser.add_argument("--one", default="", help=argparse.SUPPRESS)  # a single run, in a child process
-    parser.add_argument("--runs", type=Path, default=RUNS, help=argparse.SUPPRESS)
-    parser.add_argument("--budget", type=int, default=BUDGET, help=argparse.SUPPRESS)
-    parser.add_argument("--eval-interval", type=int, default=EVAL_INTERVAL, help=argparse.SUPPRESS)
+    smoke = "one task, STSR and QMIX new, seed 0, 2000 env steps"
+    parser = experiment_parser(__doc__.split("\n\n")[0], smoke, runs=RUNS, budget=BUDGET, eval_interval=EVAL_INTERVAL)
     args = parser.parse_args()
     if args.one:
         train_one(Job(**json.loads(args.one)), args.runs, args.budget, args.eval_interval)

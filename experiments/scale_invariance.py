@@ -41,7 +41,6 @@ Status: declared and smoke-tested only (docs/TRAINING.md); the full runs are pen
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -55,7 +54,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from stsr_ros.contract import StepOutput, TeamEnv, TeamSpec  # noqa: E402
-from stsr_train.experiments.committed_runs import is_complete, run_child, run_jobs, store_run  # noqa: E402
+from stsr_train.experiments.committed_runs import (  # noqa: E402
+    child_command,
+    experiment_parser,
+    is_complete,
+    run_child,
+    run_jobs,
+    store_run,
+)
 
 RUNS = ROOT / "runs" / "scale_invariance"
 """Scratch directories of the runs (git-ignored: checkpoints, replay, full logs)."""
@@ -145,18 +151,7 @@ def run_one(job: Job, root: Path, artefacts: Path, budget: int, eval_interval: i
     name = out.relative_to(root)
     if is_complete(job.run_dir(artefacts)):
         return f"{name}: already complete"
-    cmd = [
-        sys.executable,
-        __file__,
-        "--one",
-        json.dumps(dataclasses.asdict(job)),
-        "--runs",
-        str(root),
-        "--budget",
-        str(budget),
-        "--eval-interval",
-        str(eval_interval),
-    ]
+    cmd = child_command(__file__, dataclasses.asdict(job), root, budget, eval_interval)
     code, seconds = run_child(cmd, out, cwd=ROOT)
     if code != 0 or not (out / "final_eval.json").exists():
         return f"{name}: exit {code}, see {out / 'train.log'}"
@@ -233,14 +228,8 @@ def summarise(root: Path, jobs: list[Job], budget: int) -> dict[str, object]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--report", action="store_true", help="only summarise the finished runs")
-    parser.add_argument("--parallel", type=int, default=2, help="runs at a time (default 2: one per core)")
-    parser.add_argument("--smoke", action="store_true", help="2s3z, seed 0, 3000 env steps, into runs/ only")
-    parser.add_argument("--one", default="", help=argparse.SUPPRESS)  # a single run, in a child process
-    parser.add_argument("--runs", type=Path, default=RUNS, help=argparse.SUPPRESS)
-    parser.add_argument("--budget", type=int, default=BUDGET, help=argparse.SUPPRESS)
-    parser.add_argument("--eval-interval", type=int, default=EVAL_INTERVAL, help=argparse.SUPPRESS)
+    smoke = "2s3z, seed 0, 3000 env steps, into runs/ only"
+    parser = experiment_parser(__doc__.split("\n\n")[0], smoke, runs=RUNS, budget=BUDGET, eval_interval=EVAL_INTERVAL)
     args = parser.parse_args()
     if args.one:
         train_one(Job(**json.loads(args.one)), args.runs, args.budget, args.eval_interval)

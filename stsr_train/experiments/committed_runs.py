@@ -10,9 +10,11 @@ whose COMPLETE.json is committed is done on every clone; a run cut off on anothe
 
 from __future__ import annotations
 
+import argparse
 import json
 import shutil
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -22,7 +24,16 @@ from typing import TypeVar
 
 from stsr_train.experiments.campaign import summarise_metrics
 
-__all__ = ["COMPLETE", "COPIED", "is_complete", "run_child", "run_jobs", "store_run"]
+__all__ = [
+    "COMPLETE",
+    "COPIED",
+    "child_command",
+    "experiment_parser",
+    "is_complete",
+    "run_child",
+    "run_jobs",
+    "store_run",
+]
 
 COPIED = ("config.json", "eval.csv", "final_eval.json", "experiment.json")
 """Files of a finished run's scratch directory kept as they are (experiment.json: the script's job description)."""
@@ -79,6 +90,37 @@ def store_run(
             return "stored, already committed"
         done = _git(repo, "commit", "--only", "-m", message, "--", str(artefact_root))
     return "committed" if done.returncode == 0 else f"stored, not committed: {(done.stderr or done.stdout).strip()}"
+
+
+def experiment_parser(
+    description: str, smoke_help: str, *, runs: Path, budget: int, eval_interval: int
+) -> argparse.ArgumentParser:
+    """The arguments every such script takes: --report, --parallel, --smoke, and the hidden ones of a child run."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--report", action="store_true", help="only summarise the committed runs")
+    parser.add_argument("--parallel", type=int, default=2, help="runs at a time (default 2: one per core)")
+    parser.add_argument("--smoke", action="store_true", help=smoke_help)
+    parser.add_argument("--one", default="", help=argparse.SUPPRESS)  # a single run (JSON job), in a child process
+    parser.add_argument("--runs", type=Path, default=runs, help=argparse.SUPPRESS)
+    parser.add_argument("--budget", type=int, default=budget, help=argparse.SUPPRESS)
+    parser.add_argument("--eval-interval", type=int, default=eval_interval, help=argparse.SUPPRESS)
+    return parser
+
+
+def child_command(script: str, job: dict[str, object], root: Path, budget: int, eval_interval: int) -> list[str]:
+    """The command line that trains ``job`` in a child process of ``script`` (see `experiment_parser`)."""
+    return [
+        sys.executable,
+        script,
+        "--one",
+        json.dumps(job),
+        "--runs",
+        str(root),
+        "--budget",
+        str(budget),
+        "--eval-interval",
+        str(eval_interval),
+    ]
 
 
 def run_child(command: Sequence[str], scratch: Path, *, cwd: Path) -> tuple[int, float]:
