@@ -14,7 +14,10 @@
    breakdown of where it goes (profiled separately; cProfile adds overhead to the small calls).
 3. The floor of that update (issue 11): a bare `nn.GRU(latent, hidden)` over the same rows (episodes x agents) and
    steps, forward + backward plus a no-grad forward for the target, timed in the same process on the same threads;
-   each update is reported as a ratio to it (targets: QMIX <= 1.5x, STSR <= 2.0x).
+   each update is reported as a ratio to it (targets: QMIX <= 1.5x, STSR <= 2.0x). Beside the time ratio, the ratio
+   of their arithmetic: the matrix-product FLOPs of one update and of the floor (torch.utils.flop_counter, which
+   counts mm/addmm/bmm, forward and backward). At the floor's speed per FLOP the time ratio equals the FLOP ratio;
+   `time_per_flop_vs_floor` (time ratio / FLOP ratio) says how far the update is from that (1.0: as efficient).
 
     python bench/bench_train.py --updates-only   # parts 2-3 only, about a minute
     python bench/bench_train.py --device cuda    # everything on a GPU; writes bench/results/train_cuda.json
@@ -44,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -141,6 +145,13 @@ def end_to_end(
     }
 
 
+def _matmul_gflop(work: object) -> float:
+    """Matrix-product GFLOP of one call of `work` (forward and backward), by torch's FLOP counter."""
+    with FlopCounterMode(display=False) as counter:
+        work()  # type: ignore[operator]
+    return round(float(counter.get_total_flops()) / 1e9, 3)
+
+
 def one_update(method: str, repeats: int, threads: int, device: torch.device) -> dict[str, object]:
     torch.set_num_threads(resolve_threads(threads))
     torch.manual_seed(0)
@@ -178,6 +189,7 @@ def one_update(method: str, repeats: int, threads: int, device: torch.device) ->
         "agents": env.spec.n_agents,
         "ms_per_update": round(1000 * float(np.median(walls)), 1),
         "cpu_ms_per_update": round(1000 * float(np.median(cpus)), 1),
+        "matmul_gflop": _matmul_gflop(lambda: learner.train_step(batch, 0)),
         "breakdown_ms": breakdown,
         "load_average_1_5_15_before": load_before,
         "load_average_1_5_15_after": _load(),
@@ -213,6 +225,7 @@ def gru_floor(
         once()
         walls.append(time.perf_counter() - started)
         cpus.append(time.process_time() - cpu_started)
+    gflop = _matmul_gflop(once)
     return {
         "what": f"nn.GRU({network.latent_size}, {network.hidden_size}) forward + backward + no-grad forward"
         + (", with the input's gradient" if input_grad else ""),
@@ -222,6 +235,7 @@ def gru_floor(
         "device": str(on),
         "ms": round(1000 * float(np.median(walls)), 1),
         "cpu_ms": round(1000 * float(np.median(cpus)), 1),
+        "matmul_gflop": gflop,
     }
 
 
@@ -241,6 +255,11 @@ def update_ratios(repeats: int, threads: int, device: torch.device) -> dict[str,
         with_input_grad = gru_floor(rows, steps, repeats, update_threads, input_grad=True, device=device)
         update["gru_floor_with_input_grad_cpu_ms"] = with_input_grad["cpu_ms"]
         update["ratio_vs_gru_floor"] = round(float(update["ms_per_update"]) / float(floor["ms"]), 2)  # type: ignore[arg-type]
+        update["gru_floor_matmul_gflop"] = floor["matmul_gflop"]
+        update["flop_ratio_vs_gru_floor"] = round(
+            float(update["matmul_gflop"]) / float(floor["matmul_gflop"]),  # type: ignore[arg-type]
+            2,
+        )
         update["cpu_ratio_vs_gru_floor"] = round(
             float(update["cpu_ms_per_update"]) / float(floor["cpu_ms"]),  # type: ignore[arg-type]
             2,
@@ -256,6 +275,12 @@ def update_ratios(repeats: int, threads: int, device: torch.device) -> dict[str,
             "gru_floor_ms": u["gru_floor_ms"],
             "ratio_vs_gru_floor": u["ratio_vs_gru_floor"],
             "cpu_ratio_vs_gru_floor": u["cpu_ratio_vs_gru_floor"],
+            # the time ratio at the floor's speed per FLOP; a target below it needs less arithmetic, not faster code
+            "flop_ratio_vs_gru_floor": u["flop_ratio_vs_gru_floor"],
+            "time_per_flop_vs_floor": round(
+                float(u["ratio_vs_gru_floor"]) / float(u["flop_ratio_vs_gru_floor"]),  # type: ignore[arg-type]
+                2,
+            ),
             # the issue's targets are for one thread; a 2-thread floor swings with the other processes' load
             "target_ratio": targets[str(u["method"])] if u["torch_threads"] == 1 else None,
             "meets_target": float(u["ratio_vs_gru_floor"]) <= targets[str(u["method"])]  # type: ignore[arg-type]
@@ -401,7 +426,8 @@ def _print_updates(measured: dict[str, object]) -> None:
             f"update {update['method']} ({update['torch_threads']} threads): {update['ms_per_update']} ms "
             f"({update['cpu_ms_per_update']} ms CPU) for 32 episodes x {update['max_steps']} steps x "
             f"{update['agents']} agents, x{update['ratio_vs_gru_floor']} the GRU floor "
-            f"({update['gru_floor_ms']} ms; CPU x{update['cpu_ratio_vs_gru_floor']}); "
+            f"({update['gru_floor_ms']} ms; CPU x{update['cpu_ratio_vs_gru_floor']}; matmul FLOPs "
+            f"x{update['flop_ratio_vs_gru_floor']} the floor's); "
             f"{update['breakdown_ms']}"
         )
 

@@ -18,6 +18,7 @@ sees, and a retrain from bags applies what training applied.
 
 from __future__ import annotations
 
+import dataclasses
 import typing
 from dataclasses import dataclass
 
@@ -44,18 +45,26 @@ class Transitions:
     next_obs: dict[str, torch.Tensor]
     reward: torch.Tensor
     valid: torch.Tensor
+    normalized: bool = False
+    """obs and next_obs already went through the observation normalisers (`ForwardModel.normalize`)."""
 
     @classmethod
-    def from_batch(cls, spec: TeamSpec, batch: EpisodeBatch) -> Transitions:
+    def from_batch(
+        cls, spec: TeamSpec, batch: EpisodeBatch, *, normalized_obs: dict[str, torch.Tensor] | None = None
+    ) -> Transitions:
+        """The batch's transitions; `normalized_obs`: the batch's observations (M, T + 1, ...) already normalised
+        (the learner normalises a batch once for every network that reads it)."""
         active = active_agents(spec, {k: v[:, :-1] for k, v in batch.avail.items()})
+        obs = batch.obs if normalized_obs is None else normalized_obs
         # contiguous once here, so that every later row selection (sample_steps, select_rows) is a gather of the
         # rows it needs rather than a copy of the whole strided slice first
         return cls(
-            obs={k: v[:, :-1].contiguous() for k, v in batch.obs.items()},
+            obs={k: v[:, :-1].contiguous() for k, v in obs.items()},
             action_onehot=onehot_actions(spec, batch.actions),
-            next_obs={k: v[:, 1:].contiguous() for k, v in batch.obs.items()},
+            next_obs={k: v[:, 1:].contiguous() for k, v in obs.items()},
             reward=batch.reward,
             valid=active & batch.filled.unsqueeze(-1),
+            normalized=normalized_obs is not None,
         )
 
     def sample_steps(self, count: int) -> Transitions:
@@ -81,6 +90,7 @@ class Transitions:
             next_obs={k: pick(v) for k, v in self.next_obs.items()},
             reward=pick(self.reward),
             valid=pick(self.valid),
+            normalized=self.normalized,
         )
 
     def episode_slice(self, start: int, stop: int) -> Transitions:
@@ -91,6 +101,7 @@ class Transitions:
             next_obs={k: v[start:stop] for k, v in self.next_obs.items()},
             reward=self.reward[start:stop],
             valid=self.valid[start:stop],
+            normalized=self.normalized,
         )
 
 
@@ -139,6 +150,17 @@ class ForwardModel(nn.Module):
         normalized: torch.Tensor = self.obs_normalizers[type_name](obs)
         return normalized
 
+    def normalize(self, data: Transitions) -> Transitions:
+        """data with its observations through the normalisers (unchanged if that was done already)."""
+        if data.normalized:
+            return data
+        return dataclasses.replace(
+            data,
+            obs={k: self._normalized(k, v) for k, v in data.obs.items()},
+            next_obs={k: self._normalized(k, v) for k, v in data.next_obs.items()},
+            normalized=True,
+        )
+
     def _adapter(self, type_name: str) -> TypeAdapter:
         return typing.cast(TypeAdapter, self.adapters[type_name])
 
@@ -168,16 +190,23 @@ class ForwardModel(nn.Module):
         return mu_a + std_a * noise, kl
 
     # ----- representation and decoders -----
-    def representation(self, obs: dict[str, torch.Tensor], action_onehot: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The predictor branch of the common representation: (..., N, latent)."""
+    def representation(
+        self, obs: dict[str, torch.Tensor], action_onehot: dict[str, torch.Tensor], *, normalized: bool = False
+    ) -> torch.Tensor:
+        """The predictor branch of the common representation: (..., N, latent). `normalized`: obs already went
+        through the normalisers."""
         embed = concat_agents(
-            self.spec, {n: self.adapters[n](self._normalized(n, obs[n]), action_onehot[n]) for n in obs}, agent_dim=-2
+            self.spec,
+            {n: self.adapters[n](obs[n] if normalized else self._normalized(n, obs[n]), action_onehot[n]) for n in obs},
+            agent_dim=-2,
         )
         return F.relu(self.shared_layer(embed))
 
-    def context(self, obs: dict[str, torch.Tensor], action_onehot: dict[str, torch.Tensor]) -> torch.Tensor:
+    def context(
+        self, obs: dict[str, torch.Tensor], action_onehot: dict[str, torch.Tensor], *, normalized: bool = False
+    ) -> torch.Tensor:
         """What the decoder sees besides z: [h_i, s_i] (..., N, latent + embed)."""
-        h = self.representation(obs, action_onehot)
+        h = self.representation(obs, action_onehot, normalized=normalized)
         own_action = concat_agents(
             self.spec,
             {t.name: self._adapter(t.name).action_embed(action_onehot[t.name]) for t in self.spec.types},
@@ -204,8 +233,9 @@ class ForwardModel(nn.Module):
         self, data: Transitions, z: torch.Tensor, context: torch.Tensor | None = None
     ) -> torch.Tensor:
         """Per-agent error ||o'_hat - o'||^2 + lambda_e (r_hat - r)^2, (M, T, N); the term inside Eqs. 1-3."""
+        data = self.normalize(data)
         if context is None:
-            context = self.context(data.obs, data.action_onehot)
+            context = self.context(data.obs, data.action_onehot, normalized=True)
         return self._errors(data, self.decoder(torch.cat([context, z], dim=-1)))
 
     def prediction_errors_for_latents(
@@ -215,8 +245,10 @@ class ForwardModel(nn.Module):
 
         latents[k, i] is the z given to agent i in the k-th evaluation. The decoder's first layer is linear in
         [context, z], so its context part is computed once and each latent only adds a (N, D) shift: the same
-        function as K calls of `prediction_errors`, at about the cost of one first layer instead of K.
+        function as K calls of `prediction_errors`, at about the cost of one first layer instead of K. Likewise the
+        observation error ||o_n + W d + b - o'_n||^2 is taken as ||W d - (o'_n - o_n - b)||^2, its target formed once.
         """
+        data = self.normalize(data)
         first = typing.cast(nn.Linear, self.decoder[0])
         split = context.shape[-1]
         base = F.linear(context, first.weight[:, :split])  # (M, T, N, D)
@@ -226,16 +258,29 @@ class ForwardModel(nn.Module):
         second = typing.cast(nn.Linear, self.decoder[2])  # decoder = Linear, ReLU, Linear, ReLU
         hidden = (base.unsqueeze(0) + shift).relu_()  # in place: these tensors are large, allocation costs
         decoded = F.linear(hidden, second.weight, second.bias).relu_()  # (K, M, T, N, D)
-        return self._errors(data, decoded)
+        obs_error, offset = {}, 0
+        for t in self.spec.types:
+            head = typing.cast(nn.Linear, self.obs_heads[t.name])
+            residual = data.next_obs[t.name] - data.obs[t.name] - head.bias  # what W d must predict
+            part = decoded[..., offset : offset + t.n_agents, :]
+            obs_error[t.name] = (F.linear(part, head.weight) - residual).pow_(2).sum(-1)
+            offset += t.n_agents
+        return self._error_total(data, obs_error, decoded)
 
     def _errors(self, data: Transitions, decoded: torch.Tensor) -> torch.Tensor:
-        """Errors from the decoder output (..., N, D); leading dims beyond data's broadcast (K evaluations)."""
+        """Errors from the decoder output (..., N, D) on normalised data; leading dims beyond data's broadcast."""
         obs_error, offset = {}, 0
         for t in self.spec.types:
             part = decoded[..., offset : offset + t.n_agents, :]
-            predicted = self._normalized(t.name, data.obs[t.name]) + self.obs_heads[t.name](part)
-            obs_error[t.name] = (predicted - self._normalized(t.name, data.next_obs[t.name])).pow(2).sum(-1)
+            predicted = data.obs[t.name] + self.obs_heads[t.name](part)
+            obs_error[t.name] = (predicted - data.next_obs[t.name]).pow(2).sum(-1)
             offset += t.n_agents
+        return self._error_total(data, obs_error, decoded)
+
+    def _error_total(
+        self, data: Transitions, obs_error: dict[str, torch.Tensor], decoded: torch.Tensor
+    ) -> torch.Tensor:
+        """Observation errors per type plus lambda_e times the reward error, in team agent order."""
         predicted_reward: torch.Tensor = self.reward_head(decoded).squeeze(-1)
         reward_error = (predicted_reward - (data.reward / self.reward_scale).unsqueeze(-1)).pow(2)
         errors: torch.Tensor = concat_agents(self.spec, obs_error, agent_dim=-1)

@@ -125,12 +125,12 @@ def compute_intrinsic_rewards(
         latents.append(type_z.unsqueeze(1).expand(-1, n, -1))
     all_latents = torch.cat(latents)  # (L, N, z)
     rows = data.valid_rows()
-    played = data.select_rows(rows)  # (R, 1, ...): one gather, then chunks are views
+    played = forward_model.normalize(data).select_rows(rows)  # (R, 1, ...): one gather, then chunks are views
     errors = valid.new_zeros(all_latents.shape[0], valid.shape[0] * valid.shape[1], n)
     for start in range(0, rows.numel(), _ROWS_PER_CHUNK):
         stop = start + _ROWS_PER_CHUNK
         chunk = played.episode_slice(start, stop)
-        context = forward_model.context(chunk.obs, chunk.action_onehot)
+        context = forward_model.context(chunk.obs, chunk.action_onehot, normalized=True)
         chunk_errors = forward_model.prediction_errors_for_latents(chunk, all_latents, context)
         errors[:, rows[start:stop]] = chunk_errors.squeeze(2)
     errors = errors.view(-1, *valid.shape)  # (L, M, T, N)

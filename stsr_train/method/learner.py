@@ -37,6 +37,7 @@ _Q_CHECK_FLOOR = 0.01
 _log = logging.getLogger(__name__)
 
 
+@torch.no_grad()
 def td_lambda_targets(
     *,
     reward: torch.Tensor,
@@ -51,21 +52,23 @@ def td_lambda_targets(
     reward, terminated, filled: (M, T, 1) or broadcastable; next_values (M, T, X): V(s_{t+1}) from the target
     network. G_{t+1} is replaced by V(s_{t+1}) when step t+1 was not played, so an episode cut by the time limit
     bootstraps from its last observation, while `terminated` stops the bootstrap. lambda = 0 gives one-step targets.
+    A target carries no gradient (semi-gradient TD).
     """
-    steps = reward.shape[1]
-    done = terminated.float()
-    targets: list[torch.Tensor] = [torch.empty(0)] * steps
-    following = next_values[:, steps - 1]
-    for t in reversed(range(steps)):
-        value = next_values[:, t]
-        if t == steps - 1:
-            bootstrap = value
-        else:
-            played = filled[:, t + 1].bool()
-            bootstrap = (1.0 - td_lambda) * value + td_lambda * torch.where(played, following, value)
-        following = reward[:, t] + gamma * (1.0 - done[:, t]) * bootstrap
-        targets[t] = following
-    return torch.stack(targets, dim=1)
+    # G_t = a_t + c_t G_{t+1}: everything that does not depend on G is computed for all steps at once, which leaves
+    # one fused multiply-add per step (the step-by-step form took ~10 small ops per step)
+    steps = next_values.shape[1]
+    continues = gamma * (1.0 - terminated.float())  # gamma (1 - d_t)
+    played_next = torch.zeros_like(filled, dtype=next_values.dtype)
+    played_next[:, :-1] = filled[:, 1:].to(next_values.dtype)  # step t+1 was played; never past the last step
+    follow = td_lambda * played_next  # weight of G_{t+1} in the bootstrap
+    base = reward + continues * (1.0 - follow) * next_values  # r_t + gamma (1 - d_t) (1 - lambda p_{t+1}) V
+    factor = (continues * follow).expand_as(base).contiguous()
+    base = base.contiguous()
+    targets = torch.empty_like(base)
+    targets[:, steps - 1] = base[:, steps - 1]
+    for t in range(steps - 2, -1, -1):
+        torch.addcmul(base[:, t], factor[:, t], targets[:, t + 1], out=targets[:, t])
+    return targets
 
 
 class Learner:
@@ -226,13 +229,15 @@ class Learner:
         spec, cfg = self.spec, self.config
         batch = batch.to(self.device)
         rows = batch.batch_size
-        data = Transitions.from_batch(spec, batch)
+        obs = self.agent.normalize(batch.obs)  # once for every network that reads the batch
+        # the predictor branch's view of the batch (STSR only)
+        data = Transitions.from_batch(spec, batch, normalized_obs=obs) if self.forward_model is not None else None
         filled = batch.filled.float().unsqueeze(-1)  # (M, T, 1)
         state = self.state_normalizer(batch.state)
         metrics: dict[str, float] = {}
 
         # 1. Predictor branch keeps learning Eq. 1 during RL (unless the representation is frozen by ablation).
-        if self.forward_model is not None and cfg.update_representation:
+        if data is not None and cfg.update_representation:
             metrics["forward_model_loss"] = self.forward_model_update(data)
 
         # 2. Extrinsic reward on a known scale; intrinsic rewards from the predictor branch, weighted by the mixer's
@@ -245,7 +250,7 @@ class Learner:
         coef_e = intrinsic_coef_at(env_step, cfg.intrinsic.exploration_coef, decay_steps, cfg.intrinsic.schedule)
         coef_d = intrinsic_coef_at(env_step, cfg.intrinsic.distinction_coef, decay_steps, cfg.intrinsic.schedule)
         weighed = (cfg.use_exploration_reward and coef_e > 0.0) or (cfg.use_distinction_reward and coef_d > 0.0)
-        if self.forward_model is not None and weighed:
+        if self.forward_model is not None and data is not None and weighed:
             with torch.no_grad():
                 weights = (
                     self.mixer.agent_weights(state[:, :-1])
@@ -272,7 +277,7 @@ class Learner:
 
         # 3. RL branch: Q of every agent over the whole episode, hidden state carried from step 0.
         last_action = last_action_onehot(spec, batch.actions)
-        q_values, _ = self.agent(batch.obs, last_action, self.agent.initial_hidden(rows))
+        q_values, _ = self.agent(obs, last_action, self.agent.initial_hidden(rows), normalized=True)
         chosen = concat_agents(
             spec,
             {
@@ -283,7 +288,7 @@ class Learner:
 
         # 4. Double-Q bootstrap values V_i(s_{t+1}) over each agent's available actions.
         with torch.no_grad():
-            target_q, _ = self.target_agent(batch.obs, last_action, self.target_agent.initial_hidden(rows))
+            target_q, _ = self.target_agent(obs, last_action, self.target_agent.initial_hidden(rows), normalized=True)
             next_values = {}
             for t in spec.types:
                 avail = batch.avail[t.name]

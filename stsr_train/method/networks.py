@@ -186,9 +186,17 @@ class AgentNetwork(nn.Module):
             o = torch.cat([o, ids.expand(o.shape[0], o.shape[1], -1, -1)], dim=-1)
         return o, a
 
-    def embed(self, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor]) -> list[torch.Tensor]:
-        """Adapter outputs per group, each (M, T, n_g, E), from the raw observations (normalised here)."""
-        obs = {name: self.obs_normalizers[name](o) for name, o in obs.items()}
+    def normalize(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Each type's observations through its normaliser: what the adapters read."""
+        return {name: self.obs_normalizers[name](o) for name, o in obs.items()}
+
+    def embed(
+        self, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor], *, normalized: bool = False
+    ) -> list[torch.Tensor]:
+        """Adapter outputs per group, each (M, T, n_g, E), from the raw observations (normalised here) or, with
+        `normalized`, from observations that already went through `normalize`."""
+        if not normalized:
+            obs = self.normalize(obs)
         return [self._embed_group(g, obs, last_action) for g in self.groups]
 
     def _embed_group(
@@ -233,10 +241,18 @@ class AgentNetwork(nn.Module):
         return torch.cat(parts, dim=2)
 
     def forward(
-        self, obs: dict[str, torch.Tensor], last_action: dict[str, torch.Tensor], hidden: torch.Tensor
+        self,
+        obs: dict[str, torch.Tensor],
+        last_action: dict[str, torch.Tensor],
+        hidden: torch.Tensor,
+        *,
+        normalized: bool = False,
     ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """obs, last_action per type (M, T, n_t, *), hidden (M, N, H) -> Q per type (M, T, n_t, A_t), hidden."""
-        embeddings = self.embed(obs, last_action)
+        """obs, last_action per type (M, T, n_t, *), hidden (M, N, H) -> Q per type (M, T, n_t, A_t), hidden.
+
+        `normalized`: obs already went through `normalize` (the learner normalises a batch once for both networks).
+        """
+        embeddings = self.embed(obs, last_action, normalized=normalized)
         rows, steps = embeddings[0].shape[0], embeddings[0].shape[1]
         outputs: list[torch.Tensor] = []
         last_hidden: list[torch.Tensor] = []

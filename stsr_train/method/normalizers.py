@@ -151,4 +151,5 @@ class InputNormalizer(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.enabled:
             return x
-        return ((x - self.shift) / self.divisor).clamp(-self.clip, self.clip)
+        # in place after the first op: the same arithmetic, without two more batch-sized allocations
+        return torch.sub(x, self.shift).div_(self.divisor).clamp_(-self.clip, self.clip)

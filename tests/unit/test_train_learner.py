@@ -49,6 +49,49 @@ def test_lambda_returns_match_the_recursion() -> None:
     torch.testing.assert_close(out[0, :, 0], torch.tensor([g0, g1, g2]))
 
 
+def _targets_step_by_step(
+    reward: torch.Tensor,
+    terminated: torch.Tensor,
+    filled: torch.Tensor,
+    values: torch.Tensor,
+    *,
+    gamma: float,
+    lam: float,
+) -> torch.Tensor:
+    """The definition, one step at a time in float64 (the reference for the vectorised targets)."""
+    steps = reward.shape[1]
+    out = torch.zeros(values.shape, dtype=torch.float64)
+    following = values[:, -1].double()
+    for t in reversed(range(steps)):
+        value = values[:, t].double()
+        if t == steps - 1:
+            bootstrap = value
+        else:
+            bootstrap = (1 - lam) * value + lam * torch.where(filled[:, t + 1].bool(), following, value)
+        following = reward[:, t].double() + gamma * (1 - terminated[:, t].double()) * bootstrap
+        out[:, t] = following
+    return out
+
+
+@pytest.mark.parametrize("lam", [0.0, 0.6, 1.0])
+def test_targets_match_the_step_by_step_definition_on_ragged_episodes(lam: float) -> None:
+    rng = np.random.default_rng(3)
+    rows, steps, width = 16, 40, 3
+    lengths = rng.integers(1, steps + 1, rows)
+    filled = torch.tensor(np.arange(steps)[None, :] < lengths[:, None]).unsqueeze(-1)
+    ends = rng.random(rows) < 0.5  # half the episodes terminate at their last step, the others are truncated
+    terminated = torch.zeros(rows, steps, 1)
+    terminated[np.arange(rows)[ends], lengths[ends] - 1] = 1.0
+    reward = torch.tensor(rng.normal(size=(rows, steps, 1)), dtype=torch.float32) * filled
+    values = torch.tensor(rng.normal(size=(rows, steps, width)), dtype=torch.float32)
+    out = td_lambda_targets(
+        reward=reward, terminated=terminated, filled=filled, next_values=values, gamma=0.95, td_lambda=lam
+    )
+    expected = _targets_step_by_step(reward, terminated, filled, values, gamma=0.95, lam=lam)
+    played = filled.expand_as(out)
+    torch.testing.assert_close(out[played].double(), expected[played], rtol=1e-5, atol=1e-5)
+
+
 def _batch(worlds: int = 8) -> tuple[ToyTeamEnv, EpisodeBuffer]:
     env = ToyTeamEnv(worlds, episode_limit=6)
     buffer = EpisodeBuffer(env.spec, 64)
