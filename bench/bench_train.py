@@ -18,6 +18,9 @@
    of their arithmetic: the matrix-product FLOPs of one update and of the floor (torch.utils.flop_counter, which
    counts mm/addmm/bmm, forward and backward). At the floor's speed per FLOP the time ratio equals the FLOP ratio;
    `time_per_flop_vs_floor` (time ratio / FLOP ratio) says how far the update is from that (1.0: as efficient).
+   The ratio the targets are judged on is `paired_ratio_median`: update and floor timed in alternation, 14 pairs,
+   so that both halves of a pair meet the same machine. Measure on an idle machine: under load the floor's many
+   small per-step products slow down more than the update's large ones, and the ratio drops.
 
     python bench/bench_train.py --updates-only   # parts 2-3 only, about a minute
     python bench/bench_train.py --device cuda    # everything on a GPU; writes bench/results/train_cuda.json
@@ -43,6 +46,7 @@ import pstats
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -152,14 +156,21 @@ def _matmul_gflop(work: object) -> float:
     return round(float(counter.get_total_flops()) / 1e9, 3)
 
 
-def one_update(method: str, repeats: int, threads: int, device: torch.device) -> dict[str, object]:
+def _update_setup(method: str, threads: int, device: torch.device) -> tuple[Learner, EpisodeBatch, int]:
+    """A learner of the config defaults, a batch of 32 episodes of 3s5z_vs_3s6z its statistics have seen, agents."""
     torch.set_num_threads(resolve_threads(threads))
     torch.manual_seed(0)
     env = make_env("3s5z_vs_3s6z", 32)
     config = TrainConfig(scenario="3s5z_vs_3s6z", method=method).validate()  # type: ignore[arg-type]
     learner = Learner(env.spec, config, device)
     episodes = run_episodes(env, learner.agent, list(range(32)), 0.5, np.random.default_rng(0)).episodes
+    learner.observe(episodes)  # as the trainer does: the normalisers hold statistics, as in training
     batch = EpisodeBatch.from_arrays(episodes).to(device)  # the copy to the device is not part of the timed update
+    return learner, batch, env.spec.n_agents
+
+
+def one_update(method: str, repeats: int, threads: int, device: torch.device) -> dict[str, object]:
+    learner, batch, agents = _update_setup(method, threads, device)
     load_before = _load()
     learner.train_step(batch, 0)  # warm-up
     walls, cpus = [], []
@@ -186,13 +197,55 @@ def one_update(method: str, repeats: int, threads: int, device: torch.device) ->
         "device": str(device),
         "episodes": 32,
         "max_steps": batch.max_steps,
-        "agents": env.spec.n_agents,
+        "agents": agents,
         "ms_per_update": round(1000 * float(np.median(walls)), 1),
         "cpu_ms_per_update": round(1000 * float(np.median(cpus)), 1),
         "matmul_gflop": _matmul_gflop(lambda: learner.train_step(batch, 0)),
         "breakdown_ms": breakdown,
         "load_average_1_5_15_before": load_before,
         "load_average_1_5_15_after": _load(),
+    }
+
+
+def _floor_step(rows: int, steps: int, threads: int, *, input_grad: bool, device: torch.device) -> Callable[[], None]:
+    """One call of the floor: forward + backward of a bare nn.GRU over (rows, steps), then a no-grad forward."""
+    torch.set_num_threads(resolve_threads(threads))
+    torch.manual_seed(0)
+    network = TrainConfig().network
+    gru = torch.nn.GRU(network.latent_size, network.hidden_size, batch_first=True).to(device)
+    x = torch.randn(rows, steps, network.latent_size).to(device).requires_grad_(input_grad)
+
+    def once() -> None:
+        out, _ = gru(x)
+        out.pow(2).mean().backward()
+        with torch.no_grad():
+            gru(x)
+        _synchronize(device)
+
+    return once
+
+
+def paired_ratio(method: str, repeats: int, threads: int, device: torch.device) -> dict[str, object]:
+    """update / floor timed in alternation, `repeats` pairs: each pair sees about the same machine (steal time on a
+    shared VM moves single timings by +-15 %); the median of the pairs' ratios and their spread."""
+    learner, batch, agents = _update_setup(method, threads, device)
+    floor = _floor_step(batch.batch_size * agents, batch.max_steps + 1, threads, input_grad=False, device=device)
+    learner.train_step(batch, 0)
+    floor()
+    ratios = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        learner.train_step(batch, 0)
+        _synchronize(device)
+        update_s = time.perf_counter() - started
+        started = time.perf_counter()
+        floor()
+        ratios.append(update_s / (time.perf_counter() - started))
+    quartiles = np.percentile(ratios, [25, 50, 75])
+    return {
+        "pairs": repeats,
+        "median": round(float(quartiles[1]), 2),
+        "iqr": [round(float(quartiles[0]), 2), round(float(quartiles[2]), 2)],
     }
 
 
@@ -204,20 +257,9 @@ def gru_floor(
     `input_grad` also back-propagates into the GRU's input, as the agent network must (its adapters and shared layer
     are trained); the issue's floor leaves it out.
     """
-    torch.set_num_threads(resolve_threads(threads))
-    torch.manual_seed(0)
-    network = TrainConfig().network
     on = device if device is not None else torch.device("cpu")
-    gru = torch.nn.GRU(network.latent_size, network.hidden_size, batch_first=True).to(on)
-    x = torch.randn(rows, steps, network.latent_size).to(on).requires_grad_(input_grad)
-
-    def once() -> None:
-        out, _ = gru(x)
-        out.pow(2).mean().backward()
-        with torch.no_grad():
-            gru(x)
-        _synchronize(on)
-
+    once = _floor_step(rows, steps, threads, input_grad=input_grad, device=on)
+    network = TrainConfig().network
     once()  # warm-up
     walls, cpus = [], []
     for _ in range(repeats):
@@ -264,6 +306,7 @@ def update_ratios(repeats: int, threads: int, device: torch.device) -> dict[str,
             float(update["cpu_ms_per_update"]) / float(floor["cpu_ms"]),  # type: ignore[arg-type]
             2,
         )
+        update["paired_ratio_vs_gru_floor"] = paired_ratio(method, 2 * repeats, update_threads, device)
         updates.append(update)
         floors.append(floor)
     targets = {"qmix": 1.5, "stsr": 2.0}
@@ -275,19 +318,23 @@ def update_ratios(repeats: int, threads: int, device: torch.device) -> dict[str,
             "gru_floor_ms": u["gru_floor_ms"],
             "ratio_vs_gru_floor": u["ratio_vs_gru_floor"],
             "cpu_ratio_vs_gru_floor": u["cpu_ratio_vs_gru_floor"],
+            # update and floor in alternation: the figure the target is judged on
+            "paired_ratio_median": paired["median"],  # type: ignore[index]
+            "paired_ratio_iqr": paired["iqr"],  # type: ignore[index]
             # the time ratio at the floor's speed per FLOP; a target below it needs less arithmetic, not faster code
             "flop_ratio_vs_gru_floor": u["flop_ratio_vs_gru_floor"],
             "time_per_flop_vs_floor": round(
-                float(u["ratio_vs_gru_floor"]) / float(u["flop_ratio_vs_gru_floor"]),  # type: ignore[arg-type]
+                float(paired["median"]) / float(u["flop_ratio_vs_gru_floor"]),  # type: ignore[index, arg-type]
                 2,
             ),
             # the issue's targets are for one thread; a 2-thread floor swings with the other processes' load
             "target_ratio": targets[str(u["method"])] if u["torch_threads"] == 1 else None,
-            "meets_target": float(u["ratio_vs_gru_floor"]) <= targets[str(u["method"])]  # type: ignore[arg-type]
+            "meets_target": float(paired["median"]) <= targets[str(u["method"])]  # type: ignore[index]
             if u["torch_threads"] == 1
             else None,
         }
         for u in updates
+        for paired in [u["paired_ratio_vs_gru_floor"]]
     ]
     return {"updates": updates, "gru_floor": floors, "ratios": rows_out}
 
@@ -427,7 +474,8 @@ def _print_updates(measured: dict[str, object]) -> None:
             f"({update['cpu_ms_per_update']} ms CPU) for 32 episodes x {update['max_steps']} steps x "
             f"{update['agents']} agents, x{update['ratio_vs_gru_floor']} the GRU floor "
             f"({update['gru_floor_ms']} ms; CPU x{update['cpu_ratio_vs_gru_floor']}; matmul FLOPs "
-            f"x{update['flop_ratio_vs_gru_floor']} the floor's); "
+            f"x{update['flop_ratio_vs_gru_floor']} the floor's; in alternation "
+            f"x{update['paired_ratio_vs_gru_floor']['median']}); "
             f"{update['breakdown_ms']}"
         )
 
