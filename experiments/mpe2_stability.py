@@ -48,12 +48,10 @@ sys.path.insert(0, str(ROOT))
 
 from stsr_train.experiments.committed_runs import (  # noqa: E402
     COPIED,
-    child_command,
     experiment_parser,
     is_complete,
-    run_child,
     run_jobs,
-    store_run,
+    train_and_store,
 )
 
 RUNS = ROOT / "runs" / "mpe2_stability"
@@ -131,25 +129,21 @@ def train_one(job: Job, root: Path, budget: int, eval_interval: int) -> None:
 
 
 def run_one(job: Job, root: Path, artefacts: Path, budget: int, eval_interval: int, *, commit: bool) -> str:
-    out = job.run_dir(root)
-    name = out.relative_to(root)
-    if is_complete(job.run_dir(artefacts)):
-        return f"{name}: already complete"
-    cmd = child_command(__file__, dataclasses.asdict(job), root, budget, eval_interval)
-    code, seconds = run_child(cmd, out, cwd=ROOT)
-    if code != 0 or not (out / "checks.json").exists():
-        return f"{name}: exit {code}, see {out / 'train.log'}"
-    stored = store_run(
-        out,
-        job.run_dir(artefacts),
+    return train_and_store(
+        __file__,
+        dataclasses.asdict(job),
+        runs_root=root,
+        scratch=job.run_dir(root),
+        dest=job.run_dir(artefacts),
         repo=ROOT,
         artefact_root=artefacts,
-        duration_s=seconds,
+        budget=budget,
+        eval_interval=eval_interval,
         commit=commit,
-        message=f"mpe2_stability: {name} done",
+        label=str(job.run_dir(root).relative_to(root)),
+        done_file="checks.json",
         files=FILES,
     )
-    return f"{name}: {stored}"
 
 
 def random_play(task: str, episodes: int = EVAL_EPISODES) -> float:

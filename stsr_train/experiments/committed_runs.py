@@ -33,6 +33,7 @@ __all__ = [
     "run_child",
     "run_jobs",
     "store_run",
+    "train_and_store",
 ]
 
 COPIED = ("config.json", "eval.csv", "final_eval.json", "experiment.json")
@@ -130,6 +131,43 @@ def run_child(command: Sequence[str], scratch: Path, *, cwd: Path) -> tuple[int,
     with (scratch / "train.log").open("a") as log:
         code = subprocess.call(list(command), stdout=log, stderr=subprocess.STDOUT, cwd=cwd)
     return code, time.monotonic() - start
+
+
+def train_and_store(
+    script: str,
+    job: dict[str, object],
+    *,
+    runs_root: Path,
+    scratch: Path,
+    dest: Path,
+    repo: Path,
+    artefact_root: Path,
+    budget: int,
+    eval_interval: int,
+    commit: bool,
+    label: str,
+    done_file: str = "final_eval.json",
+    files: Sequence[str] = COPIED,
+) -> str:
+    """One job of an experiment script, start to end: skipped if ``dest`` is complete, else trained by a child of
+    ``script`` (runs under ``runs_root``) into ``scratch``, resuming there, then stored and committed once
+    ``done_file`` exists; says what happened in one line."""
+    if is_complete(dest):
+        return f"{label}: already complete"
+    code, seconds = run_child(child_command(script, job, runs_root, budget, eval_interval), scratch, cwd=repo)
+    if code != 0 or not (scratch / done_file).exists():
+        return f"{label}: exit {code}, see {scratch / 'train.log'}"
+    stored = store_run(
+        scratch,
+        dest,
+        repo=repo,
+        artefact_root=artefact_root,
+        duration_s=seconds,
+        commit=commit,
+        message=f"{Path(script).stem}: {label} done",
+        files=files,
+    )
+    return f"{label}: {stored}"
 
 
 def run_jobs(jobs: Sequence[Job], run_one: Callable[[Job], str], parallel: int) -> None:

@@ -6,7 +6,7 @@ import json
 import subprocess
 from pathlib import Path
 
-from stsr_train.experiments.committed_runs import COMPLETE, COPIED, is_complete, store_run
+from stsr_train.experiments.committed_runs import COMPLETE, COPIED, is_complete, store_run, train_and_store
 
 
 def _git(repo: Path, *args: str) -> str:
@@ -68,3 +68,52 @@ def test_without_commit_the_folder_is_only_written(tmp_path: Path) -> None:
     assert said == "stored"
     assert is_complete(dest)
     assert not (dest / "checkpoints").exists()
+
+
+_CHILD = """
+import json, sys
+from pathlib import Path
+args = sys.argv[1:]
+job = json.loads(args[args.index("--one") + 1])
+scratch = Path(args[args.index("--runs") + 1]) / f"seed{job['seed']}"
+if job["seed"] == 1:
+    sys.exit(3)  # a failed run
+scratch.mkdir(parents=True, exist_ok=True)
+for name, text in {
+    "config.json": "{}",
+    "eval.csv": "env_step,win_rate\\n100,0.5\\n",
+    "final_eval.json": json.dumps({"env_steps": int(args[args.index("--budget") + 1])}),
+    "experiment.json": json.dumps(job),
+    "metrics.csv": "env_step,episodes\\n10,1\\n",
+}.items():
+    (scratch / name).write_text(text + "\\n")
+"""
+
+
+def test_train_and_store_runs_the_child_stores_its_run_and_then_skips_it(tmp_path: Path) -> None:
+    script = tmp_path / "experiment_x.py"
+    script.write_text(_CHILD)
+    runs, artefacts = tmp_path / "runs", tmp_path / "artefacts"
+
+    def one(seed: int) -> str:
+        return train_and_store(
+            str(script),
+            {"seed": seed},
+            runs_root=runs,
+            scratch=runs / f"seed{seed}",
+            dest=artefacts / f"seed{seed}",
+            repo=tmp_path,
+            artefact_root=artefacts,
+            budget=100,
+            eval_interval=50,
+            commit=False,
+            label=f"seed{seed}",
+        )
+
+    assert one(0) == "seed0: stored"
+    assert json.loads((artefacts / "seed0" / COMPLETE).read_text())["env_steps"] == 100
+    assert one(0) == "seed0: already complete"
+    failed = one(1)
+    assert failed.startswith("seed1: exit 3, see ")
+    assert failed.endswith("train.log")
+    assert not is_complete(artefacts / "seed1")
