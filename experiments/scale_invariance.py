@@ -36,13 +36,24 @@ same kind as the x0.01 multiply, far below any scale effect), 3 seeds, both maps
 jobs and before the "old" ones. Its distance from the "new" x1 median is reported as `rounding_spread`; it decides
 nothing, it says how to read a fail.
 
+Addition of 2026-12-16 18:10 UTC, before any run of it; the pass rule and every job above are unchanged. Scaling a
+float by a power of two is exact, so at x2^-7 and x2^7 the env rewards differ from x1's only by that factor, and a
+learner whose reward handling is scale-free must then train exactly as at x1: the same weights bit for bit, the same
+evaluation win rates, returns times the factor (a 20k-step check on this machine found every network tensor
+identical at x2^-7, x1 and x2^7; tests/unit/test_train_reward_scale_exact.py checks it in CI). Variant "pow2" trains
+as "new" at x0.0078125 and x128, seed 0 only, both maps and methods, after the control and before the "old" rows;
+it is reported as `pow2_identical` (each run's evaluation rows against new x1 seed 0's; the x1 runs were made on
+an earlier machine, so a difference can also come from the machine's floating point) and decides nothing.
+
 Status: declared and smoke-tested only (docs/TRAINING.md); the full runs are pending.
 """
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -56,6 +67,7 @@ sys.path.insert(0, str(ROOT))
 from stsr_ros.contract import StepOutput, TeamEnv, TeamSpec  # noqa: E402
 from stsr_train.experiments.committed_runs import (  # noqa: E402
     experiment_parser,
+    is_complete,
     run_jobs,
     train_and_store,
 )
@@ -69,9 +81,12 @@ SCENARIOS = ("2s3z", "3s5z")
 METHODS = ("stsr", "qmix")
 SCALES = (0.01, 1.0, 100.0)
 CONTROL_SCALE = 1.000001
-# variant: the reward scales it runs at ("control" trains as "new"; see the docstring's addition of 21:10 UTC)
-VARIANTS = {"new": SCALES, "control": (CONTROL_SCALE,), "old": (0.01, 1.0)}
+POW2_SCALES = (2.0**-7, 2.0**7)
+# variant: the reward scales it runs at ("control" and "pow2" train as "new"; see the docstring's additions)
+VARIANTS = {"new": SCALES, "control": (CONTROL_SCALE,), "pow2": POW2_SCALES, "old": (0.01, 1.0)}
 SEEDS = (0, 1, 2)
+VARIANT_SEEDS = {"pow2": (0,)}
+"""Variants that run on fewer seeds than SEEDS (they decide nothing; medians need every seed)."""
 BUDGET = 500_000
 EVAL_INTERVAL = 25_000
 TOLERANCE = 0.1
@@ -163,6 +178,36 @@ def _key(scenario: str, method: str, variant: str, scale: float) -> str:
     return f"{scenario} {method} {variant} x{scale:.7g}"
 
 
+def _eval_rows(run: Path) -> list[tuple[int, float, float]]:
+    with (run / "eval.csv").open() as f:
+        return [(int(r["env_step"]), float(r["test_win_rate"]), float(r["test_return"])) for r in csv.DictReader(f)]
+
+
+def _pow2_identical(root: Path, jobs: list[Job]) -> dict[str, str]:
+    """Each finished pow2 run against new x1 of its seed: identical win rates and returns times the scale?"""
+    out = {}
+    for job in jobs:
+        if job.variant != "pow2" or not is_complete(job.run_dir(root)):
+            continue
+        ref = job.run_dir(root).parents[1] / "new-x1" / f"seed{job.seed}"
+        name = f"{job.scenario} {job.method} x{job.scale:.7g} seed{job.seed}"
+        if not is_complete(ref):
+            out[name] = "pending (new x1 not complete)"
+            continue
+        got, want = _eval_rows(job.run_dir(root)), _eval_rows(ref)
+        steps = [r[0] for r in got] == [r[0] for r in want]
+        wins = [r[1] for r in got] == [r[1] for r in want]
+        returns = all(
+            math.isclose(g[2], w[2] * job.scale, rel_tol=1e-5, abs_tol=1e-6) for g, w in zip(got, want, strict=False)
+        )
+        if steps and wins and returns:
+            out[name] = f"identical: {len(got)} evaluations, same win rates, returns x{job.scale:.7g}"
+        else:
+            first = next((g[0] for g, w in zip(got, want, strict=False) if g[:2] != w[:2]), None)
+            out[name] = f"differs (env steps equal: {steps}, win rates equal: {wins}, first differing row: {first})"
+    return out
+
+
 def summarise(root: Path, jobs: list[Job], budget: int) -> dict[str, object]:
     wins: dict[str, list[float]] = {}
     returns: dict[str, list[float]] = {}
@@ -209,6 +254,7 @@ def summarise(root: Path, jobs: list[Job], budget: int) -> dict[str, object]:
             spread[f"{scenario} {method}"] = None if ref is None or got is None else round(abs(got - ref), 4)
     complete = [v for v in verdicts.values() if v != "pending"]
     return {
+        "pow2_identical": _pow2_identical(root, jobs),
         "command": "python experiments/scale_invariance.py",
         "budget_steps": budget,
         "pass_rule": f"new median final test win rate at x0.01 and x100 within {TOLERANCE} of new x1",
@@ -240,6 +286,7 @@ def main() -> None:
         for m in METHODS
         for scale in scales
         for seed in seeds
+        if seed in VARIANT_SEEDS.get(variant, seeds)
     ]
     artefacts = ARTEFACTS if not args.smoke else root / "artefacts"
     if not args.report:
