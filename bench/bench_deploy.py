@@ -76,14 +76,15 @@ class Driver:
         self.executor.add_node(self.node)
         self.publisher = self.node.create_publisher(AgentObservation, f"/{robot}/observation", OBSERVATION_QOS)
         self.answers: list[tuple[int, int]] = []
-        self.node.create_subscription(
-            AgentAction, f"/{robot}/action", lambda m: self.answers.append((int(m.episode_id), int(m.step))), ACTION_QOS
-        )
+        self.node.create_subscription(AgentAction, f"/{robot}/action", self._on_action, ACTION_QOS)
         self.robot, self.agent_type = robot, agent_type
         rng = np.random.default_rng(0)
         self.observation = rng.normal(size=obs_size).astype(np.float32).tolist()
         self.mask = [True] * n_actions
         self.episode = 0
+
+    def _on_action(self, msg: AgentAction) -> None:
+        self.answers.append((int(msg.episode_id), int(msg.step)))
 
     def _message(self, step: int) -> AgentObservation:
         msg = AgentObservation()

@@ -56,7 +56,7 @@ from torch.utils.flop_counter import FlopCounterMode
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from stsr_train.config import TrainConfig, resolve_device, resolve_threads  # noqa: E402
+from stsr_train.config import Device, Method, TrainConfig, resolve_device, resolve_threads  # noqa: E402
 from stsr_train.envs import make_env  # noqa: E402
 from stsr_train.errors import ConfigError  # noqa: E402
 from stsr_train.method.intrinsic import compute_intrinsic_rewards  # noqa: E402
@@ -107,7 +107,7 @@ def _synchronize(device: torch.device) -> None:
 
 
 def end_to_end(
-    label: str, method: str, budget: int, threads: int, device: str = "cpu", **overrides: int
+    label: str, method: Method, budget: int, threads: int, device: Device = "cpu", **overrides: int
 ) -> dict[str, object]:
     """One `train()` of 3s5z with the config defaults (evaluation, checkpoints included) except `budget`."""
     load_before = _load()
@@ -117,11 +117,11 @@ def end_to_end(
             method=method,
             budget_steps=budget,
             run_dir=tmp,
-            progress=False,  # type: ignore[arg-type]
+            progress=False,
             torch_threads=threads,
             log_interval_steps=2000,
             device=device,
-        )  # type: ignore[arg-type]
+        )
         for key, value in overrides.items():
             if key == "num_worlds":
                 config.num_worlds = value
