@@ -28,7 +28,7 @@ from stsr_train.method.normalizers import InputNormalizer, RewardScaler
 from stsr_train.method.replay_buffer import EpisodeArrays, EpisodeBatch, EpisodeBuffer
 from stsr_train.method.schedules import intrinsic_coef_at
 
-__all__ = ["Learner", "td_lambda_targets"]
+__all__ = ["Learner", "observed_returns", "td_lambda_targets"]
 
 _MASKED_Q = -1e9
 # floor of the |Q| vs |return| comparison, in units of the TD target (scale-free with normalization.scale_reward):
@@ -69,6 +69,30 @@ def td_lambda_targets(
     for t in range(steps - 2, -1, -1):
         torch.addcmul(base[:, t], factor[:, t], targets[:, t + 1], out=targets[:, t])
     return targets
+
+
+@torch.no_grad()
+def observed_returns(
+    *, reward: torch.Tensor, terminated: torch.Tensor, filled: torch.Tensor, gamma: float
+) -> torch.Tensor:
+    """Discounted return from each step, (M, T, 1) inputs: Monte Carlo to the end of the episode, and for an episode
+    cut by the time limit, plus the tail it would have had at its own mean reward per step, r_mean gamma^k / (1 -
+    gamma) after its last step.
+
+    The TD targets bootstrap at the time limit, so a correct Q_tot values the states beyond it: without the tail it
+    would sit ~10x from the truncated return on a dense-reward task (25 steps, gamma 0.99). The tail comes from the
+    observed rewards only, never from a value estimate, so a diverging Q still stands out. No tail when gamma is 1.
+    """
+    rate = (reward * filled).sum(dim=1, keepdim=True) / filled.sum(dim=1, keepdim=True).clamp_min(1.0)  # (M, 1, 1)
+    tail = rate / (1.0 - gamma) if gamma < 1.0 else torch.zeros_like(rate)
+    return td_lambda_targets(
+        reward=reward,
+        terminated=terminated,
+        filled=filled,
+        next_values=tail.expand_as(filled).to(reward.dtype),  # used only after the last step, unless terminated
+        gamma=gamma,
+        td_lambda=1.0,
+    )
 
 
 class Learner:
@@ -347,18 +371,12 @@ class Learner:
     def _q_check(
         self, q_taken: torch.Tensor, reward: torch.Tensor, batch: EpisodeBatch, filled: torch.Tensor, env_step: int
     ) -> dict[str, float]:
-        """Mean Q_tot against the batch's observed discounted return of the same reward (Monte Carlo, to the end of
-        each episode); warns once when, after the warm-up, their magnitudes differ by more than q_check_ratio."""
+        """Mean Q_tot against the batch's observed discounted return of the same reward (`observed_returns`); warns
+        once when, after the warm-up, their magnitudes differ by more than q_check_ratio."""
         cfg = self.config.learner
-        with torch.no_grad():
-            observed = td_lambda_targets(
-                reward=reward.unsqueeze(-1),
-                terminated=batch.terminated.unsqueeze(-1),
-                filled=filled,
-                next_values=torch.zeros_like(filled),
-                gamma=cfg.gamma,
-                td_lambda=1.0,
-            )
+        observed = observed_returns(
+            reward=reward.unsqueeze(-1), terminated=batch.terminated.unsqueeze(-1), filled=filled, gamma=cfg.gamma
+        )
         played = filled.sum().clamp_min(1.0)
         q_abs = float((q_taken.abs() * filled).sum() / (played * q_taken.shape[-1]))
         return_abs = float((observed.abs() * filled).sum() / played)

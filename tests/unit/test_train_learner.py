@@ -8,7 +8,7 @@ import torch
 
 from stsr_train.config import METHODS, TrainConfig
 from stsr_train.errors import TrainingDivergedError
-from stsr_train.method.learner import Learner, td_lambda_targets
+from stsr_train.method.learner import Learner, observed_returns, td_lambda_targets
 from stsr_train.method.replay_buffer import EpisodeBatch, EpisodeBuffer
 from stsr_train.running.rollout import run_episodes
 from tests.helpers.toy_env import ToyTeamEnv
@@ -104,6 +104,24 @@ def _config(method: str, *ablations: str) -> TrainConfig:
     config.learner.batch_size = 8
     config.forward_model.pretrain_updates = 3
     return config.validate()
+
+
+def test_observed_returns_add_the_time_limit_tail_at_the_episode_reward_rate() -> None:
+    """The Q check's reference: Monte Carlo to a terminal step; past a time limit, the tail at the episode's rate."""
+    gamma, r = 0.9, -0.5
+    reward = torch.tensor([[r] * 5, [r] * 3 + [0.0] * 2, [r] * 4 + [0.0]]).unsqueeze(-1)
+    filled = torch.tensor([[1.0] * 5, [1.0] * 3 + [0.0] * 2, [1.0] * 4 + [0.0]]).unsqueeze(-1)
+    terminated = torch.zeros_like(filled)
+    terminated[2, 3] = 1.0  # episode 2 ends in a terminal state at its 4th step; 0 and 1 hit the time limit
+    observed = observed_returns(reward=reward, terminated=terminated, filled=filled, gamma=gamma)
+    # a constant reward continued forever is worth r / (1 - gamma) from every step of a truncated episode
+    assert torch.allclose(observed[0, :, 0], torch.full((5,), r / (1 - gamma)))
+    assert torch.allclose(observed[1, :3, 0], torch.full((3,), r / (1 - gamma)))
+    monte_carlo = [sum(r * gamma**k for k in range(4 - t)) for t in range(4)]
+    assert torch.allclose(observed[2, :4, 0], torch.tensor(monte_carlo))
+    # gamma = 1 has no finite tail: plain Monte Carlo to the last played step
+    undiscounted = observed_returns(reward=reward, terminated=terminated, filled=filled, gamma=1.0)
+    assert torch.allclose(undiscounted[1, :3, 0], torch.tensor([3 * r, 2 * r, r]))
 
 
 @pytest.mark.parametrize("method", METHODS)
