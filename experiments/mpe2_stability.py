@@ -28,7 +28,7 @@ experiments/mpe2_stability/runs/<task>/<method>/<variant>/seed<k>/ as it finishe
 (`stsr_train.experiments.committed_runs`); a job whose COMPLETE.json is committed is done on any clone. Jobs run
 "new" first, then "old".
 
-Status: declared and smoke-tested only; the full runs are pending.
+Status: all 24 runs done 2026-12-16; the rule passes (docs/TRAINING.md, "Reward and input scale").
 """
 
 from __future__ import annotations
