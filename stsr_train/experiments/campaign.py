@@ -24,7 +24,7 @@ import socket
 import subprocess
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -193,17 +193,23 @@ def running_here(job: Job) -> bool:
     return True
 
 
-def _last_step(run_dir: Path) -> int:
-    """The env step of the last metrics.csv row of a run in progress (0 when it has none yet)."""
+def _progress(run_dir: Path) -> tuple[int, float]:
+    """(env step, wall seconds) of the last metrics.csv row of a run in progress ((0, 0.0) when it has none yet)."""
     try:
         with (run_dir / "metrics.csv").open(newline="") as f:
             rows = list(csv.DictReader(f))
     except FileNotFoundError:
-        return 0
+        return 0, 0.0
+    if not rows:
+        return 0, 0.0
     try:
-        return int(float(rows[-1]["env_step"])) if rows else 0
+        step = int(float(rows[-1]["env_step"]))
     except (KeyError, ValueError):
-        return 0
+        return 0, 0.0
+    try:
+        return step, float(rows[-1].get("wall_s") or 0.0)
+    except ValueError:
+        return step, 0.0
 
 
 # ----- ETA -----
@@ -211,24 +217,35 @@ def eta_seconds(
     finished: Sequence[tuple[str, str, float, float]],
     left: Sequence[tuple[str, str, float]],
     workers: int,
+    running: Sequence[tuple[str, str, float, float]] = (),
 ) -> float | None:
-    """Seconds until the ``left`` runs are done on ``workers`` parallel workers; ``None`` before any run finished.
+    """Seconds until the ``left`` runs are done on ``workers`` parallel workers; ``None`` before any run has a rate.
 
-    ``finished``: (scenario, variant, env steps, wall seconds) of finished runs; ``left``: (scenario, variant, env
-    steps still to train). Each left run goes at the steps/s measured on the same scenario and variant, else on the
-    same scenario, else over every finished run (summed steps over summed seconds, so long runs weigh more).
+    ``finished``: (scenario, variant, env steps, wall seconds) of finished runs; ``running``: the same, so far, of
+    runs in progress; ``left``: (scenario, variant, env steps still to train). Each left run goes at the steps/s
+    measured on the same scenario and variant (finished runs, else running ones), else on the same scenario (the
+    same order), else over every finished run, else every running one. Rates are summed steps over summed seconds,
+    so long runs weigh more. A running run's rate is its early one: on maps whose episodes lengthen as the policy
+    learns (fewer updates per env step), the whole run goes faster than its start.
     """
     if workers < 1:
         raise CompareError(f"workers={workers!r}; give at least 1")
 
-    def rate(scenario: str | None, variant: str | None) -> float | None:
-        chosen = [f for f in finished if f[3] > 0 and scenario in (None, f[0]) and variant in (None, f[1])]
+    def rate(runs: Sequence[tuple[str, str, float, float]], scenario: str | None, variant: str | None) -> float | None:
+        chosen = [f for f in runs if f[3] > 0 and scenario in (None, f[0]) and variant in (None, f[1])]
         seconds = sum(f[3] for f in chosen)
         return sum(f[2] for f in chosen) / seconds if seconds > 0 else None
 
     total = 0.0
     for scenario, variant, steps in left:
-        steps_per_s = rate(scenario, variant) or rate(scenario, None) or rate(None, None)
+        steps_per_s = (
+            rate(finished, scenario, variant)
+            or rate(running, scenario, variant)
+            or rate(finished, scenario, None)
+            or rate(running, scenario, None)
+            or rate(finished, None, None)
+            or rate(running, None, None)
+        )
         if steps_per_s is None:
             return None
         total += steps / steps_per_s
@@ -254,6 +271,8 @@ class CampaignStatus:
     workers: int
     env_steps_per_s: dict[str, float]
     """Measured env steps/s of finished runs per scenario (job duration, process start and evaluations included)."""
+    running_steps_per_s: dict[str, float] = field(default_factory=dict)
+    """The same for runs in progress, so far (their metrics.csv's last env step over its wall seconds)."""
 
 
 def _marker(job: Job) -> dict[str, Any]:
@@ -269,6 +288,7 @@ def campaign_status(grid: GridSpec, jobs: Sequence[Job], workers: int = 2) -> Ca
     if grid.campaign is None:
         raise CompareError(f"grid {grid.name!r} is not a campaign (its file has no 'campaign' object)")
     finished: list[tuple[str, str, float, float]] = []
+    in_progress: list[tuple[str, str, float, float]] = []
     left: list[tuple[str, str, float]] = []
     state: dict[str, str] = {}
     for job in jobs:
@@ -284,8 +304,11 @@ def campaign_status(grid: GridSpec, jobs: Sequence[Job], workers: int = 2) -> Ca
         state[job.job_id] = "running" if running else "left"
         if job.kind == "train" and job.run is not None:
             # A running run counts what it has left; an interrupted one starts again from zero.
-            remaining = job.run.scenario.budget_steps - (_last_step(job.directory) if running else 0)
+            step, wall_s = _progress(job.directory) if running else (0, 0.0)
+            remaining = job.run.scenario.budget_steps - step
             left.append((job.run.scenario.name, job.run.variant.name, float(max(0, remaining))))
+            if step > 0 and wall_s > 0:
+                in_progress.append((job.run.scenario.name, job.run.variant.name, float(step), wall_s))
     section_of = {s.name: s for s in grid.sections}
     claimed: set[str] = set()
     blocks = []
@@ -315,11 +338,22 @@ def campaign_status(grid: GridSpec, jobs: Sequence[Job], workers: int = 2) -> Ca
                 left=tuple(i for i in ids if state[i] == "left"),
             )
         )
+    return CampaignStatus(
+        grid.name,
+        tuple(blocks),
+        eta_seconds(finished, left, workers, in_progress),
+        workers,
+        _per_scenario(finished),
+        _per_scenario(in_progress),
+    )
+
+
+def _per_scenario(runs: Sequence[tuple[str, str, float, float]]) -> dict[str, float]:
+    """Summed env steps over summed seconds per scenario."""
     rates: dict[str, list[tuple[float, float]]] = {}
-    for scenario, _, steps, seconds in finished:
+    for scenario, _, steps, seconds in runs:
         rates.setdefault(scenario, []).append((steps, seconds))
-    per_scenario = {s: sum(a for a, _ in v) / sum(b for _, b in v) for s, v in rates.items()}
-    return CampaignStatus(grid.name, tuple(blocks), eta_seconds(finished, left, workers), workers, per_scenario)
+    return {s: sum(a for a, _ in v) / sum(b for _, b in v) for s, v in rates.items() if sum(b for _, b in v) > 0}
 
 
 def _hours(seconds: float) -> str:
@@ -344,10 +378,12 @@ def format_status(status: CampaignStatus) -> str:
     lines.append(f"total: {done} done, {running} running, {left} left")
     for scenario, rate in sorted(status.env_steps_per_s.items()):
         lines.append(f"  measured: {scenario} {rate:,.0f} env steps/s per run")
+    for scenario, rate in sorted(status.running_steps_per_s.items()):
+        lines.append(f"  so far (runs in progress): {scenario} {rate:,.0f} env steps/s per run")
     if left + running == 0:
         lines.append("ETA: nothing left")
     elif status.eta_s is None:
-        lines.append("ETA: unknown until a training run has finished")
+        lines.append("ETA: unknown until a training run has logged its progress")
     else:
         lines.append(f"ETA: {_hours(status.eta_s)} on {status.workers} workers (post-training jobs not counted)")
     return "\n".join(lines)

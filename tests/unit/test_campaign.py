@@ -154,6 +154,19 @@ def test_eta_uses_the_measured_rate_of_the_same_scenario_and_variant() -> None:
         eta_seconds(finished, [], workers=0)
 
 
+def test_eta_takes_a_map_no_run_has_finished_at_its_running_runs_rate() -> None:
+    finished = [("3s5z", "stsr", 1000.0, 10.0)]  # 100 steps/s
+    running = [("MMM2", "stsr", 300.0, 10.0), ("MMM2", "qmix", 500.0, 10.0)]  # 30 and 50 steps/s so far
+    assert eta_seconds(finished, [("MMM2", "stsr", 3000.0)], workers=1, running=running) == pytest.approx(100.0)
+    # no MMM2 vdn run anywhere: the running MMM2 runs together (800 steps in 20 s) before every finished run
+    assert eta_seconds(finished, [("MMM2", "vdn", 4000.0)], workers=1, running=running) == pytest.approx(100.0)
+    # a finished run of the same scenario and variant beats a running one
+    assert eta_seconds(finished, [("3s5z", "stsr", 1000.0)], workers=1, running=[("3s5z", "stsr", 1.0, 10.0)]) == 10.0
+    # nothing finished yet: the running runs give the ETA instead of none
+    # (all running runs: 800 steps in 20 s, 40 steps/s; 800 steps on 2 workers)
+    assert eta_seconds([], [("3s5z_vs_3s6z", "stsr", 800.0)], workers=2, running=running) == pytest.approx(10.0)
+
+
 def test_status_counts_blocks_and_takes_a_running_run_at_its_progress(tmp_path: Path) -> None:
     grid, jobs = _campaign_jobs(tmp_path)
     run_jobs(jobs[:1], LocalBackend(workers=1), stream=io.StringIO())
@@ -183,6 +196,7 @@ def test_status_counts_blocks_and_takes_a_running_run_at_its_progress(tmp_path: 
     assert "block a (first): 1/2 done, 1 running, 0 left" in text
     assert "block b (second): 0/2 done, 0 running, 2 left" in text
     assert "ETA: 12 s on 2 workers" in text
+    assert "so far (runs in progress): 3s5z 300 env steps/s per run" in text  # 600 steps at wall_s 2
 
 
 def test_the_declared_hyperparameters_are_what_every_run_trains_with(tmp_path: Path) -> None:
