@@ -85,6 +85,13 @@ def _answer(client: Client, request: Any, timeout_s: float, context: LaunchConte
     return future.result()
 
 
+# transition -> (its name, the states that show an earlier request for it went through)
+_TRANSITIONS = {
+    Transition.TRANSITION_CONFIGURE: ("configure", {State.PRIMARY_STATE_INACTIVE, State.PRIMARY_STATE_ACTIVE}),
+    Transition.TRANSITION_ACTIVATE: ("activate", {State.PRIMARY_STATE_ACTIVE}),
+}
+
+
 class _LifecycleClient:
     """One agent's ``change_state`` and ``get_state`` clients, made once: a new client's endpoints would need
     discovering again before its first request could arrive."""
@@ -136,13 +143,6 @@ class _LifecycleClient:
             return
         if not context.is_shutdown:
             self._logger.error(f"{who}: no answer to {label} in {GIVE_UP_S} s, {attempt} requests; giving up")
-
-
-# transition -> (its name, the states that show an earlier request for it went through)
-_TRANSITIONS = {
-    Transition.TRANSITION_CONFIGURE: ("configure", {State.PRIMARY_STATE_INACTIVE, State.PRIMARY_STATE_ACTIVE}),
-    Transition.TRANSITION_ACTIVATE: ("activate", {State.PRIMARY_STATE_ACTIVE}),
-}
 
 
 def _lifecycle_handlers(agent: LifecycleNode, agent_id: str) -> list[object]:
