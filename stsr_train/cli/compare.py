@@ -80,7 +80,8 @@ class CompareArgs:
     live_code: bool = False
     """Run the working tree's code as it is when each run starts, instead of a copy frozen at grid start."""
     start_deadline_min: float | None = None
-    """Start no job later than this many minutes after launch (over all grids); jobs not started are listed."""
+    """Start no job later than this many minutes after launch (over all grids); jobs not started are listed. A
+    transfer or representation job whose runs have all started by then still runs once they finish."""
     run: bool = True
     """Run the jobs not complete yet; --no-run only aggregates what is complete."""
     dry_run: bool = False

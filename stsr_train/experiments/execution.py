@@ -390,7 +390,8 @@ def run_jobs(
     """Run every job not yet complete, requirements first; failures are recorded and the rest go on.
 
     With ``start_deadline_s``, no job starts later than that many seconds after the call: the ones still waiting
-    are recorded as ``skipped`` (not started), the running ones finish. A sweep that must end by a given time uses
+    are recorded as ``skipped`` (not started), the running ones finish, and so do the jobs that need only runs
+    already started (they start once those are done). A sweep that must end by a given time uses
     this as its stated, pre-committed cut. ``on_done(job)`` is called in this thread for each job that succeeds
     (a campaign commits its artefacts there, one job at a time).
     """
@@ -413,19 +414,23 @@ def run_jobs(
     # should not cut the analysis of runs that already finished.
     waiting.sort(key=lambda j: not j.requires)
     ok = {"done", "cached"}
+    begun = ok | {"running"}
     running = 0
     last_report = -float("inf")
     started = time.monotonic()
     try:
         while waiting or running:
             if start_deadline_s is not None and waiting and time.monotonic() - started > start_deadline_s:
-                for job in waiting:
+                # A job on runs that have all started still runs (transfer, representation): it is minutes long,
+                # and it needs their checkpoints, which exist on this machine only.
+                late = [j for j in waiting if not (j.requires and all(progress.state[r] in begun for r in j.requires))]
+                for job in late:
                     progress.record(
                         JobResult(
                             job.job_id, "skipped", None, 0.0, f"not started: start deadline {start_deadline_s:.0f} s"
                         )
                     )
-                waiting = []
+                waiting = [j for j in waiting if j not in late]
             for job in list(waiting):
                 req_states = [progress.state[r] for r in job.requires]
                 if any(s in ("failed", "skipped") for s in req_states):

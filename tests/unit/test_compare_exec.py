@@ -147,3 +147,17 @@ def test_start_deadline_leaves_later_jobs_not_run(tmp_path: Path) -> None:
     progress = run_jobs(jobs, LocalBackend(workers=1), stream=stream, start_deadline_s=0.5)
     assert progress.state == {"a": "done", "b": "skipped", "c": "skipped"}
     assert "skipped b: not started: start deadline 0 s" in stream.getvalue()
+
+
+def test_after_the_start_deadline_a_job_on_started_runs_still_runs(tmp_path: Path) -> None:
+    slow = "import time; time.sleep(1.0); " + _writes(tmp_path, "a")
+    jobs = [
+        _job(tmp_path, "a", slow),
+        _job(tmp_path, "b", _writes(tmp_path, "b")),
+        _job(tmp_path, "after_a", _writes(tmp_path, "after_a"), requires=("a",)),
+        _job(tmp_path, "after_b", _writes(tmp_path, "after_b"), requires=("b",)),
+    ]
+    # a is running when the deadline passes: its job runs after it; b never started, so neither does its job
+    progress = run_jobs(jobs, LocalBackend(workers=1), stream=io.StringIO(), start_deadline_s=0.5)
+    assert progress.state == {"a": "done", "b": "skipped", "after_a": "done", "after_b": "skipped"}
+    assert sorted((tmp_path / "ran.log").read_text().split()) == ["a", "after_a"]
