@@ -10,7 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -21,13 +21,18 @@ __all__ = [
     "EVAL_FILE",
     "METRIC_COLUMNS",
     "STEP_COLUMN",
+    "WALL_COLUMN",
     "Curve",
     "GridResults",
+    "Reach",
     "Summary",
     "TransferResult",
     "collect",
+    "curve_band",
+    "reach_summary",
     "read_curve",
     "summarise",
+    "time_band",
 ]
 
 EVAL_FILE = "eval.csv"
@@ -36,6 +41,8 @@ STEP_COLUMN = "env_step"
 """Column holding environment steps (summed over worlds)."""
 METRIC_COLUMNS = {"win_rate": "test_win_rate", "return": "test_return"}
 """Columns of the greedy evaluations; rows that leave them empty are skipped."""
+WALL_COLUMN = "wall_s"
+"""Seconds since the run started, at each evaluation (optional: files written before it was logged lack it)."""
 
 
 @dataclass(frozen=True)
@@ -44,6 +51,31 @@ class Curve:
 
     steps: np.ndarray
     values: dict[str, np.ndarray]
+    wall_s: np.ndarray | None = None
+    """Seconds since the run started at each evaluation; ``None`` when the file does not record it."""
+
+    def budget_index(self, budget_steps: int) -> int:
+        """Index of the evaluation that scores the run at ``budget_steps`` (see ``at_budget``)."""
+        past = np.flatnonzero(self.steps >= budget_steps)
+        return int(past[0]) if len(past) else len(self.steps) - 1
+
+    def first_reach(self, metric: str, threshold: float, budget_steps: int) -> tuple[int, float | None] | None:
+        """Env steps and wall seconds of the first evaluation, up to the one at the budget, with ``metric`` at or
+        above ``threshold``; ``None`` if no such evaluation (the run did not get there within the budget)."""
+        if not len(self.steps):
+            return None
+        last = self.budget_index(budget_steps)
+        hits = np.flatnonzero(self.values[metric][: last + 1] >= threshold)
+        if not len(hits):
+            return None
+        i = int(hits[0])
+        return min(int(self.steps[i]), budget_steps), None if self.wall_s is None else float(self.wall_s[i])
+
+    def wall_at_budget(self, budget_steps: int) -> float | None:
+        """Wall seconds at the evaluation that scores the run at ``budget_steps``."""
+        if self.wall_s is None or not len(self.steps):
+            return None
+        return float(self.wall_s[self.budget_index(budget_steps)])
 
     def at_budget(self, metric: str, budget_steps: int) -> float | None:
         """The evaluation made when the run reached ``budget_steps``, or ``None`` if it never evaluated.
@@ -54,9 +86,7 @@ class Curve:
         """
         if not len(self.steps):
             return None
-        past = np.flatnonzero(self.steps >= budget_steps)
-        index = int(past[0]) if len(past) else len(self.steps) - 1
-        return float(self.values[metric][index])
+        return float(self.values[metric][self.budget_index(budget_steps)])
 
     def last_step(self) -> int:
         return int(self.steps[-1]) if len(self.steps) else 0
@@ -81,6 +111,8 @@ def read_curve(run_dir: Path) -> Curve:
         )
     steps: list[int] = []
     values: dict[str, list[float]] = {m: [] for m in METRIC_COLUMNS}
+    walls: list[float] = []
+    has_wall = WALL_COLUMN in columns
     for row in rows:
         cells = {m: row.get(col, "") for m, col in METRIC_COLUMNS.items()}
         if any(c in ("", None) for c in cells.values()):
@@ -88,10 +120,14 @@ def read_curve(run_dir: Path) -> Curve:
         steps.append(int(float(row[STEP_COLUMN])))
         for m, c in cells.items():
             values[m].append(float(c))
+        if has_wall:
+            wall = row.get(WALL_COLUMN) or ""
+            walls.append(float(wall) if wall else math.nan)
     order = np.argsort(np.asarray(steps, dtype=np.int64), kind="stable")
     return Curve(
         steps=np.asarray(steps, dtype=np.int64)[order],
         values={m: np.asarray(v, dtype=np.float64)[order] for m, v in values.items()},
+        wall_s=np.asarray(walls, dtype=np.float64)[order] if has_wall else None,
     )
 
 
@@ -137,16 +173,80 @@ def curve_band(curves: list[Curve], metric: str, budget_steps: int, points: int 
         if c.last_step() >= budget_steps and final is not None:
             row[-1] = final
         stacked.append(row)
-    if not stacked:
-        empty = np.full(grid.shape, np.nan)
-        return {"steps": grid, "median": empty, "q25": empty, "q75": empty}
-    arr = np.vstack(stacked)
+    return {"steps": grid, **_quartiles(stacked, grid.size)}
+
+
+def time_band(curves: list[Curve], metric: str, budget_steps: int, points: int = 40) -> dict[str, np.ndarray]:
+    """Like ``curve_band`` against wall-clock minutes, each run up to its evaluation at the budget.
+
+    The grid runs to the slowest run's end; a run that has ended drops out, so the right end of the band
+    summarises the slower runs only. Runs without recorded wall times are left out.
+    """
+    timed: list[tuple[np.ndarray, np.ndarray]] = []  # (minutes, values) up to the evaluation at the budget
+    for c in curves:
+        if c.wall_s is None or not len(c.steps):
+            continue
+        last = c.budget_index(budget_steps) + 1
+        timed.append((c.wall_s[:last] / 60, c.values[metric][:last]))
+    ends = [float(minutes[-1]) for minutes, _ in timed if math.isfinite(minutes[-1])]
+    grid = np.linspace(0, max(ends) if ends else 1.0, points + 1)[1:]
+    stacked = []
+    for minutes, values in timed:
+        idx = np.searchsorted(minutes, grid, side="right") - 1
+        row = np.where(idx >= 0, values[np.clip(idx, 0, None)], np.nan)
+        end = float(minutes[-1])
+        if math.isfinite(end):
+            # the run's last point is its score at the budget, on the grid point nearest its end
+            row[grid > end] = np.nan
+            row[int(np.argmin(np.abs(grid - end)))] = values[-1]
+        stacked.append(row)
+    return {"minutes": grid, **_quartiles(stacked, grid.size)}
+
+
+def _quartiles(rows: list[np.ndarray], size: int) -> dict[str, np.ndarray]:
+    if not rows:
+        empty = np.full(size, np.nan)
+        return {"median": empty, "q25": empty, "q75": empty}
+    arr = np.vstack(rows)
+    q = np.full((3, size), np.nan)
     with np.errstate(all="ignore"):
         present = ~np.isnan(arr).all(axis=0)
-        q = np.full((3, grid.size), np.nan)
         if present.any():
             q[:, present] = np.nanpercentile(arr[:, present], [25, 50, 75], axis=0)
-    return {"steps": grid, "median": q[1], "q25": q[0], "q75": q[2]}
+    return {"median": q[1], "q25": q[0], "q75": q[2]}
+
+
+@dataclass(frozen=True)
+class Reach:
+    """How soon runs reached a test score: env steps and minutes over seeds, and how many got there.
+
+    A run that never reached it within the budget counts as the budget (and its wall time there): a lower bound,
+    so a quartile at the budget reads "not reached by then"."""
+
+    steps: Summary
+    minutes: Summary
+    reached: int
+    runs: int
+
+
+def reach_summary(curves: list[Curve], metric: str, threshold: float, budget_steps: int) -> Reach:
+    """Steps and minutes to the first evaluation at or above ``threshold``, over runs (censored at the budget)."""
+    steps: list[float] = []
+    minutes: list[float] = []
+    reached = 0
+    for c in curves:
+        if not len(c.steps):
+            continue
+        hit = c.first_reach(metric, threshold, budget_steps)
+        if hit is not None:
+            reached += 1
+            steps.append(float(hit[0]))
+            wall = hit[1]
+        else:
+            steps.append(float(budget_steps))
+            wall = c.wall_at_budget(budget_steps)
+        minutes.append(math.nan if wall is None else wall / 60)
+    return Reach(summarise(steps), summarise(minutes), reached, len(steps))
 
 
 @dataclass(frozen=True)
@@ -179,6 +279,9 @@ class GridResults:
     """job_id -> digest of the frozen code the job ran (``working tree`` for live code), from its marker."""
     updates: dict[str, int]
     """run_id -> learner updates the run made (the trainer's final_eval.json), where recorded."""
+    commits: dict[str, str] = field(default_factory=dict)
+    """job_id -> the git commit its code snapshot came from (``+dirty`` with uncommitted changes), from its marker:
+    a campaign's committed markers carry it to clones that lack the snapshot folder."""
 
     def score(self, run: RunSpec) -> float | None:
         curve = self.curves.get(run.run_id)
@@ -245,6 +348,7 @@ def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
     represent: dict[str, dict[str, object]] = {}
     durations: dict[str, float] = {}
     code: dict[str, str] = {}
+    commits: dict[str, str] = {}
     for job in jobs:
         if not job.is_complete():
             continue
@@ -252,6 +356,8 @@ def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
         if isinstance(marker.get("duration_s"), int | float):
             durations[job.job_id] = float(marker["duration_s"])  # type: ignore[arg-type]
         code[job.job_id] = str(marker.get("code", "unrecorded"))
+        if isinstance(marker.get("git_commit"), str):
+            commits[job.job_id] = str(marker["git_commit"]) + ("+dirty" if marker.get("git_dirty") == "yes" else "")
         failed.pop(job.job_id, None)
         if job.kind == "transfer" and job.run is not None:
             data = json.loads(job.result_path(job.outputs[0]).read_text())
@@ -268,4 +374,4 @@ def collect(grid: GridSpec, out: Path, jobs: list[Job]) -> GridResults:
             info: dict[str, object] = json.loads(job.result_path(job.outputs[1]).read_text())
             info["represent_png"] = str(job.result_path(job.outputs[0]))
             represent[job.run.run_id] = info
-    return GridResults(grid, out, curves, failed, transfer, represent, durations, code, updates)
+    return GridResults(grid, out, curves, failed, transfer, represent, durations, code, updates, commits)

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 
 from stsr_train.experiments.grid import (
+    ClaimSpec,
     CompareError,
     GridSpec,
     ScenarioSpec,
@@ -88,6 +89,15 @@ def select_sections(grid: GridSpec, names: Sequence[str]) -> GridSpec:
         kept |= {name for name, job in (("transfer", transfer), ("represent", represent)) if job is not None}
         blocks = tuple(replace(b, sections=tuple(n for n in b.sections if n in kept)) for b in campaign.blocks)
         campaign = replace(campaign, blocks=tuple(b for b in blocks if b.sections))
+
+    def testable(claim: ClaimSpec) -> bool:
+        if claim.section is not None:
+            return any(s.name == claim.section for s in sections)
+        if claim.test == "transfer":
+            return transfer is not None
+        return represent is not None if claim.test in ("separation", "denser") else True
+
+    claims = tuple(c for c in grid.claims if testable(c))
     return GridSpec(
-        grid.name, grid.seeds, grid.scenarios, sections, transfer, represent, grid.notes, grid.source, campaign
+        grid.name, grid.seeds, grid.scenarios, sections, transfer, represent, grid.notes, grid.source, campaign, claims
     )

@@ -21,10 +21,12 @@ from stsr_train.errors import CompareError
 
 __all__ = [
     "ABLATION_SWITCHES",
+    "CLAIM_TESTS",
     "COMPLETE_MARKER",
     "METHODS",
     "CampaignBlock",
     "CampaignSpec",
+    "ClaimSpec",
     "CompareError",
     "EvalSpec",
     "GridSpec",
@@ -139,6 +141,33 @@ class RepresentSpec:
     seeds: tuple[int, ...]
 
 
+ClaimTest = Literal["beats", "worst", "faster", "transfer", "separation", "denser", "untested"]
+CLAIM_TESTS: tuple[str, ...] = ("beats", "worst", "faster", "transfer", "separation", "denser", "untested")
+"""How a claim is decided (``stsr_train.experiments.claims`` says what each test computes)."""
+
+
+@dataclass(frozen=True)
+class ClaimSpec:
+    """One claim of the paper and the test that decides it from the grid's runs, declared before the runs."""
+
+    id: str
+    paper: str
+    """What the paper says, quoted, with its section or figure."""
+    test: ClaimTest
+    section: str | None = None
+    """The table whose runs and budget decide it (``beats``, ``worst``, ``faster``)."""
+    scenario: str | None = None
+    variant: Variant | None = None
+    """The line the claim is about (``beats``, ``worst``, ``faster``)."""
+    against: tuple[Variant, ...] = ()
+    """The lines it is compared with."""
+    threshold: float | None = None
+    """``faster``: the test win rate to reach; ``separation``: the silhouette bound; ``transfer``: the win rate
+    each target's 25th percentile must exceed."""
+    why: str = ""
+    """``untested``: why this grid cannot test it (a method we do not run, a map outside the grid)."""
+
+
 @dataclass(frozen=True)
 class CampaignBlock:
     """One block of a campaign's scope: sections (and post-training jobs) run to completion before the next block."""
@@ -187,6 +216,8 @@ class GridSpec:
     """The JSON file the grid was read from, if any."""
     campaign: CampaignSpec | None = None
     """Set for a campaign: artefacts kept beside the JSON file, scope blocks, declared hyperparameters."""
+    claims: tuple[ClaimSpec, ...] = ()
+    """The paper's claims this grid tests, each with its deciding test (the results page judges them)."""
 
     def __post_init__(self) -> None:
         if not self.seeds:
@@ -223,6 +254,33 @@ class GridSpec:
                     f"campaign {self.name!r}: blocks list sections in the order {order!r}, the grid declares "
                     f"{named[:-2]!r}; list every section once, in the grid's order (it is the order runs start in)"
                 )
+        for claim in self.claims:
+            self._check_claim(claim)
+
+    def _check_claim(self, claim: ClaimSpec) -> None:
+        where = f"grid {self.name!r}, claim {claim.id!r}"
+        if claim.test in ("beats", "worst", "faster"):
+            sections = {s.name: s for s in self.sections}
+            section = sections.get(claim.section or "")
+            if section is None:
+                raise CompareError(f"{where}: section {claim.section!r} is not one of {sorted(sections)!r}")
+            if claim.scenario not in section.scenarios:
+                raise CompareError(f"{where}: scenario {claim.scenario!r} is not in section {section.name!r}")
+            lines = [v for v in (claim.variant, *claim.against) if v is not None]
+            outside = [v.name for v in lines if v not in section.variants]
+            if claim.variant is None or not claim.against or outside:
+                raise CompareError(
+                    f"{where}: needs 'variant' and 'against' from section {section.name!r}'s variants "
+                    f"{[v.name for v in section.variants]!r}" + (f"; {outside!r} are not" if outside else "")
+                )
+            if claim.test == "faster" and (claim.threshold is None or not 0 < claim.threshold <= 1):
+                raise CompareError(f"{where}: threshold={claim.threshold!r} must be a test win rate in (0, 1]")
+        elif claim.test == "transfer" and self.transfer is None:
+            raise CompareError(f"{where}: a 'transfer' claim needs the grid's 'transfer' jobs")
+        elif claim.test in ("separation", "denser") and self.represent is None:
+            raise CompareError(f"{where}: a {claim.test!r} claim needs the grid's 'represent' jobs")
+        elif claim.test == "untested" and not claim.why:
+            raise CompareError(f"{where}: an 'untested' claim says why in 'why'")
 
 
 @dataclass(frozen=True)
@@ -352,7 +410,9 @@ def _scenario_from_json(name: str, obj: dict[str, Any], where: str) -> ScenarioS
 def grid_from_json(obj: dict[str, Any], source: Path | None = None) -> GridSpec:
     """Build and validate a ``GridSpec`` from its JSON form (see ``experiments/paper_grid.json``)."""
     where = str(source) if source is not None else "grid"
-    _check_keys(obj, {"name", "seeds", "scenarios", "sections", "transfer", "represent", "notes", "campaign"}, where)
+    _check_keys(
+        obj, {"name", "seeds", "scenarios", "sections", "transfer", "represent", "notes", "campaign", "claims"}, where
+    )
     scenarios_obj = _require(obj, "scenarios", where)
     scenarios = {
         name: _scenario_from_json(name, spec, f"{where}: scenarios.{name}") for name, spec in scenarios_obj.items()
@@ -407,6 +467,29 @@ def grid_from_json(obj: dict[str, Any], source: Path | None = None) -> GridSpec:
         notes=tuple(str(n) for n in obj.get("notes", ())),
         source=source,
         campaign=campaign,
+        claims=tuple(_claim_from_json(c, f"{where}: claims[{i}]") for i, c in enumerate(obj.get("claims", ()))),
+    )
+
+
+def _claim_from_json(obj: dict[str, Any], where: str) -> ClaimSpec:
+    _check_keys(obj, {"id", "paper", "test", "section", "scenario", "variant", "against", "threshold", "why"}, where)
+    test = str(_require(obj, "test", where))
+    if test not in CLAIM_TESTS:
+        raise CompareError(f"{where}: test={test!r} is not one of {CLAIM_TESTS!r}")
+    threshold = obj.get("threshold")
+    if threshold is not None and not isinstance(threshold, int | float):
+        raise CompareError(f"{where}: threshold={threshold!r} must be a number")
+    variant = obj.get("variant")
+    return ClaimSpec(
+        id=str(_require(obj, "id", where)),
+        paper=str(_require(obj, "paper", where)),
+        test=test,  # type: ignore[arg-type]
+        section=None if obj.get("section") is None else str(obj["section"]),
+        scenario=None if obj.get("scenario") is None else str(obj["scenario"]),
+        variant=None if variant is None else parse_variant(str(variant)),
+        against=tuple(parse_variant(str(v)) for v in obj.get("against", ())),
+        threshold=None if threshold is None else float(threshold),
+        why=str(obj.get("why", "")),
     )
 
 

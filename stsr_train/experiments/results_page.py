@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from stsr_train.experiments.aggregate import GridResults, Summary, summarise
+from stsr_train.experiments.aggregate import GridResults, Reach, Summary, reach_summary, summarise
+from stsr_train.experiments.claims import judge_claims
 from stsr_train.experiments.grid import GridSpec, Job, RunSpec, SectionSpec, Variant, grid_runs
 from stsr_train.experiments.plots import plot_section
 
@@ -80,6 +81,13 @@ def _section_table(results: GridResults, section: SectionSpec, metric: str | Non
     return _table(header, rows)
 
 
+def _provisional(results: GridResults, summaries: Sequence[Summary]) -> str:
+    """A note when some line has fewer seeds in than the grid runs: the IQR rule is not a verdict on one seed."""
+    seeds = len(results.grid.seeds)
+    fewest = min((s.n for s in summaries), default=seeds)
+    return f" (provisional: {fewest} of {seeds} seeds in)" if 0 < fewest < seeds else ""
+
+
 def _verdicts(results: GridResults, section: SectionSpec, reference: Variant) -> list[str]:
     """Per scenario: the reference against the best other line, on the headline metric and on return."""
     lines = []
@@ -94,24 +102,89 @@ def _verdicts(results: GridResults, section: SectionSpec, reference: Variant) ->
                 if v != reference
             }
             label = "win rate" if m == "win_rate" else "return"
-            parts.append(f"{label}: {verdict(results.summary(scenario, reference, m, section.budget_steps), others)}")
+            own = results.summary(scenario, reference, m, section.budget_steps)
+            note = _provisional(results, [own, *others.values()])
+            parts.append(f"{label}: {verdict(own, others)}{note}")
         lines.append(f"- **{scenario}**: {reference.name} " + "; ".join(parts))
     return lines
 
 
 def _ablation_verdicts(results: GridResults, section: SectionSpec, reference: Variant) -> list[str]:
-    """Per scenario and switch: full method against the ablated one by the same IQR rule, on return."""
+    """Per scenario and switch: the full method against the ablated one by the same IQR rule, on the headline
+    metric and on return."""
     lines = []
     for scenario in section.scenarios:
-        full = results.summary(scenario, reference, "return", section.budget_steps)
-        parts = []
+        spec = results.grid.scenarios[scenario]
+        for m in [spec.metric] + (["return"] if spec.metric == "win_rate" else []):
+            full = results.summary(scenario, reference, m, section.budget_steps)
+            parts = []
+            for variant in section.variants:
+                if variant == reference:
+                    continue
+                ablated = results.summary(scenario, variant, m, section.budget_steps)
+                word = verdict(full, {variant.name: ablated})
+                parts.append(f"{variant.ablation}: {'no data' if word == 'no data' else word.split(' ', 1)[0]}")
+            label = "win rate" if m == "win_rate" else "return"
+            summaries = [results.summary(scenario, v, m, section.budget_steps) for v in section.variants]
+            note = _provisional(results, summaries)
+            lines.append(f"- **{scenario}**, {label}: full {reference.name} against " + ", ".join(parts) + note)
+    return lines
+
+
+REACH_THRESHOLDS = (0.5, 0.8)
+"""Test win rates whose first crossing the page times (env steps and wall-clock minutes)."""
+
+
+def _reach_cell(r: Reach, budget: int) -> str:
+    if r.runs == 0:
+        return "not run"
+
+    def steps(v: float) -> str:
+        return ">=" + _fmt_steps(budget) if v >= budget else _fmt_steps(int(round(v, -3) if v >= 1000 else v))
+
+    s, m = r.steps, r.minutes
+    minutes = f"{m.median:.0f} [{m.q25:.0f}, {m.q75:.0f}] min" if m.n else "- min"
+    return f"{steps(s.median)} [{steps(s.q25)}, {steps(s.q75)}]; {minutes}; {r.reached}/{r.runs}"
+
+
+def _reach_table(results: GridResults, section: SectionSpec) -> list[str]:
+    header = ["scenario", "line", *(f"to {100 * t:.0f} % win rate" for t in REACH_THRESHOLDS)]
+    rows = []
+    for scenario in section.scenarios:
+        spec = results.grid.scenarios[scenario]
+        if spec.metric != "win_rate":
+            continue
+        budget = section.budget(spec)
         for variant in section.variants:
-            if variant == reference:
-                continue
-            ablated = results.summary(scenario, variant, "return", section.budget_steps)
-            word = verdict(full, {variant.name: ablated})
-            parts.append(f"{variant.ablation}: {'no data' if word == 'no data' else word.split(' ', 1)[0]}")
-        lines.append(f"- **{scenario}**: full {reference.name} against " + ", ".join(parts))
+            curves = results.seed_curves(scenario, variant)
+            cells = [_reach_cell(reach_summary(curves, "win_rate", t, budget), budget) for t in REACH_THRESHOLDS]
+            rows.append([scenario, variant.name, *cells])
+    return _table(header, rows)
+
+
+def _claim_lines(results: GridResults) -> list[str]:
+    """The paper's claims one by one: its words, the declared test, the numbers and the status."""
+    judged = judge_claims(results)
+    if not judged:
+        return []
+    lines = [
+        "",
+        "### The paper's claims",
+        "",
+        "Each claim and the test that decides it were declared in the grid file; the status is computed from the "
+        "finished runs (`stsr_train/experiments/claims.py` defines each test). *Not tested yet*: some of its runs "
+        "have not finished; *not tested*: outside what this grid runs.",
+        "",
+    ]
+    rows = []
+    for claim, judgement in judged:
+        where = " on ".join(x for x in (claim.test, claim.scenario) if x)
+        rows.append([f"`{claim.id}`", claim.paper, where, judgement.evidence, f"**{judgement.status}**"])
+    lines += _table(["claim", "the paper says", "test", "numbers", "status"], rows)
+    counts: dict[str, int] = {}
+    for _, judgement in judged:
+        counts[judgement.status] = counts.get(judgement.status, 0) + 1
+    lines += ["", "So far: " + ", ".join(f"{n} {status}" for status, n in counts.items()) + "."]
     return lines
 
 
@@ -203,20 +276,22 @@ def _wall_time_lines(results: GridResults) -> list[str]:
 
 def _code_lines(results: GridResults) -> list[str]:
     """Which frozen code snapshot(s) the jobs ran, with the git commit each was taken from."""
-    used: dict[str, int] = {}
-    for digest in results.code.values():
-        used[digest] = used.get(digest, 0) + 1
+    used: dict[str, list[str]] = {}
+    for job_id, digest in results.code.items():
+        used.setdefault(digest, []).append(job_id)
     lines = []
-    for digest, count in sorted(used.items()):
+    for digest, job_ids in sorted(used.items()):
         info_path = results.out / "code" / digest / "SNAPSHOT.json"
         info = json.loads(info_path.read_text()) if info_path.is_file() else {}
-        where = (
-            f"git commit `{info['git_commit'][:10]}`"
-            + (" with uncommitted changes" if info.get("git_dirty") == "yes" else "")
-            if "git_commit" in info
-            else "no git information"
+        if "git_commit" in info:
+            dirty = info.get("git_dirty") == "yes"
+            commits = [info["git_commit"] + ("+dirty" if dirty else "")]
+        else:  # a clone without the snapshot folder: the commit each job's marker recorded
+            commits = sorted({results.commits[j] for j in job_ids if j in results.commits})
+        where = ", ".join(
+            f"git commit `{c[:10]}`" + (" with uncommitted changes" if c.endswith("+dirty") else "") for c in commits
         )
-        lines.append(f"- `{digest}`: {count} jobs ({where})")
+        lines.append(f"- `{digest}`: {len(job_ids)} jobs ({where or 'no git information'})")
     if len(used) > 1:
         lines.append("- Several snapshots: the grid was resumed after the code changed; compare runs with care.")
     return lines or ["No job has completed."]
@@ -267,6 +342,7 @@ def _grid_part(results: GridResults, jobs: Sequence[Job], fig_dir: Path, rel: st
     if grid.notes:
         lines += ["", *(f"- {note}" for note in grid.notes)]
     lines += _campaign_lines(grid)
+    lines += _claim_lines(results)
 
     for section in grid.sections:
         png = plot_section(results, section, fig_dir / f"{grid.name}_{section.name}.png")
@@ -285,14 +361,32 @@ def _grid_part(results: GridResults, jobs: Sequence[Job], fig_dir: Path, rel: st
         elif reference is not None:
             lines += [
                 "",
-                "Verdict by the fixed rule on test return (`wins` = full STSR's IQR above the ablation's):",
+                "Verdict by the fixed rule (`wins` = full STSR's IQR above the ablation's):",
                 "",
             ]
             lines += _ablation_verdicts(results, section, reference)
+        if has_wins:
+            lines += [
+                "",
+                "Env steps and wall-clock minutes to the first evaluation at or above 50 % and 80 % test win rate, "
+                "median [IQR] over seeds, and how many seeds got there; a seed that did not counts as the budget "
+                "(a lower bound, shown as `>=`):",
+                "",
+            ]
+            lines += _reach_table(results, section)
         lines += ["", f"![{section.title}]({rel}/{png.name})"]
         if has_wins:
             ret_png = plot_section(results, section, fig_dir / f"{grid.name}_{section.name}_return.png", "return")
             lines += ["", f"![{section.title}, test return]({rel}/{ret_png.name})"]
+        wall_png = plot_section(
+            results, section, fig_dir / f"{grid.name}_{section.name}_wall.png", None, against="minutes"
+        )
+        lines += [
+            "",
+            "The same runs against wall-clock minutes (each run's own clock, two runs sharing the machine at a time):",
+            "",
+            f"![{section.title}, against wall-clock time]({rel}/{wall_png.name})",
+        ]
 
     if grid.transfer is not None:
         t = grid.transfer
