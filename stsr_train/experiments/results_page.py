@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from stsr_train.experiments.aggregate import GridResults, Reach, Summary, reach_summary, summarise
+from stsr_train.experiments.campaign import campaign_status, format_status
 from stsr_train.experiments.claims import judge_claims
 from stsr_train.experiments.grid import GridSpec, Job, RunSpec, SectionSpec, Variant, grid_runs
 from stsr_train.experiments.plots import plot_section
@@ -297,6 +298,18 @@ def _code_lines(results: GridResults) -> list[str]:
     return lines or ["No job has completed."]
 
 
+def _where_read(results: GridResults) -> str:
+    campaign = results.grid.campaign
+    if campaign is None:
+        return f"Output folder `{results.out}`."
+    folder = campaign.folder
+    try:
+        shown = folder.relative_to(Path.cwd())
+    except ValueError:
+        shown = folder
+    return f"Results read from the campaign's committed artefacts in `{shown}/` (no scratch folder needed)."
+
+
 def _campaign_lines(grid: GridSpec) -> list[str]:
     """For a campaign: its declaration (date, protocol, verdict rule, blocks) and how it runs and continues."""
     campaign = grid.campaign
@@ -330,7 +343,7 @@ def _grid_part(results: GridResults, jobs: Sequence[Job], fig_dir: Path, rel: st
         "",
         f"## Grid `{grid.name}`{source}",
         "",
-        f"Output folder `{results.out}`. Seeds: {len(grid.seeds)} per (scenario, variant): "
+        f"{_where_read(results)} Seeds: {len(grid.seeds)} per (scenario, variant): "
         f"{', '.join(map(str, grid.seeds))}. Budgets were fixed per scenario before any run of the grid:",
         "",
     ]
@@ -342,6 +355,9 @@ def _grid_part(results: GridResults, jobs: Sequence[Job], fig_dir: Path, rel: st
     if grid.notes:
         lines += ["", *(f"- {note}" for note in grid.notes)]
     lines += _campaign_lines(grid)
+    if grid.campaign is not None:
+        status = format_status(campaign_status(grid, jobs))
+        lines += ["", "Progress when this page was generated (the `--status` output):", "", "```", status, "```"]
     lines += _claim_lines(results)
 
     for section in grid.sections:

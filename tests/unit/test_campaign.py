@@ -275,3 +275,19 @@ def test_the_committed_paper_2m_declaration_matches_the_trainer_defaults(tmp_pat
     grid = load_grid(root / "experiments" / "campaigns" / "paper_2m" / "campaign.json")
     jobs = expand_jobs(grid, tmp_path / "out")
     check_hyperparameters(grid, jobs, lambda argv: config_from_args(list(argv)))
+
+
+def test_a_campaign_page_reads_the_artefacts_and_shows_its_progress(tmp_path: Path) -> None:
+    """The page of a campaign is made from the committed artefacts alone (a fresh clone) and shows what is left."""
+    from stsr_train.experiments.results_page import write_results_page
+
+    grid, jobs = _campaign_jobs(tmp_path)
+    run_jobs(jobs[:1], LocalBackend(workers=1), stream=io.StringIO())
+    for path in sorted((tmp_path / "scratch").rglob("*"), reverse=True):
+        path.rmdir() if path.is_dir() else path.unlink()
+    results = collect(grid, tmp_path / "scratch", jobs)  # type: ignore[arg-type]
+    text = write_results_page([(results, jobs)], tmp_path / "docs" / "R.md", ["cmd"]).read_text()
+    assert "Results read from the campaign's committed artefacts in" in text
+    assert "  block a (first): 1/2 done, 0 running, 1 left" in text
+    assert "| 3s5z (win %) | 50 [50, 50] n=1 |" in text
+    assert "(provisional: 1 of 2 seeds in)" not in text  # one line only: no verdict to qualify
