@@ -39,7 +39,7 @@ from stsr_train.errors import CompareError
 from stsr_train.experiments.aggregate import collect
 from stsr_train.experiments.campaign import campaign_status, check_hyperparameters, commit_artefacts, format_status
 from stsr_train.experiments.code_snapshot import freeze_code
-from stsr_train.experiments.compare import adhoc_grid, select_sections
+from stsr_train.experiments.compare import adhoc_grid, select_runs, select_sections
 from stsr_train.experiments.execution import PROJECT_ROOT, LocalBackend, RayBackend, run_jobs
 from stsr_train.experiments.grid import GridSpec, Job, expand_jobs, load_grid
 from stsr_train.experiments.results_page import write_results_page
@@ -79,6 +79,10 @@ class CompareArgs:
     """Seconds after which one run is killed and counted as failed."""
     live_code: bool = False
     """Run the working tree's code as it is when each run starts, instead of a copy frozen at grid start."""
+    only: list[str] | None = None
+    """Run only the training runs whose id matches one of these shell patterns ('3s5z/*/seed1', 'MMM2/stsr/*'),
+    with the transfer and representation jobs on them; the rest is left for a later invocation (a campaign's blocks
+    still say what comes first)."""
     start_deadline_min: float | None = None
     """Start no job later than this many minutes after launch (over all grids); jobs not started are listed. A
     transfer or representation job whose runs have all started by then still runs once they finish."""
@@ -212,6 +216,10 @@ def compare(args: CompareArgs) -> int:
         this = _command_line(args_list)
         if this not in commands:
             commands.append(this)
+        if args.only is not None:
+            if len(expanded) != 1:
+                raise CompareError(f"--only {args.only!r} applies to one grid at a time; {len(expanded)} were given")
+            selected = select_runs(expanded[0][2], args.only)
         if args.run:
             deadline = None if args.start_deadline_min is None else time.monotonic() + 60 * args.start_deadline_min
             for grid, out, jobs in expanded:
@@ -227,7 +235,7 @@ def compare(args: CompareArgs) -> int:
                     else LocalBackend(workers, timeout_s=args.job_timeout, code=code)
                 )
                 progress = run_jobs(
-                    jobs,
+                    jobs if args.only is None else selected,
                     backend,
                     status_path=out / "grid_status.json",
                     report_every_s=args.report_every,

@@ -5,6 +5,7 @@ The command itself is ``python -m stsr_train compare`` (stsr_train/cli/compare.p
 
 from __future__ import annotations
 
+import fnmatch
 from collections.abc import Sequence
 from dataclasses import replace
 
@@ -12,12 +13,13 @@ from stsr_train.experiments.grid import (
     ClaimSpec,
     CompareError,
     GridSpec,
+    Job,
     ScenarioSpec,
     SectionSpec,
     parse_variant,
 )
 
-__all__ = ["adhoc_grid", "select_sections"]
+__all__ = ["adhoc_grid", "select_runs", "select_sections"]
 
 
 def _alias(scenario: str) -> str:
@@ -101,3 +103,26 @@ def select_sections(grid: GridSpec, names: Sequence[str]) -> GridSpec:
     return GridSpec(
         grid.name, grid.seeds, grid.scenarios, sections, transfer, represent, grid.notes, grid.source, campaign, claims
     )
+
+
+def select_runs(jobs: Sequence[Job], patterns: Sequence[str]) -> list[Job]:
+    """The jobs to run when only some training runs are wanted: those whose run id (``3s5z/stsr/seed1``) matches one
+    of the shell-style ``patterns``, the transfer and representation jobs whose runs are all among them or complete,
+    and every complete job (so that requirements resolve). Errors name a pattern that matches no run."""
+    runs = {j.job_id: j.run.run_id for j in jobs if j.kind == "train" and j.run is not None}
+    unmatched = [p for p in patterns if not any(fnmatch.fnmatchcase(r, p) for r in runs.values())]
+    if unmatched:
+        some = ", ".join(sorted(runs.values())[:4])
+        raise CompareError(
+            f"--only {unmatched!r} matches no training run of the grid; run ids look like {some}, ... "
+            "(scenario/variant/seed<k>; shell wildcards allowed)"
+        )
+    chosen = {job_id for job_id, run_id in runs.items() if any(fnmatch.fnmatchcase(run_id, p) for p in patterns)}
+    complete = {j.job_id for j in jobs if j.is_complete()}
+    return [
+        j
+        for j in jobs
+        if j.job_id in complete
+        or j.job_id in chosen
+        or (j.kind != "train" and j.requires and all(r in chosen or r in complete for r in j.requires))
+    ]

@@ -81,9 +81,16 @@ def test_campaign_commits_each_run_and_a_fresh_clone_runs_nothing(tmp_path: Path
     (origin / "unrelated.txt").write_text("staged by someone else\n")
     _git(origin, "add", "unrelated.txt")
 
+    # --only: one run now, the other left for a later invocation
+    only = _compare(
+        "--grid", str(campaign), "--out", str(tmp_path / "scratch"), "--commit-results", "--only", "*/qmix/*"
+    )
+    assert only.returncode == 0, only.stderr
+    assert "1/1 done (0 already complete)" in only.stderr
+    assert not (campaign.parent / "runs" / RUN_IDS[0]).exists()
     first = _compare("--grid", str(campaign), "--out", str(tmp_path / "scratch"), "--commit-results")
     assert first.returncode == 0, first.stderr
-    assert "2/2 done (0 already complete)" in first.stderr
+    assert "2/2 done (1 already complete)" in first.stderr
     for run_id in RUN_IDS:
         folder = campaign.parent / "runs" / run_id
         names = sorted(p.name for p in folder.iterdir())

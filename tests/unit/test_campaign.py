@@ -291,3 +291,26 @@ def test_a_campaign_page_reads_the_artefacts_and_shows_its_progress(tmp_path: Pa
     assert "  block a (first): 1/2 done, 0 running, 1 left" in text
     assert "| 3s5z (win %) | 50 [50, 50] n=1 |" in text
     assert "(provisional: 1 of 2 seeds in)" not in text  # one line only: no verdict to qualify
+
+
+def test_only_some_runs_with_the_jobs_that_need_them(tmp_path: Path) -> None:
+    from stsr_train.experiments.compare import select_runs
+    from stsr_train.experiments.grid import load_grid
+
+    root = Path(__file__).resolve().parents[2]
+    grid = load_grid(root / "experiments" / "campaigns" / "paper_2m" / "campaign.json")
+    jobs = expand_jobs(grid, tmp_path / "out")
+    picked = [j.job_id for j in select_runs(jobs, ["3s5z_vs_3s6z/stsr/seed1", "3s5z/*/seed2"]) if not j.is_complete()]
+    assert sorted(picked) == [
+        "train:3s5z/qmix/seed2",
+        "train:3s5z/stsr/seed2",
+        "train:3s5z/vdn/seed2",  # block c's VDN run matches the pattern too
+        "train:3s5z_vs_3s6z/stsr/seed1",
+        "transfer:3s5z_vs_3s6z/stsr/seed1->3s5z_vs_3s6z",
+        "transfer:3s5z_vs_3s6z/stsr/seed1->3s6z_vs_3s7z",
+        "transfer:3s5z_vs_3s6z/stsr/seed1->4s5z_vs_4s6z",
+    ]
+    # every complete job stays in, so that what the picked ones require resolves
+    assert {j.job_id for j in jobs if j.is_complete()} <= {j.job_id for j in select_runs(jobs, ["3s5z/*/seed2"])}
+    with pytest.raises(CompareError, match=r"--only \['3s5z/stsr/seed9'\] matches no training run of the grid"):
+        select_runs(jobs, ["3s5z/stsr/seed9", "3s5z/*"])
