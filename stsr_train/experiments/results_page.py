@@ -85,8 +85,10 @@ def _section_table(results: GridResults, section: SectionSpec, metric: str | Non
 def _provisional(results: GridResults, summaries: Sequence[Summary]) -> str:
     """A note when some line has fewer seeds in than the grid runs: the IQR rule is not a verdict on one seed."""
     seeds = len(results.grid.seeds)
-    fewest = min((s.n for s in summaries), default=seeds)
-    return f" (provisional: {fewest} of {seeds} seeds in)" if 0 < fewest < seeds else ""
+    counts = [s.n for s in summaries]
+    if not counts or max(counts) == 0 or min(counts) == seeds:
+        return ""
+    return f" (provisional: {min(counts)} of {seeds} seeds in for some line)"
 
 
 def _verdicts(results: GridResults, section: SectionSpec, reference: Variant) -> list[str]:

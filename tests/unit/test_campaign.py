@@ -290,7 +290,7 @@ def test_a_campaign_page_reads_the_artefacts_and_shows_its_progress(tmp_path: Pa
     assert "Results read from the campaign's committed artefacts in" in text
     assert "  block a (first): 1/2 done, 0 running, 1 left" in text
     assert "| 3s5z (win %) | 50 [50, 50] n=1 |" in text
-    assert "(provisional: 1 of 2 seeds in)" not in text  # one line only: no verdict to qualify
+    assert "provisional" not in text  # one line (qmix) only: no verdict to qualify
 
 
 def test_only_some_runs_with_the_jobs_that_need_them(tmp_path: Path) -> None:

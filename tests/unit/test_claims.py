@@ -219,6 +219,8 @@ def test_the_results_page_lists_claims_reach_times_and_wall_clock_curves(tmp_pat
     row = "| `c-beats` | the paper says so | beats on MMM2 | test win rate at 400: stsr 100 [100, 100] %"
     assert row + "; qmix 0 [0, 0] % | **reproduced** |" in text
     assert "So far: 1 reproduced." in text
+    # VDN has not run: the table's verdict is marked, not stated as if all lines were in
+    assert "- **MMM2**: stsr win rate: wins (IQR above the best baseline, qmix) (provisional: 0 of 3 seeds in" in text
     assert "| MMM2 | stsr | 100 [100, 100]; 2 [2, 2] min; 3/3 |" in text  # 100 steps, 100 s
     assert "| MMM2 | qmix | >=400 [>=400, >=400]; 7 [7, 7] min; 0/3 |" in text
     assert (tmp_path / "docs" / "results" / "c_main_wall.png").stat().st_size > 1000
