@@ -275,8 +275,12 @@ class GridSpec:
                 )
             if claim.test == "faster" and (claim.threshold is None or not 0 < claim.threshold <= 1):
                 raise CompareError(f"{where}: threshold={claim.threshold!r} must be a test win rate in (0, 1]")
-        elif claim.test == "transfer" and self.transfer is None:
-            raise CompareError(f"{where}: a 'transfer' claim needs the grid's 'transfer' jobs")
+        elif claim.test == "transfer" and (
+            self.transfer is None or all(t == self.transfer.source_scenario for t in self.transfer.targets)
+        ):
+            raise CompareError(
+                f"{where}: a 'transfer' claim needs the grid's 'transfer' jobs, to a map besides the source"
+            )
         elif claim.test in ("separation", "denser") and self.represent is None:
             raise CompareError(f"{where}: a {claim.test!r} claim needs the grid's 'represent' jobs")
         elif claim.test == "untested" and not claim.why:

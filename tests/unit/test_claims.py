@@ -184,6 +184,13 @@ def test_representation_claims(tmp_path: Path, test: str, values: list[tuple[flo
     assert judge_claim(collect(grid, out, jobs), grid.claims[0]).status == status
 
 
+def test_a_transfer_claim_needs_a_target_besides_the_source() -> None:
+    obj = _grid([_claim("transfer")])
+    obj["transfer"]["targets"] = ["MMM2"]
+    with pytest.raises(CompareError, match=r"a 'transfer' claim needs the grid's 'transfer' jobs, to a map besides"):
+        grid_from_json(obj)
+
+
 def test_untested_claim_says_why(tmp_path: Path) -> None:
     results = _results(tmp_path, _grid([_claim("untested", why="QPLEX is not implemented here")]), {})
     verdict = judge_claim(results, results.grid.claims[0])
