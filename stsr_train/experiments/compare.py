@@ -109,6 +109,8 @@ def select_runs(jobs: Sequence[Job], patterns: Sequence[str]) -> list[Job]:
     """The jobs to run when only some training runs are wanted: those whose run id (``3s5z/stsr/seed1``) matches one
     of the shell-style ``patterns``, the transfer and representation jobs whose runs are all among them or complete,
     and every complete job (so that requirements resolve). Errors name a pattern that matches no run."""
+    if not patterns:
+        raise CompareError("--only was given no pattern; name the runs, e.g. --only '3s5z/*/seed1'")
     runs = {j.job_id: j.run.run_id for j in jobs if j.kind == "train" and j.run is not None}
     unmatched = [p for p in patterns if not any(fnmatch.fnmatchcase(r, p) for r in runs.values())]
     if unmatched:

@@ -314,3 +314,5 @@ def test_only_some_runs_with_the_jobs_that_need_them(tmp_path: Path) -> None:
     assert {j.job_id for j in jobs if j.is_complete()} <= {j.job_id for j in select_runs(jobs, ["3s5z/*/seed2"])}
     with pytest.raises(CompareError, match=r"--only \['3s5z/stsr/seed9'\] matches no training run of the grid"):
         select_runs(jobs, ["3s5z/stsr/seed9", "3s5z/*"])
+    with pytest.raises(CompareError, match=r"--only was given no pattern"):
+        select_runs(jobs, [])
