@@ -300,8 +300,9 @@ def test_only_some_runs_with_the_jobs_that_need_them(tmp_path: Path) -> None:
     root = Path(__file__).resolve().parents[2]
     grid = load_grid(root / "experiments" / "campaigns" / "paper_2m" / "campaign.json")
     jobs = expand_jobs(grid, tmp_path / "out")
-    picked = [j.job_id for j in select_runs(jobs, ["3s5z_vs_3s6z/stsr/seed1", "3s5z/*/seed2"]) if not j.is_complete()]
-    assert sorted(picked) == [
+    complete = {j.job_id for j in jobs if j.is_complete()}
+    picked = {j.job_id for j in select_runs(jobs, ["3s5z_vs_3s6z/stsr/seed1", "3s5z/*/seed2"])} - complete
+    wanted = {
         "train:3s5z/qmix/seed2",
         "train:3s5z/stsr/seed2",
         "train:3s5z/vdn/seed2",  # block c's VDN run matches the pattern too
@@ -309,7 +310,10 @@ def test_only_some_runs_with_the_jobs_that_need_them(tmp_path: Path) -> None:
         "transfer:3s5z_vs_3s6z/stsr/seed1->3s5z_vs_3s6z",
         "transfer:3s5z_vs_3s6z/stsr/seed1->3s6z_vs_3s7z",
         "transfer:3s5z_vs_3s6z/stsr/seed1->4s5z_vs_4s6z",
-    ]
+    }
+    assert picked == wanted - complete  # the committed campaign moves on; what it has finished is not picked again
+    assert "train:3s5z/vdn/seed2" in picked
+    assert "train:MMM2/stsr/seed1" not in picked
     # every complete job stays in, so that what the picked ones require resolves
     assert {j.job_id for j in jobs if j.is_complete()} <= {j.job_id for j in select_runs(jobs, ["3s5z/*/seed2"])}
     with pytest.raises(CompareError, match=r"--only \['3s5z/stsr/seed9'\] matches no training run of the grid"):
