@@ -25,12 +25,14 @@ __all__ = [
     "Curve",
     "GridResults",
     "Reach",
+    "Stability",
     "Summary",
     "TransferResult",
     "collect",
     "curve_band",
     "reach_summary",
     "read_curve",
+    "stability",
     "summarise",
     "time_band",
 ]
@@ -247,6 +249,61 @@ def reach_summary(curves: list[Curve], metric: str, threshold: float, budget_ste
             wall = c.wall_at_budget(budget_steps)
         minutes.append(math.nan if wall is None else wall / 60)
     return Reach(summarise(steps), summarise(minutes), reached, len(steps))
+
+
+@dataclass(frozen=True)
+class Stability:
+    """How steady one run's test score was up to its budget: descriptive, it decides nothing.
+
+    A run that reached ``high`` and later evaluated below ``low`` *dropped*; it *recovered* when a later evaluation,
+    up to the budget, was back at ``high``. Scores at one evaluation swing by several points, so the page shows
+    the mean of the last few evaluations beside the single one that scores the run."""
+
+    final: float
+    last_mean: float
+    """Mean of the last ``window`` evaluations up to the one at the budget (fewer if the run has fewer)."""
+    window: int
+    best: float
+    best_step: int
+    drop: tuple[int, float] | None
+    """Step of the first evaluation below ``low`` after the run first reached ``high``, and the lowest value from
+    there to the budget; ``None`` when it never fell that far."""
+    recovered: bool
+
+
+def stability(
+    curve: Curve, metric: str, budget_steps: int, *, window: int = 5, high: float = 0.8, low: float = 0.2
+) -> Stability | None:
+    """The run's final and late-mean score, its best, and whether it dropped below ``low`` after reaching ``high``.
+
+    ``None`` for a run without evaluations. Only evaluations up to the one that scores the run at ``budget_steps``
+    count, so a 1M table read from a 2M curve sees the first half of it."""
+    if not len(curve.steps):
+        return None
+    if window < 1 or not low < high:
+        raise CompareError(f"stability needs window >= 1 and low < high; got window={window}, low={low}, high={high}")
+    last = curve.budget_index(budget_steps)
+    values = curve.values[metric][: last + 1]
+    steps = curve.steps[: last + 1]
+    best = int(np.argmax(values))
+    drop: tuple[int, float] | None = None
+    recovered = False
+    reached = np.flatnonzero(values >= high)
+    if len(reached):
+        below = int(reached[0]) + np.flatnonzero(values[reached[0] :] < low)
+        if len(below):
+            i = int(below[0])
+            drop = (int(steps[i]), float(values[i:].min()))
+            recovered = bool((values[i + 1 :] >= high).any())
+    return Stability(
+        final=float(values[-1]),
+        last_mean=float(values[-window:].mean()),
+        window=min(window, len(values)),
+        best=float(values[best]),
+        best_step=int(steps[best]),
+        drop=drop,
+        recovered=recovered,
+    )
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stsr_train.experiments.aggregate import GridResults, Reach, Summary, reach_summary, summarise
+from stsr_train.experiments.aggregate import GridResults, Reach, Summary, reach_summary, stability, summarise
 from stsr_train.experiments.campaign import campaign_status, format_status
 from stsr_train.experiments.claims import judge_claims
 from stsr_train.experiments.grid import GridSpec, Job, RunSpec, SectionSpec, Variant, grid_runs
@@ -162,6 +162,62 @@ def _reach_table(results: GridResults, section: SectionSpec) -> list[str]:
             curves = results.seed_curves(scenario, variant)
             cells = [_reach_cell(reach_summary(curves, "win_rate", t, budget), budget) for t in REACH_THRESHOLDS]
             rows.append([scenario, variant.name, *cells])
+    return _table(header, rows)
+
+
+STABILITY_WINDOW = 5
+"""Evaluations (the last ones up to the budget) whose mean the stability table shows beside the final one."""
+DROP_HIGH, DROP_LOW = 0.8, 0.2
+"""A run *dropped* when it evaluated below ``DROP_LOW`` after having reached ``DROP_HIGH`` test wins."""
+
+
+def _stability_table(results: GridResults, section: SectionSpec) -> list[str]:
+    """Per line: the final score, the mean of the last evaluations, the best, and which runs dropped (and at what
+    step) after reaching a high score. Descriptive: the verdict rule reads the final evaluation only."""
+    header = [
+        "scenario",
+        "line",
+        "final win %",
+        f"mean of the last {STABILITY_WINDOW} evaluations, win %",
+        "best win %",
+        f"runs that fell below {100 * DROP_LOW:.0f} % after reaching {100 * DROP_HIGH:.0f} %",
+    ]
+    rows = []
+    for scenario in section.scenarios:
+        spec = results.grid.scenarios[scenario]
+        if spec.metric != "win_rate":
+            continue
+        budget = section.budget(spec)
+        for variant in section.variants:
+            per_seed = []
+            for seed in results.grid.seeds:
+                curve = results.curves.get(RunSpec(spec, variant, seed).run_id)
+                st = (
+                    None
+                    if curve is None
+                    else stability(curve, "win_rate", budget, window=STABILITY_WINDOW, high=DROP_HIGH, low=DROP_LOW)
+                )
+                if st is not None:
+                    per_seed.append((seed, st))
+            if not per_seed:
+                rows.append([scenario, variant.name, "not run", "not run", "not run", "-"])
+                continue
+            drops = [
+                f"seed {seed} from {_fmt_steps(round(st.drop[0], -3))} (lowest {100 * st.drop[1]:.0f} %"
+                + ("; recovered)" if st.recovered else "; not recovered by the budget)")
+                for seed, st in per_seed
+                if st.drop is not None
+            ]
+            rows.append(
+                [
+                    scenario,
+                    variant.name,
+                    summarise([st.final for _, st in per_seed]).fmt(percent=True),
+                    summarise([st.last_mean for _, st in per_seed]).fmt(percent=True),
+                    summarise([st.best for _, st in per_seed]).fmt(percent=True),
+                    f"{len(drops)}/{len(per_seed)}" + (": " + ", ".join(drops) if drops else ""),
+                ]
+            )
     return _table(header, rows)
 
 
@@ -392,6 +448,13 @@ def _grid_part(results: GridResults, jobs: Sequence[Job], fig_dir: Path, rel: st
                 "",
             ]
             lines += _reach_table(results, section)
+            lines += [
+                "",
+                "How steady the runs were up to the budget, median [IQR] over seeds (descriptive: the verdict above "
+                "reads the final evaluation only; a single evaluation of 32 episodes swings by several points):",
+                "",
+            ]
+            lines += _stability_table(results, section)
         lines += ["", f"![{section.title}]({rel}/{png.name})"]
         if has_wins:
             ret_png = plot_section(results, section, fig_dir / f"{grid.name}_{section.name}_return.png", "return")

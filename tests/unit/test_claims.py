@@ -9,7 +9,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from stsr_train.experiments.aggregate import GridResults, collect, reach_summary, read_curve, time_band
+from stsr_train.experiments.aggregate import (
+    GridResults,
+    collect,
+    reach_summary,
+    read_curve,
+    stability,
+    time_band,
+)
 from stsr_train.experiments.claims import judge_claim
 from stsr_train.experiments.grid import COMPLETE_MARKER, ClaimSpec, CompareError, expand_jobs, grid_from_json
 from stsr_train.experiments.results_page import write_results_page
@@ -129,6 +136,39 @@ def test_reach_summary_reads_steps_and_minutes_up_to_the_budget(tmp_path: Path) 
     assert reach_summary(curves, "win_rate", 0.8, 150).reached == 1
 
 
+def _wins(values: list[float]) -> Rows:
+    """One evaluation every 50 steps with these test win rates."""
+    return [(50 * (i + 1), float(50 * (i + 1)), v) for i, v in enumerate(values)]
+
+
+def test_stability_finds_a_drop_after_a_high_score_and_whether_it_recovered(tmp_path: Path) -> None:
+    _eval_csv(tmp_path / "collapse", _wins([0.1, 0.9, 1.0, 0.5, 0.1, 0.0, 0.05, 0.1]))
+    st = stability(read_curve(tmp_path / "collapse"), "win_rate", 400, window=3)
+    assert st is not None
+    assert st.final == pytest.approx(0.1)
+    assert st.last_mean == pytest.approx((0.0 + 0.05 + 0.1) / 3)
+    assert (st.best, st.best_step) == (1.0, 150)
+    assert st.drop == (250, 0.0)  # first below 20 % at step 250, lowest 0 % after it
+    assert not st.recovered
+    _eval_csv(tmp_path / "back", _wins([0.9, 0.1, 0.0, 0.85, 0.9]))
+    st = stability(read_curve(tmp_path / "back"), "win_rate", 250)
+    assert st is not None
+    assert st.drop == (100, 0.0)
+    assert st.recovered
+    # a low start before ever reaching the high score is learning, not a drop; and a shorter budget (an ablation
+    # table read from a longer run) sees only the evaluations up to it
+    _eval_csv(tmp_path / "late", _wins([0.0, 0.1, 0.9, 0.9, 0.0]))
+    st = stability(read_curve(tmp_path / "late"), "win_rate", 200)
+    assert st is not None
+    assert st.drop is None
+    assert st.final == pytest.approx(0.9)
+    st = stability(read_curve(tmp_path / "late"), "win_rate", 250)
+    assert st is not None
+    assert st.drop == (250, 0.0)
+    with pytest.raises(CompareError, match="low < high"):
+        stability(read_curve(tmp_path / "late"), "win_rate", 250, high=0.2, low=0.8)
+
+
 def test_time_band_puts_each_run_on_its_own_clock(tmp_path: Path) -> None:
     _eval_csv(tmp_path / "fast", [(100, 60.0, 0.5), (200, 120.0, 1.0)])
     _eval_csv(tmp_path / "slow", [(100, 120.0, 0.0), (200, 240.0, 0.5)])
@@ -230,6 +270,9 @@ def test_the_results_page_lists_claims_reach_times_and_wall_clock_curves(tmp_pat
     assert "- **MMM2**: stsr win rate: wins (IQR above the best baseline, qmix) (provisional: 0 of 3 seeds in" in text
     assert "| MMM2 | stsr | 100 [100, 100]; 2 [2, 2] min; 3/3 |" in text  # 100 steps, 100 s
     assert "| MMM2 | qmix | >=400 [>=400, >=400]; 7 [7, 7] min; 0/3 |" in text
+    # the stability table: qmix never reached 80 %, so nothing "dropped"; the runs that did not run say so
+    assert "| MMM2 | stsr | 100 [100, 100] | 100 [100, 100] | 100 [100, 100] | 0/3 |" in text
+    assert "| MMM2 | vdn | not run | not run | not run | - |" in text
     assert (tmp_path / "docs" / "results" / "c_main_wall.png").stat().st_size > 1000
     # no snapshot folder here (a fresh clone of a campaign): the commit comes from the committed markers
     assert "- `abc`: 6 jobs (git commit `1234567890`)" in text
