@@ -37,7 +37,13 @@ from stsr_train.cli._dataclass_args import Subcommand, invocation
 from stsr_train.cli.train import config_from_args
 from stsr_train.errors import CompareError
 from stsr_train.experiments.aggregate import collect
-from stsr_train.experiments.campaign import campaign_status, check_hyperparameters, commit_artefacts, format_status
+from stsr_train.experiments.campaign import (
+    campaign_status,
+    check_hyperparameters,
+    commit_artefacts,
+    format_status,
+    job_estimates,
+)
 from stsr_train.experiments.code_snapshot import freeze_code
 from stsr_train.experiments.compare import adhoc_grid, select_runs, select_sections
 from stsr_train.experiments.execution import PROJECT_ROOT, LocalBackend, RayBackend, run_jobs
@@ -86,6 +92,10 @@ class CompareArgs:
     start_deadline_min: float | None = None
     """Start no job later than this many minutes after launch (over all grids); jobs not started are listed. A
     transfer or representation job whose runs have all started by then still runs once they finish."""
+    finish_by_min: float | None = None
+    """For a campaign: start a training run only if it is expected to end, with the transfer and representation jobs
+    that follow it, within this many minutes of launch (from the env steps/s of its finished runs of the same map
+    and method, else map); runs that would not fit, or have no measured speed, are listed as not started."""
     run: bool = True
     """Run the jobs not complete yet; --no-run only aggregates what is complete."""
     dry_run: bool = False
@@ -171,7 +181,14 @@ CAMPAIGN_WORKERS = 2
 
 def _check_campaign_flags(args: CompareArgs, grids: Sequence[GridSpec]) -> None:
     plain = [g.name for g in grids if g.campaign is None]
-    for flag, given in (("--status", args.status), ("--commit-results", args.commit_results)):
+    if args.finish_by_min is not None and not args.finish_by_min > 0:
+        raise CompareError(f"--finish-by-min {args.finish_by_min!r}: give a positive number of minutes")
+    flags = (
+        ("--status", args.status),
+        ("--commit-results", args.commit_results),
+        ("--finish-by-min", args.finish_by_min is not None),
+    )
+    for flag, given in flags:
         if given and plain:
             raise CompareError(
                 f"{flag} applies to campaigns; grid(s) {plain!r} have no 'campaign' object "
@@ -221,7 +238,9 @@ def compare(args: CompareArgs) -> int:
                 raise CompareError(f"--only {args.only!r} applies to one grid at a time; {len(expanded)} were given")
             selected = select_runs(expanded[0][2], args.only)
         if args.run:
-            deadline = None if args.start_deadline_min is None else time.monotonic() + 60 * args.start_deadline_min
+            launched = time.monotonic()
+            deadline = None if args.start_deadline_min is None else launched + 60 * args.start_deadline_min
+            finish_by = None if args.finish_by_min is None else launched + 60 * args.finish_by_min
             for grid, out, jobs in expanded:
                 code = None if args.live_code else freeze_code(PROJECT_ROOT, out)
                 if code is not None:
@@ -240,6 +259,8 @@ def compare(args: CompareArgs) -> int:
                     status_path=out / "grid_status.json",
                     report_every_s=args.report_every,
                     start_deadline_s=None if deadline is None else max(0.0, deadline - time.monotonic()),
+                    finish_by_s=None if finish_by is None else max(0.0, finish_by - time.monotonic()),
+                    estimates_s=job_estimates(jobs) if finish_by is not None else None,
                     on_done=_on_done(grid, args.commit_results),
                 )
                 failed += progress.counts()["failed"] + progress.counts()["skipped"]

@@ -43,6 +43,7 @@ __all__ = [
     "eta_seconds",
     "flat_hyperparameters",
     "format_status",
+    "job_estimates",
     "mark_running",
     "running_here",
     "store_artefacts",
@@ -250,6 +251,67 @@ def eta_seconds(
             return None
         total += steps / steps_per_s
     return total / workers
+
+
+def job_estimates(jobs: Sequence[Job]) -> dict[str, float]:
+    """Expected seconds of each training job not complete yet, the jobs that follow it included (its transfer and
+    representation jobs run on the same machine right after it), for ``compare --finish-by-min``.
+
+    A run is expected to take what its finished peers took to reach its budget: the wall clock of their evaluation
+    at that budget (read from their eval.csv; a 1M ablation is timed by the first half of a 2M run, where short
+    early episodes make steps dearer), plus their process overhead; the slowest of the finished runs of the same
+    scenario and variant, else the same scenario and method, else the same scenario: the same code ran 2x slower on
+    some days of a shared machine, and a run cut at a session's end is lost whole. A following job takes the mean of
+    the finished jobs of its kind (nothing when none has finished). A run with no finished peer has no estimate.
+    """
+    from stsr_train.experiments.aggregate import read_curve  # aggregate reads grids too; imported where used
+
+    peers: list[tuple[Job, float, float]] = []  # (finished train job, its env steps, its job seconds)
+    kind_seconds: dict[str, list[float]] = {}
+    for job in jobs:
+        if not job.is_complete():
+            continue
+        marker = _marker(job)
+        steps, seconds = marker.get("env_steps"), marker.get("duration_s")
+        if not isinstance(seconds, int | float) or seconds <= 0:
+            continue
+        if job.kind == "train" and job.run is not None and isinstance(steps, int) and steps > 0:
+            peers.append((job, float(steps), float(seconds)))
+        elif job.kind != "train":
+            kind_seconds.setdefault(job.kind, []).append(float(seconds))
+
+    def seconds_to(peer: tuple[Job, float, float], budget: int) -> float:
+        job, steps, seconds = peer
+        try:
+            curve = read_curve(job.result_dir)
+        except CompareError:
+            curve = None
+        wall_end = None if curve is None else curve.wall_at_budget(curve.last_step())
+        if curve is None or wall_end is None or curve.last_step() < budget or not math.isfinite(wall_end):
+            return seconds * budget / steps
+        wall = curve.wall_at_budget(budget)
+        return seconds if wall is None else wall + max(0.0, seconds - wall_end)
+
+    estimates: dict[str, float] = {}
+    for job in jobs:
+        if job.kind != "train" or job.run is None or job.is_complete():
+            continue
+        run = job.run
+        same_map = [
+            (p, p[0].run) for p in peers if p[0].run is not None and p[0].run.scenario.name == run.scenario.name
+        ]
+        chosen = (
+            [p for p, r in same_map if r.variant == run.variant]
+            or [p for p, r in same_map if r.variant.method == run.variant.method]
+            or [p for p, _ in same_map]
+        )
+        if not chosen:
+            continue
+        budget = run.scenario.budget_steps
+        train_s = max(seconds_to(p, budget) for p in chosen)
+        after = [j for j in jobs if j.requires == (job.job_id,) and not j.is_complete() and j.kind in kind_seconds]
+        estimates[job.job_id] = train_s + sum(sum(kind_seconds[j.kind]) / len(kind_seconds[j.kind]) for j in after)
+    return estimates
 
 
 @dataclass(frozen=True)

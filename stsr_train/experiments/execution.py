@@ -17,7 +17,7 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TextIO
@@ -385,16 +385,24 @@ def run_jobs(
     report_every_s: float = 30.0,
     stream: TextIO = sys.stderr,
     start_deadline_s: float | None = None,
+    finish_by_s: float | None = None,
+    estimates_s: Mapping[str, float] | None = None,
     on_done: Callable[[Job], None] | None = None,
 ) -> GridProgress:
     """Run every job not yet complete, requirements first; failures are recorded and the rest go on.
 
     With ``start_deadline_s``, no job starts later than that many seconds after the call: the ones still waiting
     are recorded as ``skipped`` (not started), the running ones finish, and so do the jobs that need only runs
-    already started (they start once those are done). A sweep that must end by a given time uses
-    this as its stated, pre-committed cut. ``on_done(job)`` is called in this thread for each job that succeeds
-    (a campaign commits its artefacts there, one job at a time).
+    already started (they start once those are done). A sweep that must end by a given time uses this as its
+    stated, pre-committed cut. With ``finish_by_s``, a job that waits on no other (a training run) starts only when
+    its estimate (``estimates_s[job_id]``, seconds, the jobs that follow it on this machine included) ends within
+    that many seconds of the call; one without an estimate, or that would end later, is ``skipped`` and the next in
+    order is tried (a shorter one may fit). Jobs on runs already started run as with the start deadline.
+    ``on_done(job)`` is called in this thread for each job that succeeds (a campaign commits its artefacts there,
+    one job at a time).
     """
+    if finish_by_s is not None and estimates_s is None:
+        raise CompareError("finish_by_s needs estimates_s: the expected seconds of each job")
     ids = [j.job_id for j in jobs]
     if len(set(ids)) != len(ids):
         raise CompareError("two jobs share an id; a grid names each (scenario, variant, seed) once")
@@ -446,6 +454,17 @@ def run_jobs(
                     progress.record(JobResult(job.job_id, "skipped", None, 0.0, reason))
                 elif all(s in ok for s in req_states) and running < backend.workers:
                     waiting.remove(job)
+                    if finish_by_s is not None and not job.requires:
+                        estimate = (estimates_s or {}).get(job.job_id)
+                        left_s = finish_by_s - (time.monotonic() - started)
+                        if estimate is None or estimate > left_s:
+                            why = (
+                                "no measured speed to estimate it from"
+                                if estimate is None
+                                else f"estimated {estimate / 60:.0f} min, {max(0.0, left_s) / 60:.0f} min left"
+                            )
+                            progress.record(JobResult(job.job_id, "skipped", None, 0.0, f"not started: {why}"))
+                            continue
                     progress.mark_running(job)
                     backend.submit(job)
                     running += 1

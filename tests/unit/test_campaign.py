@@ -23,6 +23,7 @@ from stsr_train.experiments.campaign import (
     eta_seconds,
     flat_hyperparameters,
     format_status,
+    job_estimates,
     summarise_metrics,
 )
 from stsr_train.experiments.execution import GridProgress, LocalBackend, run_jobs
@@ -197,6 +198,35 @@ def test_status_counts_blocks_and_takes_a_running_run_at_its_progress(tmp_path: 
     assert "block b (second): 0/2 done, 0 running, 2 left" in text
     assert "ETA: 12 s on 2 workers" in text
     assert "so far (runs in progress): 3s5z 300 env steps/s per run" in text  # 600 steps at wall_s 2
+
+
+def test_a_run_is_timed_by_its_slowest_finished_peer_at_its_own_budget(tmp_path: Path) -> None:
+    obj = _grid_obj()
+    obj["sections"] = [  # type: ignore[index]
+        *obj["sections"],  # type: ignore[index]
+        {"name": "abl", "scenarios": ["3s5z"], "variants": ["stsr", "stsr-no-re"], "budget_steps": 500},
+    ]
+    obj["campaign"]["blocks"].append({"name": "c", "title": "third", "sections": ["abl"]})  # type: ignore[index]
+    _, jobs = _campaign_jobs(tmp_path, obj)
+    by_id = {j.job_id: j for j in jobs}
+    run_jobs([by_id["train:3s5z/qmix/seed0"]], LocalBackend(workers=1), stream=io.StringIO())
+    folder = by_id["train:3s5z/qmix/seed0"].artefact_dir
+    marker = json.loads((folder / "COMPLETE.json").read_text())  # type: ignore[operator]
+    marker["duration_s"] = 10.0
+    (folder / "COMPLETE.json").write_text(json.dumps(marker))  # type: ignore[operator]
+    # no wall clock in its eval.csv: its time scales with the steps
+    estimates = job_estimates(jobs)
+    assert estimates["train:3s5z/qmix/seed1"] == pytest.approx(10.0)
+    assert estimates["train:3s5z/stsr/seed0"] == pytest.approx(5.0)  # a 500-step run on the same map
+    assert "train:3s5z_vs_3s6z/qmix/seed0" not in estimates  # no run of that map has finished
+    assert "train:3s5z/qmix/seed0" not in estimates  # done
+    # with the wall clock: the evaluation at the budget, plus the process overhead after the run's last one
+    (folder / "eval.csv").write_text(  # type: ignore[operator]
+        "env_step,episodes,wall_s,test_win_rate,test_return\n500,4,6.0,0.5,3.0\n1000,8,9.0,0.5,3.0\n"
+    )
+    estimates = job_estimates(jobs)
+    assert estimates["train:3s5z/qmix/seed1"] == pytest.approx(10.0)
+    assert estimates["train:3s5z/stsr-no-re/seed0"] == pytest.approx(6.0 + 1.0)
 
 
 def test_the_declared_hyperparameters_are_what_every_run_trains_with(tmp_path: Path) -> None:

@@ -54,6 +54,17 @@ def test_repeated_list_flags_accumulate_and_the_invocation_is_kept() -> None:
     assert args.invocation == ("--grid", "a.json", "--grid", "b.json", "--no-run")
 
 
+def test_finish_by_is_for_campaigns_and_positive(capsys: pytest.CaptureFixture[str]) -> None:
+    from stsr_train.cli.compare import compare
+
+    args = COMPARE.parse(["--scenarios", "1s1z_vs_1z", "--methods", "qmix", "--finish-by-min", "30", "--dry-run"])
+    assert compare(args) == 2
+    assert "--finish-by-min applies to campaigns" in capsys.readouterr().err
+    args = COMPARE.parse(["--grid", "experiments/campaigns/paper_2m/campaign.json", "--finish-by-min", "-5"])
+    assert compare(args) == 2
+    assert "--finish-by-min -5.0: give a positive number of minutes" in capsys.readouterr().err
+
+
 def test_nested_flags_spell_their_prefix_with_dashes() -> None:
     from stsr_train.cli.train import config_from_args
 

@@ -149,6 +149,33 @@ def test_start_deadline_leaves_later_jobs_not_run(tmp_path: Path) -> None:
     assert "skipped b: not started: start deadline 0 s" in stream.getvalue()
 
 
+def test_finish_by_starts_only_the_runs_expected_to_end_in_time(tmp_path: Path) -> None:
+    jobs = [
+        _job(tmp_path, "long", _writes(tmp_path, "long")),
+        _job(tmp_path, "after_long", _writes(tmp_path, "after_long"), requires=("long",)),
+        _job(tmp_path, "unmeasured", _writes(tmp_path, "unmeasured")),
+        _job(tmp_path, "short", _writes(tmp_path, "short")),
+        _job(tmp_path, "after_short", _writes(tmp_path, "after_short"), requires=("short",)),
+    ]
+    estimates = {"long": 3600.0, "short": 1.0}
+    stream = io.StringIO()
+    progress = run_jobs(jobs, LocalBackend(workers=1), stream=stream, finish_by_s=600.0, estimates_s=estimates)
+    # the long run would not end in time and the unmeasured one cannot be timed; the short one after them still runs
+    assert progress.state == {
+        "long": "skipped",
+        "after_long": "skipped",
+        "unmeasured": "skipped",
+        "short": "done",
+        "after_short": "done",
+    }
+    assert sorted((tmp_path / "ran.log").read_text().split()) == ["after_short", "short"]
+    text = stream.getvalue()
+    assert "skipped long: not started: estimated 60 min, 10 min left" in text
+    assert "skipped unmeasured: not started: no measured speed to estimate it from" in text
+    with pytest.raises(CompareError, match="needs estimates_s"):
+        run_jobs(jobs, LocalBackend(workers=1), stream=io.StringIO(), finish_by_s=600.0)
+
+
 def test_after_the_start_deadline_a_job_on_started_runs_still_runs(tmp_path: Path) -> None:
     slow = "import time; time.sleep(1.0); " + _writes(tmp_path, "a")
     jobs = [
