@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from stsr_train.config import TrainConfig, config_to_dict
+from stsr_train.experiments.aggregate import read_curve
 from stsr_train.experiments.grid import COMPLETE_MARKER, CompareError, GridSpec, Job
 
 __all__ = [
@@ -264,8 +265,6 @@ def job_estimates(jobs: Sequence[Job]) -> dict[str, float]:
     some days of a shared machine, and a run cut at a session's end is lost whole. A following job takes the mean of
     the finished jobs of its kind (nothing when none has finished). A run with no finished peer has no estimate.
     """
-    from stsr_train.experiments.aggregate import read_curve  # aggregate reads grids too; imported where used
-
     peers: list[tuple[Job, float, float]] = []  # (finished train job, its env steps, its job seconds)
     kind_seconds: dict[str, list[float]] = {}
     for job in jobs:
@@ -290,7 +289,9 @@ def job_estimates(jobs: Sequence[Job]) -> dict[str, float]:
         if curve is None or wall_end is None or curve.last_step() < budget or not math.isfinite(wall_end):
             return seconds * budget / steps
         wall = curve.wall_at_budget(budget)
-        return seconds if wall is None else wall + max(0.0, seconds - wall_end)
+        if wall is None or not math.isfinite(wall):
+            return seconds * budget / steps
+        return wall + max(0.0, seconds - wall_end)
 
     estimates: dict[str, float] = {}
     for job in jobs:
