@@ -15,7 +15,7 @@ import os
 import platform
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +23,7 @@ import numpy as np
 from stsr_train.experiments.aggregate import GridResults, Reach, Summary, reach_summary, stability, summarise
 from stsr_train.experiments.campaign import campaign_status, format_status
 from stsr_train.experiments.claims import judge_claims
-from stsr_train.experiments.grid import GridSpec, Job, RunSpec, SectionSpec, Variant, grid_runs
+from stsr_train.experiments.grid import GridSpec, Job, RunSpec, ScenarioSpec, SectionSpec, Variant, grid_runs
 from stsr_train.experiments.plots import plot_section
 
 __all__ = ["verdict", "write_results_page"]
@@ -150,18 +150,22 @@ def _reach_cell(r: Reach, budget: int) -> str:
     return f"{steps(s.median)} [{steps(s.q25)}, {steps(s.q75)}]; {minutes}; {r.reached}/{r.runs}"
 
 
+def _win_rate_lines(results: GridResults, section: SectionSpec) -> Iterator[tuple[ScenarioSpec, int, Variant]]:
+    """(scenario, its budget in this table, line) for every line of the table on a map scored by win rate."""
+    for scenario in section.scenarios:
+        spec = results.grid.scenarios[scenario]
+        if spec.metric == "win_rate":
+            for variant in section.variants:
+                yield spec, section.budget(spec), variant
+
+
 def _reach_table(results: GridResults, section: SectionSpec) -> list[str]:
     header = ["scenario", "line", *(f"to {100 * t:.0f} % win rate" for t in REACH_THRESHOLDS)]
     rows = []
-    for scenario in section.scenarios:
-        spec = results.grid.scenarios[scenario]
-        if spec.metric != "win_rate":
-            continue
-        budget = section.budget(spec)
-        for variant in section.variants:
-            curves = results.seed_curves(scenario, variant)
-            cells = [_reach_cell(reach_summary(curves, "win_rate", t, budget), budget) for t in REACH_THRESHOLDS]
-            rows.append([scenario, variant.name, *cells])
+    for spec, budget, variant in _win_rate_lines(results, section):
+        curves = results.seed_curves(spec.name, variant)
+        cells = [_reach_cell(reach_summary(curves, "win_rate", t, budget), budget) for t in REACH_THRESHOLDS]
+        rows.append([spec.name, variant.name, *cells])
     return _table(header, rows)
 
 
@@ -183,41 +187,36 @@ def _stability_table(results: GridResults, section: SectionSpec) -> list[str]:
         f"runs that fell below {100 * DROP_LOW:.0f} % after reaching {100 * DROP_HIGH:.0f} %",
     ]
     rows = []
-    for scenario in section.scenarios:
-        spec = results.grid.scenarios[scenario]
-        if spec.metric != "win_rate":
-            continue
-        budget = section.budget(spec)
-        for variant in section.variants:
-            per_seed = []
-            for seed in results.grid.seeds:
-                curve = results.curves.get(RunSpec(spec, variant, seed).run_id)
-                st = (
-                    None
-                    if curve is None
-                    else stability(curve, "win_rate", budget, window=STABILITY_WINDOW, high=DROP_HIGH, low=DROP_LOW)
-                )
-                if st is not None:
-                    per_seed.append((seed, st))
-            if not per_seed:
-                rows.append([scenario, variant.name, "not run", "not run", "not run", "-"])
-                continue
-            drops = [
-                f"seed {seed} from {_fmt_steps(round(st.drop[0], -3))} (lowest {100 * st.drop[1]:.0f} %"
-                + ("; recovered)" if st.recovered else "; not recovered by the budget)")
-                for seed, st in per_seed
-                if st.drop is not None
-            ]
-            rows.append(
-                [
-                    scenario,
-                    variant.name,
-                    summarise([st.final for _, st in per_seed]).fmt(percent=True),
-                    summarise([st.last_mean for _, st in per_seed]).fmt(percent=True),
-                    summarise([st.best for _, st in per_seed]).fmt(percent=True),
-                    f"{len(drops)}/{len(per_seed)}" + (": " + ", ".join(drops) if drops else ""),
-                ]
+    for spec, budget, variant in _win_rate_lines(results, section):
+        per_seed = []
+        for seed in results.grid.seeds:
+            curve = results.curves.get(RunSpec(spec, variant, seed).run_id)
+            st = (
+                None
+                if curve is None
+                else stability(curve, "win_rate", budget, window=STABILITY_WINDOW, high=DROP_HIGH, low=DROP_LOW)
             )
+            if st is not None:
+                per_seed.append((seed, st))
+        if not per_seed:
+            rows.append([spec.name, variant.name, "not run", "not run", "not run", "-"])
+            continue
+        drops = [
+            f"seed {seed} from {_fmt_steps(round(st.drop[0], -3))} (lowest {100 * st.drop[1]:.0f} %"
+            + ("; recovered)" if st.recovered else "; not recovered by the budget)")
+            for seed, st in per_seed
+            if st.drop is not None
+        ]
+        rows.append(
+            [
+                spec.name,
+                variant.name,
+                summarise([st.final for _, st in per_seed]).fmt(percent=True),
+                summarise([st.last_mean for _, st in per_seed]).fmt(percent=True),
+                summarise([st.best for _, st in per_seed]).fmt(percent=True),
+                f"{len(drops)}/{len(per_seed)}" + (": " + ", ".join(drops) if drops else ""),
+            ]
+        )
     return _table(header, rows)
 
 
