@@ -43,6 +43,7 @@ from stsr_train.experiments.campaign import (
     commit_artefacts,
     format_status,
     job_estimates,
+    plan_within,
 )
 from stsr_train.experiments.code_snapshot import freeze_code
 from stsr_train.experiments.compare import adhoc_grid, select_runs, select_sections
@@ -206,6 +207,18 @@ def _on_done(grid: GridSpec, commit: bool) -> Callable[[Job], None] | None:
     return commit_job
 
 
+def _format_plan(jobs: Sequence[Job], workers: int, finish_by_min: float) -> str:
+    """What ``--finish-by-min`` would start, from the estimates (``--status --finish-by-min N``)."""
+    estimates = job_estimates(jobs)
+    plan = plan_within(jobs, estimates, workers, 60 * finish_by_min)
+    lines = [f"--finish-by-min {finish_by_min:g} on {workers} workers would start {len(plan)} run(s):"]
+    lines += [f"  {job_id}: expected {start / 60:.0f}-{end / 60:.0f} min" for job_id, start, end in plan]
+    unmeasured = [j.job_id for j in jobs if j.kind == "train" and not j.is_complete() and j.job_id not in estimates]
+    if unmeasured:
+        lines.append(f"  no measured speed (not started under this flag): {', '.join(unmeasured)}")
+    return "\n".join(lines)
+
+
 def compare(args: CompareArgs) -> int:
     args_list = list(args.invocation)
     failed = 0
@@ -220,7 +233,10 @@ def compare(args: CompareArgs) -> int:
             return 0
         if args.status:
             for grid, _, jobs in expanded:
-                print(format_status(campaign_status(grid, jobs, args.workers or CAMPAIGN_WORKERS)))
+                n_workers = args.workers or CAMPAIGN_WORKERS
+                print(format_status(campaign_status(grid, jobs, n_workers)))
+                if args.finish_by_min is not None:
+                    print(_format_plan(jobs, n_workers, args.finish_by_min))
             return 0
         if args.run:
             for grid, _, jobs in expanded:

@@ -46,6 +46,7 @@ __all__ = [
     "format_status",
     "job_estimates",
     "mark_running",
+    "plan_within",
     "running_here",
     "store_artefacts",
     "summarise_metrics",
@@ -313,6 +314,29 @@ def job_estimates(jobs: Sequence[Job]) -> dict[str, float]:
         after = [j for j in jobs if j.requires == (job.job_id,) and not j.is_complete() and j.kind in kind_seconds]
         estimates[job.job_id] = train_s + sum(sum(kind_seconds[j.kind]) / len(kind_seconds[j.kind]) for j in after)
     return estimates
+
+
+def plan_within(
+    jobs: Sequence[Job], estimates_s: dict[str, float], workers: int, finish_by_s: float
+) -> list[tuple[str, float, float]]:
+    """(job id, expected start, expected end) in seconds from launch of the training runs ``compare --finish-by-min``
+    would start, in the order it tries them: each goes to the worker free first, and is left out when it has no
+    estimate or would end after ``finish_by_s``; runs in progress here are left out. A plan from estimates; the run
+    itself decides on the real clock."""
+    if workers < 1:
+        raise CompareError(f"workers={workers!r}; give at least 1")
+    free = [0.0] * workers
+    plan = []
+    for job in jobs:
+        if job.kind != "train" or job.is_complete() or running_here(job):
+            continue
+        if (estimate := estimates_s.get(job.job_id)) is None:
+            continue
+        k = min(range(workers), key=free.__getitem__)
+        if free[k] + estimate <= finish_by_s:
+            plan.append((job.job_id, free[k], free[k] + estimate))
+            free[k] += estimate
+    return plan
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from stsr_train.experiments.campaign import (
     flat_hyperparameters,
     format_status,
     job_estimates,
+    plan_within,
     summarise_metrics,
 )
 from stsr_train.experiments.execution import GridProgress, LocalBackend, run_jobs
@@ -227,6 +228,18 @@ def test_a_run_is_timed_by_its_slowest_finished_peer_at_its_own_budget(tmp_path:
     estimates = job_estimates(jobs)
     assert estimates["train:3s5z/qmix/seed1"] == pytest.approx(10.0)
     assert estimates["train:3s5z/stsr-no-re/seed0"] == pytest.approx(6.0 + 1.0)
+
+
+def test_the_plan_gives_each_run_to_the_worker_free_first_and_leaves_out_what_would_end_late(tmp_path: Path) -> None:
+    _, jobs = _campaign_jobs(tmp_path)
+    ids = [j.job_id for j in jobs]
+    estimates = {ids[0]: 10.0, ids[1]: 30.0, ids[2]: 25.0}  # ids[3] has no measured speed
+    plan = plan_within(jobs, estimates, workers=2, finish_by_s=30.0)
+    # ids[2] would start at 10 s on the first worker and end at 35 s: left out
+    assert plan == [(ids[0], 0.0, 10.0), (ids[1], 0.0, 30.0)]
+    assert plan_within(jobs, {**estimates, ids[2]: 20.0}, workers=2, finish_by_s=30.0)[-1] == (ids[2], 10.0, 30.0)
+    with pytest.raises(CompareError, match="workers=0"):
+        plan_within(jobs, estimates, workers=0, finish_by_s=30.0)
 
 
 def test_the_declared_hyperparameters_are_what_every_run_trains_with(tmp_path: Path) -> None:

@@ -63,6 +63,10 @@ def test_finish_by_is_for_campaigns_and_positive(capsys: pytest.CaptureFixture[s
     args = COMPARE.parse(["--grid", "experiments/campaigns/paper_2m/campaign.json", "--finish-by-min", "-5"])
     assert compare(args) == 2
     assert "--finish-by-min -5.0: give a positive number of minutes" in capsys.readouterr().err
+    # with --status it prints what it would start, from the committed runs' speeds, and starts nothing
+    args = COMPARE.parse(["--grid", "experiments/campaigns/paper_2m/campaign.json", "--status", "--finish-by-min", "1"])
+    assert compare(args) == 0
+    assert "--finish-by-min 1 on 2 workers would start 0 run(s):" in capsys.readouterr().out
 
 
 def test_nested_flags_spell_their_prefix_with_dashes() -> None:
