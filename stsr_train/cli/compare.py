@@ -95,8 +95,9 @@ class CompareArgs:
     transfer or representation job whose runs have all started by then still runs once they finish."""
     finish_by_min: float | None = None
     """For a campaign: start a training run only if it is expected to end, with the transfer and representation jobs
-    that follow it, within this many minutes of launch (from the env steps/s of its finished runs of the same map
-    and method, else map); runs that would not fit, or have no measured speed, are listed as not started."""
+    that follow it, within this many minutes of launch (timed by the slowest finished run of the same map and line,
+    else map and method, else map, at its budget); runs that would not fit, or have no finished peer, are listed as
+    not started. With --status: print what it would start."""
     run: bool = True
     """Run the jobs not complete yet; --no-run only aggregates what is complete."""
     dry_run: bool = False
@@ -207,9 +208,11 @@ def _on_done(grid: GridSpec, commit: bool) -> Callable[[Job], None] | None:
     return commit_job
 
 
-def _format_plan(jobs: Sequence[Job], workers: int, finish_by_min: float) -> str:
-    """What ``--finish-by-min`` would start, from the estimates (``--status --finish-by-min N``)."""
-    estimates = job_estimates(jobs)
+def _format_plan(jobs: Sequence[Job], only: Sequence[str] | None, workers: int, finish_by_min: float) -> str:
+    """What ``--finish-by-min`` would start (of the ``--only`` runs, if given), from the estimates."""
+    estimates = job_estimates(jobs)  # from every finished run, whatever --only selects
+    if only is not None:
+        jobs = select_runs(jobs, only)
     plan = plan_within(jobs, estimates, workers, 60 * finish_by_min)
     lines = [f"--finish-by-min {finish_by_min:g} on {workers} workers would start {len(plan)} run(s):"]
     lines += [f"  {job_id}: expected {start / 60:.0f}-{end / 60:.0f} min" for job_id, start, end in plan]
@@ -236,7 +239,7 @@ def compare(args: CompareArgs) -> int:
                 n_workers = args.workers or CAMPAIGN_WORKERS
                 print(format_status(campaign_status(grid, jobs, n_workers)))
                 if args.finish_by_min is not None:
-                    print(_format_plan(jobs, n_workers, args.finish_by_min))
+                    print(_format_plan(jobs, args.only, n_workers, args.finish_by_min))
             return 0
         if args.run:
             for grid, _, jobs in expanded:
