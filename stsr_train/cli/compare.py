@@ -96,8 +96,8 @@ class CompareArgs:
     finish_by_min: float | None = None
     """For a campaign: start a training run only if it is expected to end, with the transfer and representation jobs
     that follow it, within this many minutes of launch (timed by the slowest finished run of the same map and line,
-    else map and method, else map, at its budget); runs that would not fit, or have no finished peer, are listed as
-    not started. With --status: print what it would start."""
+    else map, method and budget, else map and method, else map, at its budget); runs that would not fit, or have no
+    finished peer, are listed as not started. With --status: print what it would start."""
     run: bool = True
     """Run the jobs not complete yet; --no-run only aggregates what is complete."""
     dry_run: bool = False

@@ -260,9 +260,10 @@ def job_estimates(jobs: Sequence[Job]) -> dict[str, float]:
     representation jobs run on the same machine right after it), for ``compare --finish-by-min``.
 
     A run is expected to take what its finished peers took to reach its budget: the wall clock of their evaluation
-    at that budget (read from their eval.csv; a 1M ablation is timed by the first half of a 2M run, where short
-    early episodes make steps dearer), plus their process overhead; the slowest of the finished runs of the same
-    scenario and variant, else the same scenario and method, else the same scenario: the same code ran 2x slower on
+    at that budget (read from their eval.csv; a 1M ablation with no finished 1M peer is timed by the first half of a
+    2M run, where short early episodes make steps dearer), plus their process overhead; the slowest of the finished
+    runs of the same scenario and variant, else the same scenario, method and budget (another ablation of the same
+    table), else the same scenario and method, else the same scenario: the same code ran 2x slower on
     some days of a shared machine, and a run cut at a session's end is lost whole. A following job takes the mean of
     the finished jobs of its kind (nothing when none has finished). A run with no finished peer has no estimate.
     """
@@ -302,14 +303,16 @@ def job_estimates(jobs: Sequence[Job]) -> dict[str, float]:
         same_map = [
             (p, p[0].run) for p in peers if p[0].run is not None and p[0].run.scenario.name == run.scenario.name
         ]
+        budget = run.scenario.budget_steps
+        same_method = [(p, r) for p, r in same_map if r.variant.method == run.variant.method]
         chosen = (
             [p for p, r in same_map if r.variant == run.variant]
-            or [p for p, r in same_map if r.variant.method == run.variant.method]
+            or [p for p, r in same_method if r.scenario.budget_steps == budget]
+            or [p for p, _ in same_method]
             or [p for p, _ in same_map]
         )
         if not chosen:
             continue
-        budget = run.scenario.budget_steps
         train_s = max(seconds_to(p, budget) for p in chosen)
         after = [j for j in jobs if j.requires == (job.job_id,) and not j.is_complete() and j.kind in kind_seconds]
         estimates[job.job_id] = train_s + sum(sum(kind_seconds[j.kind]) / len(kind_seconds[j.kind]) for j in after)

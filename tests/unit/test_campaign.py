@@ -228,6 +228,18 @@ def test_a_run_is_timed_by_its_slowest_finished_peer_at_its_own_budget(tmp_path:
     estimates = job_estimates(jobs)
     assert estimates["train:3s5z/qmix/seed1"] == pytest.approx(10.0)
     assert estimates["train:3s5z/stsr-no-re/seed0"] == pytest.approx(6.0 + 1.0)
+    # a finished run of the same method at the same budget (another ablation of the table) comes before the rest
+    run_jobs([by_id["train:3s5z/stsr/seed0"]], LocalBackend(workers=1), stream=io.StringIO())
+    folder = by_id["train:3s5z/stsr/seed0"].artefact_dir
+    marker = json.loads((folder / "COMPLETE.json").read_text())  # type: ignore[operator]
+    marker["duration_s"] = 3.0
+    (folder / "COMPLETE.json").write_text(json.dumps(marker))  # type: ignore[operator]
+    (folder / "eval.csv").write_text(  # type: ignore[operator]
+        "env_step,episodes,wall_s,test_win_rate,test_return\n250,2,1.0,0.5,3.0\n500,4,2.5,0.5,3.0\n"
+    )
+    estimates = job_estimates(jobs)
+    assert estimates["train:3s5z/stsr-no-re/seed0"] == pytest.approx(2.5 + 0.5)  # not qmix's 7 s
+    assert estimates["train:3s5z/qmix/seed1"] == pytest.approx(10.0)
 
 
 def test_the_plan_gives_each_run_to_the_worker_free_first_and_leaves_out_what_would_end_late(tmp_path: Path) -> None:
