@@ -206,8 +206,9 @@ def test_a_run_is_timed_by_its_slowest_finished_peer_at_its_own_budget(tmp_path:
     obj["sections"] = [  # type: ignore[index]
         *obj["sections"],  # type: ignore[index]
         {"name": "abl", "scenarios": ["3s5z"], "variants": ["stsr", "stsr-no-re"], "budget_steps": 500},
+        {"name": "long", "scenarios": ["3s5z"], "variants": ["stsr-no-rd"]},
     ]
-    obj["campaign"]["blocks"].append({"name": "c", "title": "third", "sections": ["abl"]})  # type: ignore[index]
+    obj["campaign"]["blocks"].append({"name": "c", "title": "third", "sections": ["abl", "long"]})  # type: ignore[index]
     _, jobs = _campaign_jobs(tmp_path, obj)
     by_id = {j.job_id: j for j in jobs}
     run_jobs([by_id["train:3s5z/qmix/seed0"]], LocalBackend(workers=1), stream=io.StringIO())
@@ -228,17 +229,21 @@ def test_a_run_is_timed_by_its_slowest_finished_peer_at_its_own_budget(tmp_path:
     estimates = job_estimates(jobs)
     assert estimates["train:3s5z/qmix/seed1"] == pytest.approx(10.0)
     assert estimates["train:3s5z/stsr-no-re/seed0"] == pytest.approx(6.0 + 1.0)
-    # a finished run of the same method at the same budget (another ablation of the table) comes before the rest
-    run_jobs([by_id["train:3s5z/stsr/seed0"]], LocalBackend(workers=1), stream=io.StringIO())
-    folder = by_id["train:3s5z/stsr/seed0"].artefact_dir
-    marker = json.loads((folder / "COMPLETE.json").read_text())  # type: ignore[operator]
-    marker["duration_s"] = 3.0
-    (folder / "COMPLETE.json").write_text(json.dumps(marker))  # type: ignore[operator]
-    (folder / "eval.csv").write_text(  # type: ignore[operator]
-        "env_step,episodes,wall_s,test_win_rate,test_return\n250,2,1.0,0.5,3.0\n500,4,2.5,0.5,3.0\n"
-    )
+    # a finished run of the same method at the same budget (another ablation of the table) comes before one of the
+    # same method at another budget (a slower 1000-step stsr-no-rd run: 8 s at step 500)
+    for job_id, rows, seconds in (
+        ("train:3s5z/stsr/seed0", "250,2,1.0,0.5,3.0\n500,4,2.5,0.5,3.0\n", 3.0),
+        ("train:3s5z/stsr-no-rd/seed0", "500,4,8.0,0.5,3.0\n1000,8,12.0,0.5,3.0\n", 13.0),
+    ):
+        run_jobs([by_id[job_id]], LocalBackend(workers=1), stream=io.StringIO())
+        folder = by_id[job_id].artefact_dir
+        marker = json.loads((folder / "COMPLETE.json").read_text())  # type: ignore[operator]
+        marker["duration_s"] = seconds
+        (folder / "COMPLETE.json").write_text(json.dumps(marker))  # type: ignore[operator]
+        (folder / "eval.csv").write_text("env_step,episodes,wall_s,test_win_rate,test_return\n" + rows)  # type: ignore[operator]
     estimates = job_estimates(jobs)
-    assert estimates["train:3s5z/stsr-no-re/seed0"] == pytest.approx(2.5 + 0.5)  # not qmix's 7 s
+    assert estimates["train:3s5z/stsr-no-re/seed0"] == pytest.approx(2.5 + 0.5)  # not stsr-no-rd's 8 + 1 s
+    assert estimates["train:3s5z/stsr-no-rd/seed1"] == pytest.approx(13.0)  # its own line
     assert estimates["train:3s5z/qmix/seed1"] == pytest.approx(10.0)
 
 
