@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from stsr_train.cli._dataclass_args import Subcommand
-from stsr_train.cli.train import TrainArgs, preset_base
+from stsr_train.cli.train import TrainArgs, preset_base, print_best
 from stsr_train.config import TrainConfig
 
 __all__ = ["COMMAND"]
@@ -17,6 +17,7 @@ def default_run(args: TrainArgs) -> int:
     final = result.final_eval
     print(f"run directory: {result.run_dir}")
     print(f"test win rate {final.win_rate:.3f}, return {final.mean_return:.2f} ({final.episodes} episodes)")
+    print_best(result)
     print(f"learning curve: {result.run_dir / 'learning_curve.png'}")
     export = result.run_dir / "export"
     if result.already_finished and export.is_dir():

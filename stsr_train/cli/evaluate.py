@@ -27,6 +27,9 @@ class EvalArgs:
     """Seed of the first episode (then seed+1, ...)."""
     step: int | None = None
     """Checkpoint step; default: the latest."""
+    best: bool = False
+    """Play the checkpoint of the run's best greedy evaluation during training (checkpoints/best.json) instead of
+    the latest. The training evaluations all used the same seeds, so give another --seed for an unbiased score."""
     out: Path | None = None
     """JSON file to write; default: RUN_DIR/eval_<scenario>.json."""
     trust_run: bool = False
@@ -48,6 +51,7 @@ def evaluate_saved_run(args: EvalArgs) -> int:
         episodes=args.episodes,
         seed=args.seed,
         step=args.step,
+        best=args.best,
         trust_run=args.trust_run,
         device=args.device,
     )

@@ -19,13 +19,16 @@ class ExportArgs:
     """Export directory; default: RUN_DIR/export."""
     step: int | None = None
     """Checkpoint step; default: the latest model version, else the latest checkpoint."""
+    best: bool = False
+    """Export the checkpoint of the run's best greedy evaluation during training (checkpoints/best.json): for a run
+    that ended below its best. The manifest's best_eval names that evaluation."""
 
 
 def export(args: ExportArgs) -> int:
     from stsr_ros.export_manifest import ExportManifest
     from stsr_train.robots.export import export_run
 
-    out = export_run(args.run_dir, args.out, step=args.step)
+    out = export_run(args.run_dir, args.out, step=args.step, best=args.best)
     manifest = ExportManifest.read(out)
     summary = {
         "export": str(out),
@@ -33,6 +36,8 @@ def export(args: ExportArgs) -> int:
         "model_version": manifest.source_model_version,
         "types": list(manifest.type_names),
     }
+    if "best_eval" in manifest.extras:
+        summary["best_eval"] = manifest.extras["best_eval"]
     print(json.dumps(summary))
     return 0
 

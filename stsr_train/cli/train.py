@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from stsr_train.cli._dataclass_args import Subcommand, flatten
 from stsr_train.config import PRESETS, TrainConfig, apply_preset
 from stsr_train.errors import StsrTrainError
+
+if TYPE_CHECKING:  # the CLI imports torch only when a command runs
+    from stsr_train.running.trainer import TrainResult
 
 __all__ = ["COMMAND", "TrainArgs", "config_from_args"]
 
@@ -51,7 +54,18 @@ def train(args: TrainArgs) -> int:
         f"final greedy evaluation at {result.env_steps} env steps: win rate {final.win_rate:.3f}, "
         f"return {final.mean_return:.2f} over {final.episodes} episodes (seeds {final.seeds[0]}..{final.seeds[-1]})"
     )
+    print_best(result)
     return 0
+
+
+def print_best(result: TrainResult) -> None:
+    """A line about the best evaluation when the run ended below it (what `export --best` would deploy)."""
+    best, final = result.best_eval, result.final_eval
+    if best is not None and best.key() > (final.win_rate, final.mean_return):
+        print(
+            f"best greedy evaluation at {best.env_step} env steps: win rate {best.win_rate:.3f}, return "
+            f"{best.mean_return:.2f}, above the final one; `export --best` deploys it (checkpoints/best.json)"
+        )
 
 
 COMMAND = Subcommand(

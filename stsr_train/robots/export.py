@@ -39,6 +39,7 @@ from stsr_train.envs import make_env
 from stsr_train.errors import PolicyInterfaceError
 from stsr_train.method.networks import TypePolicy
 from stsr_train.robots.type_policy import type_policies_of
+from stsr_train.running.checkpoint import best_checkpoint
 from stsr_train.running.rollout import run_episodes
 from stsr_train.running.run_dir import load_run
 
@@ -241,13 +242,19 @@ def export_type_policies(
     return out_dir
 
 
-def export_run(run_dir: Path, out_dir: Path | None = None, *, step: int | None = None) -> Path:
+def export_run(run_dir: Path, out_dir: Path | None = None, *, step: int | None = None, best: bool = False) -> Path:
     """Export the type policies of a trained run (default ``RUN_DIR/export``); returns the export directory.
 
     Without ``step`` the run's latest model version (``retrain-model``) is exported when it has one, else its latest
-    checkpoint; the manifest names the version in ``source_model_version``.
+    checkpoint; the manifest names the version in ``source_model_version``. ``best``: the checkpoint of the run's
+    best greedy evaluation (the manifest's ``best_eval`` says which evaluation that was).
     """
-    run = load_run(run_dir, step, model_versions=True)
+    run = load_run(run_dir, step, best=best, model_versions=True)
+    extras: dict[str, Any] = {"method": run.config.method, "ablations": list(run.config.ablations)}
+    extras["seed"] = run.config.seed
+    found = best_checkpoint(Path(run_dir) / "checkpoints") if best else None
+    if found is not None:
+        extras["best_eval"] = found[1].as_dict()
     policies = type_policies_of(run)  # refuses methods without one policy per type
     return export_type_policies(
         policies,
@@ -258,7 +265,7 @@ def export_run(run_dir: Path, out_dir: Path | None = None, *, step: int | None =
         source_step=run.step,
         scenario=run.config.scenario,
         source_model_version=run.model_version,
-        extras={"method": run.config.method, "ablations": list(run.config.ablations), "seed": run.config.seed},
+        extras=extras,
     )
 
 
@@ -273,13 +280,15 @@ class GreedyEpisode:
     length: int
 
 
-def greedy_reference(run_dir: Path, seeds: Sequence[int], *, step: int | None = None) -> list[GreedyEpisode]:
+def greedy_reference(
+    run_dir: Path, seeds: Sequence[int], *, step: int | None = None, best: bool = False
+) -> list[GreedyEpisode]:
     """The offline greedy evaluation of a run on ``seeds`` (the trainer's own rollout, epsilon 0), with its actions.
 
     This is what a deployment of the run's export must reproduce action for action (so, like the export, it plays
-    the latest model version when the run has one and ``step`` is None).
+    the latest model version when the run has one and neither ``step`` nor ``best`` is given).
     """
-    run = load_run(run_dir, step, model_versions=True)
+    run = load_run(run_dir, step, best=best, model_versions=True)
     env = make_env(run.config.scenario, len(seeds), run.config.env_kwargs)
     result = run_episodes(env, run.learner.agent, list(seeds), 0.0, np.random.default_rng(0))
     episodes = []

@@ -4,11 +4,17 @@
     checkpoints/step_000123456/state.json            counters, optimiser hyper-parameters, numpy RNG, normalisers
     checkpoints/step_000123456/replay.safetensors    the replay buffer (latest checkpoint of an unfinished run only)
     checkpoints/latest.json                          {"step": 123456, "dir": "step_000123456"}, written last
+    checkpoints/best_000120000/                      the networks at the run's best greedy evaluation so far
+    checkpoints/best.json                            that evaluation and {"dir": "best_000120000"}, written last
 
 `latest.json` is replaced atomically after both files are complete, so an interruption mid-write leaves the previous
 checkpoint as the one a resume loads; a diverged update never reaches a checkpoint. The replay snapshot makes a resumed
 run continue exactly as the uninterrupted one would; it is large (episodes x steps x agents x obs), so only the latest
 checkpoint keeps it and a finished run drops it (`drop_replay`).
+
+The best checkpoint holds the modules as they were evaluated (no optimiser state: it is for playing and exporting,
+not for resuming); `best.json` is replaced atomically after it is complete and the older best directory is removed
+only then, so an interruption leaves a complete best checkpoint that `best.json` names.
 
 Tensors are written from CPU copies and read onto the CPU, whatever device trained the run (`TrainConfig.device`):
 `load_state_dict` then copies them to wherever the modules live, so a run trained on a GPU resumes, evaluates and
@@ -32,8 +38,10 @@ from stsr_ros.contract import TeamSpec
 from stsr_train.errors import CheckpointError
 
 __all__ = [
+    "BestEvaluation",
     "CheckpointWriter",
     "PreparedCheckpoint",
+    "best_checkpoint",
     "drop_replay",
     "latest_checkpoint",
     "load_checkpoint",
@@ -43,6 +51,7 @@ __all__ = [
     "save_spec",
     "spec_from_dict",
     "spec_to_dict",
+    "write_best",
     "write_checkpoint",
 ]
 
@@ -58,6 +67,7 @@ def _added_later(key: str) -> bool:
 WEIGHTS = "weights.safetensors"
 STATE = "state.json"
 LATEST = "latest.json"
+BEST = "best.json"
 REPLAY = "replay.safetensors"
 
 
@@ -168,6 +178,64 @@ class CheckpointWriter:
         error, self._error = self._error, None
         if error is not None and self._pending is not None:
             raise CheckpointError(f"writing checkpoint {self._pending.directory} failed: {error}") from error
+
+
+@dataclass(frozen=True)
+class BestEvaluation:
+    """The greedy evaluation a best checkpoint was taken at (the trainer's eval.csv row of that step)."""
+
+    env_step: int
+    win_rate: float
+    mean_return: float
+    episodes: int
+
+    def key(self) -> tuple[float, float]:
+        """Better means a higher win rate, then a higher return (an env without a win flag: the return alone)."""
+        return (self.win_rate, self.mean_return)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "env_step": self.env_step,
+            "win_rate": self.win_rate,
+            "mean_return": self.mean_return,
+            "episodes": self.episodes,
+        }
+
+
+def write_best(checkpoint_root: Path, modules: dict[str, nn.Module], evaluation: BestEvaluation) -> Path:
+    """Write the modules as the run's best checkpoint, point best.json at it (last), then drop the older one."""
+    directory = checkpoint_root / f"best_{evaluation.env_step:09d}"
+    prepared = prepare_checkpoint(
+        checkpoint_root, evaluation.env_step, modules, {}, {"best_eval": evaluation.as_dict()}
+    )
+    directory.mkdir(parents=True, exist_ok=True)
+    save_file(prepared.tensors, str(directory / WEIGHTS))
+    (directory / STATE).write_text(prepared.state_json)
+    _write_atomic(checkpoint_root / BEST, json.dumps({**evaluation.as_dict(), "dir": directory.name}) + "\n")
+    for older in checkpoint_root.glob("best_*"):
+        if older != directory and older.is_dir():
+            for path in older.iterdir():
+                path.unlink()
+            older.rmdir()
+    return directory
+
+
+def best_checkpoint(checkpoint_root: Path) -> tuple[Path, BestEvaluation] | None:
+    """The best checkpoint best.json names and its evaluation, or None when the run wrote none."""
+    pointer = checkpoint_root / BEST
+    if not pointer.exists():
+        return None
+    record = json.loads(pointer.read_text())
+    directory: Path = checkpoint_root / str(record["dir"])
+    if not (directory / WEIGHTS).exists() or not (directory / STATE).exists():
+        raise CheckpointError(
+            f"{pointer} names {directory.name!r} but {directory} lacks {WEIGHTS} or {STATE}; the run directory is "
+            "damaged: delete best.json (the periodic checkpoints are unaffected)"
+        )
+    evaluation = BestEvaluation(
+        int(record["env_step"]), float(record["win_rate"]), float(record["mean_return"]), int(record["episodes"])
+    )
+    return directory, evaluation
 
 
 def load_replay(directory: Path) -> dict[str, torch.Tensor] | None:

@@ -29,17 +29,19 @@ def evaluate_run(
     episodes: int = 32,
     seed: int = 1_000_000,
     step: int | None = None,
+    best: bool = False,
     num_worlds: int = 32,
     trust_run: bool = False,
     device: Device = "cpu",
 ) -> dict[str, Any]:
     """Win rate and mean return of greedy play over `episodes` seeds starting at `seed`.
 
+    `best`: play the checkpoint of the run's best greedy evaluation during training (`checkpoints/best.json`).
     `trust_run`: follow an import-path scenario that only the run's config.json names (`scenario_to_play`).
     `device`: where the networks play (cpu, cuda, auto as `TrainConfig.device`), whatever device trained the run.
     """
     on = resolve_device(device)
-    run = load_run(run_dir, step, device=on)
+    run = load_run(run_dir, step, best=best, device=on)
     target = scenario_to_play(run, scenario, trust_run=trust_run)
     env = make_env(target, min(num_worlds, episodes), run.config.env_kwargs)
     learner = run.learner
@@ -57,6 +59,7 @@ def evaluate_run(
         "scenario": target,
         "transfer": transfer,
         "step": run.step,
+        "checkpoint": "best" if best else "step",
         "method": run.config.method,
         "team": {t.name: t.n_agents for t in env.spec.types},
         "device": str(on),

@@ -12,7 +12,14 @@ from stsr_ros.contract import TeamSpec
 from stsr_train.config import TrainConfig, load_config
 from stsr_train.errors import CheckpointError, RetrainError, UntrustedCodeError
 from stsr_train.method.learner import Learner
-from stsr_train.running.checkpoint import LATEST, WEIGHTS, find_checkpoint, load_checkpoint, load_spec
+from stsr_train.running.checkpoint import (
+    LATEST,
+    WEIGHTS,
+    best_checkpoint,
+    find_checkpoint,
+    load_checkpoint,
+    load_spec,
+)
 
 __all__ = ["VERSIONS", "LoadedRun", "latest_model_version", "load_run", "scenario_to_play"]
 
@@ -33,24 +40,32 @@ class LoadedRun:
 
 
 def load_run(
-    run_dir: Path | str, step: int | None = None, *, model_versions: bool = False, device: torch.device | None = None
+    run_dir: Path | str,
+    step: int | None = None,
+    *,
+    best: bool = False,
+    model_versions: bool = False,
+    device: torch.device | None = None,
 ) -> LoadedRun:
     """Config, spec and every network of the run at checkpoint `step` (None: the latest), on `device` (default: the
     CPU, whatever device trained the run).
 
-    With ``model_versions`` and no ``step``, the latest model version (``model_versions/latest.json``) is loaded
-    instead of the latest checkpoint when the run has one: what ``retrain-model`` improved is what gets deployed.
+    ``best``: the networks of the run's best greedy evaluation (``checkpoints/best.json``) instead.
+    With ``model_versions`` and neither ``step`` nor ``best``, the latest model version (``model_versions/latest.json``)
+    is loaded instead of the latest checkpoint when the run has one: what ``retrain-model`` improved gets deployed.
     """
     run_dir = Path(run_dir)
     for needed in ("config.json", "spec.json"):
         if not (run_dir / needed).exists():
             raise CheckpointError(f"{run_dir} has no {needed}; give the directory a `train` run wrote (--run-dir)")
+    if best and step is not None:
+        raise CheckpointError(f"step={step!r} and best=True name two checkpoints; give one of them")
     config = load_config(run_dir / "config.json")
     spec = load_spec(run_dir / "spec.json")
     version = None
-    if model_versions and step is None:
+    if model_versions and step is None and not best:
         version = latest_model_version(run_dir)
-    directory = version or find_checkpoint(run_dir / "checkpoints", step)
+    directory = version or (_best_directory(run_dir) if best else find_checkpoint(run_dir / "checkpoints", step))
     learner = Learner(spec, config, device)
     if learner.forward_model is not None and not config.update_representation:
         learner.freeze_representation()
@@ -59,6 +74,16 @@ def load_run(
     for module in learner.modules().values():
         module.eval()
     return LoadedRun(run_dir, config, spec, learner, saved_step, directory, version.name if version else "")
+
+
+def _best_directory(run_dir: Path) -> Path:
+    found = best_checkpoint(run_dir / "checkpoints")
+    if found is None:
+        raise CheckpointError(
+            f"{run_dir} has no best checkpoint (no checkpoints/best.json): it was trained before the trainer kept "
+            "one, or has not been evaluated yet; give --step N (the steps are in its eval.csv) or the latest"
+        )
+    return found[0]
 
 
 def latest_model_version(run: Path) -> Path | None:

@@ -10,6 +10,7 @@ evaluation, metrics rows and checkpoints at their intervals. See docs/ARCHITECTU
 from __future__ import annotations
 
 import json
+import math
 import platform
 import time
 from collections.abc import Callable
@@ -28,13 +29,16 @@ from stsr_train.method.learner import Learner
 from stsr_train.method.replay_buffer import EpisodeBuffer
 from stsr_train.method.schedules import epsilon_at
 from stsr_train.running.checkpoint import (
+    BestEvaluation,
     CheckpointWriter,
+    best_checkpoint,
     drop_replay,
     latest_checkpoint,
     load_checkpoint,
     load_replay,
     prepare_checkpoint,
     save_spec,
+    write_best,
 )
 from stsr_train.running.rollout import run_episodes
 from stsr_train.running.run_logs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, plot_learning_curves
@@ -74,6 +78,8 @@ class TrainResult:
     resumed_from: int | None
     already_finished: bool = False
     """The run had reached budget_steps before this call: nothing was trained and no file was written."""
+    best_eval: BestEvaluation | None = None
+    """The run's best greedy evaluation (checkpoints/best.json), None when it kept none."""
 
 
 @dataclass
@@ -90,6 +96,11 @@ class _Progress:
     last_test_win_rate: float = float("nan")
     pretrain_loss_first: float = float("nan")
     pretrain_loss_last: float = float("nan")
+    best_step: int = -1
+    """Env step of the best greedy evaluation so far (checkpoints/best.json); -1: none yet."""
+    best_win_rate: float = float("nan")
+    best_return: float = float("nan")
+    best_episodes: int = 0
     window: dict[str, list[float]] = field(default_factory=dict)
 
 
@@ -194,7 +205,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
 
         while progress.env_step < config.budget_steps:
             if progress.env_step >= progress.next_eval:
-                _evaluate_and_log(
+                result = _evaluate_and_log(
                     config,
                     eval_env,
                     learner,
@@ -205,6 +216,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
                     started=started,
                     bar=bar,
                 )
+                _keep_best(checkpoints, learner, progress, result)
             epsilon = epsilon_at(progress.env_step, **_eps(config))
             rollout(epsilon)
             for _ in range(config.learner.updates_per_rollout):
@@ -221,6 +233,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
         final = _evaluate_and_log(
             config, eval_env, learner, eval_seeds, progress, log=eval_log, writer=writer, started=started, bar=bar
         )
+        _keep_best(checkpoints, learner, progress, final)
         _log_train(
             progress,
             learner,
@@ -253,6 +266,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
         "updates": learner.updates,
         "wall_s": round(time.perf_counter() - started, 2),
         "final_eval": final.as_dict(),
+        "best_eval": _best_so_far(progress).as_dict() if progress.best_step >= 0 else None,
         "pretrain_loss_first": progress.pretrain_loss_first,
         "pretrain_loss_last": progress.pretrain_loss_last,
         "resumed_from": resumed_from,
@@ -260,7 +274,8 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
         "device": str(device),
     }
     (run_dir / "final_eval.json").write_text(json.dumps(summary, indent=1) + "\n")
-    return TrainResult(run_dir, progress.env_step, final, resumed_from)
+    best = _best_so_far(progress) if progress.best_step >= 0 else None
+    return TrainResult(run_dir, progress.env_step, final, resumed_from, best_eval=best)
 
 
 # ----- helpers of the loop -----
@@ -307,6 +322,26 @@ def _evaluate_and_log(
     writer.add_scalar("test/return", result.mean_return, progress.env_step)
     bar.set_postfix(test_win=f"{result.win_rate:.2f}", test_ret=f"{result.mean_return:.2f}", refresh=False)
     return result
+
+
+def _best_so_far(progress: _Progress) -> BestEvaluation:
+    return BestEvaluation(progress.best_step, progress.best_win_rate, progress.best_return, progress.best_episodes)
+
+
+def _keep_best(checkpoints: Path, learner: Learner, progress: _Progress, result: EvalResult) -> None:
+    """Write the networks as the best checkpoint when this evaluation beats every earlier one of the run.
+
+    A long run can end below its best (a value-decomposition learner can collapse late and recover, or not:
+    docs/RESULTS_2M.md); `export --best` then deploys the policy of the best evaluation instead of the last one.
+    """
+    evaluation = BestEvaluation(progress.env_step, result.win_rate, result.mean_return, result.episodes)
+    if not all(math.isfinite(value) for value in evaluation.key()):
+        return  # an env whose return is NaN: no evaluation is comparable, none is kept as the best
+    if progress.best_step >= 0 and evaluation.key() <= _best_so_far(progress).key():
+        return
+    write_best(checkpoints, learner.modules(), evaluation)
+    progress.best_step, progress.best_episodes = evaluation.env_step, evaluation.episodes
+    progress.best_win_rate, progress.best_return = evaluation.win_rate, evaluation.mean_return
 
 
 def _log_train(
@@ -426,7 +461,15 @@ def _finished_run(config: TrainConfig, run_dir: Path, resume_dir: Path) -> Train
     if env_steps != step or env_steps < config.budget_steps:
         return None
     resumed = summary.get("resumed_from")
-    return TrainResult(run_dir, env_steps, result, resumed if isinstance(resumed, int) else None, already_finished=True)
+    found = best_checkpoint(run_dir / "checkpoints")
+    return TrainResult(
+        run_dir,
+        env_steps,
+        result,
+        resumed if isinstance(resumed, int) else None,
+        already_finished=True,
+        best_eval=found[1] if found is not None else None,
+    )
 
 
 def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:

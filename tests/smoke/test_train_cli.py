@@ -130,6 +130,14 @@ def test_eval_transfer_plot_and_represent(tmp_path: Path) -> None:
     assert result["transfer"] is True
     assert result["team"] == {"stalker": 4, "zealot": 5}
     assert 0.0 <= result["win_rate"] <= 1.0
+    exported = _cli("export", str(run_dir), "--best", "--out", str(tmp_path / "export"))
+    assert exported.returncode == 0, exported.stderr[-3000:]
+    best = json.loads((run_dir / "checkpoints" / "best.json").read_text())
+    assert json.loads(exported.stdout)["best_eval"]["env_step"] == best["env_step"]
+    refused = _cli("eval", str(run_dir), "--best", "--step", str(best["env_step"]), "--episodes", "2")
+    assert refused.returncode != 0
+    assert "name two checkpoints; give one of them" in refused.stderr
+    assert "Traceback" not in refused.stderr
     plotted = _cli("plot", str(run_dir), "--out", str(tmp_path / "curves.png"))
     assert plotted.returncode == 0, plotted.stderr[-3000:]
     assert (tmp_path / "curves.png").is_file()

@@ -86,6 +86,8 @@ def test_resume_continues_from_the_last_checkpoint(tmp_path: Path) -> None:
     assert second.env_steps >= 1600
     steps = [float(r["env_step"]) for r in read_csv(tmp_path / "run" / "eval.csv")]
     assert steps == sorted(steps)  # no duplicated rows after the resume point
+    best = json.loads((tmp_path / "run" / "checkpoints" / "best.json").read_text())
+    assert best["env_step"] == int(_best_row(tmp_path / "run")["env_step"])  # the best before the resume counts too
     with pytest.raises(CheckpointError, match=r"trained with method='stsr', now method='qmix'"):
         train(_config(tmp_path / "run", method="qmix", budget=2400), env_factory=_toy)
 
@@ -253,3 +255,82 @@ def test_the_reward_scale_is_fixed_after_its_warm_up(tmp_path: Path) -> None:
     never_fixed.normalization.reward_scale_steps = 0
     train(never_fixed, env_factory=_toy)
     assert _final_state(tmp_path / "never")["reward_scale"]["count"] > fixed["count"]
+
+
+def _best_row(run: Path) -> dict[str, str]:
+    """The eval.csv row with the highest win rate, then return; the earliest of equals (a later tie is not better)."""
+    rows = read_csv(run / "eval.csv")
+    best = rows[0]
+    for row in rows[1:]:
+        if (float(row["test_win_rate"]), float(row["test_return"])) > (
+            float(best["test_win_rate"]),
+            float(best["test_return"]),
+        ):
+            best = row
+    return best
+
+
+def test_the_best_evaluation_is_kept_and_plays_and_exports_as_it_was_evaluated(tmp_path: Path) -> None:
+    from stsr_train.robots.export import export_run
+    from stsr_train.running.evaluation import evaluate_run
+
+    # the external-env path: the scenario is an import path that make_env builds, as a user's own env would be
+    config = _config(tmp_path / "run", budget=2000)
+    config.scenario = "tests.helpers.toy_env:make_toy_env"
+    config.env_kwargs = {"builds": "team_env", "episode_limit": 8}
+    result = train(config)
+    run = tmp_path / "run"
+    row = _best_row(run)
+    # this seed's curve reaches its best before the end (later evaluations only tie it): the selection is tested,
+    # not just the last evaluation; if the toy's curve ever changes, pick a budget where that holds again
+    assert int(row["env_step"]) < result.env_steps, read_csv(run / "eval.csv")
+    pointer = json.loads((run / "checkpoints" / "best.json").read_text())
+    assert pointer["env_step"] == int(row["env_step"])
+    logged = (float(row["test_win_rate"]), float(row["test_return"]))  # eval.csv keeps 6 significant digits
+    assert (pointer["win_rate"], pointer["mean_return"]) == pytest.approx(logged, rel=1e-5)
+    assert [p.name for p in (run / "checkpoints").glob("best_*")] == [pointer["dir"]]  # older best ones removed
+    final = json.loads((run / "final_eval.json").read_text())
+    assert final["best_eval"]["env_step"] == pointer["env_step"]
+    best_agent = load_file(str(run / "checkpoints" / pointer["dir"] / "weights.safetensors"))
+    assert not all(torch.equal(best_agent[k], v) for k, v in _final_weights(run).items() if k.startswith("agent."))
+
+    # the kept networks are the evaluated ones: the same seeds give the eval.csv row back exactly
+    played = evaluate_run(run, episodes=8, seed=config.eval_seed, best=True, trust_run=True)
+    assert (played["win_rate"], played["mean_return"]) == (pointer["win_rate"], pointer["mean_return"])
+    assert played["step"] == pointer["env_step"]
+    assert played["checkpoint"] == "best"
+
+    out = export_run(run, tmp_path / "export", best=True)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["source_step"] == pointer["env_step"]
+    assert manifest["extras"]["best_eval"]["env_step"] == pointer["env_step"]
+
+
+def test_a_new_best_checkpoint_drops_the_older_one_and_a_damaged_one_is_refused(tmp_path: Path) -> None:
+    from stsr_train.running.checkpoint import BestEvaluation, best_checkpoint, write_best
+
+    root = tmp_path / "checkpoints"
+    module = torch.nn.Linear(2, 1)
+    write_best(root, {"agent": module}, BestEvaluation(100, 0.5, 3.0, 8))
+    write_best(root, {"agent": module}, BestEvaluation(200, 0.5, 4.0, 8))
+    found = best_checkpoint(root)
+    assert found is not None
+    assert found[1].env_step == 200
+    assert found[0].name == "best_000000200"
+    assert sorted(p.name for p in root.glob("best_*")) == ["best_000000200"]
+    assert BestEvaluation(300, 0.75, 0.0, 8).key() > found[1].key()  # a higher win rate beats any return
+    (found[0] / "weights.safetensors").unlink()
+    with pytest.raises(CheckpointError, match=r"best.json names 'best_000000200'.*delete best.json"):
+        best_checkpoint(root)
+
+
+def test_best_is_refused_with_what_to_do_where_there_is_none_or_a_step_is_also_given(tmp_path: Path) -> None:
+    from stsr_train.running.run_dir import load_run
+
+    train(_config(tmp_path / "run", budget=800), env_factory=_toy)
+    run = tmp_path / "run"
+    with pytest.raises(CheckpointError, match=r"step=.* and best=True name two checkpoints"):
+        load_run(run, 800, best=True)
+    (run / "checkpoints" / "best.json").unlink()  # as a run trained before the trainer kept a best checkpoint
+    with pytest.raises(CheckpointError, match=r"no best checkpoint \(no checkpoints/best.json\).*--step N"):
+        load_run(run, best=True)
