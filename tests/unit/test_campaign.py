@@ -327,14 +327,31 @@ def test_a_section_at_a_shorter_budget_reads_the_longer_run_at_that_budget(tmp_p
     assert results.summary("3s5z", qmix, budget_steps=grid.sections[2].budget_steps).median == 0.25
 
 
-def test_the_committed_paper_2m_declaration_matches_the_trainer_defaults(tmp_path: Path) -> None:
+@pytest.mark.parametrize("campaign", ["paper_2m", "stability_lr"])
+def test_the_committed_declarations_match_the_trainer_defaults(tmp_path: Path, campaign: str) -> None:
     """A trainer default changed without an entry in the campaign's change log fails here, not hours into a run."""
     from stsr_train.experiments.grid import load_grid
 
     root = Path(__file__).resolve().parents[2]
-    grid = load_grid(root / "experiments" / "campaigns" / "paper_2m" / "campaign.json")
+    grid = load_grid(root / "experiments" / "campaigns" / campaign / "campaign.json")
     jobs = expand_jobs(grid, tmp_path / "out")
     check_hyperparameters(grid, jobs, lambda argv: config_from_args(list(argv)))
+
+
+def test_the_stability_campaign_changes_the_learning_rate_alone() -> None:
+    """stability_lr is paper_2m with one change: its verdict reads paper_2m's MMM2 runs as the reference arm."""
+    from stsr_train.experiments.grid import load_grid
+
+    root = Path(__file__).resolve().parents[2] / "experiments" / "campaigns"
+    reference, arm = (load_grid(root / name / "campaign.json") for name in ("paper_2m", "stability_lr"))
+    assert reference.campaign is not None
+    assert arm.campaign is not None
+    declared, changed = reference.campaign.hyperparameters, arm.campaign.hyperparameters
+    assert set(declared) == set(changed)
+    assert {k for k in declared if declared[k] != changed[k]} == {"learner.lr"}
+    assert (declared["learner.lr"], changed["learner.lr"]) == (1e-3, 5e-4)
+    assert arm.seeds == reference.seeds
+    assert arm.scenarios["MMM2"].budget_steps == reference.scenarios["MMM2"].budget_steps
 
 
 def test_a_campaign_page_reads_the_artefacts_and_shows_its_progress(tmp_path: Path) -> None:
