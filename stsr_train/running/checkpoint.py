@@ -13,8 +13,9 @@ run continue exactly as the uninterrupted one would; it is large (episodes x ste
 checkpoint keeps it and a finished run drops it (`drop_replay`).
 
 The best checkpoint holds the modules as they were evaluated (no optimiser state: it is for playing and exporting,
-not for resuming); `best.json` is replaced atomically after it is complete and the older best directory is removed
-only then, so an interruption leaves a complete best checkpoint that `best.json` names.
+not for resuming); `best.json` is replaced atomically after it is complete. The best that the latest complete
+checkpoint records is kept until a later checkpoint records a newer one, so a resume (which trains again from that
+checkpoint) can go back to it (`sync_best`) and best.json always names a best of the run's logged evaluations.
 
 Tensors are written from CPU copies and read onto the CPU, whatever device trained the run (`TrainConfig.device`):
 `load_state_dict` then copies them to wherever the modules live, so a run trained on a GPU resumes, evaluates and
@@ -51,6 +52,7 @@ __all__ = [
     "save_spec",
     "spec_from_dict",
     "spec_to_dict",
+    "sync_best",
     "write_best",
     "write_checkpoint",
 ]
@@ -202,9 +204,17 @@ class BestEvaluation:
         }
 
 
-def write_best(checkpoint_root: Path, modules: dict[str, nn.Module], evaluation: BestEvaluation) -> Path:
-    """Write the modules as the run's best checkpoint, point best.json at it (last), then drop the older one."""
-    directory = checkpoint_root / f"best_{evaluation.env_step:09d}"
+def _best_dir(checkpoint_root: Path, env_step: int) -> Path:
+    return checkpoint_root / f"best_{env_step:09d}"
+
+
+def write_best(
+    checkpoint_root: Path, modules: dict[str, nn.Module], evaluation: BestEvaluation, *, keep: int | None = None
+) -> Path:
+    """Write the modules as the run's best checkpoint and point best.json at it (last); then remove the other best
+    directories except the one of env step ``keep`` (the best that the latest complete checkpoint records, which a
+    resume from that checkpoint goes back to: `sync_best`)."""
+    directory = _best_dir(checkpoint_root, evaluation.env_step)
     prepared = prepare_checkpoint(
         checkpoint_root, evaluation.env_step, modules, {}, {"best_eval": evaluation.as_dict()}
     )
@@ -212,12 +222,34 @@ def write_best(checkpoint_root: Path, modules: dict[str, nn.Module], evaluation:
     save_file(prepared.tensors, str(directory / WEIGHTS))
     (directory / STATE).write_text(prepared.state_json)
     _write_atomic(checkpoint_root / BEST, json.dumps({**evaluation.as_dict(), "dir": directory.name}) + "\n")
+    _prune_best(
+        checkpoint_root, {directory.name} | ({_best_dir(checkpoint_root, keep).name} if keep is not None else set())
+    )
+    return directory
+
+
+def sync_best(checkpoint_root: Path, evaluation: BestEvaluation | None) -> bool:
+    """Make best.json name ``evaluation`` (the best a checkpoint recorded; None: no best yet) and remove every other
+    best directory: on a resume, a best written after that checkpoint belongs to the part of the run that is trained
+    again. False when the recorded best's directory is missing (then no best is kept)."""
+    pointer = checkpoint_root / BEST
+    if evaluation is not None:
+        directory = _best_dir(checkpoint_root, evaluation.env_step)
+        if (directory / WEIGHTS).exists() and (directory / STATE).exists():
+            _write_atomic(pointer, json.dumps({**evaluation.as_dict(), "dir": directory.name}) + "\n")
+            _prune_best(checkpoint_root, {directory.name})
+            return True
+    pointer.unlink(missing_ok=True)
+    _prune_best(checkpoint_root, set())
+    return evaluation is None
+
+
+def _prune_best(checkpoint_root: Path, keep: set[str]) -> None:
     for older in checkpoint_root.glob("best_*"):
-        if older != directory and older.is_dir():
+        if older.name not in keep and older.is_dir():
             for path in older.iterdir():
                 path.unlink()
             older.rmdir()
-    return directory
 
 
 def best_checkpoint(checkpoint_root: Path) -> tuple[Path, BestEvaluation] | None:

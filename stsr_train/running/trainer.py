@@ -10,6 +10,7 @@ evaluation, metrics rows and checkpoints at their intervals. See docs/ARCHITECTU
 from __future__ import annotations
 
 import json
+import logging
 import math
 import platform
 import time
@@ -38,12 +39,15 @@ from stsr_train.running.checkpoint import (
     load_replay,
     prepare_checkpoint,
     save_spec,
+    sync_best,
     write_best,
 )
 from stsr_train.running.rollout import run_episodes
 from stsr_train.running.run_logs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, plot_learning_curves
 
 __all__ = ["EvalResult", "TrainResult", "evaluate_learner", "train"]
+
+log = logging.getLogger(__name__)
 
 # fields that may differ between an interrupted run and its resume
 _RESUMABLE_CHANGES = {"budget_steps", "checkpoint_replay", "device", "progress", "run_dir", "torch_threads"}
@@ -166,6 +170,14 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
             except ValueError as error:
                 raise CheckpointError(f"{resume_dir}: {error}") from error
         resumed_from = progress.env_step
+    if not sync_best(checkpoints, _best_so_far(progress) if progress.best_step >= 0 else None):
+        log.warning(
+            "%s: the best checkpoint of step %d is missing; the run keeps a new one from its next evaluation",
+            checkpoints,
+            progress.best_step,
+        )
+        progress.best_step = -1
+    checkpointed_best = progress.best_step  # the best the latest complete checkpoint records: kept on disk
     train_log = CsvLog(run_dir / "metrics.csv", TRAIN_COLUMNS, resumed_from)
     eval_log = CsvLog(run_dir / "eval.csv", EVAL_COLUMNS, resumed_from)
     writer = _tensorboard(run_dir, resumed_from)
@@ -216,7 +228,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
                     started=started,
                     bar=bar,
                 )
-                _keep_best(checkpoints, learner, progress, result)
+                _keep_best(checkpoints, learner, progress, result, saver, keep=checkpointed_best)
             epsilon = epsilon_at(progress.env_step, **_eps(config))
             rollout(epsilon)
             for _ in range(config.learner.updates_per_rollout):
@@ -230,10 +242,11 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
             if progress.env_step >= progress.next_checkpoint:
                 snapshot = buffer if config.checkpoint_replay else None
                 _checkpoint(saver, run_dir, learner, progress, rng, started=started, buffer=snapshot)
+                checkpointed_best = progress.best_step  # complete once saver.wait() returns (_keep_best waits)
         final = _evaluate_and_log(
             config, eval_env, learner, eval_seeds, progress, log=eval_log, writer=writer, started=started, bar=bar
         )
-        _keep_best(checkpoints, learner, progress, final)
+        _keep_best(checkpoints, learner, progress, final, saver, keep=checkpointed_best)
         _log_train(
             progress,
             learner,
@@ -244,6 +257,8 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
         )
         _checkpoint(saver, run_dir, learner, progress, rng, started=started, buffer=None)
         saver.wait()
+        if progress.best_step >= 0:
+            sync_best(checkpoints, _best_so_far(progress))  # the final checkpoint records it: the only one left
         drop_replay(checkpoints)  # finished: the snapshots only served an exact resume of an interrupted run
     except TrainingDivergedError as error:
         saver.wait()
@@ -328,18 +343,28 @@ def _best_so_far(progress: _Progress) -> BestEvaluation:
     return BestEvaluation(progress.best_step, progress.best_win_rate, progress.best_return, progress.best_episodes)
 
 
-def _keep_best(checkpoints: Path, learner: Learner, progress: _Progress, result: EvalResult) -> None:
+def _keep_best(
+    checkpoints: Path,
+    learner: Learner,
+    progress: _Progress,
+    result: EvalResult,
+    saver: CheckpointWriter,
+    *,
+    keep: int,
+) -> None:
     """Write the networks as the best checkpoint when this evaluation beats every earlier one of the run.
 
     A long run can end below its best (a value-decomposition learner can collapse late and recover, or not:
     docs/RESULTS_2M.md); `export --best` then deploys the policy of the best evaluation instead of the last one.
+    ``keep``: the best of the last checkpoint submitted, kept on disk once that checkpoint is complete.
     """
     evaluation = BestEvaluation(progress.env_step, result.win_rate, result.mean_return, result.episodes)
     if not all(math.isfinite(value) for value in evaluation.key()):
         return  # an env whose return is NaN: no evaluation is comparable, none is kept as the best
     if progress.best_step >= 0 and evaluation.key() <= _best_so_far(progress).key():
         return
-    write_best(checkpoints, learner.modules(), evaluation)
+    saver.wait()  # the last checkpoint submitted is complete: its best (``keep``) is the one a resume goes back to
+    write_best(checkpoints, learner.modules(), evaluation, keep=keep if keep >= 0 else None)
     progress.best_step, progress.best_episodes = evaluation.env_step, evaluation.episodes
     progress.best_win_rate, progress.best_return = evaluation.win_rate, evaluation.mean_return
 

@@ -135,6 +135,40 @@ def test_an_interrupted_run_resumes_exactly_as_it_would_have_continued(tmp_path:
     assert _final_state(tmp_path / "whole")["reward_scale"]["count"] > 0
     for key in ("agent.obs_normalizers.scout.mean64", "target_agent.obs_normalizers.scout.m2", "state_normalizer.m2"):
         assert float(whole[key].abs().sum()) > 0, key  # statistics were gathered (and compared above)
+    # and so did the best checkpoint: the same evaluation, the same weights, one directory
+    best_whole, best_cut = (
+        json.loads((tmp_path / r / "checkpoints" / "best.json").read_text()) for r in ("whole", "cut")
+    )
+    assert best_whole == best_cut
+    assert [p.name for p in (tmp_path / "cut" / "checkpoints").glob("best_*")] == [best_cut["dir"]]
+
+
+def test_a_resume_goes_back_to_the_best_its_checkpoint_recorded(tmp_path: Path) -> None:
+    """A best written after the checkpoint a run resumes from belongs to the part that is trained again: a resume
+    without the replay snapshot trains it differently, so best.json must not name a policy of the lost part (end to
+    end; the repair itself is tested on its own below)."""
+    from stsr_train.running.checkpoint import BestEvaluation, best_checkpoint, write_best
+
+    _InterruptedToy.steps, _InterruptedToy.limit = 0, -1
+    config = _config(tmp_path / "run", budget=1600)
+    train(_config(tmp_path / "probe", budget=1600), env_factory=lambda n: _InterruptedToy(n, episode_limit=8))
+    _InterruptedToy.steps, _InterruptedToy.limit = 0, int(0.7 * _InterruptedToy.steps)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, env_factory=lambda n: _InterruptedToy(n, episode_limit=8))
+    checkpoints = tmp_path / "run" / "checkpoints"
+    recorded = best_checkpoint(checkpoints)
+    assert recorded is not None
+    # what a best written after the latest checkpoint looks like (a perfect score at a later step)
+    write_best(
+        checkpoints, {"agent": torch.nn.Linear(2, 1)}, BestEvaluation(1500, 1.0, 99.0, 8), keep=recorded[1].env_step
+    )
+    for snapshot in checkpoints.glob("step_*/replay.safetensors"):
+        snapshot.unlink()  # the resume refills its buffer: not the same continuation
+    train(config, env_factory=_toy)
+    best = json.loads((checkpoints / "best.json").read_text())
+    assert best["env_step"] == int(_best_row(tmp_path / "run")["env_step"])  # a logged evaluation of this run
+    assert best["mean_return"] != 99.0
+    assert [p.name for p in checkpoints.glob("best_*")] == [best["dir"]]
 
 
 def _final_state(run: Path) -> dict[str, Any]:
@@ -322,6 +356,25 @@ def test_a_new_best_checkpoint_drops_the_older_one_and_a_damaged_one_is_refused(
     (found[0] / "weights.safetensors").unlink()
     with pytest.raises(CheckpointError, match=r"best.json names 'best_000000200'.*delete best.json"):
         best_checkpoint(root)
+
+
+def test_syncing_the_best_to_a_checkpoints_record_removes_the_later_ones(tmp_path: Path) -> None:
+    from stsr_train.running.checkpoint import BestEvaluation, best_checkpoint, sync_best, write_best
+
+    root, module = tmp_path / "checkpoints", {"agent": torch.nn.Linear(2, 1)}
+    recorded, later = BestEvaluation(100, 0.5, 3.0, 8), BestEvaluation(200, 1.0, 5.0, 8)
+    write_best(root, module, recorded)
+    write_best(root, module, later, keep=recorded.env_step)  # the checkpoint on disk still records step 100
+    assert sorted(p.name for p in root.glob("best_*")) == ["best_000000100", "best_000000200"]
+    assert sync_best(root, recorded)
+    found = best_checkpoint(root)
+    assert found is not None
+    assert found[1] == recorded
+    assert [p.name for p in root.glob("best_*")] == ["best_000000100"]
+    assert not sync_best(root, later)  # its directory is gone: nothing is kept, and the caller is told
+    assert best_checkpoint(root) is None
+    assert not list(root.glob("best_*"))
+    assert sync_best(root, None)
 
 
 def test_best_is_refused_with_what_to_do_where_there_is_none_or_a_step_is_also_given(tmp_path: Path) -> None:
