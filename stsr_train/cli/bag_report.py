@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from stsr_train.cli._dataclass_args import Subcommand, positional
+from stsr_train.errors import StsrTrainError
 
 __all__ = ["COMMAND", "BagReportArgs"]
 
@@ -22,6 +23,8 @@ class BagReportArgs:
     """Scenario the bags must be from."""
     compare: Path | None = None
     """Run to evaluate offline on as many episodes, printed beside the bags' results."""
+    best: bool = False
+    """With --compare: evaluate the run's best-evaluation checkpoint (a team deployed with `export --best`)."""
     json: Path | None = None
     """Also write the report as JSON here."""
     trust_run: bool = False
@@ -35,6 +38,8 @@ def bag_report(args: BagReportArgs) -> int:
     from stsr_train.robots.bag_report import bag_scenario, offline_evaluation, report_bags
     from stsr_train.running.checkpoint import load_spec
 
+    if args.best and args.compare is None:
+        raise StsrTrainError("--best chooses the checkpoint --compare RUN evaluates; give --compare RUN with it")
     run = args.run or args.compare
     if run is not None:
         spec = load_spec(Path(run) / "spec.json")
@@ -65,7 +70,9 @@ def bag_report(args: BagReportArgs) -> int:
         }
         print(f"type {name}: {sum(counts)} actions, {report.fallbacks[name]} fallbacks; shares {share}")
     if args.compare is not None:
-        offline = offline_evaluation(Path(args.compare), int(summary["episodes"]), trust_run=args.trust_run)
+        offline = offline_evaluation(
+            Path(args.compare), int(summary["episodes"]), trust_run=args.trust_run, best=args.best
+        )
         output["offline"] = offline
         print(
             f"offline evaluation of {offline['checkpoint']}: win rate {offline['win_rate']:.3f}, mean return "

@@ -2,7 +2,8 @@
 
     python -m stsr_train retrain-model --run RUN_DIR --bags BAG [BAG ...] [--scenario NAME] [--epochs 20]
 
-1. The run's team (spec.json), config and base weights (the latest model version, else the latest checkpoint) load.
+1. The run's team (spec.json), config and base weights (the latest model version, else the latest checkpoint; with
+   ``base="best"`` the checkpoint of the run's best evaluation) load.
 2. The bags are streamed (never loaded whole) into per-agent transitions matched by agent, episode and step; each bag
    is checked first (definitions, topics, sizes, scenario), incomplete transitions are dropped and counted.
 3. Episodes are split by a hash of (bag, episode id): ``holdout`` of them are never trained on.
@@ -40,7 +41,16 @@ from stsr_train.config import TrainConfig, load_config
 from stsr_train.errors import RetrainError
 from stsr_train.method.forward_model import ForwardModel, Transitions
 from stsr_train.method.learner import Learner
-from stsr_train.running.checkpoint import LATEST, STATE, WEIGHTS, latest_checkpoint, load_checkpoint, load_spec
+from stsr_train.running.checkpoint import (
+    BEST,
+    LATEST,
+    STATE,
+    WEIGHTS,
+    best_checkpoint,
+    latest_checkpoint,
+    load_checkpoint,
+    load_spec,
+)
 from stsr_train.running.run_dir import VERSIONS, latest_model_version
 
 __all__ = ["RetrainConfig", "RetrainError", "RetrainResult", "retrain_model"]
@@ -66,6 +76,9 @@ class RetrainConfig:
     """Fraction of episodes held out to measure the prediction error (split by a hash of bag name and episode id)."""
     shuffle_buffer: int = 8192
     """Team steps mixed before batching (the bags stream in time order)."""
+    base: Literal["latest", "best"] = "latest"
+    """Weights to start from: latest = the latest model version, else the latest checkpoint; best = the checkpoint
+    of the run's best evaluation during training (checkpoints/best.json), for a team deployed with `export --best`."""
     representation: Literal["sync", "keep"] = "sync"
     """sync: copy the fine-tuned representation into the agents' RL branch (new policies); keep: leave the agents."""
     seed: int = 0
@@ -88,7 +101,7 @@ class RetrainResult:
         return out
 
 
-def _load_run(run: Path) -> tuple[TrainConfig, TeamSpec, Path]:
+def _load_run(run: Path, base_choice: str = "latest") -> tuple[TrainConfig, TeamSpec, Path]:
     for name in ("config.json", "spec.json"):
         if not (run / name).exists():
             raise RetrainError(f"run directory {str(run)!r} has no {name}; give a directory written by `train`")
@@ -99,6 +112,16 @@ def _load_run(run: Path) -> tuple[TrainConfig, TeamSpec, Path]:
             f"run {str(run)!r} trained method={config.method!r}, which has no forward model to retrain; "
             f"give an STSR run"
         )
+    if base_choice == "best":
+        found = best_checkpoint(run / "checkpoints")
+        if found is None:
+            raise RetrainError(
+                f"run {str(run)!r} has no best checkpoint (checkpoints/{BEST}): it was trained before the trainer "
+                "kept one; retrain from the latest (--base latest)"
+            )
+        return config, spec, found[0]
+    if base_choice != "latest":
+        raise RetrainError(f"base={base_choice!r} is not allowed; choose latest or best")
     base: Path | None = latest_model_version(run) or latest_checkpoint(run / "checkpoints")
     if base is None:
         raise RetrainError(f"run {str(run)!r} has no checkpoint yet (checkpoints/{LATEST}); train it first")
@@ -209,7 +232,7 @@ def retrain_model(config: RetrainConfig) -> RetrainResult:
         raise RetrainError("no bags given; pass --bags BAG [BAG ...]")
     if not 0.0 < config.holdout < 1.0:
         raise RetrainError(f"holdout={config.holdout!r} must lie strictly between 0 and 1")
-    train_config, spec, base = _load_run(run)
+    train_config, spec, base = _load_run(run, config.base)
     scenario = config.scenario or train_config.scenario
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)

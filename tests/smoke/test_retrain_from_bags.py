@@ -133,3 +133,28 @@ def test_bags_from_another_scenario_write_nothing(trained: Path, tmp_path: Path)
         sorted(p.name for p in (trained / "model_versions").glob("*")) if (trained / "model_versions").exists() else []
     )
     assert after == before
+
+
+def test_a_team_deployed_with_export_best_is_retrained_and_compared_from_that_checkpoint(
+    trained: Path, tmp_path: Path
+) -> None:
+    bag = tmp_path / "bag"
+    write_rollout_bag(bag, ROOT / "sim_node" / "scenarios" / f"{BASE}.json", episodes=4, seed=7)
+    result = cli("retrain-model", "--run", str(trained), "--bags", str(bag), "--epochs", "1", "--base", "best")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    best = json.loads((trained / "checkpoints" / "best.json").read_text())
+    assert report["base"] == f"checkpoints/{best['dir']}"
+    weights = load_file(str(Path(report["version_dir"]) / "weights.safetensors"))
+    base = load_file(str(trained / "checkpoints" / best["dir"] / "weights.safetensors"))
+    assert set(weights) == set(base)
+    mixer = [k for k in base if k.startswith("mixer.")]
+    assert mixer
+    assert all((weights[k] == base[k]).all() for k in mixer)  # untouched by retraining: the best checkpoint's own
+
+    compared = cli("bag-report", str(bag), "--compare", str(trained), "--best")
+    assert compared.returncode == 0, compared.stderr
+    assert f"offline evaluation of {trained / 'checkpoints' / best['dir']}" in compared.stdout
+    refused = cli("bag-report", str(bag), "--best")
+    assert refused.returncode != 0
+    assert "--best chooses the checkpoint --compare RUN evaluates" in refused.stderr
