@@ -64,7 +64,9 @@ def print_best(result: TrainResult) -> None:
     if best is not None and best.key() > (final.win_rate, final.mean_return):
         print(
             f"best greedy evaluation at {best.env_step} env steps: win rate {best.win_rate:.3f}, return "
-            f"{best.mean_return:.2f}, above the final one; `export --best` deploys it (checkpoints/best.json)"
+            f"{best.mean_return:.2f}, above the final one on the same evaluation seeds (the best of many noisy "
+            f"evaluations, so optimistic): `eval RUN --best --seed 2000000` scores it on unseen episodes; "
+            f"`export --best` deploys it (checkpoints/best.json)"
         )
 
 
