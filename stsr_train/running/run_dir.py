@@ -81,7 +81,7 @@ def _best_directory(run_dir: Path) -> Path:
     if found is None:
         raise CheckpointError(
             f"{run_dir} has no best checkpoint (no checkpoints/best.json): it was trained before the trainer kept "
-            "one, or has not been evaluated yet; give --step N (the steps are in its eval.csv) or the latest"
+            "one, or has not been evaluated yet; give --step N (one of its checkpoints/step_* steps) or the latest"
         )
     return found[0]
 
