@@ -75,7 +75,7 @@ lint: install
 	$(VENV)/bin/ruff format --check .
 
 typecheck: install
-	$(VENV)/bin/mypy sim_node stsr_train stsr_ros bench
+	$(VENV)/bin/mypy sim_node stsr_train stsr_ros lab bench
 
 pytest: install
 	$(TEST_ENV) $(PY) -m pytest tests

@@ -25,7 +25,7 @@ rows are reported beside it and decide nothing.
 Results outlive the machine: each finished run's compact artefacts (config.json, eval.csv, final_eval.json,
 experiment.json, checks.json, a metrics summary, COMPLETE.json with the code commit) are committed under
 experiments/mpe2_stability/runs/<task>/<method>/<variant>/seed<k>/ as it finishes
-(`stsr_train.experiments.committed_runs`); a job whose COMPLETE.json is committed is done on any clone. Jobs run
+(`lab.committed_runs`); a job whose COMPLETE.json is committed is done on any clone. Jobs run
 "new" first, then "old".
 
 Status: all 24 runs done 2026-12-16; the rule passes (docs/TRAINING.md, "Reward and input scale").
@@ -46,7 +46,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from stsr_train.experiments.committed_runs import (  # noqa: E402
+from lab.committed_runs import (  # noqa: E402
     COPIED,
     experiment_parser,
     is_complete,

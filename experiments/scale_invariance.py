@@ -64,13 +64,13 @@ import numpy.typing as npt
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from stsr_ros.contract import StepOutput, TeamEnv, TeamSpec  # noqa: E402
-from stsr_train.experiments.committed_runs import (  # noqa: E402
+from lab.committed_runs import (  # noqa: E402
     experiment_parser,
     is_complete,
     run_jobs,
     train_and_store,
 )
+from stsr_ros.contract import StepOutput, TeamEnv, TeamSpec  # noqa: E402
 
 RUNS = ROOT / "runs" / "scale_invariance"
 """Scratch directories of the runs (git-ignored: checkpoints, replay, full logs)."""

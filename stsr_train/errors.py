@@ -5,7 +5,6 @@ from __future__ import annotations
 __all__ = [
     "BagReportError",
     "CheckpointError",
-    "CompareError",
     "ConfigError",
     "PolicyInterfaceError",
     "RetrainError",
@@ -38,10 +37,6 @@ class CheckpointError(StsrTrainError, RuntimeError):
 
 class PolicyInterfaceError(StsrTrainError, ValueError):
     """A run cannot be served as per-type policies (its method does not learn one policy per type)."""
-
-
-class CompareError(StsrTrainError, ValueError):
-    """A comparison grid, its command line or its results are not usable; the message says what to change."""
 
 
 class BagReportError(StsrTrainError, ValueError):

@@ -7,7 +7,9 @@ From the bottom up (docs/ARCHITECTURE.md):
    trainer, torch or numba.
 3. ``sim_node``: the simulator; outside ``sim_node.ros`` it sees only the contract of ``stsr_ros`` and no ROS at all;
    never the trainer.
-4. ``stsr_train``: the trainer, on top of everything.
+4. ``stsr_train``: the trainer, on top of the product.
+5. ``lab``: the tooling that runs our experiments (grids, campaigns, results pages, git commits of artefacts), not in
+   the wheel; it imports the product, and the product (``stsr_ros``, ``sim_node``, ``stsr_train``) never imports it.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import grimp
 
 __all__ = [
     "PACKAGES",
+    "PRODUCT",
     "Violation",
     "build_graph",
     "component",
@@ -28,7 +31,8 @@ __all__ = [
     "mermaid_diagram",
 ]
 
-PACKAGES = ("stsr_ros", "sim_node", "stsr_train")
+PACKAGES = ("stsr_ros", "sim_node", "stsr_train", "lab")
+PRODUCT = ("stsr_ros", "sim_node", "stsr_train")
 ROS_MODULES = ("rclpy", "stsr_msgs", "rcl_interfaces", "lifecycle_msgs", "std_msgs", "builtin_interfaces")
 
 
@@ -64,7 +68,9 @@ def layer_violations(graph: grimp.ImportGraph) -> list[Violation]:
             continue
         for imported in sorted(graph.find_modules_directly_imported_by(importer)):
             other = _top(imported)
-            if _inside(importer, "stsr_ros.contract") and other not in stdlib | {"numpy"}:
+            if top in PRODUCT and other == "lab":
+                found.append(Violation(importer, imported, "the product never imports the lab"))
+            elif _inside(importer, "stsr_ros.contract") and other not in stdlib | {"numpy"}:
                 found.append(Violation(importer, imported, "the contract imports the standard library and numpy only"))
             elif top == "stsr_ros" and other in ("sim_node", "stsr_train"):
                 found.append(Violation(importer, imported, "the robot side never imports the simulator or trainer"))
@@ -83,6 +89,8 @@ def layer_violations(graph: grimp.ImportGraph) -> list[Violation]:
 def component(module: str) -> str:
     """The box a module is drawn in: a package's sub-folder, or its top-level modules together."""
     parts = module.split(".")
+    if parts[0] == "lab":
+        return "lab"
     if parts[0] == "stsr_ros":
         if len(parts) > 1 and parts[1] in ("contract", "bags"):
             return f"stsr_ros.{parts[1]}"

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from lab.campaign import flat_hyperparameters
 from stsr_train.config import TrainConfig
-from stsr_train.experiments.campaign import flat_hyperparameters
 
 pytestmark = pytest.mark.smoke
 

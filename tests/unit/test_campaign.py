@@ -13,10 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from stsr_train.cli.train import config_from_args
-from stsr_train.config import TrainConfig
-from stsr_train.experiments.aggregate import collect
-from stsr_train.experiments.campaign import (
+from lab.aggregate import collect
+from lab.campaign import (
     RUNNING_FILE,
     campaign_status,
     check_hyperparameters,
@@ -27,8 +25,10 @@ from stsr_train.experiments.campaign import (
     plan_within,
     summarise_metrics,
 )
-from stsr_train.experiments.execution import GridProgress, LocalBackend, run_jobs
-from stsr_train.experiments.grid import CompareError, Job, expand_jobs, grid_from_json
+from lab.execution import GridProgress, LocalBackend, run_jobs
+from lab.grid import CompareError, Job, expand_jobs, grid_from_json
+from stsr_train.cli.train import config_from_args
+from stsr_train.config import TrainConfig
 
 # A stand-in for the trainer: writes what a finished run directory holds, and notes whether it found leftovers.
 FAKE_TRAINER = """
@@ -330,7 +330,7 @@ def test_a_section_at_a_shorter_budget_reads_the_longer_run_at_that_budget(tmp_p
 @pytest.mark.parametrize("campaign", ["paper_2m", "stability_lr"])
 def test_the_committed_declarations_match_the_trainer_defaults(tmp_path: Path, campaign: str) -> None:
     """A trainer default changed without an entry in the campaign's change log fails here, not hours into a run."""
-    from stsr_train.experiments.grid import load_grid
+    from lab.grid import load_grid
 
     root = Path(__file__).resolve().parents[2]
     grid = load_grid(root / "experiments" / "campaigns" / campaign / "campaign.json")
@@ -340,7 +340,7 @@ def test_the_committed_declarations_match_the_trainer_defaults(tmp_path: Path, c
 
 def test_the_stability_campaign_changes_the_learning_rate_alone() -> None:
     """stability_lr is paper_2m with one change: its verdict reads paper_2m's MMM2 runs as the reference arm."""
-    from stsr_train.experiments.grid import load_grid
+    from lab.grid import load_grid
 
     root = Path(__file__).resolve().parents[2] / "experiments" / "campaigns"
     reference, arm = (load_grid(root / name / "campaign.json") for name in ("paper_2m", "stability_lr"))
@@ -356,7 +356,7 @@ def test_the_stability_campaign_changes_the_learning_rate_alone() -> None:
 
 def test_a_campaign_page_reads_the_artefacts_and_shows_its_progress(tmp_path: Path) -> None:
     """The page of a campaign is made from the committed artefacts alone (a fresh clone) and shows what is left."""
-    from stsr_train.experiments.results_page import write_results_page
+    from lab.results_page import write_results_page
 
     grid, jobs = _campaign_jobs(tmp_path)
     run_jobs(jobs[:1], LocalBackend(workers=1), stream=io.StringIO())
@@ -371,8 +371,8 @@ def test_a_campaign_page_reads_the_artefacts_and_shows_its_progress(tmp_path: Pa
 
 
 def test_only_some_runs_with_the_jobs_that_need_them(tmp_path: Path) -> None:
-    from stsr_train.experiments.compare import select_runs
-    from stsr_train.experiments.grid import load_grid
+    from lab.grid import load_grid
+    from lab.grid_select import select_runs
 
     root = Path(__file__).resolve().parents[2]
     grid = load_grid(root / "experiments" / "campaigns" / "paper_2m" / "campaign.json")

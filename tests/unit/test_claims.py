@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from stsr_train.experiments.aggregate import (
+from lab.aggregate import (
     GridResults,
     collect,
     reach_summary,
@@ -17,9 +17,9 @@ from stsr_train.experiments.aggregate import (
     stability,
     time_band,
 )
-from stsr_train.experiments.claims import judge_claim
-from stsr_train.experiments.grid import COMPLETE_MARKER, ClaimSpec, CompareError, expand_jobs, grid_from_json
-from stsr_train.experiments.results_page import write_results_page
+from lab.claims import judge_claim
+from lab.grid import COMPLETE_MARKER, ClaimSpec, CompareError, expand_jobs, grid_from_json
+from lab.results_page import write_results_page
 
 Rows = list[tuple[int, float, float]]  # (env step, wall seconds, test win rate)
 
@@ -279,7 +279,7 @@ def test_the_results_page_lists_claims_reach_times_and_wall_clock_curves(tmp_pat
 
 
 def test_claims_follow_the_sections_a_selection_keeps() -> None:
-    from stsr_train.experiments.compare import select_sections
+    from lab.grid_select import select_sections
 
     grid = grid_from_json(_grid([BEATS, {**BEATS, "id": "abl", "section": "ablation", "against": ["stsr-no-re"]}]))
     kept = select_sections(grid, ["ablation"])

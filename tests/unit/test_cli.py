@@ -4,22 +4,25 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
+from lab.compare import COMMAND as COMPARE
 from stsr_train.cli import SUBCOMMANDS, main
 from stsr_train.cli._dataclass_args import Subcommand
-from stsr_train.cli.compare import COMMAND as COMPARE
 from stsr_train.cli.evaluate import COMMAND as EVAL
 from stsr_train.cli.plot import COMMAND as PLOT
 
 
-@pytest.mark.parametrize("name", [*SUBCOMMANDS, None])
+@pytest.mark.parametrize("name", [*(n for n in SUBCOMMANDS if n != "compare"), "lab compare", None])
 def test_every_subcommand_is_a_dataclass_and_a_function_and_answers_help(
     name: str | None, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    module = "stsr_train.cli.default" if name is None else SUBCOMMANDS[name][0]
+    # `compare` forwards to the lab (stsr_train/cli/compare.py), whose command follows the same convention
+    module = {None: "stsr_train.cli.default", "lab compare": "lab.compare"}.get(name) or SUBCOMMANDS[str(name)][0]
     command = importlib.import_module(module).COMMAND
     assert isinstance(command, Subcommand)
     assert dataclasses.is_dataclass(command.args)
@@ -27,6 +30,27 @@ def test_every_subcommand_is_a_dataclass_and_a_function_and_answers_help(
         command.main(["--help"], f"python -m stsr_train {name or ''}")
     assert exit_info.value.code == 0
     assert "usage:" in capsys.readouterr().out
+
+
+def test_compare_runs_the_lab_as_a_program_from_the_checkout() -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "stsr_train", "compare", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "usage: python -m stsr_train compare" in done.stdout
+    assert "--commit-results" in done.stdout
+
+
+def test_compare_without_the_lab_says_it_needs_a_checkout(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from stsr_train.cli import compare as forward
+
+    monkeypatch.setattr(forward, "checkout_root", lambda: tmp_path)
+    with pytest.raises(forward.LabNotFoundError, match=r"not part of the installed package: '.*/lab' does not exist"):
+        forward.COMMAND.main(["--status"], "python -m stsr_train compare")
 
 
 def test_the_cli_lists_every_subcommand(capsys: pytest.CaptureFixture[str]) -> None:
@@ -55,7 +79,7 @@ def test_repeated_list_flags_accumulate_and_the_invocation_is_kept() -> None:
 
 
 def test_finish_by_is_for_campaigns_and_positive(capsys: pytest.CaptureFixture[str]) -> None:
-    from stsr_train.cli.compare import compare
+    from lab.compare import compare
 
     args = COMPARE.parse(["--scenarios", "1s1z_vs_1z", "--methods", "qmix", "--finish-by-min", "30", "--dry-run"])
     assert compare(args) == 2

@@ -1,4 +1,4 @@
-"""Experiment runs whose compact artefacts are committed as each finishes (stsr_train.experiments.committed_runs)."""
+"""Experiment runs whose compact artefacts are committed as each finishes (lab.committed_runs)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 import subprocess
 from pathlib import Path
 
-from stsr_train.experiments.committed_runs import COMPLETE, COPIED, is_complete, store_run, train_and_store
+from lab.committed_runs import COMPLETE, COPIED, is_complete, store_run, train_and_store
 
 
 def _git(repo: Path, *args: str) -> str:

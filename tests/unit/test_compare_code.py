@@ -6,9 +6,9 @@ import json
 import sys
 from pathlib import Path
 
-from stsr_train.experiments.code_snapshot import code_digest, freeze_code
-from stsr_train.experiments.execution import execute_job
-from stsr_train.experiments.grid import Job
+from lab.code_snapshot import code_digest, freeze_code
+from lab.execution import execute_job
+from lab.grid import Job
 
 
 def _tree(root: Path, value: int) -> None:

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from stsr_train.experiments.execution import GridProgress, JobResult, LocalBackend, RayBackend, execute_job, run_jobs
-from stsr_train.experiments.grid import CompareError, Job
+from lab.execution import GridProgress, JobResult, LocalBackend, RayBackend, execute_job, run_jobs
+from lab.grid import CompareError, Job
 
 
 def _job(tmp: Path, name: str, code: str, requires: tuple[str, ...] = (), cost: float = 1.0) -> Job:

@@ -7,8 +7,7 @@ from typing import Any
 
 import pytest
 
-from stsr_train.experiments.compare import adhoc_grid, select_sections
-from stsr_train.experiments.grid import (
+from lab.grid import (
     CompareError,
     Variant,
     expand_jobs,
@@ -17,6 +16,7 @@ from stsr_train.experiments.grid import (
     load_grid,
     parse_variant,
 )
+from lab.grid_select import adhoc_grid, select_sections
 
 
 def _grid(**over: Any) -> dict[str, Any]:

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stsr_train.experiments.aggregate import Summary, collect, curve_band, read_curve, summarise
-from stsr_train.experiments.grid import COMPLETE_MARKER, CompareError, expand_jobs, grid_from_json
-from stsr_train.experiments.results_page import verdict, write_results_page
+from lab.aggregate import Summary, collect, curve_band, read_curve, summarise
+from lab.grid import COMPLETE_MARKER, CompareError, expand_jobs, grid_from_json
+from lab.results_page import verdict, write_results_page
 
 
 def _metrics(run_dir: Path, rows: list[tuple[int, float | None, float | None]]) -> None:

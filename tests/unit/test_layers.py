@@ -48,6 +48,7 @@ def test_a_forbidden_import_breaks_a_contract(tmp_path: Path) -> None:
             "stsr_ros/bags/reader.py": "def _late():\n    from sim_node.core import SkirmishCore",
             "sim_node/core/skirmish.py": "from stsr_ros.qos import ACTION_QOS",
             "stsr_ros/contract.py": "import onnxruntime",
+            "stsr_train/config.py": "def _late():\n    from lab.grid import load_grid",
         },
     )
     assert found == [
@@ -55,6 +56,7 @@ def test_a_forbidden_import_breaks_a_contract(tmp_path: Path) -> None:
         "stsr_ros.bags.reader imports sim_node.core: the robot side never imports the simulator or trainer",
         "stsr_ros.contract imports onnxruntime: the contract imports the standard library and numpy only",
         "stsr_ros.policy_runtime imports torch: the robot side never imports torch or numba",
+        "stsr_train.config imports lab.grid: the product never imports the lab",
     ]
 
 

@@ -182,3 +182,13 @@ def test_regular_install_carries_the_native_policy_source(regular_prefix: Path) 
     site = Path(sysconfig.get_path("purelib", vars={"base": str(regular_prefix)}))
     installed = site / "stsr_ros" / "native" / "policy_step.c"
     assert installed.read_bytes() == (REPO / "stsr_ros" / "native" / "policy_step.c").read_bytes()
+
+
+def test_the_wheel_holds_the_product_and_not_the_lab(regular_prefix: Path) -> None:
+    """The lab (grids, campaigns, results pages, git commits of artefacts) stays in the checkout."""
+    site = Path(sysconfig.get_path("purelib", vars={"base": str(regular_prefix)}))
+    assert sorted(p.name for p in site.iterdir() if (p / "__init__.py").is_file()) == [
+        "sim_node",
+        "stsr_ros",
+        "stsr_train",
+    ]

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stsr_train.experiments.grid import CompareError, GridSpec, Job, RunSpec, Variant
+from lab.grid import CompareError, GridSpec, Job, RunSpec, Variant
 
 __all__ = [
     "EVAL_FILE",

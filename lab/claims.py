@@ -28,8 +28,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
-from stsr_train.experiments.aggregate import GridResults, Reach, Summary, reach_summary, summarise
-from stsr_train.experiments.grid import ClaimSpec, CompareError, RunSpec, Variant
+from lab.aggregate import GridResults, Reach, Summary, reach_summary, summarise
+from lab.grid import ClaimSpec, CompareError, RunSpec, Variant
 
 __all__ = ["ClaimVerdict", "beats", "judge_claim", "judge_claims"]
 

@@ -22,7 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import TypeVar
 
-from stsr_train.experiments.campaign import summarise_metrics
+from lab.campaign import summarise_metrics
 
 __all__ = [
     "COMPLETE",

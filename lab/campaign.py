@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from lab.aggregate import read_curve
+from lab.grid import COMPLETE_MARKER, CompareError, GridSpec, Job
 from stsr_train.config import TrainConfig, config_to_dict
-from stsr_train.experiments.aggregate import read_curve
-from stsr_train.experiments.grid import COMPLETE_MARKER, CompareError, GridSpec, Job
 
 __all__ = [
     "METRICS_SUMMARY",

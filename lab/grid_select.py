@@ -9,7 +9,7 @@ import fnmatch
 from collections.abc import Sequence
 from dataclasses import replace
 
-from stsr_train.experiments.grid import (
+from lab.grid import (
     ClaimSpec,
     CompareError,
     GridSpec,

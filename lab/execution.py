@@ -22,9 +22,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TextIO
 
-from stsr_train.experiments.campaign import RUNNING_FILE, mark_running, store_artefacts
-from stsr_train.experiments.code_snapshot import CodeSnapshot, git_state
-from stsr_train.experiments.grid import CompareError, Job
+from lab.campaign import RUNNING_FILE, mark_running, store_artefacts
+from lab.code_snapshot import CodeSnapshot, git_state
+from lab.grid import CompareError, Job
 
 __all__ = [
     "GridProgress",
@@ -37,7 +37,7 @@ __all__ = [
 ]
 
 LOG_TAIL_LINES = 25
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass(frozen=True)

@@ -15,9 +15,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from lab.errors import CompareError
 from stsr_train.config import ABLATIONS as TRAINER_ABLATIONS
 from stsr_train.config import METHODS as TRAINER_METHODS
-from stsr_train.errors import CompareError
 
 __all__ = [
     "ABLATION_SWITCHES",
@@ -143,7 +143,7 @@ class RepresentSpec:
 
 ClaimTest = Literal["beats", "worst", "faster", "transfer", "separation", "denser", "untested"]
 CLAIM_TESTS: tuple[str, ...] = ("beats", "worst", "faster", "transfer", "separation", "denser", "untested")
-"""How a claim is decided (``stsr_train.experiments.claims`` says what each test computes)."""
+"""How a claim is decided (``lab.claims`` says what each test computes)."""
 
 
 @dataclass(frozen=True)

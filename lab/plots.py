@@ -10,8 +10,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from stsr_train.experiments.aggregate import GridResults, curve_band, time_band
-from stsr_train.experiments.grid import SectionSpec
+from lab.aggregate import GridResults, curve_band, time_band
+from lab.grid import SectionSpec
 
 __all__ = ["plot_section"]
 
