@@ -46,13 +46,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from lab.committed_runs import (  # noqa: E402
-    COPIED,
-    experiment_parser,
-    is_complete,
-    run_jobs,
-    train_and_store,
-)
+from lab.committed_runs import COPIED, experiment_parser, is_complete, run_script_jobs, script_job  # noqa: E402
+from lab.grid import Job as RunnerJob  # noqa: E402
 
 RUNS = ROOT / "runs" / "mpe2_stability"
 ARTEFACTS = ROOT / "experiments" / "mpe2_stability" / "runs"
@@ -128,22 +123,26 @@ def train_one(job: Job, root: Path, budget: int, eval_interval: int) -> None:
     (out / "checks.json").write_text(json.dumps(checks, indent=1) + "\n")
 
 
-def run_one(job: Job, root: Path, artefacts: Path, budget: int, eval_interval: int, *, commit: bool) -> str:
-    return train_and_store(
-        __file__,
-        dataclasses.asdict(job),
-        runs_root=root,
-        scratch=job.run_dir(root),
-        dest=job.run_dir(artefacts),
-        repo=ROOT,
-        artefact_root=artefacts,
-        budget=budget,
-        eval_interval=eval_interval,
-        commit=commit,
-        label=str(job.run_dir(root).relative_to(root)),
-        done_file="checks.json",
-        files=FILES,
-    )
+def train_task(job: dict[str, object], root: str, budget: int, eval_interval: int) -> None:
+    """`train_one` of a job given as data: what the lab's worker process calls (``lab.tasks``)."""
+    train_one(Job(**job), Path(root), budget, eval_interval)  # type: ignore[arg-type,unused-ignore]
+
+
+def script_jobs(jobs: list[Job], root: Path, artefacts: Path, budget: int, eval_interval: int) -> list[RunnerJob]:
+    """The runs as jobs of the lab's runner: each trains into its scratch folder, then is stored in ``artefacts``."""
+    return [
+        script_job(
+            __file__,
+            "train_task",
+            {"job": dataclasses.asdict(job), "root": str(root), "budget": budget, "eval_interval": eval_interval},
+            label=str(job.run_dir(root).relative_to(root)),
+            scratch=job.run_dir(root),
+            dest=job.run_dir(artefacts),
+            files=FILES,
+            done_file="checks.json",
+        )
+        for job in jobs
+    ]
 
 
 def random_play(task: str, episodes: int = EVAL_EPISODES) -> float:
@@ -207,11 +206,7 @@ def summarise(artefacts: Path, jobs: list[Job]) -> dict[str, object]:
 
 def main() -> None:
     smoke = "one task, STSR and QMIX new, seed 0, 2000 env steps"
-    parser = experiment_parser(__doc__.split("\n\n")[0], smoke, runs=RUNS, budget=BUDGET, eval_interval=EVAL_INTERVAL)
-    args = parser.parse_args()
-    if args.one:
-        train_one(Job(**json.loads(args.one)), args.runs, args.budget, args.eval_interval)
-        return
+    args = experiment_parser(__doc__.split("\n\n")[0], smoke).parse_args()
     tasks, variants, seeds = tuple(TASKS), VARIANTS, SEEDS
     root, artefacts, results, budget, interval = RUNS, ARTEFACTS, RESULTS, BUDGET, EVAL_INTERVAL
     if args.smoke:
@@ -221,8 +216,8 @@ def main() -> None:
     jobs = [Job(t, m, v, s) for v in variants for t in tasks for m in METHODS for s in seeds]
     if not args.report:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
-        commit = not args.smoke
-        run_jobs(jobs, lambda job: run_one(job, root, artefacts, budget, interval, commit=commit), args.parallel)
+        runner_jobs = script_jobs(jobs, root, artefacts, budget, interval)
+        run_script_jobs(runner_jobs, args.parallel, script=__file__, commit_root=None if args.smoke else artefacts)
     summary = summarise(artefacts, jobs)
     results.parent.mkdir(parents=True, exist_ok=True)
     results.write_text(json.dumps(summary, indent=1) + "\n")

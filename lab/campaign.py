@@ -1,7 +1,7 @@
 """A campaign: a grid whose finished jobs keep their compact artefacts in git, so that it continues on any machine.
 
 A run of a campaign trains in its scratch directory under ``runs/`` (git-ignored: checkpoints, replay, logs). When it
-finishes, ``store_artefacts`` copies what the results need beside the campaign file::
+finishes, the runner stores what the results need beside the campaign file (``lab.artefacts``)::
 
     experiments/campaigns/<name>/runs/<scenario>/<variant>/seed<k>/
         config.json  eval.csv  final_eval.json  metrics_summary.csv  COMPLETE.json
@@ -19,21 +19,19 @@ import csv
 import json
 import math
 import os
-import shutil
 import socket
-import subprocess
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from lab.aggregate import read_curve
-from lab.grid import COMPLETE_MARKER, CompareError, GridSpec, Job
+from lab.artefacts import commit
+from lab.grid import CompareError, GridSpec, Job
 from stsr_train.config import TrainConfig, config_to_dict
 
 __all__ = [
-    "METRICS_SUMMARY",
     "PER_RUN_KEYS",
     "RUNNING_FILE",
     "BlockStatus",
@@ -48,34 +46,10 @@ __all__ = [
     "mark_running",
     "plan_within",
     "running_here",
-    "store_artefacts",
-    "summarise_metrics",
 ]
 
 RUNNING_FILE = "RUNNING.json"
 """Written into a job's scratch directory while its process runs (host and driver pid); removed when it ends."""
-METRICS_SUMMARY = "metrics_summary.csv"
-"""A few columns and at most ``SUMMARY_ROWS`` rows of the run's metrics.csv (a few kB, where the whole is ~100 kB)."""
-SUMMARY_ROWS = 50
-SUMMARY_COLUMNS = (
-    "env_step",
-    "episodes",
-    "updates",
-    "wall_s",
-    "steps_per_s",
-    "epsilon",
-    "train_win_rate",
-    "train_return",
-    "td_loss",
-    "grad_norm",
-    "q_tot_mean",
-    "return_mean",
-    "reward_scale",
-    "intrinsic_ratio",
-    "q_warning",
-)
-TRAIN_ARTEFACTS = ("config.json", "eval.csv", "final_eval.json")
-"""Files of a training run's directory copied as they are."""
 PER_RUN_KEYS = frozenset(
     {
         "scenario",
@@ -92,81 +66,12 @@ PER_RUN_KEYS = frozenset(
 """Config keys that say which run it is (and where it writes), not how it learns; the rest is declared."""
 
 
-# ----- artefacts -----
-def summarise_metrics(metrics_csv: Path, dest: Path, rows: int = SUMMARY_ROWS) -> None:
-    """Keep ``SUMMARY_COLUMNS`` and ``rows`` evenly spaced rows of ``metrics_csv`` (the first and last included)."""
-    with metrics_csv.open(newline="") as f:
-        table = list(csv.DictReader(f))
-    columns = [c for c in SUMMARY_COLUMNS if table and c in table[0]]
-    if len(table) > rows:
-        picks = sorted({round(i * (len(table) - 1) / (rows - 1)) for i in range(rows)})
-        table = [table[i] for i in picks]
-    with dest.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(table)
-
-
-def store_artefacts(job: Job, marker: dict[str, Any]) -> Path:
-    """Copy a finished job's compact artefacts into its artefact folder, ``COMPLETE.json`` last; return the folder.
-
-    A training run keeps ``TRAIN_ARTEFACTS`` and a metrics summary; a transfer or representation job keeps its
-    outputs. The folder is filled under a temporary name and then renamed, so it is never half-written.
-    """
-    if job.artefact_dir is None:
-        raise CompareError(f"job {job.job_id!r} is not part of a campaign; it has no artefact folder")
-    dest = job.artefact_dir
-    tmp = dest.with_name(f".{dest.name}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    record = dict(marker)
-    if job.kind == "train":
-        for name in TRAIN_ARTEFACTS:
-            shutil.copy2(job.directory / name, tmp / name)
-        metrics = job.directory / "metrics.csv"
-        if metrics.is_file():
-            summarise_metrics(metrics, tmp / METRICS_SUMMARY)
-        final = json.loads((job.directory / "final_eval.json").read_text())
-        steps = final.get("env_steps")
-        duration = record.get("duration_s")
-        if isinstance(steps, int) and isinstance(duration, int | float) and duration > 0:
-            record["env_steps"] = steps
-            record["env_steps_per_s"] = round(steps / duration, 1)
-    else:
-        for output in job.outputs:
-            shutil.copy2(output, tmp / output.relative_to(job.directory))
-    (tmp / COMPLETE_MARKER).write_text(json.dumps(record, indent=2) + "\n")
-    if dest.exists():
-        shutil.rmtree(dest)
-    tmp.replace(dest)
-    return dest
-
-
-def _git(args: Sequence[str], cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=60, check=False)
-
-
 def commit_artefacts(job: Job, campaign: str) -> str:
-    """``git add`` the job's artefact folder and commit only that folder; return what happened, in words.
-
-    Other staged or modified files are left as they are (``git commit --only -- FOLDER``). Never raises for a git
-    failure: the artefacts are on disk, and the next commit (or a person) can still add them.
-    """
+    """Commit the job's artefact folder, and only it, as ``campaign NAME: RUN done``; what happened, in words."""
     if job.artefact_dir is None:
         raise CompareError(f"job {job.job_id!r} is not part of a campaign; there is nothing to commit")
-    folder = job.artefact_dir
     run_id = job.job_id.split(":", 1)[1] if job.kind == "train" else job.job_id
-    added = _git(["add", "--", str(folder)], folder.parent)
-    if added.returncode != 0:
-        return f"not committed: git add failed: {added.stderr.strip()}"
-    if _git(["diff", "--cached", "--quiet", "--", str(folder)], folder.parent).returncode == 0:
-        return "already committed"
-    message = f"campaign {campaign}: {run_id} done"
-    done = _git(["commit", "--only", "-m", message, "--", str(folder)], folder.parent)
-    if done.returncode != 0:
-        return f"not committed: git commit failed: {(done.stderr or done.stdout).strip()}"
-    return f"committed: {message}"
+    return commit(job.artefact_dir, f"campaign {campaign}: {run_id} done")
 
 
 # ----- who is running what -----
@@ -506,20 +411,20 @@ def _same(declared: Any, resolved: Any) -> bool:
     return bool(declared == resolved)
 
 
-def check_hyperparameters(grid: GridSpec, jobs: Sequence[Job], resolve: Callable[[Sequence[str]], TrainConfig]) -> None:
+def check_hyperparameters(grid: GridSpec, jobs: Sequence[Job]) -> None:
     """Refuse a campaign whose runs would not train with the declared hyperparameters.
 
-    ``resolve(train_args)`` is the trainer's own reading of a command line (``stsr_train.cli.train``). A changed
-    trainer default, a preset or a per-scenario flag that the declaration does not list is named with both values.
+    Each training job carries the configuration it will train with (``lab.grid.train_config``: the trainer's own
+    reading of the grid's fields and flags). A changed trainer default, a preset or a per-scenario flag that the
+    declaration does not list is named with both values.
     """
     if grid.campaign is None:
         return
     declared = grid.campaign.hyperparameters
     for job in jobs:
-        if job.kind != "train":
+        if job.kind != "train" or job.config is None:
             continue
-        # argv is (python, -m, stsr_train, train, ...)
-        resolved = flat_hyperparameters(resolve(job.argv[4:]))
+        resolved = flat_hyperparameters(job.config)
         missing = sorted(set(resolved) - set(declared))
         extra = sorted(set(declared) - set(resolved))
         if missing or extra:

@@ -18,8 +18,8 @@ from pathlib import Path
 
 __all__ = ["PACKAGES", "CodeSnapshot", "code_digest", "freeze_code", "git_state"]
 
-PACKAGES: tuple[str, ...] = ("stsr_train", "sim_node", "stsr_ros")
-"""Top-level packages of the project that a run may import."""
+PACKAGES: tuple[str, ...] = ("stsr_train", "sim_node", "stsr_ros", "lab")
+"""Top-level packages of the project that a run may import (the lab too: each job's worker process is lab code)."""
 
 _SUFFIXES = (".py", ".json", ".typed")
 

@@ -8,8 +8,9 @@ Two ways to say what to run::
     # an ad-hoc grid: every scenario x method x seed, one budget (or each scenario's trainer preset)
     python -m stsr_train compare --scenarios 3s5z MMM2 --methods stsr qmix --seeds 0 1 2 --budget-steps 200000
 
-Runs execute as separate ``python -m stsr_train train`` processes, on a local pool of ``os.cpu_count()`` workers or,
-with ``--ray ADDRESS`` (``--ray local`` for a local instance), as Ray tasks. A run whose directory holds
+Each job (its task as data: a run's whole `TrainConfig`, see lab/tasks.py) runs in its own worker process, on a
+local pool of ``os.cpu_count()`` workers or, with ``--ray ADDRESS`` (``--ray local`` for a local instance), as Ray
+tasks. A run whose directory holds
 ``COMPLETE.json`` is never rerun, so rerunning the same command resumes a grid; an interrupted run resumes from its
 own checkpoint. Runs import a copy of the project's packages frozen when the grid starts (``<out>/code/<digest>``), so
 edits to the working tree during a sweep do not leak into it. Every invocation is appended to ``<out>/commands.txt``,
@@ -49,7 +50,6 @@ from lab.grid import GridSpec, Job, expand_jobs, load_grid
 from lab.grid_select import adhoc_grid, select_runs, select_sections
 from lab.results_page import write_results_page
 from stsr_train.cli._dataclass_args import Subcommand, invocation
-from stsr_train.cli.train import config_from_args
 
 __all__ = ["COMMAND", "CompareArgs"]
 
@@ -166,7 +166,7 @@ def _print_jobs(jobs: Sequence[Job]) -> None:
     for job in jobs:
         state = "complete" if job.is_complete() else "to run"
         needs = f" (after {', '.join(job.requires)})" if job.requires else ""
-        print(f"{job.job_id} [{state}]{needs}\n    {shlex.join(job.argv)}")
+        print(f"{job.job_id} [{state}]{needs}\n    {job.task.describe()}")
 
 
 def _out_folder(args: CompareArgs, grid: GridSpec, several: bool) -> Path:
@@ -243,7 +243,7 @@ def compare(args: CompareArgs) -> int:
             return 0
         if args.run:
             for grid, _, jobs in expanded:
-                check_hyperparameters(grid, jobs, lambda argv: config_from_args(list(argv)))
+                check_hyperparameters(grid, jobs)
         # <out>/commands.txt keeps the invocations that ran jobs; a report-only invocation is quoted, not recorded.
         commands: list[str] = []
         for _, out, _ in expanded:

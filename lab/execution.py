@@ -1,8 +1,9 @@
 """Running the jobs of a grid: one subprocess per job, on a local pool of workers or as Ray tasks.
 
-Each job runs as its own ``python -m stsr_train ...`` process with its own log file, so a crash (or a segfault in a
-native library) fails that job only. The scheduler in the driver process starts jobs whose requirements are complete,
-keeps as many running as there are workers, reports whole-grid progress (done, running, failed, ETA) and prints the
+Each job runs as its own worker process (``python -m lab.worker TASK.json``: the job's task, as data, see
+``lab.tasks``) with its own log file, so a crash (or a segfault in a native library) fails that job only. The
+scheduler in the driver process starts jobs whose requirements are complete, keeps as many running as there are workers,
+reports whole-grid progress (done, running, failed, ETA) and prints the
 tail of a failed job's log without stopping the others. The same ``execute_job`` function runs in a local worker
 thread and inside a Ray task, so both backends behave the same; on a Ray cluster the output folder must be on a file
 system that every node sees.
@@ -22,7 +23,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TextIO
 
-from lab.campaign import RUNNING_FILE, mark_running, store_artefacts
+from lab.artefacts import store
+from lab.campaign import RUNNING_FILE, mark_running
 from lab.code_snapshot import CodeSnapshot, git_state
 from lab.grid import CompareError, Job
 
@@ -33,10 +35,14 @@ __all__ = [
     "RayBackend",
     "execute_job",
     "run_jobs",
+    "store_artefacts",
+    "worker_command",
     "worker_env",
 ]
 
 LOG_TAIL_LINES = 25
+TASK_FILE = "task.json"
+"""The job's task as data, written into its directory for its worker process (and for a person reading the run)."""
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -70,6 +76,12 @@ def worker_env(threads: int = 1, code: CodeSnapshot | None = None) -> dict[str, 
     return env
 
 
+def worker_command(task_file: Path) -> list[str]:
+    """The worker process of one job: this interpreter, ``-m lab.worker`` (from the code snapshot, when there is
+    one: it runs in the snapshot's folder) and the task file."""
+    return [sys.executable, "-m", "lab.worker", str(task_file)]
+
+
 def read_log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
     try:
         text = path.read_text(errors="replace")
@@ -97,6 +109,8 @@ def _start_campaign_job(job: Job, log: TextIO) -> bool:
     """
     if job.marker_path.is_file() and all(p.exists() for p in job.outputs):
         return True
+    if job.resume_interrupted:
+        return False
     if job.directory.exists():
         leftovers = sorted(p.name for p in job.directory.iterdir() if p.name != job.log_path.name)
         for name in leftovers:
@@ -105,6 +119,34 @@ def _start_campaign_job(job: Job, log: TextIO) -> bool:
         if leftovers:
             log.write(f"restarting from scratch: removed what an interrupted attempt left ({', '.join(leftovers)})\n")
     return False
+
+
+def store_artefacts(job: Job, marker: dict[str, Any]) -> Path:
+    """Store a finished job's artefacts in its artefact folder (``lab.artefacts.store``); return the folder.
+
+    A training run's marker also records its env steps and env steps/s (from its final_eval.json), which the ETA and
+    ``--finish-by-min`` read.
+    """
+    if job.artefact_dir is None:
+        raise CompareError(f"job {job.job_id!r} is not part of a campaign; it has no artefact folder")
+    record = dict(marker)
+    if job.kind == "train":
+        final = json.loads((job.directory / "final_eval.json").read_text())
+        steps = final.get("env_steps")
+        duration = record.get("duration_s")
+        if isinstance(steps, int) and isinstance(duration, int | float) and duration > 0:
+            record["env_steps"] = steps
+            record["env_steps_per_s"] = round(steps / duration, 1)
+    return store(job.directory, job.artefact_dir, job.kept_files(), record)
+
+
+def _stored(job: Job, marker: dict[str, Any], duration_s: float) -> JobResult:
+    """The job as done once its artefacts are stored; failed, with the reason, when they cannot be."""
+    try:
+        store_artefacts(job, marker)
+    except CompareError as exc:
+        return JobResult(job.job_id, "failed", 0, duration_s, f"finished, but its artefacts were not stored: {exc}")
+    return JobResult(job.job_id, "done", 0, duration_s)
 
 
 def execute_job(
@@ -127,14 +169,15 @@ def execute_job(
         if job.artefact_dir is not None and _start_campaign_job(job, log):
             log.write(f"finished before; storing its artefacts in {job.artefact_dir}\n")
             marker = json.loads(job.marker_path.read_text())
-            store_artefacts(job, marker)
-            return JobResult(job.job_id, "done", 0, float(marker.get("duration_s", 0.0)))
-        log.write(f"$ {' '.join(job.argv)}\n")
+            return _stored(job, marker, float(marker.get("duration_s", 0.0)))
+        task_file = job.directory / TASK_FILE
+        task_file.write_text(json.dumps(job.task.to_json(), indent=1) + "\n")
+        log.write(f"$ {job.task.describe()}\n")
         log.flush()
         mark_running(job)
         try:
             proc = subprocess.run(
-                job.argv,
+                worker_command(task_file),
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
@@ -161,7 +204,7 @@ def execute_job(
         else:
             marker = {
                 "job_id": job.job_id,
-                "argv": list(job.argv),
+                "task": job.task.to_json(),
                 "duration_s": round(duration, 3),
                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
                 "threads": threads,
@@ -169,7 +212,7 @@ def execute_job(
             }
             job.marker_path.write_text(json.dumps(marker, indent=2) + "\n")
             if job.artefact_dir is not None:
-                store_artefacts(job, marker)
+                return _stored(job, marker, duration)
             return JobResult(job.job_id, "done", 0, duration)
     return JobResult(job.job_id, "failed", returncode, duration, message, read_log_tail(job.log_path))
 

@@ -2,27 +2,30 @@
 
 A grid is data (``experiments/*.json``) loaded into frozen dataclasses and validated on load. Expanding a grid gives
 ``Job`` values: one training run per (scenario, variant, seed), plus evaluation jobs (zero-shot transfer) and
-representation jobs that depend on a training run. A job knows its command line, its directory, its log file and the
-file that marks it complete; it knows nothing about how it is executed (``execution``).
+representation jobs that depend on a training run. A job knows its task (``lab.tasks``: for a training run, the whole
+`TrainConfig` as data), its directory, its log file and the file that marks it complete; it knows nothing about how it
+is executed (``execution``).
 """
 
 from __future__ import annotations
 
 import json
 import re
-import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from lab.artefacts import COMPLETE_MARKER, TRAIN_ARTEFACTS
 from lab.errors import CompareError
+from lab.tasks import Task
+from stsr_train.cli.train import config_from_args
 from stsr_train.config import ABLATIONS as TRAINER_ABLATIONS
 from stsr_train.config import METHODS as TRAINER_METHODS
+from stsr_train.config import TrainConfig, config_to_dict
 
 __all__ = [
     "ABLATION_SWITCHES",
     "CLAIM_TESTS",
-    "COMPLETE_MARKER",
     "METHODS",
     "CampaignBlock",
     "CampaignSpec",
@@ -40,15 +43,13 @@ __all__ = [
     "grid_runs",
     "load_grid",
     "parse_variant",
+    "train_config",
 ]
 
 # The trainer's own lists, so a method or switch the trainer does not know cannot enter a grid.
 METHODS: tuple[str, ...] = TRAINER_METHODS
 ABLATION_SWITCHES: tuple[str, ...] = TRAINER_ABLATIONS
 
-COMPLETE_MARKER = "COMPLETE.json"
-"""Written into a job's directory once its command exited 0 and its outputs exist; a marked job is never rerun.
-A campaign also writes one into the job's artefact folder, last, once the compact artefacts are stored there."""
 
 _NAME = re.compile(r"^[A-Za-z0-9_.]+$")
 
@@ -305,11 +306,12 @@ JobKind = Literal["train", "transfer", "represent"]
 
 @dataclass(frozen=True)
 class Job:
-    """One command of the grid, with where it writes and what it waits for."""
+    """One task of the grid, with where it writes and what it waits for."""
 
     job_id: str
     kind: JobKind
-    argv: tuple[str, ...]
+    task: Task
+    """What the job's worker process runs (``lab.tasks``)."""
     directory: Path
     """The job's own directory; the log and the completion marker live here."""
     outputs: tuple[Path, ...]
@@ -327,6 +329,15 @@ class Job:
     needs_here: tuple[Path, ...] = ()
     """Files that must exist on this machine before the job starts: a trained run's checkpoint, which git does not
     hold. Missing ones skip the job with a message (its training run finished on another machine)."""
+    config: TrainConfig | None = None
+    """A training run's whole configuration (the same data its task carries); ``None`` for other jobs."""
+    keep: tuple[str, ...] = ()
+    """Files of ``directory`` stored as the job's artefacts (a training run: ``TRAIN_ARTEFACTS``); empty: its
+    ``outputs``."""
+    resume_interrupted: bool = False
+    """Whether an attempt cut off mid-way resumes from what it left in ``directory`` (an experiment script's run, on
+    the machine it started on), or, as in a campaign, is trained again from scratch (another machine could not
+    resume it either)."""
 
     @property
     def log_path(self) -> Path:
@@ -349,6 +360,10 @@ class Job:
     def result_path(self, output: Path) -> Path:
         """One of ``outputs`` where the results are read (its copy among the artefacts, in a campaign)."""
         return self.result_dir / output.relative_to(self.directory)
+
+    def kept_files(self) -> tuple[str, ...]:
+        """The files stored as artefacts, relative to ``directory``."""
+        return self.keep or tuple(str(p.relative_to(self.directory)) for p in self.outputs)
 
     def is_complete(self) -> bool:
         """A campaign job is complete when its artefacts are stored (whatever the scratch folder holds)."""
@@ -553,35 +568,25 @@ def grid_runs(grid: GridSpec) -> list[RunSpec]:
     return list(runs.values())
 
 
-def _trainer(*args: str) -> tuple[str, ...]:
-    return (sys.executable, "-m", "stsr_train", *args)
-
-
-def train_argv(run: RunSpec, run_dir: Path) -> tuple[str, ...]:
-    """The trainer command line for one run (``python -m stsr_train train ...``)."""
+def train_config(run: RunSpec, run_dir: Path, where: str = "grid") -> TrainConfig:
+    """The trainer's configuration of one run: the grid's fields as data, then the scenario's ``train_args`` (trainer
+    flags) on top, over the scenario's preset, read by the trainer's own parser (``config_from_args``)."""
     scenario = run.scenario
-    argv = [
-        "train",
-        "--scenario",
-        scenario.env if scenario.env is not None else scenario.name,
-        "--method",
-        run.variant.method,
-        "--seed",
-        str(run.seed),
-        "--budget-steps",
-        str(scenario.budget_steps),
-        "--run-dir",
-        str(run_dir),
-        "--no-progress",
-    ]
+    values: dict[str, Any] = {
+        "scenario": scenario.env if scenario.env is not None else scenario.name,
+        "method": run.variant.method,
+        "seed": run.seed,
+        "budget_steps": scenario.budget_steps,
+        "run_dir": str(run_dir),
+        "progress": False,
+    }
     if run.variant.ablation is not None:
-        argv += ["--ablations", run.variant.ablation]
+        values["ablations"] = [run.variant.ablation]
     if scenario.eval_interval_steps is not None:
-        argv += ["--eval-interval-steps", str(scenario.eval_interval_steps)]
+        values["eval_interval_steps"] = scenario.eval_interval_steps
     if scenario.eval_episodes is not None:
-        argv += ["--eval-episodes", str(scenario.eval_episodes)]
-    argv += scenario.train_args
-    return _trainer(*argv)
+        values["eval_episodes"] = scenario.eval_episodes
+    return config_from_args(scenario.train_args, values, prog=f"{where}: scenarios.{scenario.name}.train_args")
 
 
 def run_directory(out: Path, run: RunSpec) -> Path:
@@ -610,12 +615,16 @@ def expand_jobs(grid: GridSpec, out: Path) -> list[Job]:
     """
     jobs: list[Job] = []
     train_jobs: dict[str, Job] = {}
+    where = str(grid.source) if grid.source is not None else f"grid {grid.name!r}"
     for run in grid_runs(grid):
         run_dir = run_directory(out, run)
+        config = train_config(run, run_dir, where)
         job = Job(
             job_id=f"train:{run.run_id}",
             kind="train",
-            argv=train_argv(run, run_dir),
+            task=Task("lab.tasks:train", {"config": config_to_dict(config)}),
+            config=config,
+            keep=TRAIN_ARTEFACTS,
             directory=run_dir,
             outputs=(run_dir / "eval.csv", run_dir / "final_eval.json"),
             cost=float(run.scenario.budget_steps),
@@ -642,18 +651,15 @@ def expand_jobs(grid: GridSpec, out: Path) -> list[Job]:
                     Job(
                         job_id=f"transfer:{run.run_id}->{target}",
                         kind="transfer",
-                        argv=_trainer(
-                            "eval",
-                            "--run-dir",
-                            str(needed.directory),
-                            "--scenario",
-                            target,
-                            "--episodes",
-                            str(t.episodes),
-                            "--seed",
-                            str(10_000 + seed),
-                            "--out",
-                            str(result),
+                        task=Task(
+                            "lab.tasks:transfer",
+                            {
+                                "run_dir": str(needed.directory),
+                                "scenario": target,
+                                "episodes": t.episodes,
+                                "seed": 10_000 + seed,
+                                "out": str(result),
+                            },
                         ),
                         directory=directory,
                         outputs=(result,),
@@ -679,9 +685,7 @@ def expand_jobs(grid: GridSpec, out: Path) -> list[Job]:
                 Job(
                     job_id=f"represent:{run.run_id}",
                     kind="represent",
-                    argv=_trainer(
-                        "represent", "--run-dir", str(needed.directory), "--out", str(directory), "--trust-run"
-                    ),
+                    task=Task("lab.tasks:represent", {"run_dir": str(needed.directory), "out": str(directory)}),
                     directory=directory,
                     outputs=(directory / "representation.png", directory / "representation.json"),
                     requires=(needed.job_id,),

@@ -23,7 +23,7 @@ import json
 import textwrap
 import types
 import typing
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, Literal, TypeVar, get_args, get_origin
@@ -162,10 +162,11 @@ class Subcommand(Generic[A]):
                 help_text = f"the same as {metavar}, as a flag"
             group.add_argument(*flags, dest=dest, default=argparse.SUPPRESS, help=help_text, **kwargs)
 
-    def parse(self, argv: Sequence[str], prog: str = "") -> A:
-        """The arguments: defaults (or `base`), then the flags given. argparse errors exit 2 with the usage."""
+    def parse(self, argv: Sequence[str], prog: str = "", values: Mapping[str, Any] | None = None) -> A:
+        """The arguments: defaults (or `base`), then ``values`` (by dotted field name, as a program passes them),
+        then the flags given. argparse errors exit 2 with the usage."""
         parser = self.parser(prog or "python -m stsr_train")
-        given = vars(parser.parse_args(list(argv)))
+        given = {**(values or {}), **vars(parser.parse_args(list(argv)))}
         for key in [k for k in given if k.endswith(".positional")]:
             value = given.pop(key)
             name = key.removesuffix(".positional")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -80,6 +80,9 @@ COMMAND = Subcommand(
 )
 
 
-def config_from_args(argv: Sequence[str]) -> TrainConfig:
-    """The validated configuration that ``train ARGV`` would run."""
-    return COMMAND.parse(argv, "python -m stsr_train train").config.validate()
+def config_from_args(
+    argv: Sequence[str], values: Mapping[str, Any] | None = None, prog: str = "python -m stsr_train train"
+) -> TrainConfig:
+    """The validated configuration that ``train ARGV`` would run; ``values`` (dotted field names: ``seed``,
+    ``learner.lr``) are set as data before the flags, as if given first (the scenario's preset applies to both)."""
+    return COMMAND.parse(argv, prog, values).config.validate()

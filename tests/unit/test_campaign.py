@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from lab.aggregate import collect
+from lab.artefacts import summarise_metrics
 from lab.campaign import (
     RUNNING_FILE,
     campaign_status,
@@ -23,14 +24,14 @@ from lab.campaign import (
     format_status,
     job_estimates,
     plan_within,
-    summarise_metrics,
 )
 from lab.execution import GridProgress, LocalBackend, run_jobs
 from lab.grid import CompareError, Job, expand_jobs, grid_from_json
-from stsr_train.cli.train import config_from_args
+from lab.tasks import Task
 from stsr_train.config import TrainConfig
 
 # A stand-in for the trainer: writes what a finished run directory holds, and notes whether it found leftovers.
+FAKE_JOB = "tests.helpers.fake_jobs:python"
 FAKE_TRAINER = """
 import json, pathlib, sys
 d = pathlib.Path(sys.argv[1]); d.mkdir(parents=True, exist_ok=True)
@@ -72,7 +73,7 @@ def _campaign_jobs(tmp: Path, obj: dict[str, object] | None = None) -> tuple[obj
     grid = grid_from_json(obj or _grid_obj(), source=folder / "campaign.json")
     jobs = expand_jobs(grid, tmp / "scratch")
     ran = str(tmp / "ran.log")
-    fake = [replace(j, argv=(sys.executable, "-c", FAKE_TRAINER, str(j.directory), ran)) for j in jobs]
+    fake = [replace(j, task=Task(FAKE_JOB, {"code": FAKE_TRAINER, "argv": [str(j.directory), ran]})) for j in jobs]
     return grid, fake
 
 
@@ -129,7 +130,7 @@ def test_a_finished_run_whose_artefacts_were_not_stored_is_stored_without_traini
     assert "storing its artefacts" in jobs[0].log_path.read_text()
 
 
-def test_metrics_summary_keeps_a_few_columns_and_rows(tmp_path: Path) -> None:
+def test_metrics_summary_keeps_the_trainers_columns_and_a_few_rows(tmp_path: Path) -> None:
     rows = ["env_step,td_loss,other"] + [f"{k},{k / 10},z" for k in range(1000)]
     (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
     summarise_metrics(tmp_path / "metrics.csv", tmp_path / "summary.csv", rows=5)
@@ -262,7 +263,7 @@ def test_the_plan_gives_each_run_to_the_worker_free_first_and_leaves_out_what_wo
 def test_the_declared_hyperparameters_are_what_every_run_trains_with(tmp_path: Path) -> None:
     def check(obj: dict[str, object]) -> None:
         grid = grid_from_json(obj, source=tmp_path / "campaign.json")
-        check_hyperparameters(grid, expand_jobs(grid, tmp_path), lambda argv: config_from_args(list(argv)))
+        check_hyperparameters(grid, expand_jobs(grid, tmp_path))
 
     check(_grid_obj(["--preset", "none"]))
     # without --preset none, 3s5z_vs_3s6z's preset would change the exploration schedule of those runs
@@ -335,7 +336,7 @@ def test_the_committed_declarations_match_the_trainer_defaults(tmp_path: Path, c
     root = Path(__file__).resolve().parents[2]
     grid = load_grid(root / "experiments" / "campaigns" / campaign / "campaign.json")
     jobs = expand_jobs(grid, tmp_path / "out")
-    check_hyperparameters(grid, jobs, lambda argv: config_from_args(list(argv)))
+    check_hyperparameters(grid, jobs)
 
 
 def test_the_stability_campaign_changes_the_learning_rate_alone() -> None:

@@ -17,8 +17,9 @@ from lab.aggregate import (
     stability,
     time_band,
 )
+from lab.artefacts import COMPLETE_MARKER
 from lab.claims import judge_claim
-from lab.grid import COMPLETE_MARKER, ClaimSpec, CompareError, expand_jobs, grid_from_json
+from lab.grid import ClaimSpec, CompareError, expand_jobs, grid_from_json
 from lab.results_page import write_results_page
 
 Rows = list[tuple[int, float, float]]  # (env step, wall seconds, test win rate)

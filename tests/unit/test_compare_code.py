@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 from lab.code_snapshot import code_digest, freeze_code
 from lab.execution import execute_job
 from lab.grid import Job
+from lab.tasks import Task
 
 
 def _tree(root: Path, value: int) -> None:
@@ -28,7 +28,7 @@ def test_jobs_import_the_frozen_copy(tmp_path: Path) -> None:
     code = (
         f"import pathlib, stsr_train.marker as m; pathlib.Path({str(job_dir / 'value.txt')!r}).write_text(str(m.VALUE))"
     )
-    job = Job("j", "train", (sys.executable, "-c", code), job_dir, (job_dir / "value.txt",))
+    job = Job("j", "train", Task("tests.helpers.fake_jobs:python", {"code": code}), job_dir, (job_dir / "value.txt",))
     assert execute_job(job, code=snapshot).status == "done"
     assert (job_dir / "value.txt").read_text() == "1"
     assert json.loads(job.marker_path.read_text())["code"] == snapshot.digest

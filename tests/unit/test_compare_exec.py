@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import io
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
 from lab.execution import GridProgress, JobResult, LocalBackend, RayBackend, execute_job, run_jobs
 from lab.grid import CompareError, Job
+from lab.tasks import Task
 
 
 def _job(tmp: Path, name: str, code: str, requires: tuple[str, ...] = (), cost: float = 1.0) -> Job:
@@ -18,7 +18,7 @@ def _job(tmp: Path, name: str, code: str, requires: tuple[str, ...] = (), cost: 
     return Job(
         job_id=name,
         kind="train",
-        argv=(sys.executable, "-c", code),
+        task=Task("tests.helpers.fake_jobs:python", {"code": code}),
         directory=directory,
         outputs=(directory / "out.txt",),
         requires=requires,
@@ -43,7 +43,7 @@ def test_execute_job_marks_success_and_sets_one_thread(tmp_path: Path) -> None:
     assert result.status == "done"
     assert (tmp_path / "a" / "out.txt").read_text() == "1"
     marker = json.loads(job.marker_path.read_text())
-    assert marker["argv"] == list(job.argv)
+    assert marker["task"] == job.task.to_json()
     assert job.is_complete()
 
 

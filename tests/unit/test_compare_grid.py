@@ -17,6 +17,7 @@ from lab.grid import (
     parse_variant,
 )
 from lab.grid_select import adhoc_grid, select_sections
+from stsr_train.config import config_to_dict
 
 
 def _grid(**over: Any) -> dict[str, Any]:
@@ -80,22 +81,27 @@ def test_expand_jobs_builds_trainer_commands_and_dependencies(tmp_path: Path) ->
     grid = grid_from_json(_grid())
     jobs = {j.job_id: j for j in expand_jobs(grid, tmp_path)}
     train = jobs["train:3s5z_vs_3s6z/stsr-no-re/seed1"]
-    argv = list(train.argv)
-    assert argv[1:4] == ["-m", "stsr_train", "train"]
-    assert argv[argv.index("--scenario") + 1] == "3s5z_vs_3s6z"
-    assert argv[argv.index("--budget-steps") + 1] == "1000"
-    assert argv[argv.index("--seed") + 1] == "1"
-    assert argv[argv.index("--ablations") + 1] == "no-re"
+    config = train.config
+    assert config is not None
+    assert train.task.function == "lab.tasks:train"
+    assert train.task.kwargs["config"] == config_to_dict(config)  # the whole configuration, as data
+    assert (config.scenario, config.budget_steps, config.seed, config.ablations) == (
+        "3s5z_vs_3s6z",
+        1000,
+        1,
+        ("no-re",),
+    )
+    assert config.run_dir == str(tmp_path / "runs" / "3s5z_vs_3s6z" / "stsr-no-re" / "seed1")
+    assert config.progress is False
     assert train.directory == tmp_path / "runs" / "3s5z_vs_3s6z" / "stsr-no-re" / "seed1"
     transfer = jobs["transfer:3s5z_vs_3s6z/stsr/seed2->4s5z_vs_4s6z"]
     assert transfer.requires == ("train:3s5z_vs_3s6z/stsr/seed2",)
-    assert str(jobs["train:3s5z_vs_3s6z/stsr/seed2"].directory) in transfer.argv
+    assert transfer.task.kwargs["run_dir"] == str(jobs["train:3s5z_vs_3s6z/stsr/seed2"].directory)
     assert jobs["represent:3s5z_vs_3s6z/stsr/seed0"].requires == ("train:3s5z_vs_3s6z/stsr/seed0",)
     assert len(jobs) == 15 + 3 + 1
-    assert jobs["train:5m_vs_6m/qmix/seed0"].argv[-2:] == (
-        "--exploration.epsilon-anneal-steps",
-        "100",
-    )
+    qmix = jobs["train:5m_vs_6m/qmix/seed0"].config
+    assert qmix is not None
+    assert qmix.exploration.epsilon_anneal_steps == 100  # the scenario's train_args, read by the trainer's parser
 
 
 @pytest.mark.parametrize(

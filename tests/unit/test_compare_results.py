@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from lab.aggregate import Summary, collect, curve_band, read_curve, summarise
-from lab.grid import COMPLETE_MARKER, CompareError, expand_jobs, grid_from_json
+from lab.artefacts import COMPLETE_MARKER
+from lab.grid import CompareError, expand_jobs, grid_from_json
 from lab.results_page import verdict, write_results_page
 
 
