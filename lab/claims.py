@@ -3,8 +3,8 @@
 Each claim (``ClaimSpec``) quotes the paper and names its test:
 
 - ``beats``: ``variant`` beats every line of ``against`` on the scenario's headline metric at the section's budget,
-  by the verdict rule (median higher and interquartile range entirely above). *Reproduced* when it beats all of them,
-  *not reproduced* when any of them beats it, *undecided* otherwise.
+  by the verdict rule (``lab.verdict.beats``: interquartile range entirely above, so median higher too).
+  *Reproduced* when it beats all of them, *not reproduced* when any of them beats it, *undecided* otherwise.
 - ``worst``: every line of ``against`` beats ``variant`` (reproduced); not reproduced when it beats any of them.
 - ``faster``: ``variant`` reaches the test win rate ``threshold`` in fewer env steps than every line of ``against``:
   its IQR of steps-to-threshold entirely below theirs. A run that never got there counts as the budget (a lower
@@ -30,8 +30,9 @@ from typing import Literal
 
 from lab.aggregate import GridResults, Reach, Summary, reach_summary, summarise
 from lab.grid import ClaimSpec, CompareError, RunSpec, Variant
+from lab.verdict import beats
 
-__all__ = ["ClaimVerdict", "beats", "judge_claim", "judge_claims"]
+__all__ = ["ClaimVerdict", "judge_claim", "judge_claims"]
 
 Status = Literal["reproduced", "not reproduced", "undecided", "not tested yet", "not tested"]
 
@@ -41,11 +42,6 @@ class ClaimVerdict:
     status: Status
     evidence: str
     """The numbers the status was decided on, or what is missing."""
-
-
-def beats(a: Summary, b: Summary) -> bool:
-    """The verdict rule: ``a``'s median is higher and its IQR lies entirely above ``b``'s."""
-    return a.n > 0 and b.n > 0 and a.median > b.median and a.q25 > b.q75
 
 
 def _ordering(claimed: list[bool], opposite: list[bool]) -> Status:

@@ -16,6 +16,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from lab.artefacts import git
+
 __all__ = ["PACKAGES", "CodeSnapshot", "code_digest", "freeze_code", "git_state"]
 
 PACKAGES: tuple[str, ...] = ("stsr_train", "sim_node", "stsr_ros", "lab")
@@ -55,22 +57,16 @@ def code_digest(root: Path) -> str:
 
 
 def git_state(root: Path) -> dict[str, str]:
-    """Commit and whether the packages differ from it; empty where git is not available."""
+    """Commit and whether the packages (``PACKAGES``: what a snapshot freezes) differ from it; empty where git is
+    not available."""
     try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True, timeout=10
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", *PACKAGES],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            check=True,
-            timeout=10,
-        ).stdout.strip()
+        head = git(["rev-parse", "HEAD"], root)
+        status = git(["status", "--porcelain", "--", *PACKAGES], root)
     except (OSError, subprocess.SubprocessError):
         return {}
-    return {"git_commit": commit, "git_dirty": "yes" if dirty else "no"}
+    if head.returncode != 0 or status.returncode != 0:
+        return {}
+    return {"git_commit": head.stdout.strip(), "git_dirty": "yes" if status.stdout.strip() else "no"}
 
 
 def freeze_code(root: Path, out: Path) -> CodeSnapshot:

@@ -25,26 +25,9 @@ from lab.campaign import campaign_status, format_status
 from lab.claims import judge_claims
 from lab.grid import GridSpec, Job, RunSpec, ScenarioSpec, SectionSpec, Variant, grid_runs
 from lab.plots import plot_section
+from lab.verdict import verdict
 
-__all__ = ["verdict", "write_results_page"]
-
-
-def verdict(stsr: Summary, others: dict[str, Summary]) -> str:
-    """STSR against the best other variant by median, with a rule fixed before the runs.
-
-    ``wins``/``loses`` when STSR's interquartile range lies entirely above/below the best other's; otherwise ``ties``
-    (within seed noise), with the sign of the median difference.
-    """
-    ranked = [(name, s) for name, s in others.items() if s.n > 0]
-    if stsr.n == 0 or not ranked:
-        return "no data"
-    name, best = max(ranked, key=lambda item: item[1].median)
-    if stsr.q25 > best.q75:
-        return f"wins (IQR above the best baseline, {name})"
-    if stsr.q75 < best.q25:
-        return f"loses (IQR below the best baseline, {name})"
-    sign = "ahead of" if stsr.median > best.median else ("level with" if stsr.median == best.median else "behind")
-    return f"ties (IQRs overlap; median {sign} {name})"
+__all__ = ["write_results_page"]
 
 
 def _fmt_steps(steps: int | None) -> str:

@@ -11,7 +11,8 @@ import pytest
 from lab.aggregate import Summary, collect, curve_band, read_curve, summarise
 from lab.artefacts import COMPLETE_MARKER
 from lab.grid import CompareError, expand_jobs, grid_from_json
-from lab.results_page import verdict, write_results_page
+from lab.results_page import write_results_page
+from lab.verdict import beats, verdict
 
 
 def _metrics(run_dir: Path, rows: list[tuple[int, float | None, float | None]]) -> None:
@@ -73,6 +74,23 @@ def test_curve_band_holds_the_latest_evaluation(tmp_path: Path) -> None:
 )
 def test_verdict_rule(stsr: Summary, other: Summary, word: str) -> None:
     assert verdict(stsr, {"qmix": other, "vdn": Summary(0.1, 0.0, 0.2, 3)}).startswith(word)
+
+
+def test_the_table_verdict_and_the_claims_use_one_pairwise_rule() -> None:
+    """``wins`` / ``loses`` against the best line are ``beats`` either way, and ``beats`` is the rule paper_2m's
+    campaign.json declares: median higher and IQR entirely above (the second implies the first)."""
+    rng = np.random.default_rng(0)
+
+    def summary() -> Summary:
+        q25, median, q75 = sorted(float(v) for v in rng.integers(0, 6, 3) / 5)
+        return Summary(median, q25, q75, 3)
+
+    for _ in range(2000):
+        a, b = summary(), summary()
+        word = verdict(a, {"b": b}).split(" ", 1)[0]
+        assert (word == "wins") == beats(a, b)
+        assert (word == "loses") == beats(b, a)
+        assert beats(a, b) == (a.median > b.median and a.q25 > b.q75)
 
 
 def test_results_page_from_a_grid_folder(tmp_path: Path) -> None:
