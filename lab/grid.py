@@ -39,6 +39,7 @@ __all__ = [
     "ScenarioSpec",
     "SectionSpec",
     "Variant",
+    "check_folder_name",
     "expand_jobs",
     "grid_runs",
     "load_grid",
@@ -51,7 +52,20 @@ METHODS: tuple[str, ...] = TRAINER_METHODS
 ABLATION_SWITCHES: tuple[str, ...] = TRAINER_ABLATIONS
 
 
-_NAME = re.compile(r"^[A-Za-z0-9_.]+$")
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.]*$")
+"""A name the lab turns into a folder (and into commit messages): letters, digits, '_' and '.', not starting with
+'.' (so never '.' or '..'), no '/', no line break."""
+
+
+def check_folder_name(value: object, what: str) -> str:
+    """``value`` if it may name a folder under the grid's output (``_NAME``), else an error naming it and the rule."""
+    if not isinstance(value, str) or not _NAME.match(value):
+        raise CompareError(
+            f"{what} {value!r} names a folder, so it must be letters, digits, '_' or '.', not start with '.' and "
+            "hold no '/' or line break; rename it"
+        )
+    return value
+
 
 
 @dataclass(frozen=True)
@@ -221,6 +235,12 @@ class GridSpec:
     """The paper's claims this grid tests, each with its deciding test (the results page judges them)."""
 
     def __post_init__(self) -> None:
+        # Each of these becomes a path under the output folder (and the grid's name a campaign's commit messages).
+        check_folder_name(self.name, "grid name")
+        for key in self.scenarios:
+            check_folder_name(key, f"grid {self.name!r}: scenario key")
+        for target in self.transfer.targets if self.transfer is not None else ():
+            check_folder_name(target, f"grid {self.name!r}: transfer target")
         if not self.seeds:
             raise CompareError(f"grid {self.name!r}: no seeds; give at least one (the results page wants 3 or more)")
         if len(set(self.seeds)) != len(self.seeds):
@@ -395,8 +415,7 @@ def _scenario_from_json(name: str, obj: dict[str, Any], where: str) -> ScenarioS
         "train_args",
     }
     _check_keys(obj, allowed, where)
-    if not _NAME.match(name):
-        raise CompareError(f"{where}: scenario key {name!r} must be letters, digits, '_' or '.' (it names a folder)")
+    check_folder_name(name, f"{where}: scenario key")
     budget = _require(obj, "budget_steps", where)
     if not isinstance(budget, int) or budget <= 0:
         raise CompareError(f"{where}: budget_steps={budget!r} must be a positive integer number of env steps")

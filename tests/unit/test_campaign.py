@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from lab.aggregate import collect
-from lab.artefacts import summarise_metrics
+from lab.artefacts import commit, summarise_metrics
 from lab.campaign import (
     RUNNING_FILE,
     campaign_status,
@@ -398,3 +398,25 @@ def test_only_some_runs_with_the_jobs_that_need_them(tmp_path: Path) -> None:
         select_runs(jobs, ["3s5z/stsr/seed9", "3s5z/*"])
     with pytest.raises(CompareError, match=r"--only was given no pattern"):
         select_runs(jobs, [])
+
+
+def test_a_file_staged_in_an_artefact_folder_is_never_deleted(tmp_path: Path) -> None:
+    """Issue 30: storing a run replaced its artefact folder whole, deleting a note someone had put (or staged) in it."""
+    _, jobs = _campaign_jobs(tmp_path)
+    job = jobs[0]
+    assert job.artefact_dir is not None
+    job.artefact_dir.mkdir(parents=True)
+    (job.artefact_dir / "notes.md").write_text("why seed 0 was rerun\n")
+    stream = io.StringIO()
+    progress = run_jobs([job], LocalBackend(workers=1), stream=stream)
+    assert progress.state[job.job_id] == "failed"
+    assert (job.artefact_dir / "notes.md").read_text() == "why seed 0 was rerun\n"
+    assert not job.is_complete()
+    assert "holds ['notes.md'], which the lab did not write" in stream.getvalue()
+    assert "Move them out of the folder" in stream.getvalue()
+
+
+def test_a_commit_message_is_one_line() -> None:
+    """Issue 30: a name with a line break could add trailer lines (Signed-off-by: ...) to a campaign's commit."""
+    with pytest.raises(CompareError, match=r"commit message 'campaign x\\n\\nSigned-off-by: m' is not one printable"):
+        commit(Path("."), "campaign x\n\nSigned-off-by: m")

@@ -172,3 +172,34 @@ def test_shipped_paper_grid_is_valid_and_meets_the_issue_minimum(tmp_path: Path)
     ablation = next(s for s in grid.sections if s.name == "ablation")
     assert len(ablation.variants) == 6
     assert len(expand_jobs(grid, tmp_path)) == 120 + 9 + 3
+
+
+@pytest.mark.parametrize(
+    ("over", "match"),
+    [
+        ({"name": "g\n\nSigned-off-by: mallory"}, r"grid name 'g\\n\\nSigned-off-by: mallory' names a folder"),
+        ({"name": "../elsewhere"}, r"grid name '../elsewhere' names a folder"),
+        ({"name": ".."}, r"grid name '..' names a folder"),
+    ],
+)
+def test_a_grid_name_is_a_folder_name(over: dict[str, Any], match: str) -> None:
+    """Issue 30: the grid name becomes the output folder and a campaign's commit subject; it was not checked."""
+    with pytest.raises(CompareError, match=match):
+        grid_from_json(_grid(**over))
+
+
+def test_a_scenario_key_cannot_climb_out_of_the_output_folder() -> None:
+    """Issue 30: the key '..' matched the old rule (letters, digits, '_' or '.') and named the parent folder."""
+    obj = _grid()
+    obj["scenarios"][".."] = obj["scenarios"].pop("5m_vs_6m")
+    obj["sections"][0]["scenarios"] = ["3s5z_vs_3s6z", ".."]
+    with pytest.raises(CompareError, match=r"scenario key '\.\.' names a folder, so it must .* not start with '\.'"):
+        grid_from_json(obj)
+
+
+def test_a_transfer_target_is_a_folder_name() -> None:
+    """Issue 30: transfer targets name folders under transfer/ and were not checked at all."""
+    obj = _grid()
+    obj["transfer"]["targets"] = ["4s5z_vs_4s6z", "../../../tmp/x"]
+    with pytest.raises(CompareError, match=r"transfer target '\.\./\.\./\.\./tmp/x' names a folder"):
+        grid_from_json(obj)
