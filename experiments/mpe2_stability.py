@@ -94,8 +94,8 @@ def q_checks(metrics_csv: Path, after_steps: int) -> dict[str, float | int | Non
 
 def train_one(job: Job, root: Path, budget: int, eval_interval: int) -> None:
     """One run in this process (resumes from its checkpoints when it was interrupted)."""
-    from stsr_train.config import TrainConfig
-    from stsr_train.running.trainer import train
+    from stsr_train.config import TrainConfig  # noqa: PLC0415 - torch only for a run, not for --report
+    from stsr_train.running.trainer import train  # noqa: PLC0415 - torch only for a run, not for --report
 
     config = TrainConfig(
         scenario=TASKS[job.task],
@@ -147,9 +147,9 @@ def script_jobs(jobs: list[Job], root: Path, artefacts: Path, budget: int, eval_
 
 def random_play(task: str, episodes: int = EVAL_EPISODES) -> float:
     """Mean team return of uniformly random allowed actions on the evaluation episodes (as the adapter sums it)."""
-    import logging
+    import logging  # noqa: PLC0415 - torch only for a run, not for --report
 
-    from stsr_train.envs import make_env
+    from stsr_train.envs import make_env  # noqa: PLC0415 - torch only for a run, not for --report
 
     logging.getLogger("stsr_train.envs.pettingzoo_batch").setLevel(logging.ERROR)
     env = make_env(TASKS[task], episodes, dict(ENV_KWARGS))

@@ -128,9 +128,9 @@ class Job:
 
 def train_one(job: Job, root: Path, budget: int, eval_interval: int) -> None:
     """One run in this process (resumes from its checkpoints when it was interrupted)."""
-    from stsr_train.config import TrainConfig
-    from stsr_train.envs import make_env
-    from stsr_train.running.trainer import train
+    from stsr_train.config import TrainConfig  # noqa: PLC0415 - torch only for a run, not for --report
+    from stsr_train.envs import make_env  # noqa: PLC0415 - torch only for a run, not for --report
+    from stsr_train.running.trainer import train  # noqa: PLC0415 - torch only for a run, not for --report
 
     config = TrainConfig(
         scenario=job.scenario,

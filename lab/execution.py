@@ -268,7 +268,7 @@ class RayBackend:
     ) -> None:
         self._code = code
         try:
-            import ray
+            import ray  # noqa: PLC0415 - ray is an optional extra, needed only with --ray
         except ImportError:
             raise CompareError(
                 f"--ray {address!r} needs the 'ray' package; install the project's ray extra (pip install -e '.[ray]')"

@@ -67,7 +67,6 @@ def check_folder_name(value: object, what: str) -> str:
     return value
 
 
-
 @dataclass(frozen=True)
 class Variant:
     """One line of a comparison: a trainer method, optionally with one STSR ablation switch turned on."""

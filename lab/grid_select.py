@@ -18,6 +18,7 @@ from lab.grid import (
     SectionSpec,
     parse_variant,
 )
+from stsr_train.config import PRESETS
 
 __all__ = ["adhoc_grid", "select_runs", "select_sections"]
 
@@ -41,8 +42,6 @@ def adhoc_grid(
     eval_episodes: int | None = None,
 ) -> GridSpec:
     """Every scenario x method x seed as one section; budgets from ``budget_steps`` or the trainer's presets."""
-    from stsr_train.config import PRESETS
-
     specs: dict[str, ScenarioSpec] = {}
     for scenario in scenarios:
         budget = budget_steps

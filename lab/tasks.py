@@ -20,6 +20,12 @@ from pathlib import Path
 from typing import Any
 
 from lab.errors import CompareError
+from stsr_train.cli.evaluate import EvalArgs, evaluate_saved_run
+from stsr_train.cli.represent import RepresentArgs
+from stsr_train.cli.represent import represent as represent_command
+from stsr_train.cli.train import TrainArgs
+from stsr_train.cli.train import train as train_command
+from stsr_train.config import config_from_dict
 
 __all__ = ["Task", "represent", "resolve", "run_task", "train", "transfer"]
 
@@ -73,24 +79,15 @@ def run_task(task: Task) -> int:
 # ----- the jobs of a grid -----
 def train(config: dict[str, Any]) -> int:
     """A training run of ``config`` (a whole `TrainConfig` as a dict), as ``python -m stsr_train train`` runs it."""
-    from stsr_train.cli.train import TrainArgs
-    from stsr_train.cli.train import train as train_command
-    from stsr_train.config import config_from_dict
-
     return train_command(TrainArgs(config=config_from_dict(config)))
 
 
 def transfer(run_dir: str, scenario: str, episodes: int, seed: int, out: str) -> int:
     """Greedy evaluation of a trained run on another team (zero-shot transfer), as ``eval`` runs it."""
-    from stsr_train.cli.evaluate import EvalArgs, evaluate_saved_run
-
     args = EvalArgs(run_dir=Path(run_dir), scenario=scenario, episodes=episodes, seed=seed, out=Path(out))
     return evaluate_saved_run(args)
 
 
 def represent(run_dir: str, out: str) -> int:
     """Paper Fig. 8 of a trained run, as ``represent --trust-run`` makes it (the run is the grid's own)."""
-    from stsr_train.cli.represent import RepresentArgs
-    from stsr_train.cli.represent import represent as represent_command
-
     return represent_command(RepresentArgs(run_dir=Path(run_dir), out=Path(out), trust_run=True))

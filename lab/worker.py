@@ -33,9 +33,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _said_to_the_user(error: Exception) -> bool:
     """An error of the project's own classes: its message says what to do, as the CLI prints it (no traceback)."""
     # Imported here, after the task ran: the worker itself imports only the lab, so that it starts on any code.
-    from sim_node.errors import SimError
-    from stsr_ros.errors import StsrRosError
-    from stsr_train.errors import StsrTrainError
+    from sim_node.errors import SimError  # noqa: PLC0415 - after the task ran: the worker itself imports only the lab
+    from stsr_ros.errors import StsrRosError  # noqa: PLC0415 - after the task ran: the worker itself imports only the lab
+    from stsr_train.errors import StsrTrainError  # noqa: PLC0415 - after the task ran: the worker itself imports only the lab
 
     return isinstance(error, LabError | StsrTrainError | StsrRosError | SimError)
 

@@ -12,6 +12,6 @@ __all__ = ["parallel_env"]
 
 def parallel_env(**kwargs: Any) -> SkirmishParallelEnv:
     """PettingZoo-style constructor: `sim_node.parallel_env(scenario="MMM2")`."""
-    from sim_node.pettingzoo_env import SkirmishParallelEnv
+    from sim_node.pettingzoo_env import SkirmishParallelEnv  # noqa: PLC0415 - pettingzoo only when the PettingZoo face is used
 
     return SkirmishParallelEnv(**kwargs)

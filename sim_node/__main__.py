@@ -42,7 +42,7 @@ def main(args: Sequence[str] | None = None) -> int:
     options = _parser().parse_args(args)
     try:
         if options.command == "render":
-            from sim_node.render import record_episode, write_video  # needs pillow / imageio
+            from sim_node.render import record_episode, write_video  # noqa: PLC0415 - needs pillow / imageio
 
             core = SkirmishCore(options.scenario, 1)
             policy: Policy = RandomPolicy(options.seed) if options.policy == "random" else HeuristicPolicy(core.layouts)

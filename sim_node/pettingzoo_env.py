@@ -102,7 +102,7 @@ class SkirmishParallelEnv(ParallelEnv[str, F32, int]):  # type: ignore[misc]
     def render(self) -> npt.NDArray[np.uint8] | None:
         if self.render_mode is None:
             return None
-        from sim_node.render import draw_frame
+        from sim_node.render import draw_frame  # noqa: PLC0415 - pillow only when rendering
 
         return draw_frame(self.core, 0)
 

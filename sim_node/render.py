@@ -98,7 +98,7 @@ def record_episode(
 
 def write_video(frames: list[npt.NDArray[np.uint8]], out: Path, fps: float = 8.0) -> Path:
     """A GIF (via pillow), or an MP4 where the suffix is .mp4 and ffmpeg is installed."""
-    import imageio.v3 as iio
+    import imageio.v3 as iio  # noqa: PLC0415 - imageio only when a video is written
 
     out.parent.mkdir(parents=True, exist_ok=True)
     suffix = out.suffix.lower()

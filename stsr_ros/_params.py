@@ -55,7 +55,7 @@ class _DeclaringNode(Protocol):
 
 def declare_parameters(node: _DeclaringNode, parameters: Sequence[ParameterSpec]) -> None:
     """Declare every parameter on ``node`` with its default and its description as the descriptor."""
-    from rcl_interfaces.msg import ParameterDescriptor
+    from rcl_interfaces.msg import ParameterDescriptor  # noqa: PLC0415 - ROS messages only once a node declares its parameters
 
     for parameter in parameters:
         descriptor = ParameterDescriptor(description=parameter.description)

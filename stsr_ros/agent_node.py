@@ -111,7 +111,7 @@ PARAMETERS = (
 def _fallback_action(action_mask: Sequence[bool], safe_action: int, n_actions: int | None = None) -> int:
     """``policy_runtime.safe_action_for``, imported on first use: the module needs numpy, which the node loads only
     after its topics exist (a sys.modules lookup from then on)."""
-    from stsr_ros.policy_runtime import safe_action_for
+    from stsr_ros.policy_runtime import safe_action_for  # noqa: PLC0415 - numpy once the topics exist (see the module docstring)
 
     return safe_action_for(action_mask, safe_action, n_actions)
 
@@ -164,7 +164,7 @@ class AgentNode(LifecycleNode):
             OBSERVATION_QOS,
             event_callbacks=SubscriptionEventCallbacks(matched=self.on_observation_writers_changed),
         )
-        from stsr_ros.policy_runtime import TypePolicyRuntime  # numpy: imported once the topics exist (see above)
+        from stsr_ros.policy_runtime import TypePolicyRuntime  # noqa: PLC0415 - numpy: imported once the topics exist (see above)
 
         trusted_key = str(self.get_parameter("trusted_key").value) or None
         try:

@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from stsr_ros.errors import PolicyExportError
+from stsr_ros.numpy_policy import NumpyTypePolicy
 
 __all__ = ["BAD_OBSERVATION", "BAD_OUTPUT", "EMPTY_MASK", "NativeTypePolicy", "NativeUnavailableError", "library"]
 
@@ -129,8 +130,6 @@ class NativeTypePolicy:
     """The compiled step over the weights of one type (an npz checked by ``NumpyTypePolicy``'s shape rules)."""
 
     def __init__(self, arrays: dict[str, Float32Array], obs_size: int, n_actions: int, hidden_size: int) -> None:
-        from stsr_ros.numpy_policy import NumpyTypePolicy
-
         NumpyTypePolicy(arrays, obs_size, n_actions, hidden_size)  # the same checks of names, shapes and dtypes
         self._step = library().stsr_policy_step
         embed, latent = arrays["adapter.obs_embed.weight"].shape[0], arrays["shared_layer.weight"].shape[0]
@@ -171,8 +170,6 @@ class NativeTypePolicy:
 
     @classmethod
     def load(cls, path: Path, obs_size: int, n_actions: int, hidden_size: int) -> NativeTypePolicy:
-        from stsr_ros.numpy_policy import NumpyTypePolicy
-
         return cls(NumpyTypePolicy.read_arrays(path), obs_size, n_actions, hidden_size)
 
     def step(self, observation: int, mask: bytes, last_action: int, *, hidden: int, hidden_out: int, q: int) -> int:

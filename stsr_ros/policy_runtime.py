@@ -162,7 +162,7 @@ class TypePolicyRuntime:
 
     def _onnxruntime_backend(self, intra_op_threads: int) -> _Step:
         # Imported here: a robot on the numpy backend never loads onnxruntime (about 35 MB and 0.1 s of its start).
-        import onnxruntime
+        import onnxruntime  # noqa: PLC0415 - onnxruntime only for the onnx backend
 
         spec = self.type_policy
         graph_path = self._verified_file(spec.graph_file, "graph")

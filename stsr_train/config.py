@@ -416,7 +416,7 @@ def resolve_threads(torch_threads: int) -> int:
 
 def resolve_device(device: str) -> torch.device:
     """The torch.device that `TrainConfig.device` stands for on this machine; ConfigError for cuda without a GPU."""
-    import torch
+    import torch  # noqa: PLC0415 - a config is read and validated without torch
 
     _check_choice("device", device, get_args(Device))
     if device == "auto":

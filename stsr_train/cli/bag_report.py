@@ -33,10 +33,10 @@ class BagReportArgs:
 
 
 def bag_report(args: BagReportArgs) -> int:
-    from sim_node.core import SkirmishCore
-    from stsr_train.config import load_config
-    from stsr_train.robots.bag_report import bag_scenario, offline_evaluation, report_bags
-    from stsr_train.running.checkpoint import load_spec
+    from sim_node.core import SkirmishCore  # noqa: PLC0415 - torch only when the command runs (fast --help)
+    from stsr_train.config import load_config  # noqa: PLC0415 - torch only when the command runs (fast --help)
+    from stsr_train.robots.bag_report import bag_scenario, offline_evaluation, report_bags  # noqa: PLC0415 - torch only when the command runs (fast --help)
+    from stsr_train.running.checkpoint import load_spec  # noqa: PLC0415 - torch only when the command runs (fast --help)
 
     if args.best and args.compare is None:
         raise StsrTrainError("--best chooses the checkpoint --compare RUN evaluates; give --compare RUN with it")

@@ -10,8 +10,8 @@ __all__ = ["COMMAND"]
 
 
 def default_run(args: TrainArgs) -> int:
-    from stsr_train.robots.export import export_run
-    from stsr_train.running.trainer import train
+    from stsr_train.robots.export import export_run  # noqa: PLC0415 - torch only when the command runs (fast --help)
+    from stsr_train.running.trainer import train  # noqa: PLC0415 - torch only when the command runs (fast --help)
 
     result = train(args.config.validate())
     final = result.final_eval

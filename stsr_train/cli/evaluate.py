@@ -41,7 +41,7 @@ class EvalArgs:
 
 
 def evaluate_saved_run(args: EvalArgs) -> int:
-    from stsr_train.running.evaluation import evaluate_run, write_eval
+    from stsr_train.running.evaluation import evaluate_run, write_eval  # noqa: PLC0415 - torch only when the command runs (fast --help)
 
     if args.episodes <= 0:
         raise StsrTrainError(f"--episodes={args.episodes!r} must be positive")

@@ -25,8 +25,8 @@ class ExportArgs:
 
 
 def export(args: ExportArgs) -> int:
-    from stsr_ros.export_manifest import ExportManifest
-    from stsr_train.robots.export import export_run
+    from stsr_ros.export_manifest import ExportManifest  # noqa: PLC0415 - torch only when the command runs (fast --help)
+    from stsr_train.robots.export import export_run  # noqa: PLC0415 - torch only when the command runs (fast --help)
 
     out = export_run(args.run_dir, args.out, step=args.step, best=args.best)
     manifest = ExportManifest.read(out)

@@ -22,7 +22,7 @@ class PlotArgs:
 
 
 def plot(args: PlotArgs) -> int:
-    from stsr_train.running.run_logs import plot_learning_curves
+    from stsr_train.running.run_logs import plot_learning_curves  # noqa: PLC0415 - torch only when the command runs (fast --help)
 
     for run_dir in args.run_dirs:
         if not (run_dir / "eval.csv").exists():

@@ -27,7 +27,7 @@ class RepresentArgs:
 
 
 def represent(args: RepresentArgs) -> int:
-    from stsr_train.running.represent import represent_run
+    from stsr_train.running.represent import represent_run  # noqa: PLC0415 - torch only when the command runs (fast --help)
 
     out = args.out or args.run_dir / "represent"
     report = represent_run(args.run_dir, out, episodes=args.episodes, step=args.step, trust_run=args.trust_run)

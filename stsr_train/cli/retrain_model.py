@@ -12,7 +12,7 @@ __all__ = ["COMMAND"]
 
 def retrain_model(config: RetrainConfig) -> int:
     """Prints the result as JSON and the held-out prediction error before and after."""
-    from stsr_train.robots.retrain import retrain_model as retrain
+    from stsr_train.robots.retrain import retrain_model as retrain  # noqa: PLC0415 - torch only when the command runs (fast --help)
 
     result = retrain(config)
     stats = result.stats

@@ -40,7 +40,7 @@ def preset_base(given: dict[str, Any]) -> TrainArgs:
 
 
 def train(args: TrainArgs) -> int:
-    from stsr_train.running.trainer import train as run_training
+    from stsr_train.running.trainer import train as run_training  # noqa: PLC0415 - torch only when the command runs (fast --help)
 
     result = run_training(args.config.validate())
     final = result.final_eval

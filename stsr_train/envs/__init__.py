@@ -7,19 +7,13 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Mapping
-from typing import Any, cast
+from typing import Any
 
-from stsr_ros.contract import TeamEnv, TeamSpec
+from stsr_ros.contract import TeamEnv
 from stsr_train.envs.errors import EnvAdapterError
-from stsr_train.envs.pettingzoo_batch import (
-    ADAPTER_KEYS,
-    PettingZooBatch,
-    call_factory,
-    import_factory,
-    type_from_prefix,
-)
+from stsr_train.envs.in_process import check_team_env, make_in_process_env
+from stsr_train.envs.pettingzoo_batch import ADAPTER_KEYS, PettingZooBatch, import_factory, type_from_prefix
 from stsr_train.envs.workers import WorkerTeamEnv, check_workers
-from stsr_train.errors import TeamSpecError
 
 __all__ = [
     "ADAPTER_KEYS",
@@ -49,14 +43,9 @@ def make_env(name_or_import_path: str, num_worlds: int, env_kwargs: Mapping[str,
         workers = min(check_workers(kwargs.pop("workers", 1)), num_worlds)
         if workers > 1:
             return check_team_env(WorkerTeamEnv(name_or_import_path, num_worlds, kwargs, workers), name_or_import_path)
-        if kwargs.get("builds") == "team_env":
-            del kwargs["builds"]
-            return check_team_env(_team_env(name_or_import_path, num_worlds, kwargs), name_or_import_path)
-        adapter = {k: kwargs.pop(k) for k in ADAPTER_KEYS if k in kwargs}
-        env = PettingZooBatch(name_or_import_path, kwargs=kwargs, num_worlds=num_worlds, **adapter)
-        return check_team_env(env, name_or_import_path)
-    from sim_node.core import SkirmishCore
-    from sim_node.errors import SimError
+        return make_in_process_env(name_or_import_path, num_worlds, kwargs)
+    from sim_node.core import SkirmishCore  # noqa: PLC0415 - numba compiles the skirmish kernels on import; a PettingZoo run skips it
+    from sim_node.errors import SimError  # noqa: PLC0415 - numba compiles the skirmish kernels on import; a PettingZoo run skips it
 
     # the scenario and the batch size are ours to give; the rest of SkirmishCore's keyword arguments are the user's
     allowed = [name for name in inspect.signature(SkirmishCore).parameters if name not in ("scenario", "num_worlds")]
@@ -74,37 +63,3 @@ def make_env(name_or_import_path: str, num_worlds: int, env_kwargs: Mapping[str,
             f"{name_or_import_path!r} is not a skirmish scenario ({error}); give a scenario name, "
             "a .json path or 'package.module:factory' for a PettingZoo env"
         ) from error
-
-
-def _team_env(factory_path: str, num_worlds: int, kwargs: Mapping[str, Any]) -> object:
-    """A natively batched env of ``builds="team_env"``: ``factory(num_worlds=B, **kwargs)``."""
-    try:
-        return call_factory(import_factory(factory_path), factory_path, kwargs, num_worlds=num_worlds)
-    except TypeError as error:
-        if "num_worlds" not in str(error):
-            raise
-        raise EnvAdapterError(
-            f"{factory_path!r} with builds='team_env' is called as factory(num_worlds=B, **kwargs) "
-            f"and must take num_worlds ({error})"
-        ) from error
-
-
-def check_team_env(env: object, source: str) -> TeamEnv:
-    """Refuse environments whose agents carry no type, saying how to give the mapping."""
-    spec = getattr(env, "spec", None)
-    if not isinstance(spec, TeamSpec):
-        agents = getattr(env, "possible_agents", None)
-        hint = (
-            f"it looks like a PettingZoo ParallelEnv with agents {list(agents)!r}, whose agents have no type; "
-            "give 'package.module:factory' as the scenario and map every agent to a type with --env-kwargs "
-            '\'{"agent_types": {"<type>": ["<agent>", ...], ...}}\' (agents of a type share observation and '
-            "action sizes)"
-            if agents is not None
-            else "return an object with the TeamEnv interface of docs/ARCHITECTURE.md (spec, reset, observations, "
-            "action_masks, state, step)"
-        )
-        raise TeamSpecError(f"environment from {source!r} has no TeamSpec `spec` (got {type(spec).__name__}); {hint}")
-    for needed in ("reset", "observations", "action_masks", "state", "step"):
-        if not callable(getattr(env, needed, None)):
-            raise TeamSpecError(f"environment from {source!r} lacks method {needed!r} of the TeamEnv contract")
-    return cast(TeamEnv, env)

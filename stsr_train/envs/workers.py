@@ -34,6 +34,7 @@ import numpy.typing as npt
 
 from stsr_ros.contract import StepOutput, TeamSpec
 from stsr_train.envs.errors import EnvAdapterError
+from stsr_train.envs.in_process import make_in_process_env
 
 __all__ = ["WORKER_START_TIMEOUT_S", "WorkerTeamEnv", "check_workers", "serve_fd", "split_worlds"]
 
@@ -78,9 +79,7 @@ def _serve(conn: Connection) -> None:
     try:
         paths, factory_path, num_worlds, kwargs = conn.recv()
         sys.path[:0] = [path for path in paths if path not in sys.path]
-        from stsr_train.envs import make_env
-
-        env = make_env(factory_path, num_worlds, kwargs)
+        env = make_in_process_env(factory_path, num_worlds, kwargs)
         conn.send(("ok", env.spec.to_dict()))
     except BaseException as error:
         conn.send(("error", f"{type(error).__name__}: {error}", traceback.format_exc()))

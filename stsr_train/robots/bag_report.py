@@ -21,7 +21,8 @@ import numpy as np
 from rosbags.rosbag2 import Reader
 
 from stsr_ros.bags import BagError, TeamBag
-from stsr_ros.bags.reader import classify_topics
+from stsr_ros.bags._cdr import decode_columns
+from stsr_ros.bags.reader import _bag_typestore, classify_topics
 from stsr_ros.contract import TeamSpec
 from stsr_train.errors import BagReportError
 
@@ -61,9 +62,6 @@ class BagReport:
 
 def bag_scenario(bag: Path) -> str:
     """The scenario named by the first /episode message of a bag."""
-    from stsr_ros.bags._cdr import decode_columns
-    from stsr_ros.bags.reader import _bag_typestore
-
     with Reader(bag) as reader:
         topics = classify_topics(bag, reader.connections)
         if not topics.episode:
@@ -121,9 +119,9 @@ def report_bags(bags: Sequence[Path], spec: TeamSpec, scenario: str | None) -> B
 def offline_evaluation(run: Path, episodes: int, *, trust_run: bool = False, best: bool = False) -> dict[str, Any]:
     """The run's greedy policy (its latest model version, else checkpoint; ``best``: the checkpoint of its best
     evaluation, what `export --best` deployed) played offline on ``episodes`` episodes."""
-    from stsr_train.envs import make_env
-    from stsr_train.running.run_dir import load_run, scenario_to_play
-    from stsr_train.running.trainer import evaluate_learner
+    from stsr_train.envs import make_env  # noqa: PLC0415 - torch only for the offline evaluation
+    from stsr_train.running.run_dir import load_run, scenario_to_play  # noqa: PLC0415 - torch only for the offline evaluation
+    from stsr_train.running.trainer import evaluate_learner  # noqa: PLC0415 - torch only for the offline evaluation
 
     loaded = load_run(run, best=best, model_versions=True)
     config = loaded.config

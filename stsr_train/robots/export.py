@@ -133,7 +133,7 @@ def _check_outputs(
 
 
 def _check_graph(model: MaskedTypePolicy, example: tuple[torch.Tensor, ...], path: Path, type_name: str) -> None:
-    import onnxruntime
+    import onnxruntime  # noqa: PLC0415 - onnxruntime only to check the exported graphs
 
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     feeds = {name: tensor.numpy() for name, tensor in zip(INPUT_NAMES, example, strict=True)}

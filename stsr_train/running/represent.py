@@ -148,10 +148,10 @@ def _plot(
     report: RepresentationReport,
     png: Path,
 ) -> None:
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 - matplotlib only when plotting, Agg backend first
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - matplotlib only when plotting, Agg backend first
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.5))
     panels = (

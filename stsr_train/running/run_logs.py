@@ -75,10 +75,10 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 
 def plot_learning_curves(run_dirs: Sequence[Path], out_path: Path, labels: Sequence[str] | None = None) -> Path:
     """Test win rate and test return against env steps, one line per run (reads each run's eval.csv)."""
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 - matplotlib only when plotting, Agg backend first
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - matplotlib only when plotting, Agg backend first
 
     fig, (ax_win, ax_return) = plt.subplots(1, 2, figsize=(11, 4))
     for index, run_dir in enumerate(run_dirs):

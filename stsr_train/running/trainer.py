@@ -508,13 +508,13 @@ def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def _tensorboard(run_dir: Path, resumed_from: int | None) -> Any:
-    from torch.utils.tensorboard import SummaryWriter
+    from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415 - tensorboard and tqdm only when the run logs to them
 
     return SummaryWriter(str(run_dir / "tb"), purge_step=resumed_from)
 
 
 def _progress_bar(config: TrainConfig, initial: int) -> Any:
-    from tqdm import tqdm
+    from tqdm import tqdm  # noqa: PLC0415 - tensorboard and tqdm only when the run logs to them
 
     return tqdm(
         total=config.budget_steps,

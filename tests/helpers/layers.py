@@ -29,6 +29,7 @@ __all__ = [
     "component_edges",
     "layer_violations",
     "mermaid_diagram",
+    "module_cycles",
 ]
 
 PACKAGES = ("stsr_ros", "sim_node", "stsr_train", "lab")
@@ -84,6 +85,44 @@ def layer_violations(graph: grimp.ImportGraph) -> list[Violation]:
                 elif other in ROS_MODULES:
                     found.append(Violation(importer, imported, "only sim_node.ros imports ROS"))
     return found
+
+
+def module_cycles(graph: grimp.ImportGraph) -> list[tuple[str, ...]]:
+    """Every set of the tree's modules that import each other in a circle (function-level imports included), each
+    sorted, the list sorted: the strongly connected components of more than one module (Tarjan's algorithm)."""
+    modules = sorted(m for m in graph.modules if _top(m) in PACKAGES)
+    imports = {m: sorted(i for i in graph.find_modules_directly_imported_by(m) if _top(i) in PACKAGES) for m in modules}
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[tuple[str, ...]] = []
+
+    def visit(module: str) -> None:  # recursion depth is the longest import chain: a few dozen modules
+        index[module] = low[module] = len(index)
+        stack.append(module)
+        on_stack.add(module)
+        for imported in imports[module]:
+            if imported not in index:
+                visit(imported)
+                low[module] = min(low[module], low[imported])
+            elif imported in on_stack:
+                low[module] = min(low[module], index[imported])
+        if low[module] == index[module]:
+            component = []
+            while True:
+                top = stack.pop()
+                on_stack.discard(top)
+                component.append(top)
+                if top == module:
+                    break
+            if len(component) > 1:
+                found.append(tuple(sorted(component)))
+
+    for module in modules:
+        if module not in index:
+            visit(module)
+    return sorted(found)
 
 
 def component(module: str) -> str:

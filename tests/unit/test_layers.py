@@ -8,8 +8,9 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from typing import Any
 
-from tests.helpers.layers import PACKAGES, build_graph, layer_violations
+from tests.helpers.layers import PACKAGES, build_graph, layer_violations, module_cycles
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -18,8 +19,9 @@ def test_the_tree_keeps_its_layers() -> None:
     assert [str(v) for v in layer_violations(build_graph())] == []
 
 
-def _violations_of_copy(tmp_path: Path, edits: dict[str, str]) -> list[str]:
-    """The contract check on a copy of the packages with ``edits`` (path -> line appended), in a fresh interpreter."""
+def _check_copy(tmp_path: Path, edits: dict[str, str]) -> dict[str, Any]:
+    """The contract and cycle checks on a copy of the packages with ``edits`` (path -> line appended), in a fresh
+    interpreter: ``{"violations": [...], "cycles": [[module, ...], ...]}``."""
     for package in PACKAGES:
         shutil.copytree(ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))
     for path, line in edits.items():
@@ -27,17 +29,22 @@ def _violations_of_copy(tmp_path: Path, edits: dict[str, str]) -> list[str]:
             file.write("\n" + line + "\n")
     script = textwrap.dedent("""
         import json
-        from tests.helpers.layers import build_graph, layer_violations
+        from tests.helpers.layers import build_graph, layer_violations, module_cycles
         import stsr_ros
         assert stsr_ros.__file__.startswith(%r), stsr_ros.__file__
-        print(json.dumps([str(v) for v in layer_violations(build_graph())]))
+        graph = build_graph()
+        print(json.dumps({"violations": [str(v) for v in layer_violations(graph)], "cycles": module_cycles(graph)}))
     """) % str(tmp_path)
     env = {"PYTHONPATH": f"{tmp_path}:{ROOT}", "PATH": "/usr/bin:/bin"}
     done = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120, check=False
     )
     assert done.returncode == 0, done.stderr
-    return list(json.loads(done.stdout))
+    return dict(json.loads(done.stdout))
+
+
+def _violations_of_copy(tmp_path: Path, edits: dict[str, str]) -> list[str]:
+    return list(_check_copy(tmp_path, edits)["violations"])
 
 
 def test_a_forbidden_import_breaks_a_contract(tmp_path: Path) -> None:
@@ -100,3 +107,21 @@ def test_the_parts_of_the_tree_import_each_other_without_cycles() -> None:
     for _ in reachable:  # enough rounds to close over every path
         reachable = {a: set(bs).union(*(reachable.get(b, set()) for b in bs)) for a, bs in reachable.items()}
     assert sorted(a for a, bs in reachable.items() if a in bs) == []
+
+
+KNOWN_MODULE_CYCLES = [
+    # Issue 30 (another branch) makes the manifest a pure data format that signing reads; drop this line after merging.
+    ("stsr_ros.export_manifest", "stsr_ros.signing"),
+]
+
+
+def test_no_two_modules_import_each_other() -> None:
+    """Module level, inside one component too (the component picture cannot show envs <-> envs.workers)."""
+    assert module_cycles(build_graph()) == KNOWN_MODULE_CYCLES
+
+
+def test_a_planted_module_cycle_is_found(tmp_path: Path) -> None:
+    found = _check_copy(tmp_path, {"sim_node/errors.py": "def _late():\n    from sim_node.core import SkirmishCore"})
+    planted = [set(c) for c in found["cycles"] if "sim_node.errors" in c]
+    assert len(planted) == 1
+    assert {"sim_node.core", "sim_node.errors"} <= planted[0]
