@@ -29,7 +29,7 @@ from typing import Any
 from lab.aggregate import read_curve
 from lab.artefacts import commit
 from lab.grid import CompareError, GridSpec, Job
-from stsr_train.config import TrainConfig, config_to_dict
+from stsr_train.config import TrainConfig, fields_of_class, flat_config
 
 __all__ = [
     "PER_RUN_KEYS",
@@ -50,20 +50,9 @@ __all__ = [
 
 RUNNING_FILE = "RUNNING.json"
 """Written into a job's scratch directory while its process runs (host and driver pid); removed when it ends."""
-PER_RUN_KEYS = frozenset(
-    {
-        "scenario",
-        "method",
-        "ablations",
-        "seed",
-        "budget_steps",
-        "run_dir",
-        "eval_interval_steps",
-        "eval_episodes",
-        "progress",
-    }
-)
-"""Config keys that say which run it is (and where it writes), not how it learns; the rest is declared."""
+PER_RUN_KEYS = fields_of_class("identity")
+"""Config keys that say which run it is (and where it writes), not how it learns (the identity fields of
+stsr_train/config.py); the rest is declared."""
 
 
 def commit_artefacts(job: Job, campaign: str) -> str:
@@ -387,18 +376,7 @@ def format_status(status: CampaignStatus) -> str:
 # ----- the declared hyperparameters -----
 def flat_hyperparameters(config: TrainConfig) -> dict[str, Any]:
     """The config as dotted keys (``learner.lr``), without ``PER_RUN_KEYS``: what the declaration fixes."""
-    flat: dict[str, Any] = {}
-
-    def walk(prefix: str, data: dict[str, Any]) -> None:
-        for key, value in data.items():
-            dotted = f"{prefix}{key}"
-            if isinstance(value, dict) and key != "env_kwargs":
-                walk(dotted + ".", value)
-            elif dotted not in PER_RUN_KEYS:
-                flat[dotted] = list(value) if isinstance(value, tuple) else value
-
-    walk("", config_to_dict(config))
-    return flat
+    return {key: value for key, value in flat_config(config).items() if key not in PER_RUN_KEYS}
 
 
 def _same(declared: Any, resolved: Any) -> bool:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,8 +23,11 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ABLATIONS",
+    "FIELD_CLASSES",
+    "IDENTITY",
     "METHODS",
     "PRESETS",
+    "RUN_TIME",
     "Device",
     "ExplorationConfig",
     "ForwardModelConfig",
@@ -33,12 +37,16 @@ __all__ = [
     "NormalizationConfig",
     "TrainConfig",
     "apply_preset",
+    "build_dataclass",
     "config_from_dict",
     "config_to_dict",
+    "fields_of_class",
+    "flat_config",
     "load_config",
     "resolve_device",
     "resolve_threads",
     "save_config",
+    "set_dotted",
 ]
 
 Method = Literal["stsr", "qmix", "vdn", "iql", "independent"]
@@ -49,6 +57,17 @@ Layout = Literal["type", "shared", "agent"]
 
 METHODS: tuple[str, ...] = get_args(Method)
 ABLATIONS: tuple[str, ...] = get_args(Ablation)
+
+# ----- what a field is to a run: its class, as field metadata (a field with none is a learning hyperparameter) -----
+IDENTITY: dict[str, bool] = {"identity": True}
+"""Says which run it is or where it writes (scenario, method, seed, budget, run directory, evaluation schedule), not
+how it learns: a campaign's declared hyperparameters leave it out (each run sets its own)."""
+RUN_TIME: dict[str, bool] = {"run_time": True}
+"""How or where this process runs, not what it learns (threads, device, progress bar, run directory; the budget,
+which a resume may extend): it may differ between an interrupted run and its resume."""
+FIELD_CLASSES = ("identity", "run_time")
+"""The metadata keys above. A field with neither (every field of the nested configs unless marked) is a
+hyperparameter: a campaign declares it, and a resume must keep it."""
 
 
 @dataclass
@@ -185,25 +204,25 @@ class ExplorationConfig:
 class TrainConfig:
     """A complete training run."""
 
-    scenario: str = "2s3z"
+    scenario: str = field(default="2s3z", metadata=IDENTITY)
     """Scenario name for `stsr_train.envs.make_env`, or an import path `module:factory` returning a TeamEnv."""
-    method: Method = "stsr"
+    method: Method = field(default="stsr", metadata=IDENTITY)
     """stsr | qmix | vdn | iql | independent."""
-    ablations: tuple[Ablation, ...] = ()
+    ablations: tuple[Ablation, ...] = field(default=(), metadata=IDENTITY)
     """STSR ablations: no-repr-learning, no-repr-update, no-re, no-rd, no-hard-sharing."""
-    budget_steps: int = 300_000
+    budget_steps: int = field(default=300_000, metadata=IDENTITY | RUN_TIME)
     """Env steps to train for, summed over worlds (random-action pretraining steps included)."""
-    seed: int = 0
+    seed: int = field(default=0, metadata=IDENTITY)
     """Seed of torch, numpy and of every episode; the same seed on the same machine gives the same run."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments of make_env, as JSON on the command line, e.g. {"agent_types": {"scout": ["a_0"]}}."""
-    run_dir: str = ""
+    run_dir: str = field(default="", metadata=IDENTITY | RUN_TIME)
     """Where the run writes; empty means runs/<scenario>-<method>-s<seed>."""
     num_worlds: int = 16
     """Worlds stepped in parallel by one batched env; one batched forward pass per step."""
-    eval_interval_steps: int = 20_000
+    eval_interval_steps: int = field(default=20_000, metadata=IDENTITY)
     """Greedy evaluation every this many env steps."""
-    eval_episodes: int = 32
+    eval_episodes: int = field(default=32, metadata=IDENTITY)
     """Greedy evaluation episodes (played as one batched rollout)."""
     eval_seed: int = 1_000_000
     """Base seed of evaluation episodes; the same episodes are played at every evaluation."""
@@ -211,19 +230,19 @@ class TrainConfig:
     """Checkpoint every this many env steps (and at the end)."""
     log_interval_steps: int = 5_000
     """A metrics.csv row every this many env steps."""
-    checkpoint_replay: bool = True
+    checkpoint_replay: bool = field(default=True, metadata=RUN_TIME)
     """Save the replay buffer with the latest checkpoint, so that an interrupted run resumes exactly as it would have
     continued (about 0.2 GB for 3s5z's 1000 episodes; a finished run deletes it). Off: a resume refills one batch."""
-    torch_threads: int = 1
+    torch_threads: int = field(default=1, metadata=RUN_TIME)
     """torch threads of the learner updates (rollouts always run on one, stsr_train.running.rollout). 1 is robust; 2
     made an update 1.3-1.5x faster on an idle 2-core machine but 9x slower while one other busy process ran (threads
     spin waiting for each other; docs/TRAINING.md#speed). 0 = $OMP_NUM_THREADS if set, else the usable cores
     (at most 4)."""
-    device: Device = "cpu"
+    device: Device = field(default="cpu", metadata=RUN_TIME)
     """Where the networks, the learner updates, the rollouts and the evaluation run: cpu, cuda, or auto = cuda if
     torch.cuda.is_available() else cpu. cuda without a usable GPU stops with a ConfigError. A run-time choice like
     torch_threads: checkpoints hold CPU tensors, so a run trained on a GPU resumes, evaluates and exports on a CPU."""
-    progress: bool = True
+    progress: bool = field(default=True, metadata=IDENTITY | RUN_TIME)
     """Show a tqdm progress bar."""
     network: NetworkConfig = field(default_factory=NetworkConfig)
     """Agent network and mixer sizes."""
@@ -456,16 +475,48 @@ def apply_preset(config: TrainConfig, scenario: str | None = None) -> TrainConfi
     overrides = PRESETS.get(scenario if scenario is not None else config.scenario, {})
     data = config_to_dict(config)
     for dotted, value in overrides.items():
-        _set_dotted(data, dotted, value)
+        set_dotted(data, dotted, value)
     return config_from_dict(data)
 
 
-def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
-    parts = dotted.split(".")
+def set_dotted(data: dict[str, Any], path: str | typing.Sequence[str], value: Any) -> None:
+    """Set ``data[a][b]... = value`` for the dotted key ``"a.b"`` (or the key path ``["a", "b"]``) of a nested dict."""
+    *parents, last = path.split(".") if isinstance(path, str) else path
     node = data
-    for part in parts[:-1]:
+    for part in parents:
         node = node[part]
-    node[parts[-1]] = value
+    node[last] = value
+
+
+def flat_config(config: TrainConfig) -> dict[str, Any]:
+    """The config as dotted keys (``learner.lr``), tuples as lists, ``env_kwargs`` whole (its keys are the env's)."""
+    flat: dict[str, Any] = {}
+
+    def walk(prefix: str, data: dict[str, Any]) -> None:
+        for key, value in data.items():
+            if isinstance(value, dict) and key != "env_kwargs":
+                walk(f"{prefix}{key}.", value)
+            else:
+                flat[prefix + key] = list(value) if isinstance(value, tuple) else value
+
+    walk("", config_to_dict(config))
+    return flat
+
+
+def fields_of_class(field_class: str, cls: type[Any] = TrainConfig, prefix: str = "") -> frozenset[str]:
+    """Dotted names of the fields marked ``field_class`` (one of ``FIELD_CLASSES``) in ``cls`` and its nested
+    configs."""
+    if field_class not in FIELD_CLASSES:
+        raise ConfigError(f"field class {field_class!r} is not one of {FIELD_CLASSES!r}")
+    hints = typing.get_type_hints(cls)
+    names: set[str] = set()
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+            names |= fields_of_class(field_class, hint, f"{prefix}{f.name}.")
+        elif f.metadata.get(field_class):
+            names.add(prefix + f.name)
+    return frozenset(names)
 
 
 def config_to_dict(config: TrainConfig) -> dict[str, Any]:
@@ -476,34 +527,50 @@ def config_to_dict(config: TrainConfig) -> dict[str, Any]:
 
 def config_from_dict(data: dict[str, Any]) -> TrainConfig:
     """Build a TrainConfig from a (possibly partial) nested dict, rejecting unknown keys by name."""
-    return typing.cast(TrainConfig, _build(TrainConfig, data, prefix=""))
+    return build_dataclass(TrainConfig, data, what="config field")
 
 
-def _build(cls: type[Any], data: dict[str, Any], prefix: str) -> Any:
+D = typing.TypeVar("D")
+
+
+def build_dataclass(cls: type[D], data: dict[str, Any], *, what: str = "field", prefix: str = "") -> D:
+    """A dataclass from a (possibly partial) nested dict: nested dataclasses from dicts, lists as tuples where the
+    field is a tuple, a dict-typed field only from a mapping; an unknown key is a ConfigError naming it."""
     hints = typing.get_type_hints(cls)
-    known = {f.name for f in dataclasses.fields(cls)}
+    known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(
-            f"unknown config field {prefix + unknown[0]!r}; known fields of {cls.__name__}: {', '.join(sorted(known))}"
+            f"unknown {what} {prefix + unknown[0]!r}; known fields of {cls.__name__}: {', '.join(sorted(known))}"
         )
     kwargs: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
         if f.name not in data:
             continue
         value = data[f.name]
         hint = hints[f.name]
+        origin = typing.get_origin(hint)
         if dataclasses.is_dataclass(hint) and isinstance(hint, type):
             if not isinstance(value, dict):
                 raise ConfigError(f"{prefix + f.name}={value!r} must be a mapping of {hint.__name__} fields")
-            kwargs[f.name] = _build(hint, value, prefix=f"{prefix}{f.name}.")
-        elif f.name == "env_kwargs" and not isinstance(value, dict):
-            raise ConfigError(f"env_kwargs={value!r} must be a JSON object of make_env keyword arguments")
-        elif f.name == "ablations":
+            kwargs[f.name] = build_dataclass(hint, value, what=what, prefix=f"{prefix}{f.name}.")
+        elif origin is dict and not isinstance(value, dict):
+            raise ConfigError(f"{prefix + f.name}={value!r} must be a JSON object (a mapping)")
+        elif isinstance(value, list) and _is_tuple(hint):
             kwargs[f.name] = tuple(value)
         else:
             kwargs[f.name] = value
     return cls(**kwargs)
+
+
+def _is_tuple(hint: Any) -> bool:
+    """A tuple type, or an optional one (``tuple[str, ...] | None``)."""
+    options = (
+        typing.get_args(hint)
+        if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union
+        else (hint,)
+    )
+    return any(typing.get_origin(option) is tuple for option in options)
 
 
 def save_config(config: TrainConfig, path: Path) -> None:

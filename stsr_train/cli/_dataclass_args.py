@@ -28,6 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, Literal, TypeVar, get_args, get_origin
 
+from stsr_train.config import build_dataclass, set_dotted
+
 __all__ = ["Subcommand", "aliases", "field_docs", "flatten", "invocation", "positional"]
 
 A = TypeVar("A")
@@ -180,15 +182,11 @@ class Subcommand(Generic[A]):
                 given[name] = value
         data = _as_dict(self.base(given)) if self.base is not None else _defaults(self.args)
         for dotted, value in given.items():
-            node = data
-            *parents, last = _dataclass_path(self.args, dotted)
-            for part in parents:
-                node = node[part]
-            node[last] = value
+            set_dotted(data, _dataclass_path(self.args, dotted), value)
         for f in dataclasses.fields(self.args):  # type: ignore[arg-type]
             if f.metadata.get("invocation"):
                 data[f.name] = tuple(argv)
-        result = _from_dict(self.args, data)
+        result = build_dataclass(self.args, data)
         for f in dataclasses.fields(self.args):  # type: ignore[arg-type]
             if _required(f) and getattr(result, f.name) in (None, (), []):
                 parser.error(f"give {f.name.upper()} (or --{f.name.replace('_', '-')})")
@@ -240,17 +238,3 @@ def _as_dict(instance: Any) -> dict[str, Any]:
         f.name: _as_dict(v) if dataclasses.is_dataclass(v := getattr(instance, f.name)) else v
         for f in dataclasses.fields(instance)
     }
-
-
-def _from_dict(cls: type[A], data: dict[str, Any]) -> A:
-    hints = typing.get_type_hints(cls)
-    values = {}
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-        value = data[f.name]
-        hint = hints[f.name]
-        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
-            value = _from_dict(hint, value)  # type: ignore[arg-type]
-        elif isinstance(value, list) and get_origin(_without_none(hint)[0]) is tuple:
-            value = tuple(value)
-        values[f.name] = value
-    return cls(**values)

@@ -23,7 +23,15 @@ import numpy as np
 import torch
 
 from stsr_ros.contract import TeamEnv
-from stsr_train.config import TrainConfig, config_to_dict, load_config, resolve_device, resolve_threads, save_config
+from stsr_train.config import (
+    TrainConfig,
+    fields_of_class,
+    flat_config,
+    load_config,
+    resolve_device,
+    resolve_threads,
+    save_config,
+)
 from stsr_train.envs import make_env
 from stsr_train.errors import CheckpointError, TrainingDivergedError
 from stsr_train.method.learner import Learner
@@ -49,8 +57,8 @@ __all__ = ["EvalResult", "TrainResult", "evaluate_learner", "train"]
 
 log = logging.getLogger(__name__)
 
-# fields that may differ between an interrupted run and its resume
-_RESUMABLE_CHANGES = {"budget_steps", "checkpoint_replay", "device", "progress", "run_dir", "torch_threads"}
+# fields that may differ between an interrupted run and its resume: the run-time ones (stsr_train/config.py)
+_RESUMABLE_CHANGES = fields_of_class("run_time")
 
 
 @dataclass
@@ -445,13 +453,12 @@ def _check_resumable(config: TrainConfig, run_dir: Path) -> None:
     saved_path = run_dir / "config.json"
     if not saved_path.exists():
         raise CheckpointError(f"{run_dir} has checkpoints but no config.json; it cannot be resumed safely")
-    saved, wanted = config_to_dict(load_config(saved_path)), config_to_dict(config)
-    differing = sorted(k for k in _flatten(wanted) if _flatten(wanted)[k] != _flatten(saved).get(k))
-    differing = [k for k in differing if k not in _RESUMABLE_CHANGES]
+    saved, wanted = flat_config(load_config(saved_path)), flat_config(config)
+    differing = sorted(k for k in wanted if wanted[k] != saved.get(k) and k not in _RESUMABLE_CHANGES)
     if differing:
         k = differing[0]
         raise CheckpointError(
-            f"run directory {run_dir} was trained with {k}={_flatten(saved).get(k)!r}, now {k}={_flatten(wanted)[k]!r}"
+            f"run directory {run_dir} was trained with {k}={saved.get(k)!r}, now {k}={wanted[k]!r}"
             f" (differing: {differing!r}); resume with the same config or choose another --run-dir"
         )
 
@@ -495,16 +502,6 @@ def _finished_run(config: TrainConfig, run_dir: Path, resume_dir: Path) -> Train
         already_finished=True,
         best_eval=found[1] if found is not None else None,
     )
-
-
-def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in data.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[prefix + key] = value
-    return out
 
 
 def _tensorboard(run_dir: Path, resumed_from: int | None) -> Any:

@@ -74,3 +74,24 @@ def test_automatic_torch_threads(monkeypatch: pytest.MonkeyPatch) -> None:
     assert 1 <= resolve_threads(0) <= min(len(os.sched_getaffinity(0)), 4)
     with pytest.raises(ConfigError, match=r"torch_threads=-1 must be 0 \(automatic\) or a positive integer"):
         TrainConfig(torch_threads=-1).validate()
+
+
+def test_field_classes_say_what_a_resume_and_a_campaign_may_let_differ() -> None:
+    """One owner (field metadata in stsr_train/config.py) for what the trainer's resume check and a campaign's
+    declaration each leave out; a field with no class, such as a new nested hyperparameter, is fixed by both."""
+    from lab.campaign import PER_RUN_KEYS, flat_hyperparameters
+    from stsr_train.config import fields_of_class, flat_config
+    from stsr_train.running.trainer import _RESUMABLE_CHANGES
+
+    run_time = {"budget_steps", "checkpoint_replay", "device", "progress", "run_dir", "torch_threads"}
+    identity = {"scenario", "method", "ablations", "seed", "budget_steps", "run_dir", "eval_interval_steps"}
+    identity |= {"eval_episodes", "progress"}
+    assert fields_of_class("run_time") == run_time == _RESUMABLE_CHANGES
+    assert fields_of_class("identity") == identity == PER_RUN_KEYS
+    flat = flat_config(TrainConfig())
+    assert set(flat_hyperparameters(TrainConfig())) == set(flat) - identity
+    assert "forward_model.lr" in flat_hyperparameters(TrainConfig())
+    assert flat["ablations"] == []
+    assert isinstance(flat["env_kwargs"], dict)
+    with pytest.raises(ConfigError, match=r"field class 'resumable' is not one of \('identity', 'run_time'\)"):
+        fields_of_class("resumable")
