@@ -20,7 +20,9 @@ PIP := $(PY) -m pip
 TORCH := torch==2.13.0
 TORCH_PIP_ARGS ?=
 PIP_VERSION := pip==26.3
-EXTRAS := train,ros,ray,dev
+# Everything: the simulator, the trainer, the robot side, Ray and the dev tools. A robot needs only `pip install '.[ros]'`
+# (plus the stsr_msgs wheel): numpy and ROS, no torch, numba or pettingzoo.
+EXTRAS := sim,train,ros,ray,dev
 
 PROJECT_INPUTS := pyproject.toml $(shell find ros_resources -type f 2>/dev/null) stsr_ros/launch/team.launch.py
 MSGS_INPUTS := $(wildcard msg_schemas/msg/*.msg) msg_schemas/CMakeLists.txt msg_schemas/package.xml msg_schemas/pyproject.toml
