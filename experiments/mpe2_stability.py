@@ -46,8 +46,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from lab.committed_runs import COPIED, experiment_parser, is_complete, run_script_jobs, script_job  # noqa: E402
-from lab.grid import Job as RunnerJob  # noqa: E402
+from lab.committed_runs import COPIED, experiment_parser, is_complete, run_script_jobs, training_jobs  # noqa: E402
 
 RUNS = ROOT / "runs" / "mpe2_stability"
 ARTEFACTS = ROOT / "experiments" / "mpe2_stability" / "runs"
@@ -128,23 +127,6 @@ def train_task(job: dict[str, object], root: str, budget: int, eval_interval: in
     train_one(Job(**job), Path(root), budget, eval_interval)  # type: ignore[arg-type,unused-ignore]
 
 
-def script_jobs(jobs: list[Job], root: Path, artefacts: Path, budget: int, eval_interval: int) -> list[RunnerJob]:
-    """The runs as jobs of the lab's runner: each trains into its scratch folder, then is stored in ``artefacts``."""
-    return [
-        script_job(
-            __file__,
-            "train_task",
-            {"job": dataclasses.asdict(job), "root": str(root), "budget": budget, "eval_interval": eval_interval},
-            label=str(job.run_dir(root).relative_to(root)),
-            scratch=job.run_dir(root),
-            dest=job.run_dir(artefacts),
-            files=FILES,
-            done_file="checks.json",
-        )
-        for job in jobs
-    ]
-
-
 def random_play(task: str, episodes: int = EVAL_EPISODES) -> float:
     """Mean team return of uniformly random allowed actions on the evaluation episodes (as the adapter sums it)."""
     import logging  # noqa: PLC0415 - torch only for a run, not for --report
@@ -216,7 +198,16 @@ def main() -> None:
     jobs = [Job(t, m, v, s) for v in variants for t in tasks for m in METHODS for s in seeds]
     if not args.report:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
-        runner_jobs = script_jobs(jobs, root, artefacts, budget, interval)
+        runner_jobs = training_jobs(
+            __file__,
+            jobs,
+            root=root,
+            artefacts=artefacts,
+            budget=budget,
+            eval_interval=interval,
+            files=FILES,
+            done_file="checks.json",
+        )
         run_script_jobs(runner_jobs, args.parallel, script=__file__, commit_root=None if args.smoke else artefacts)
     summary = summarise(artefacts, jobs)
     results.parent.mkdir(parents=True, exist_ok=True)

@@ -64,8 +64,7 @@ import numpy.typing as npt
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from lab.committed_runs import experiment_parser, is_complete, run_script_jobs, script_job  # noqa: E402
-from lab.grid import Job as RunnerJob  # noqa: E402
+from lab.committed_runs import experiment_parser, is_complete, run_script_jobs, training_jobs  # noqa: E402
 from stsr_ros.contract import StepOutput, TeamEnv, TeamSpec  # noqa: E402
 
 RUNS = ROOT / "runs" / "scale_invariance"
@@ -157,21 +156,6 @@ def train_one(job: Job, root: Path, budget: int, eval_interval: int) -> None:
 def train_task(job: dict[str, object], root: str, budget: int, eval_interval: int) -> None:
     """`train_one` of a job given as data: what the lab's worker process calls (``lab.tasks``)."""
     train_one(Job(**job), Path(root), budget, eval_interval)  # type: ignore[arg-type,unused-ignore]
-
-
-def script_jobs(jobs: list[Job], root: Path, artefacts: Path, budget: int, eval_interval: int) -> list[RunnerJob]:
-    """The runs as jobs of the lab's runner: each trains into its scratch folder, then is stored in ``artefacts``."""
-    return [
-        script_job(
-            __file__,
-            "train_task",
-            {"job": dataclasses.asdict(job), "root": str(root), "budget": budget, "eval_interval": eval_interval},
-            label=str(job.run_dir(root).relative_to(root)),
-            scratch=job.run_dir(root),
-            dest=job.run_dir(artefacts),
-        )
-        for job in jobs
-    ]
 
 
 def _key(scenario: str, method: str, variant: str, scale: float) -> str:
@@ -287,7 +271,9 @@ def main() -> None:
     artefacts = ARTEFACTS if not args.smoke else root / "artefacts"
     if not args.report:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
-        runner_jobs = script_jobs(jobs, root, artefacts, budget, interval)
+        runner_jobs = training_jobs(
+            __file__, jobs, root=root, artefacts=artefacts, budget=budget, eval_interval=interval
+        )
         run_script_jobs(runner_jobs, args.parallel, script=__file__, commit_root=None if args.smoke else artefacts)
     summary = summarise(artefacts, jobs, budget)
     results.parent.mkdir(parents=True, exist_ok=True)

@@ -46,6 +46,7 @@ __all__ = [
     "mark_running",
     "plan_within",
     "running_here",
+    "steps_per_second",
 ]
 
 RUNNING_FILE = "RUNNING.json"
@@ -127,26 +128,38 @@ def eta_seconds(
     """
     if workers < 1:
         raise CompareError(f"workers={workers!r}; give at least 1")
+    total = 0.0
+    for scenario, variant, steps in left:
+        rate = steps_per_second(finished, scenario, variant, running)
+        if rate is None:
+            return None
+        total += steps / rate
+    return total / workers
 
-    def rate(runs: Sequence[tuple[str, str, float, float]], scenario: str | None, variant: str | None) -> float | None:
-        chosen = [f for f in runs if f[3] > 0 and scenario in (None, f[0]) and variant in (None, f[1])]
+
+def steps_per_second(
+    finished: Sequence[tuple[str, str, float, float]],
+    scenario: str,
+    variant: str,
+    running: Sequence[tuple[str, str, float, float]] = (),
+) -> float | None:
+    """The rate a run of ``scenario`` and ``variant`` is expected to go at (the ETA's one rule, see `eta_seconds`):
+    that of the finished runs of the same scenario and variant, else of the running ones, else the same over the
+    scenario, else over everything; ``None`` before any run has a rate."""
+
+    def rate(runs: Sequence[tuple[str, str, float, float]], scen: str | None, var: str | None) -> float | None:
+        chosen = [f for f in runs if f[3] > 0 and scen in (None, f[0]) and var in (None, f[1])]
         seconds = sum(f[3] for f in chosen)
         return sum(f[2] for f in chosen) / seconds if seconds > 0 else None
 
-    total = 0.0
-    for scenario, variant, steps in left:
-        steps_per_s = (
-            rate(finished, scenario, variant)
-            or rate(running, scenario, variant)
-            or rate(finished, scenario, None)
-            or rate(running, scenario, None)
-            or rate(finished, None, None)
-            or rate(running, None, None)
-        )
-        if steps_per_s is None:
-            return None
-        total += steps / steps_per_s
-    return total / workers
+    return (
+        rate(finished, scenario, variant)
+        or rate(running, scenario, variant)
+        or rate(finished, scenario, None)
+        or rate(running, scenario, None)
+        or rate(finished, None, None)
+        or rate(running, None, None)
+    )
 
 
 def job_estimates(jobs: Sequence[Job]) -> dict[str, float]:

@@ -14,10 +14,11 @@ machine is trained again.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Protocol, TextIO
 
 from lab.artefacts import COMPLETE_MARKER, TRAIN_ARTEFACTS, commit, is_complete
 from lab.execution import LocalBackend, run_jobs
@@ -27,10 +28,12 @@ from lab.tasks import Task
 __all__ = [
     "COMPLETE",
     "COPIED",
+    "ScriptRun",
     "experiment_parser",
     "is_complete",
     "run_script_jobs",
     "script_job",
+    "training_jobs",
 ]
 
 COPIED = (*TRAIN_ARTEFACTS, "experiment.json")
@@ -70,6 +73,40 @@ def script_job(
         artefact_dir=dest,
         resume_interrupted=True,
     )
+
+
+class ScriptRun(Protocol):
+    """A script's description of one run: a dataclass that knows its folder under a root."""
+
+    def run_dir(self, root: Path) -> Path: ...
+
+
+def training_jobs(
+    script: str | Path,
+    runs: Sequence[ScriptRun],
+    *,
+    root: Path,
+    artefacts: Path,
+    budget: int,
+    eval_interval: int,
+    files: Sequence[str] = COPIED,
+    done_file: str = "final_eval.json",
+) -> list[Job]:
+    """Each run as a `script_job` of the script's ``train_task(job, root, budget, eval_interval)`` (``job``: the run
+    as a dict), training under ``root`` and stored at the same relative folder under ``artefacts``."""
+    return [
+        script_job(
+            script,
+            "train_task",
+            {"job": dataclasses.asdict(run), "root": str(root), "budget": budget, "eval_interval": eval_interval},  # type: ignore[call-overload]
+            label=str(run.run_dir(root).relative_to(root)),
+            scratch=run.run_dir(root),
+            dest=run.run_dir(artefacts),
+            files=files,
+            done_file=done_file,
+        )
+        for run in runs
+    ]
 
 
 def run_script_jobs(

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Protocol, TextIO
 
 from lab.artefacts import store
-from lab.campaign import RUNNING_FILE, mark_running
+from lab.campaign import RUNNING_FILE, mark_running, steps_per_second
 from lab.code_snapshot import CodeSnapshot, git_state
 from lab.grid import CompareError, Job
 
@@ -301,6 +301,10 @@ class RayBackend:
         self._ray.shutdown()
 
 
+def _variant(job: Job) -> str:
+    return job.run.variant.name if job.run is not None else ""
+
+
 def _fmt_duration(seconds: float) -> str:
     seconds = max(0, round(seconds))
     return f"{seconds // 3600:d}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
@@ -362,33 +366,27 @@ class GridProgress:
             out[s] += 1
         return out
 
-    def _rate(self, group: str) -> float | None:
-        """Seconds per unit of cost, from this run's finished jobs: the job's own group if known, else all."""
+    def eta_s(self) -> float | None:
+        """Remaining seconds: each outstanding job's cost at the rate the campaign's ETA rule gives its group and
+        variant (``lab.campaign.steps_per_second``, from the jobs finished so far), less what a running job has
+        already run, spread over the workers."""
         timed = [(r.job_id, r.duration_s) for r in self.results.values() if r.status == "done"]
         timed += list(self._cached_s.items())
-        spans = [
-            (self._by_id[job_id].cost, seconds, self._by_id[job_id].cost_group)
+        finished = [
+            (self._by_id[job_id].cost_group, _variant(self._by_id[job_id]), self._by_id[job_id].cost, seconds)
             for job_id, seconds in timed
             if self._by_id[job_id].cost > 0
         ]
-        same = [(c, d) for c, d, g in spans if g == group]
-        chosen = same or [(c, d) for c, d, _ in spans]
-        if not chosen:
-            return None
-        return sum(d for _, d in chosen) / sum(c for c, _ in chosen)
-
-    def eta_s(self) -> float | None:
-        """Remaining seconds: outstanding cost times the learnt rate, spread over the workers."""
         remaining = 0.0
         now = self.clock()
         for job in self.jobs:
             s = self.state[job.job_id]
             if s not in ("pending", "running") or job.cost <= 0:
                 continue
-            rate = self._rate(job.cost_group)
+            rate = steps_per_second(finished, job.cost_group, _variant(job))
             if rate is None:
                 return None
-            left = job.cost * rate
+            left = job.cost / rate
             if s == "running":
                 left = max(0.0, left - (now - self.started_at[job.job_id]))
             remaining += left
