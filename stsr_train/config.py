@@ -91,6 +91,21 @@ class ForwardModelConfig:
     """Episodes per forward-model pretraining update (during RL it trains on the RL batch)."""
     steps_per_update: int = 512
     """(episode, step) rows of all agents drawn from the batch for one Eq. 1 update (bounds its cost)."""
+    decoder_inputs: Literal["bottleneck", "leaky"] = "bottleneck"
+    """What the decoder learns the agent's type from. bottleneck: only z (one shared adapter and observation head
+    on the common padded layout, plus a type adversary with gradient reversal on the decoder's other inputs; the
+    paper's section 4.1). leaky: the model before issue 27 (per-type adapter and head, so the type reaches the
+    decoder without z), kept as an ablation and for runs written before it."""
+    adversary_weight: float = 1.0
+    """bottleneck: scale of the reversed gradient from the type adversary into the adapter and action embedding
+    (how hard they are pushed to hide the type); 0 trains the adversary but leaves the representation alone."""
+    adversary_size: int = 64
+    """bottleneck: hidden width of the type adversary (an MLP, stronger than the linear probe that checks it)."""
+    type_probe: bool = True
+    """Train a linear type probe on the side (detached, its own optimiser) on what the decoder sees besides z and
+    log its accuracy (`type_probe_accuracy`, next to `type_probe_chance`) and `type_error_ratio` every update."""
+    type_probe_lr: float = 1e-2
+    """Adam learning rate of the linear type probe."""
 
 
 @dataclass
@@ -309,6 +324,7 @@ class TrainConfig:
         _check_choice("learner.optimizer", self.learner.optimizer, ("adam", "rmsprop"))
         _check_choice("intrinsic.schedule", self.intrinsic.schedule, ("linear", "exponential"))
         _check_choice("forward_model.encoder_condition", self.forward_model.encoder_condition, ("type", "agent"))
+        _check_choice("forward_model.decoder_inputs", self.forward_model.decoder_inputs, ("bottleneck", "leaky"))
         for name, value in (
             ("budget_steps", self.budget_steps),
             ("num_worlds", self.num_worlds),
@@ -329,6 +345,7 @@ class TrainConfig:
             ("forward_model.decoder_size", self.forward_model.decoder_size),
             ("forward_model.batch_size", self.forward_model.batch_size),
             ("forward_model.steps_per_update", self.forward_model.steps_per_update),
+            ("forward_model.adversary_size", self.forward_model.adversary_size),
         ):
             if value <= 0:
                 raise ConfigError(f"{name}={value!r} must be a positive integer; give 1 or more")
@@ -356,6 +373,7 @@ class TrainConfig:
         for name, fvalue in (
             ("learner.lr", self.learner.lr),
             ("forward_model.lr", self.forward_model.lr),
+            ("forward_model.type_probe_lr", self.forward_model.type_probe_lr),
             ("learner.grad_clip", self.learner.grad_clip),
             ("learner.explode_threshold", self.learner.explode_threshold),
             ("intrinsic.novelty_clip", self.intrinsic.novelty_clip),
@@ -370,6 +388,7 @@ class TrainConfig:
             ("intrinsic.other_type_weight", self.intrinsic.other_type_weight),
             ("forward_model.reward_loss_weight", self.forward_model.reward_loss_weight),
             ("forward_model.kl_weight", self.forward_model.kl_weight),
+            ("forward_model.adversary_weight", self.forward_model.adversary_weight),
         ):
             if fvalue < 0:
                 raise ConfigError(f"{name}={fvalue!r} must be >= 0")
@@ -512,8 +531,13 @@ def save_config(config: TrainConfig, path: Path) -> None:
 
 def load_config(path: Path) -> TrainConfig:
     """A run's config.json. A run written before reward scaling and input normalisation existed (no
-    `normalization` section) is read with them off, which is how it was trained."""
+    `normalization` section) is read with them off, which is how it was trained; one written before the type
+    bottleneck (no `forward_model.decoder_inputs`) with the leaky forward model and no type probe, likewise."""
     data = json.loads(path.read_text())
+    forward_model = data.get("forward_model") if isinstance(data, dict) else None
+    if isinstance(forward_model, dict) and "decoder_inputs" not in forward_model:
+        forward_model["decoder_inputs"] = "leaky"
+        forward_model.setdefault("type_probe", False)
     if isinstance(data, dict) and "normalization" not in data:
         data["normalization"] = {"scale_reward": False, "observations": False, "state": False}
         intrinsic = data.setdefault("intrinsic", {})

@@ -1,14 +1,27 @@
 """The forward model of paper Eq. 1, whose representation layers seed the agents' shared layers.
 
+`forward_model.decoder_inputs = "bottleneck"` (default): the decoder learns the agent's type only through z.
+
     z_i ~ q(z | k_i) = N(mu(k_i), sigma(k_i))          encoder sees only the type k_i (or the identity)
-    h_i = shared_layer(adapter_{k_i}(o_i, a_i))        the common observation-action representation
-    s_i = mean_{j != i} action_embed_{k_j}(a_j)         summary of the other agents' actions
-    o'_i ~ o_i + obs_head_{k_i}(dec(h_i, s_i, z_i)),  r ~ reward_head(dec(h_i, s_i, z_i))
+    h_i = shared_layer(adapter(pad(o_i), pad(a_i)))    ONE adapter for every type, on the common padded layout
+    s_i = mean_{j != i} action_embed(pad(a_j))          summary of the other agents' actions, one embedding
+    o'_i ~ o_i + obs_head(dec(h_i, s_i, z_i))[:obs_{k_i}],  r ~ reward_head(dec(h_i, s_i, z_i))
+    L_adv = CE(adversary(reverse_gradient([h_i, s_i])), k_i)          domain-adversarial: [h, s] must not tell k_i
 
-    L_e = E_D[ mean_i ||o'_i_hat - o'_i||^2 + lambda_e (r_hat_i - r)^2 ] + beta * KL(q(z|k) || N(0, I))   (Eq. 1)
+    L_e = E_D[ mean_i ||o'_i_hat - o'_i||^2 + lambda_e (r_hat_i - r)^2 ] + beta * KL(q(z|k) || N(0, I)) + L_adv
 
-o and a bypass the encoder (unlike an autoencoder), so z can only carry what is particular to the type. The
-agent-wise mean (the paper writes a sum) keeps the loss scale independent of team size; r is the team reward.
+The observation head is shared and the error counts each type's real dimensions only (padded dimensions are never
+targets). The observation content itself can reveal the type (our simulator's observations have a layout per type;
+the padding pattern follows it), so a type adversary reads everything the decoder sees besides z through a gradient
+reversal layer: it learns to find the type, the adapter and the action embedding learn to hide it.
+
+`decoder_inputs = "leaky"` (the ablation, the model before issue 27, computed exactly as before):
+
+    h_i = shared_layer(adapter_{k_i}(o_i, a_i)),  s_i = mean_{j != i} action_embed_{k_j}(a_j)
+    o'_i ~ o_i + obs_head_{k_i}(dec(h_i, s_i, z_i))     per-type adapter and head: the decoder knows k_i without z
+
+o and a bypass the encoder (unlike an autoencoder). The agent-wise mean (the paper writes a sum) keeps the loss
+scale independent of team size; r is the team reward.
 
 Every method takes raw data (as the replay buffer and the robots' bags hold it): observations o and o' are
 normalised inside by `obs_normalizers` (the agent network's own, shared by the Learner) and r is divided by
@@ -33,7 +46,26 @@ from stsr_train.method.networks import TypeAdapter
 from stsr_train.method.normalizers import InputNormalizer
 from stsr_train.method.replay_buffer import EpisodeBatch
 
-__all__ = ["ForwardModel", "ForwardModelLoss", "Transitions"]
+__all__ = ["ForwardModel", "ForwardModelLoss", "Transitions", "reverse_gradient"]
+
+
+class _ReverseGradient(torch.autograd.Function):
+    """Identity forward, gradient times -scale backward (Ganin & Lempitsky 2015, domain-adversarial training)."""
+
+    @staticmethod
+    def forward(ctx: typing.Any, x: torch.Tensor, scale: float) -> torch.Tensor:
+        ctx.scale = scale
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx: typing.Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        return -ctx.scale * grad, None
+
+
+def reverse_gradient(x: torch.Tensor, scale: float) -> torch.Tensor:
+    """x unchanged; the gradient that flows back through it is multiplied by -scale."""
+    out: torch.Tensor = _ReverseGradient.apply(x, scale)  # type: ignore[no-untyped-call]
+    return out
 
 
 @dataclass
@@ -110,6 +142,12 @@ class ForwardModelLoss:
     total: torch.Tensor
     prediction: torch.Tensor
     kl: torch.Tensor
+    adversary: torch.Tensor | None = None
+    """Cross-entropy of the type adversary on the decoder's non-z inputs (bottleneck only)."""
+    adversary_accuracy: float = float("nan")
+    """Share of valid agents whose type the adversary found (bottleneck only)."""
+    context: torch.Tensor | None = None
+    """What the decoder saw besides z, [h_i, s_i] (M, T, N, C), detached: what the type probe reads."""
 
 
 class ForwardModel(nn.Module):
@@ -123,9 +161,15 @@ class ForwardModel(nn.Module):
         super().__init__()
         self.spec = spec
         self.config = config
-        self.adapters = nn.ModuleDict(
-            {t.name: TypeAdapter(t.obs_size, t.n_actions, network.embed_size) for t in spec.types}
-        )
+        self.bottleneck = config.decoder_inputs == "bottleneck"
+        self.obs_size = max(t.obs_size for t in spec.types)  # the common padded layout (bottleneck)
+        self.n_actions = max(t.n_actions for t in spec.types)
+        if self.bottleneck:
+            self.adapter = TypeAdapter(self.obs_size, self.n_actions, network.embed_size)
+        else:
+            self.adapters = nn.ModuleDict(
+                {t.name: TypeAdapter(t.obs_size, t.n_actions, network.embed_size) for t in spec.types}
+            )
         self.shared_layer = nn.Linear(network.embed_size, network.latent_size)
         type_index = [i for i, t in enumerate(spec.types) for _ in range(t.n_agents)]
         identity = type_index if config.encoder_condition == "type" else list(range(spec.n_agents))
@@ -133,15 +177,25 @@ class ForwardModel(nn.Module):
         self.register_buffer("agent_identity", torch.tensor(identity, dtype=torch.long), persistent=False)
         self.register_buffer("agent_type", torch.tensor(type_index, dtype=torch.long), persistent=False)
         self.encoder = nn.Sequential(nn.Linear(self.n_identities, 32), nn.ReLU(), nn.Linear(32, 2 * config.z_size))
-        in_size = network.latent_size + network.embed_size + config.z_size
+        self.context_size = network.latent_size + network.embed_size
+        in_size = self.context_size + config.z_size
         self.decoder = nn.Sequential(
             nn.Linear(in_size, config.decoder_size),
             nn.ReLU(),
             nn.Linear(config.decoder_size, config.decoder_size),
             nn.ReLU(),
         )
-        self.obs_heads = nn.ModuleDict({t.name: nn.Linear(config.decoder_size, t.obs_size) for t in spec.types})
+        if self.bottleneck:
+            self.obs_head = nn.Linear(config.decoder_size, self.obs_size)
+        else:
+            self.obs_heads = nn.ModuleDict({t.name: nn.Linear(config.decoder_size, t.obs_size) for t in spec.types})
         self.reward_head = nn.Linear(config.decoder_size, 1)
+        if self.bottleneck:
+            self.type_adversary = nn.Sequential(
+                nn.Linear(self.context_size, config.adversary_size),
+                nn.ReLU(),
+                nn.Linear(config.adversary_size, len(spec.types)),
+            )
         # identity until the Learner hands over the agent network's normalisers and its reward scale
         self.obs_normalizers = nn.ModuleDict({t.name: InputNormalizer(t.obs_size, enabled=False) for t in spec.types})
         self.register_buffer("reward_scale", torch.ones(()))
@@ -162,7 +216,37 @@ class ForwardModel(nn.Module):
         )
 
     def _adapter(self, type_name: str) -> TypeAdapter:
-        return typing.cast(TypeAdapter, self.adapters[type_name])
+        return typing.cast(TypeAdapter, self.adapter if self.bottleneck else self.adapters[type_name])
+
+    def type_adapter_state(self, type_name: str) -> dict[str, torch.Tensor]:
+        """The adapter of one type as a state dict of the agent network's `TypeAdapter(obs_t, A_t)`: the per-type
+        adapter (leaky), or the shared adapter's columns of the type's real dimensions (bottleneck), the same function
+        as the shared adapter on the type's padded input."""
+        if not self.bottleneck:
+            return {k: v.clone() for k, v in self.adapters[type_name].state_dict().items()}
+        agent_type = self.spec[type_name]
+        return {
+            "obs_embed.weight": self.adapter.obs_embed.weight[:, : agent_type.obs_size].detach().clone(),
+            "obs_embed.bias": self.adapter.obs_embed.bias.detach().clone(),
+            "action_embed.weight": self.adapter.action_embed.weight[:, : agent_type.n_actions].detach().clone(),
+        }
+
+    def _embed(self, type_name: str, obs: torch.Tensor, action_onehot: torch.Tensor) -> torch.Tensor:
+        """adapter(o, a) of one type's agents; with the shared adapter, on the weight columns the type's features
+        meet: the same function as on inputs zero-padded to the common layout, without building them."""
+        if not self.bottleneck:
+            embed: torch.Tensor = self.adapters[type_name](obs, action_onehot)
+            return embed
+        obs_weight = self.adapter.obs_embed.weight[:, : obs.shape[-1]]
+        action_weight = self.adapter.action_embed.weight[:, : action_onehot.shape[-1]]
+        return F.relu(F.linear(obs, obs_weight, self.adapter.obs_embed.bias) + F.linear(action_onehot, action_weight))
+
+    def _action_embed(self, type_name: str, action_onehot: torch.Tensor) -> torch.Tensor:
+        adapter = self._adapter(type_name)
+        if not self.bottleneck:
+            embed: torch.Tensor = adapter.action_embed(action_onehot)
+            return embed
+        return F.linear(action_onehot, adapter.action_embed.weight[:, : action_onehot.shape[-1]])
 
     # ----- encoder -----
     def encode(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -197,7 +281,7 @@ class ForwardModel(nn.Module):
         through the normalisers."""
         embed = concat_agents(
             self.spec,
-            {n: self.adapters[n](obs[n] if normalized else self._normalized(n, obs[n]), action_onehot[n]) for n in obs},
+            {n: self._embed(n, obs[n] if normalized else self._normalized(n, obs[n]), action_onehot[n]) for n in obs},
             agent_dim=-2,
         )
         return F.relu(self.shared_layer(embed))
@@ -209,23 +293,39 @@ class ForwardModel(nn.Module):
         h = self.representation(obs, action_onehot, normalized=normalized)
         own_action = concat_agents(
             self.spec,
-            {t.name: self._adapter(t.name).action_embed(action_onehot[t.name]) for t in self.spec.types},
+            {t.name: self._action_embed(t.name, action_onehot[t.name]) for t in self.spec.types},
             agent_dim=-2,
         )
         n = self.spec.n_agents
         others = (own_action.sum(dim=-2, keepdim=True) - own_action) / max(n - 1, 1)
         return torch.cat([h, others], dim=-1)
 
+    def decoded_features(self, context: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """The decoder's output d_i (..., N, decoder_size): the features the read-outs predict from once z is in
+        (with the bottleneck, what Fig. 8's type clusters are read on; docs/METHOD.md)."""
+        decoded: torch.Tensor = self.decoder(torch.cat([context, z], dim=-1))
+        return decoded
+
+    def _obs_head_of(self, type_name: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """(weight, bias) of the read-out of one type's next observation: its own head (leaky), or the shared head's
+        rows of the type's real dimensions (bottleneck: padded dimensions are never predicted nor counted)."""
+        if not self.bottleneck:
+            head = typing.cast(nn.Linear, self.obs_heads[type_name])
+            return head.weight, head.bias
+        size = self.spec[type_name].obs_size
+        return self.obs_head.weight[:size], self.obs_head.bias[:size]
+
     def predict(
         self, obs: dict[str, torch.Tensor], context: torch.Tensor, z: torch.Tensor
     ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Predicted next observation per type (..., n_t, obs_t), normalised, and reward (..., N) on the learner's
         scale, given z (..., N, z)."""
-        decoded = self.decoder(torch.cat([context, z], dim=-1))
+        decoded = self.decoded_features(context, z)
         next_obs, offset = {}, 0
         for t in self.spec.types:
             part = decoded[..., offset : offset + t.n_agents, :]
-            next_obs[t.name] = self._normalized(t.name, obs[t.name]) + self.obs_heads[t.name](part)
+            weight, bias = self._obs_head_of(t.name)
+            next_obs[t.name] = self._normalized(t.name, obs[t.name]) + F.linear(part, weight, bias)
             offset += t.n_agents
         return next_obs, self.reward_head(decoded).squeeze(-1)
 
@@ -260,10 +360,10 @@ class ForwardModel(nn.Module):
         decoded = F.linear(hidden, second.weight, second.bias).relu_()  # (K, M, T, N, D)
         obs_error, offset = {}, 0
         for t in self.spec.types:
-            head = typing.cast(nn.Linear, self.obs_heads[t.name])
-            residual = data.next_obs[t.name] - data.obs[t.name] - head.bias  # what W d must predict
+            weight, bias = self._obs_head_of(t.name)
+            residual = data.next_obs[t.name] - data.obs[t.name] - bias  # what W d must predict
             part = decoded[..., offset : offset + t.n_agents, :]
-            obs_error[t.name] = (F.linear(part, head.weight) - residual).pow_(2).sum(-1)
+            obs_error[t.name] = (F.linear(part, weight) - residual).pow_(2).sum(-1)
             offset += t.n_agents
         return self._error_total(data, obs_error, decoded)
 
@@ -272,7 +372,11 @@ class ForwardModel(nn.Module):
         obs_error, offset = {}, 0
         for t in self.spec.types:
             part = decoded[..., offset : offset + t.n_agents, :]
-            predicted = data.obs[t.name] + self.obs_heads[t.name](part)
+            if self.bottleneck:
+                weight, bias = self._obs_head_of(t.name)
+                predicted = data.obs[t.name] + F.linear(part, weight, bias)
+            else:
+                predicted = data.obs[t.name] + self.obs_heads[t.name](part)
             obs_error[t.name] = (predicted - data.next_obs[t.name]).pow(2).sum(-1)
             offset += t.n_agents
         return self._error_total(data, obs_error, decoded)
@@ -287,9 +391,20 @@ class ForwardModel(nn.Module):
         return errors + self.config.reward_loss_weight * reward_error
 
     def loss(self, data: Transitions) -> ForwardModelLoss:
-        """Eq. 1 with the KL term, averaged over the valid (agent, step) pairs."""
+        """Eq. 1 with the KL term, averaged over the valid (agent, step) pairs; with the bottleneck, plus the type
+        adversary's cross-entropy on the decoder's non-z inputs through the gradient reversal layer."""
         z, kl = self.sample_z(tuple(data.valid.shape[:-1]))
-        errors = self.prediction_errors(data, z)
+        data = self.normalize(data)
+        context = self.context(data.obs, data.action_onehot, normalized=True)
+        errors = self.prediction_errors(data, z, context)
         valid = data.valid.float()
         prediction = (errors * valid).sum() / valid.sum().clamp_min(1.0)
-        return ForwardModelLoss(prediction + self.config.kl_weight * kl, prediction, kl)
+        if not self.bottleneck:
+            return ForwardModelLoss(prediction + self.config.kl_weight * kl, prediction, kl, context=context.detach())
+        seen = context[data.valid]  # (V, C): valid agents only
+        logits = self.type_adversary(reverse_gradient(seen, self.config.adversary_weight))
+        labels = self.agent_type.expand(data.valid.shape)[data.valid]
+        adversary = F.cross_entropy(logits, labels) if labels.numel() else logits.sum() * 0.0
+        accuracy = float((logits.detach().argmax(-1) == labels).float().mean()) if labels.numel() else float("nan")
+        total = prediction + self.config.kl_weight * kl + adversary
+        return ForwardModelLoss(total, prediction, kl, adversary, accuracy, context.detach())

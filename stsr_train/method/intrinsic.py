@@ -26,6 +26,7 @@ __all__ = [
     "compute_intrinsic_rewards",
     "distinction_reward",
     "exploration_reward",
+    "type_error_ratio",
 ]
 
 _EPS = 1e-6
@@ -65,6 +66,15 @@ def distinction_reward(
     return (weights * per_agent * valid).sum(dim=-1)
 
 
+def type_error_ratio(own_errors: torch.Tensor, other_errors: torch.Tensor, valid: torch.Tensor) -> float:
+    """sum over valid agents of ebar_i (the mean error with the other types' z) / sum of e_i(z_{k_i}): 1.0 when z
+    carries nothing the decoder uses; the ratio of sums, not the mean of per-agent ratios, so that an agent predicted
+    almost perfectly does not dominate it. (M, T, N) inputs."""
+    mask = valid.float()
+    own = float((own_errors * mask).sum())
+    return float((other_errors * mask).sum()) / own if own > 0 else float("nan")
+
+
 class NoveltyNormalizer:
     """Divides r_e by its running mean over valid steps and clips it to [0, clip], so that it stays bounded."""
 
@@ -96,6 +106,8 @@ class IntrinsicRewards:
 
     exploration: torch.Tensor
     distinction: torch.Tensor
+    type_error_ratio: float = float("nan")
+    """`type_error_ratio` over the batch's valid agents (NaN unless r_d was computed: the errors it needs)."""
 
 
 @torch.no_grad()
@@ -151,4 +163,7 @@ def compute_intrinsic_rewards(
         other_type_weight=other_type_weight,
         own_errors=own_errors,
     )
-    return IntrinsicRewards(r_e, r_d)
+    own_index = forward_model.agent_type.view(1, 1, 1, -1).expand(1, *errors_by_type.shape[1:])
+    at_own_type = errors_by_type.gather(0, own_index).squeeze(0)
+    others = (errors_by_type.sum(dim=0) - at_own_type) / (errors_by_type.shape[0] - 1)
+    return IntrinsicRewards(r_e, r_d, type_error_ratio(own_errors, others, valid))

@@ -20,13 +20,14 @@ from stsr_ros.contract import TeamSpec
 from stsr_train.config import TrainConfig
 from stsr_train.errors import TrainingDivergedError
 from stsr_train.method._batch_ops import concat_agents, last_action_onehot
-from stsr_train.method.forward_model import ForwardModel, Transitions
-from stsr_train.method.intrinsic import NoveltyNormalizer, compute_intrinsic_rewards
+from stsr_train.method.forward_model import ForwardModel, ForwardModelLoss, Transitions
+from stsr_train.method.intrinsic import IntrinsicRewards, NoveltyNormalizer, compute_intrinsic_rewards
 from stsr_train.method.mixers import Mixer, build_mixer
 from stsr_train.method.networks import AgentNetwork
 from stsr_train.method.normalizers import InputNormalizer, RewardScaler
 from stsr_train.method.replay_buffer import EpisodeArrays, EpisodeBatch, EpisodeBuffer
 from stsr_train.method.schedules import intrinsic_coef_at
+from stsr_train.method.type_probe import TypeProbe
 
 __all__ = ["Learner", "observed_returns", "td_lambda_targets"]
 
@@ -142,6 +143,14 @@ class Learner:
         self.target_agent.obs_normalizers = self.agent.obs_normalizers  # one set of statistics for both
         self.target_mixer = copy.deepcopy(self.mixer)
         self.optimizer = self._make_optimizer()
+        # the mechanism check of the type bottleneck (issue 27); zero-initialised, so it draws no random numbers
+        self.type_probe: TypeProbe | None = None
+        self.type_probe_optimizer: torch.optim.Optimizer | None = None
+        if self.forward_model is not None and config.forward_model.type_probe:
+            self.type_probe = TypeProbe(self.forward_model.context_size, len(spec.types)).to(self.device)
+            self.type_probe_optimizer = torch.optim.Adam(
+                self.type_probe.parameters(), lr=config.forward_model.type_probe_lr
+            )
         self.novelty = NoveltyNormalizer(config.intrinsic.novelty_momentum, config.intrinsic.novelty_clip)
         self.updates = 0
         self.q_warned = False
@@ -176,12 +185,16 @@ class Learner:
             out["mixer"], out["target_mixer"] = self.mixer, self.target_mixer
         if self.forward_model is not None:
             out["forward_model"] = self.forward_model
+        if self.type_probe is not None:
+            out["type_probe"] = self.type_probe
         return out
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         out = {"optimizer": self.optimizer}
         if self.forward_model_optimizer is not None:
             out["forward_model_optimizer"] = self.forward_model_optimizer
+        if self.type_probe_optimizer is not None:
+            out["type_probe_optimizer"] = self.type_probe_optimizer
         return out
 
     # ----- reward and input statistics (every method) -----
@@ -208,15 +221,51 @@ class Learner:
 
     # ----- STSR: representation learning before RL (section 4.1) -----
     def forward_model_update(self, data: Transitions) -> float:
-        """One Adam step of the predictor branch on Eq. 1."""
+        """One Adam step of the predictor branch on Eq. 1 (and one of the type probe, when there is one)."""
+        loss, _ = self._forward_model_step(data)
+        return float(loss.prediction.detach())
+
+    def _forward_model_step(self, data: Transitions) -> tuple[ForwardModelLoss, dict[str, float]]:
+        """The Eq. 1 step on a random subset of the batch's rows; its loss and the type probe's figures."""
         if self.forward_model is None or self.forward_model_optimizer is None:
             raise RuntimeError(f"method={self.config.method!r} has no forward model; only 'stsr' trains one")
-        loss = self.forward_model.loss(data.sample_steps(self.config.forward_model.steps_per_update))
+        sample = data.sample_steps(self.config.forward_model.steps_per_update)
+        loss = self.forward_model.loss(sample)
         self.forward_model_optimizer.zero_grad()
         loss.total.backward()  # type: ignore[no-untyped-call]
         nn.utils.clip_grad_norm_(self.forward_model.parameters(), self.config.learner.grad_clip)
         self.forward_model_optimizer.step()
-        return float(loss.prediction.detach())
+        assert loss.context is not None
+        return loss, self._probe_step(loss.context, sample)
+
+    def _probe_step(self, context: torch.Tensor, sample: Transitions) -> dict[str, float]:
+        """The type probe's accuracy on the decoder's non-z inputs of `sample`'s valid agents, then its step."""
+        if self.type_probe is None or self.type_probe_optimizer is None or self.forward_model is None:
+            return {}
+        labels = self.forward_model.agent_type.expand(sample.valid.shape)[sample.valid]
+        result = self.type_probe.fit_step(context[sample.valid], labels, self.type_probe_optimizer)
+        return {"type_probe_accuracy": result.accuracy, "type_probe_chance": result.chance}
+
+    def _mechanism_without_update(self, data: Transitions) -> dict[str, float]:
+        """no-repr-update: the probe and the error ratio on the batch's first rows (the model is not trained, and
+        no random numbers are drawn, so the ablation's run is what it was before the probe existed)."""
+        assert self.forward_model is not None
+        sample = data.select_rows(data.valid_rows()[: self.config.forward_model.steps_per_update])
+        with torch.no_grad():
+            context = self.forward_model.context(sample.obs, sample.action_onehot, normalized=sample.normalized)
+        return self._probe_step(context, sample)
+
+    def _type_error_ratio(self, data: Transitions, intrinsic: IntrinsicRewards | None) -> float:
+        """From the intrinsic pass when it computed every type's errors (r_d); otherwise on at most
+        steps_per_update of the batch's first rows (no random numbers drawn)."""
+        assert self.forward_model is not None
+        if intrinsic is not None and not math.isnan(intrinsic.type_error_ratio):
+            return intrinsic.type_error_ratio
+        if len(self.spec.types) < 2:
+            return math.nan
+        sample = data.select_rows(data.valid_rows()[: self.config.forward_model.steps_per_update])
+        uniform = torch.full(sample.valid.shape, 1.0 / self.spec.n_agents, device=self.device)
+        return compute_intrinsic_rewards(self.forward_model, sample, uniform, 1.0, True).type_error_ratio
 
     def pretrain_forward_model(self, buffer: EpisodeBuffer, rng: np.random.Generator) -> list[float]:
         """Train Eq. 1 on the random-action episodes in the buffer, then seed the agent's shared basis from it."""
@@ -239,11 +288,12 @@ class Learner:
         self.optimizer = self._make_optimizer()
 
     def initialise_from_forward_model(self) -> None:
-        """Copy the forward model's representation (adapters + shared layer) into the RL branch: two branches."""
+        """Copy the forward model's representation (adapters + shared layer) into the RL branch: two branches. With
+        the bottleneck, each type's adapter gets the shared adapter's columns of that type's real dimensions."""
         assert self.forward_model is not None
         for network in (self.agent, self.target_agent):
             for t in self.spec.types:
-                network.adapters[t.name].load_state_dict(self.forward_model.adapters[t.name].state_dict())
+                network.adapters[t.name].load_state_dict(self.forward_model.type_adapter_state(t.name))
             for trunk in network.trunks.values():
                 trunk.shared_layer.load_state_dict(self.forward_model.shared_layer.state_dict())  # type: ignore[union-attr]
 
@@ -262,7 +312,14 @@ class Learner:
 
         # 1. Predictor branch keeps learning Eq. 1 during RL (unless the representation is frozen by ablation).
         if data is not None and cfg.update_representation:
-            metrics["forward_model_loss"] = self.forward_model_update(data)
+            fm_loss, probe = self._forward_model_step(data)
+            metrics["forward_model_loss"] = float(fm_loss.prediction.detach())
+            if fm_loss.adversary is not None:
+                metrics["type_adversary_loss"] = float(fm_loss.adversary.detach())
+                metrics["type_adversary_accuracy"] = fm_loss.adversary_accuracy
+            metrics.update(probe)
+        elif data is not None:
+            metrics.update(self._mechanism_without_update(data))
 
         # 2. Extrinsic reward on a known scale; intrinsic rewards from the predictor branch, weighted by the mixer's
         #    p_i^m: Eq. 4 with decaying coefs that are shares of the scaled reward's mean |r| per step.
@@ -274,6 +331,7 @@ class Learner:
         coef_e = intrinsic_coef_at(env_step, cfg.intrinsic.exploration_coef, decay_steps, cfg.intrinsic.schedule)
         coef_d = intrinsic_coef_at(env_step, cfg.intrinsic.distinction_coef, decay_steps, cfg.intrinsic.schedule)
         weighed = (cfg.use_exploration_reward and coef_e > 0.0) or (cfg.use_distinction_reward and coef_d > 0.0)
+        intrinsic: IntrinsicRewards | None = None
         if self.forward_model is not None and data is not None and weighed:
             with torch.no_grad():
                 weights = (
@@ -298,6 +356,9 @@ class Learner:
             metrics["r_e"] = float((intrinsic.exploration * batch.filled).sum() / played)
             metrics["r_d"] = float((r_d * batch.filled).sum() / played)
             metrics["coef_e"], metrics["coef_d"] = coef_e, coef_d
+        if self.forward_model is not None and data is not None and self.type_probe is not None:
+            # does z carry the type? error with the other types' z over error with the own z (issue 27)
+            metrics["type_error_ratio"] = self._type_error_ratio(data, intrinsic)
 
         # 3. RL branch: Q of every agent over the whole episode, hidden state carried from step 0.
         last_action = last_action_onehot(spec, batch.actions)

@@ -34,6 +34,11 @@ TRAIN_COLUMNS = (
     "return_mean",
     "q_return_ratio",
     "q_warning",
+    "type_error_ratio",
+    "type_probe_accuracy",
+    "type_probe_chance",
+    "type_adversary_loss",
+    "type_adversary_accuracy",
 )
 EVAL_COLUMNS = ("env_step", "episodes", "wall_s", "test_win_rate", "test_return", "test_episodes", "eval_seed")
 

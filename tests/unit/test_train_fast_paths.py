@@ -20,6 +20,7 @@ from stsr_train.method.intrinsic import (
     compute_intrinsic_rewards,
     distinction_reward,
     exploration_reward,
+    type_error_ratio,
 )
 from stsr_train.method.learner import Learner
 from stsr_train.method.replay_buffer import EpisodeBatch
@@ -66,7 +67,10 @@ def _reference_intrinsic_rewards(
         other_type_weight=other_type_weight,
         own_errors=own_errors,
     )
-    return IntrinsicRewards(r_e, r_d)
+    k = errors_by_type.shape[0]
+    own_index = forward_model.agent_type.view(1, 1, 1, -1).expand(1, *errors_by_type.shape[1:])
+    others = (errors_by_type.sum(dim=0) - errors_by_type.gather(0, own_index).squeeze(0)) / (k - 1)
+    return IntrinsicRewards(r_e, r_d, type_error_ratio(own_errors, others, valid))
 
 
 def _batch() -> tuple[ToyTeamEnv, EpisodeBatch]:
@@ -81,24 +85,26 @@ def _batch() -> tuple[ToyTeamEnv, EpisodeBatch]:
     return env, batch
 
 
-def _config(condition: str) -> TrainConfig:
+def _config(condition: str, decoder_inputs: str = "bottleneck") -> TrainConfig:
     config = TrainConfig(method="stsr", budget_steps=1000)
     config.learner.batch_size = 12
     config.forward_model.encoder_condition = condition  # type: ignore[assignment]
+    config.forward_model.decoder_inputs = decoder_inputs  # type: ignore[assignment]
     config.forward_model.pretrain_updates = 3
     return config.validate()
 
 
+@pytest.mark.parametrize("decoder_inputs", ["bottleneck", "leaky"])
 @pytest.mark.parametrize("condition", ["type", "agent"])
 @pytest.mark.parametrize("need_distinction", [True, False])
 @pytest.mark.parametrize("rows_per_chunk", [512, 5])
 def test_intrinsic_rewards_equal_the_reference(
-    condition: str, need_distinction: bool, rows_per_chunk: int, monkeypatch: pytest.MonkeyPatch
+    condition: str, need_distinction: bool, rows_per_chunk: int, decoder_inputs: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(intrinsic, "_ROWS_PER_CHUNK", rows_per_chunk)  # 5: many chunks, the last one partial
     torch.manual_seed(0)
     env, batch = _batch()
-    learner = Learner(env.spec, _config(condition))
+    learner = Learner(env.spec, _config(condition, decoder_inputs))
     assert learner.forward_model is not None
     assert learner.mixer is not None
     data = Transitions.from_batch(env.spec, batch)
@@ -110,12 +116,14 @@ def test_intrinsic_rewards_equal_the_reference(
     torch.testing.assert_close(fast.distinction, slow.distinction, **_TOLERANCE)
     if need_distinction:
         assert slow.distinction.abs().max() > 0
+        assert fast.type_error_ratio == pytest.approx(slow.type_error_ratio, rel=1e-5)
 
 
-def test_errors_for_several_latents_equal_one_pass_per_latent() -> None:
+@pytest.mark.parametrize("decoder_inputs", ["bottleneck", "leaky"])
+def test_errors_for_several_latents_equal_one_pass_per_latent(decoder_inputs: str) -> None:
     torch.manual_seed(1)
     env, batch = _batch()
-    learner = Learner(env.spec, _config("type"))
+    learner = Learner(env.spec, _config("type", decoder_inputs))
     model = learner.forward_model
     assert model is not None
     data = Transitions.from_batch(env.spec, batch)
@@ -127,10 +135,11 @@ def test_errors_for_several_latents_equal_one_pass_per_latent() -> None:
     torch.testing.assert_close(fast, slow, **_TOLERANCE)
 
 
-def test_train_step_equals_the_reference_formulation(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("decoder_inputs", ["bottleneck", "leaky"])
+def test_train_step_equals_the_reference_formulation(decoder_inputs: str, monkeypatch: pytest.MonkeyPatch) -> None:
     torch.manual_seed(2)
     env, batch = _batch()
-    fast = Learner(env.spec, _config("type"))
+    fast = Learner(env.spec, _config("type", decoder_inputs))
     slow = copy.deepcopy(fast)
     steps = []
     for learner, rewards in ((fast, compute_intrinsic_rewards), (slow, _reference_intrinsic_rewards)):

@@ -164,7 +164,9 @@ def test_representation_is_copied_into_the_rl_branch_then_diverges() -> None:
     learner.pretrain_forward_model(buffer, np.random.default_rng(0))
     fm, agent = learner.forward_model, learner.agent
     assert fm is not None
-    torch.testing.assert_close(agent.adapters["scout"].obs_embed.weight, fm.adapters["scout"].obs_embed.weight)
+    scout = fm.type_adapter_state("scout")  # the shared adapter's columns of the scout's real dimensions
+    torch.testing.assert_close(agent.adapters["scout"].obs_embed.weight, scout["obs_embed.weight"])
+    torch.testing.assert_close(agent.adapters["scout"].action_embed.weight, scout["action_embed.weight"])
     torch.testing.assert_close(agent.trunks["shared"].shared_layer.weight, fm.shared_layer.weight)
     learner.train_step(buffer.sample(8, np.random.default_rng(1)), env_step=0)
     assert not torch.equal(agent.trunks["shared"].shared_layer.weight, fm.shared_layer.weight)  # two branches
