@@ -23,6 +23,13 @@
    small per-step products slow down more than the update's large ones, and the ratio drops.
 
     python bench/bench_train.py --updates-only   # parts 2-3 only, about a minute
+    python bench/bench_train.py --forward-model-cost   # part 4 only, about a minute
+
+4. The type bottleneck's cost (issue 27): STSR's update with forward_model.decoder_inputs 'leaky' (the model before
+   it) and 'bottleneck' (the default), on the same batch of 32 episodes of 3s5z_vs_3s6z, timed in alternation in
+   one process: the predictor's share (the Eq. 1 step with the type probe, Eqs. 2-3 over the batch, and
+   type_error_ratio) and the whole update; median of the pairs' ratios new / old. Writes the `forward_model_cost`
+   entry of --out and keeps the rest.
     python bench/bench_train.py --device cuda    # everything on a GPU; writes bench/results/train_cuda.json
 
 `--device` is `TrainConfig.device` of every run and update (cpu, cuda, auto); the figures of a device other than
@@ -59,6 +66,7 @@ sys.path.insert(0, str(ROOT))
 from stsr_train.config import Device, Method, TrainConfig, resolve_device, resolve_threads  # noqa: E402
 from stsr_train.envs import make_env  # noqa: E402
 from stsr_train.errors import ConfigError  # noqa: E402
+from stsr_train.method.forward_model import Transitions  # noqa: E402
 from stsr_train.method.intrinsic import compute_intrinsic_rewards  # noqa: E402
 from stsr_train.method.learner import Learner, td_lambda_targets  # noqa: E402
 from stsr_train.method.mixers import QMixer  # noqa: E402
@@ -69,7 +77,7 @@ from stsr_train.running.trainer import train  # noqa: E402
 
 # (label, functions): cumulative cProfile time of exactly these functions (nested calls are inside, not added)
 PARTS = (
-    ("forward_model_update (Eq. 1, predictor branch)", (Learner.forward_model_update,)),
+    ("forward_model_update (Eq. 1, predictor branch, with the type probe)", (Learner._forward_model_step,)),
     ("compute_intrinsic_rewards (Eqs. 2-3)", (compute_intrinsic_rewards,)),
     ("agent network unroll (online + target)", (AgentNetwork.forward,)),
     ("QMIX mixer (online + target) and p_i^m", (QMixer.forward, QMixer.agent_weights)),
@@ -205,6 +213,78 @@ def one_update(method: str, repeats: int, threads: int, device: torch.device) ->
         "load_average_1_5_15_before": load_before,
         "load_average_1_5_15_after": _load(),
     }
+
+
+def _predictor_part(learner: Learner, batch: EpisodeBatch) -> None:
+    """What the forward model costs in `Learner.train_step`: the Eq. 1 step (and the type probe), Eqs. 2-3 over
+    the batch with the mixer's weights, and type_error_ratio (taken from the Eqs. 2-3 pass when r_d is computed)."""
+    obs = learner.agent.normalize(batch.obs)
+    data = Transitions.from_batch(learner.spec, batch, normalized_obs=obs)
+    learner._forward_model_step(data)
+    assert learner.forward_model is not None
+    assert learner.mixer is not None
+    with torch.no_grad():
+        weights = learner.mixer.agent_weights(learner.state_normalizer(batch.state)[:, :-1])
+    rewards = compute_intrinsic_rewards(learner.forward_model, data, weights, 1.0, True)
+    learner._type_error_ratio(data, rewards)
+
+
+def forward_model_cost(repeats: int, threads: int, device: torch.device) -> dict[str, object]:
+    """Part 4: the leaky and the bottleneck forward model on the same batch, in alternation (see the docstring)."""
+    torch.set_num_threads(resolve_threads(threads))
+    env = make_env("3s5z_vs_3s6z", 32)
+    agents = env.spec.n_agents
+    built = {}
+    for decoder_inputs in ("leaky", "bottleneck"):
+        config = TrainConfig(scenario="3s5z_vs_3s6z", method="stsr")
+        config.forward_model.decoder_inputs = decoder_inputs  # type: ignore[assignment]
+        torch.manual_seed(0)
+        built[decoder_inputs] = Learner(env.spec, config.validate(), device)
+    leaky, bottleneck = built["leaky"], built["bottleneck"]
+    episodes = run_episodes(env, leaky.agent, list(range(32)), 0.5, np.random.default_rng(0)).episodes
+    for learner in (leaky, bottleneck):
+        learner.observe(episodes)
+    batch = EpisodeBatch.from_arrays(episodes).to(device)
+    load_before = _load()
+    timings: dict[str, dict[str, list[float]]] = {
+        name: {"predictor_ms": [], "update_ms": []} for name in ("leaky", "bottleneck")
+    }
+    learners = {"leaky": leaky, "bottleneck": bottleneck}
+    for learner in learners.values():  # warm-up
+        learner.train_step(batch, 0)
+        _predictor_part(learner, batch)
+    for _ in range(repeats):
+        for name, learner in learners.items():
+            started = time.perf_counter()
+            _predictor_part(learner, batch)
+            _synchronize(device)
+            timings[name]["predictor_ms"].append(1000 * (time.perf_counter() - started))
+            started = time.perf_counter()
+            learner.train_step(batch, 0)
+            _synchronize(device)
+            timings[name]["update_ms"].append(1000 * (time.perf_counter() - started))
+    out: dict[str, object] = {
+        "what": "3s5z_vs_3s6z, 32 episodes, STSR defaults but forward_model.decoder_inputs; pairs in alternation",
+        "torch_threads": resolve_threads(threads),
+        "device": str(device),
+        "episodes": 32,
+        "max_steps": batch.max_steps,
+        "agents": agents,
+        "pairs": repeats,
+    }
+    for name in learners:
+        for part, values in timings[name].items():
+            out[f"{name}_{part}_median"] = round(float(np.median(values)), 1)
+    for part in ("predictor_ms", "update_ms"):
+        ratios = [b / a for a, b in zip(timings["leaky"][part], timings["bottleneck"][part], strict=True)]
+        quartiles = np.percentile(ratios, [25, 50, 75])
+        out[f"{part.removesuffix('_ms')}_ratio_bottleneck_vs_leaky"] = {
+            "median": round(float(quartiles[1]), 3),
+            "iqr": [round(float(quartiles[0]), 3), round(float(quartiles[2]), 3)],
+        }
+    out["load_average_1_5_15_before"] = load_before
+    out["load_average_1_5_15_after"] = _load()
+    return out
 
 
 def _floor_step(rows: int, steps: int, threads: int, *, input_grad: bool, device: torch.device) -> Callable[[], None]:
@@ -368,6 +448,11 @@ def main() -> None:
         action="store_true",
         help="only parts 2-3 (updates, GRU floor, ratios); keeps the rest of --out",
     )
+    parser.add_argument(
+        "--forward-model-cost",
+        action="store_true",
+        help="only part 4 (leaky vs bottleneck forward model, same batch); keeps the rest of --out",
+    )
     parser.add_argument("--repeats", type=int, default=7, help="timed repeats of each update and of the floor")
     args = parser.parse_args()
     try:
@@ -377,6 +462,16 @@ def main() -> None:
     if args.out is None:
         name = "train.json" if device.type == "cpu" else f"train_{device.type}.json"
         args.out = ROOT / "bench" / "results" / name
+    if args.forward_model_cost:
+        previous = json.loads(args.out.read_text()) if args.out.exists() else {}
+        cost = forward_model_cost(2 * args.repeats, args.threads, device)
+        cost["command"] = " ".join(["python bench/bench_train.py", *sys.argv[1:]])
+        previous["forward_model_cost"] = cost
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(previous, indent=1) + "\n")
+        print(json.dumps(cost, indent=1))
+        print(f"written: {args.out}")
+        return
     if args.updates_only:
         previous = json.loads(args.out.read_text()) if args.out.exists() else {}
         measured = update_ratios(args.repeats, args.threads, device)

@@ -42,7 +42,7 @@ __all__ = [
 ]
 
 Method = Literal["stsr", "qmix", "vdn", "iql", "independent"]
-Ablation = Literal["no-repr-learning", "no-repr-update", "no-re", "no-rd", "no-hard-sharing"]
+Ablation = Literal["no-repr-learning", "no-repr-update", "no-re", "no-rd", "no-hard-sharing", "leaky-decoder"]
 MixerKind = Literal["qmix", "vdn", "none"]
 Device = Literal["cpu", "cuda", "auto"]
 Layout = Literal["type", "shared", "agent"]
@@ -96,9 +96,12 @@ class ForwardModelConfig:
     on the common padded layout, plus a type adversary with gradient reversal on the decoder's other inputs; the
     paper's section 4.1). leaky: the model before issue 27 (per-type adapter and head, so the type reaches the
     decoder without z), kept as an ablation and for runs written before it."""
-    adversary_weight: float = 1.0
+    adversary_weight: float = 10.0
     """bottleneck: scale of the reversed gradient from the type adversary into the adapter and action embedding
-    (how hard they are pushed to hide the type); 0 trains the adversary but leaves the representation alone."""
+    (how hard they are pushed to hide the type); 0 trains the adversary but leaves the representation alone. Eq. 1's
+    error is summed over ~60-130 observation features, so its gradient dwarfs a cross-entropy's: at 1 the adapter
+    kept the type (adversary 0.83 against chance 0.61 on 2s3z), at 10 the linear probe was within 0.05 of chance
+    after 1000 updates and z was used most (type_error_ratio 1.29; 0: 1.19, 50: 1.17; docs/METHOD.md)."""
     adversary_size: int = 64
     """bottleneck: hidden width of the type adversary (an MLP, stronger than the linear probe that checks it)."""
     type_probe: bool = True
@@ -205,7 +208,8 @@ class TrainConfig:
     method: Method = "stsr"
     """stsr | qmix | vdn | iql | independent."""
     ablations: tuple[Ablation, ...] = ()
-    """STSR ablations: no-repr-learning, no-repr-update, no-re, no-rd, no-hard-sharing."""
+    """STSR ablations: no-repr-learning, no-repr-update, no-re, no-rd, no-hard-sharing, leaky-decoder (the forward
+    model before issue 27, as `forward_model.decoder_inputs='leaky'`: the grid's way to name that line)."""
     budget_steps: int = 300_000
     """Env steps to train for, summed over worlds (random-action pretraining steps included)."""
     seed: int = 0
@@ -279,6 +283,12 @@ class TrainConfig:
     @property
     def uses_forward_model(self) -> bool:
         return self.method == "stsr"
+
+    @property
+    def decoder_inputs(self) -> Literal["bottleneck", "leaky"]:
+        """The forward model the run trains: `forward_model.decoder_inputs`, or leaky under the leaky-decoder
+        ablation."""
+        return "leaky" if "leaky-decoder" in self.ablations else self.forward_model.decoder_inputs
 
     @property
     def init_from_forward_model(self) -> bool:

@@ -8,6 +8,7 @@ Baselines are the same step with parts switched off by configuration: no forward
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import math
 from collections.abc import Iterator
@@ -125,8 +126,10 @@ class Learner:
             config.network.mixer_embed_size,
             config.network.hypernet_embed_size,
         )
+        # the leaky-decoder ablation is forward_model.decoder_inputs='leaky' (config.decoder_inputs resolves both)
+        forward_model_config = dataclasses.replace(config.forward_model, decoder_inputs=config.decoder_inputs)
         self.forward_model = (
-            ForwardModel(spec, config.network, config.forward_model) if config.uses_forward_model else None
+            ForwardModel(spec, config.network, forward_model_config) if config.uses_forward_model else None
         )
         if self.forward_model is not None:
             self.forward_model.obs_normalizers = self.agent.obs_normalizers  # Eq. 1 sees what the agents see
