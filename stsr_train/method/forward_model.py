@@ -144,7 +144,7 @@ class ForwardModelLoss:
     kl: torch.Tensor
     adversary: torch.Tensor | None = None
     """Cross-entropy of the type adversary on the decoder's non-z inputs (bottleneck only)."""
-    adversary_accuracy: float = float("nan")
+    adversary_accuracy: torch.Tensor | None = None
     """Share of valid agents whose type the adversary found (bottleneck only)."""
     context: torch.Tensor | None = None
     """What the decoder saw besides z, [h_i, s_i] (M, T, N, C), detached: what the type probe reads."""
@@ -401,10 +401,12 @@ class ForwardModel(nn.Module):
         prediction = (errors * valid).sum() / valid.sum().clamp_min(1.0)
         if not self.bottleneck:
             return ForwardModelLoss(prediction + self.config.kl_weight * kl, prediction, kl, context=context.detach())
-        seen = context[data.valid]  # (V, C): valid agents only
-        logits = self.type_adversary(reverse_gradient(seen, self.config.adversary_weight))
-        labels = self.agent_type.expand(data.valid.shape)[data.valid]
-        adversary = F.cross_entropy(logits, labels) if labels.numel() else logits.sum() * 0.0
-        accuracy = float((logits.detach().argmax(-1) == labels).float().mean()) if labels.numel() else float("nan")
+        # every agent through the adversary, the invalid ones weighted 0: no boolean indexing (data-dependent shapes)
+        logits = self.type_adversary(reverse_gradient(context, self.config.adversary_weight))  # (..., N, K)
+        labels = self.agent_type.expand(data.valid.shape)
+        per_agent = F.cross_entropy(logits.flatten(0, -2), labels.flatten(), reduction="none").view(labels.shape)
+        count = valid.sum().clamp_min(1.0)
+        adversary = (per_agent * valid).sum() / count
+        accuracy = ((logits.detach().argmax(dim=-1) == labels).float() * valid).sum() / count
         total = prediction + self.config.kl_weight * kl + adversary
         return ForwardModelLoss(total, prediction, kl, adversary, accuracy, context.detach())

@@ -317,9 +317,9 @@ class Learner:
         if data is not None and cfg.update_representation:
             fm_loss, probe = self._forward_model_step(data)
             metrics["forward_model_loss"] = float(fm_loss.prediction.detach())
-            if fm_loss.adversary is not None:
+            if fm_loss.adversary is not None and fm_loss.adversary_accuracy is not None:
                 metrics["type_adversary_loss"] = float(fm_loss.adversary.detach())
-                metrics["type_adversary_accuracy"] = fm_loss.adversary_accuracy
+                metrics["type_adversary_accuracy"] = float(fm_loss.adversary_accuracy)
             metrics.update(probe)
         elif data is not None:
             metrics.update(self._mechanism_without_update(data))

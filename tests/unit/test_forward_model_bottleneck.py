@@ -53,15 +53,16 @@ def _transitions(spec: TeamSpec, rows: int, generator: torch.Generator, *, revea
 def _train(
     decoder_inputs: str, spec: TeamSpec, *, steps: int, reveal: bool = False
 ) -> tuple[ForwardModel, float, float]:
-    """Eq. 1 steps with a probe trained on the side; the model, the probe's last accuracy and its chance level."""
+    """Eq. 1 steps with a probe trained on the side; the model, the probe's mean accuracy over the last quarter of
+    the steps (one batch's is noisy while the adversary and the adapter play their game) and its chance level."""
     torch.manual_seed(0)
     generator = torch.Generator().manual_seed(0)
     model = ForwardModel(spec, _NETWORK, ForwardModelConfig(decoder_inputs=decoder_inputs, decoder_size=32))  # type: ignore[arg-type]
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
     probe = TypeProbe(model.context_size, len(spec.types))
     probe_optimizer = torch.optim.Adam(probe.parameters(), lr=3e-2)
-    accuracy = chance = math.nan
-    for _ in range(steps):
+    accuracies, chance = [], math.nan
+    for step in range(steps):
         data = _transitions(spec, 32, generator, reveal=reveal)
         loss = model.loss(data)
         optimizer.zero_grad()
@@ -70,8 +71,10 @@ def _train(
         assert loss.context is not None
         labels = model.agent_type.expand(data.valid.shape)[data.valid]
         result = probe.fit_step(loss.context[data.valid], labels, probe_optimizer)
-        accuracy, chance = result.accuracy, result.chance
-    return model, accuracy, chance
+        if step >= steps - steps // 4:
+            accuracies.append(result.accuracy)
+        chance = result.chance
+    return model, sum(accuracies) / len(accuracies), chance
 
 
 def _error_ratio(model: ForwardModel, spec: TeamSpec) -> float:
@@ -112,7 +115,7 @@ def test_the_leaky_decoder_predicts_as_well_with_the_other_types_z() -> None:
 def test_the_adversary_hides_a_feature_that_names_the_type() -> None:
     """Observations of different sizes (padding) and a type-naming feature: the probe ends near chance."""
     _, accuracy, chance = _train("bottleneck", _spec(4), steps=200, reveal=True)
-    assert abs(accuracy - chance) < 0.2
+    assert abs(accuracy - chance) < 0.15  # (the leaky model: 1.0 on the same data)
 
 
 def test_the_agents_adapter_is_the_shared_adapter_on_the_types_padded_input() -> None:
