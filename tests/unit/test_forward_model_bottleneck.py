@@ -92,7 +92,7 @@ def test_the_probe_finds_the_type_in_the_leaky_decoders_inputs() -> None:
 
 def test_with_the_bottleneck_swapping_z_between_types_ruins_the_prediction() -> None:
     spec = _spec(6)
-    model, _, _ = _train("bottleneck", spec, steps=150)
+    model, _, _ = _train("bottleneck", spec, steps=100)
     assert _error_ratio(model, spec) > 1.5  # the error with the other type's z is much larger: z carries the type
     data = _transitions(spec, 16, torch.Generator().manual_seed(2))
     context = model.context(data.obs, data.action_onehot)
