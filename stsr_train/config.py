@@ -50,7 +50,7 @@ __all__ = [
 ]
 
 Method = Literal["stsr", "qmix", "vdn", "iql", "independent"]
-Ablation = Literal["no-repr-learning", "no-repr-update", "no-re", "no-rd", "no-hard-sharing"]
+Ablation = Literal["no-repr-learning", "no-repr-update", "no-re", "no-rd", "no-hard-sharing", "leaky-decoder"]
 MixerKind = Literal["qmix", "vdn", "none"]
 Device = Literal["cpu", "cuda", "auto"]
 Layout = Literal["type", "shared", "agent"]
@@ -110,6 +110,24 @@ class ForwardModelConfig:
     """Episodes per forward-model pretraining update (during RL it trains on the RL batch)."""
     steps_per_update: int = 512
     """(episode, step) rows of all agents drawn from the batch for one Eq. 1 update (bounds its cost)."""
+    decoder_inputs: Literal["bottleneck", "leaky"] = "bottleneck"
+    """What the decoder learns the agent's type from. bottleneck: only z (one shared adapter and observation head
+    on the common padded layout, plus a type adversary with gradient reversal on the decoder's other inputs; the
+    paper's section 4.1). leaky: the model before issue 27 (per-type adapter and head, so the type reaches the
+    decoder without z), kept as an ablation and for runs written before it."""
+    adversary_weight: float = 10.0
+    """bottleneck: scale of the reversed gradient from the type adversary into the adapter and action embedding
+    (how hard they are pushed to hide the type); 0 trains the adversary but leaves the representation alone. Eq. 1's
+    error is summed over ~60-130 observation features, so its gradient dwarfs a cross-entropy's: at 1 the adapter
+    kept the type (adversary 0.83 against chance 0.61 on 2s3z), at 10 the linear probe was within 0.05 of chance
+    after 1000 updates and z was used most (type_error_ratio 1.29; 0: 1.19, 50: 1.17; docs/METHOD.md)."""
+    adversary_size: int = 64
+    """bottleneck: hidden width of the type adversary (an MLP, stronger than the linear probe that checks it)."""
+    type_probe: bool = True
+    """Train a linear type probe on the side (detached, its own optimiser) on what the decoder sees besides z and
+    log its accuracy (`type_probe_accuracy`, next to `type_probe_chance`) and `type_error_ratio` every update."""
+    type_probe_lr: float = 1e-2
+    """Adam learning rate of the linear type probe."""
 
 
 @dataclass
@@ -209,7 +227,8 @@ class TrainConfig:
     method: Method = field(default="stsr", metadata=IDENTITY)
     """stsr | qmix | vdn | iql | independent."""
     ablations: tuple[Ablation, ...] = field(default=(), metadata=IDENTITY)
-    """STSR ablations: no-repr-learning, no-repr-update, no-re, no-rd, no-hard-sharing."""
+    """STSR ablations: no-repr-learning, no-repr-update, no-re, no-rd, no-hard-sharing, leaky-decoder (the forward
+    model before issue 27, as `forward_model.decoder_inputs='leaky'`: the grid's way to name that line)."""
     budget_steps: int = field(default=300_000, metadata=IDENTITY | RUN_TIME)
     """Env steps to train for, summed over worlds (random-action pretraining steps included)."""
     seed: int = field(default=0, metadata=IDENTITY)
@@ -285,6 +304,12 @@ class TrainConfig:
         return self.method == "stsr"
 
     @property
+    def decoder_inputs(self) -> Literal["bottleneck", "leaky"]:
+        """The forward model the run trains: `forward_model.decoder_inputs`, or leaky under the leaky-decoder
+        ablation."""
+        return "leaky" if "leaky-decoder" in self.ablations else self.forward_model.decoder_inputs
+
+    @property
     def init_from_forward_model(self) -> bool:
         return self.uses_forward_model and "no-repr-learning" not in self.ablations
 
@@ -328,6 +353,7 @@ class TrainConfig:
         _check_choice("learner.optimizer", self.learner.optimizer, ("adam", "rmsprop"))
         _check_choice("intrinsic.schedule", self.intrinsic.schedule, ("linear", "exponential"))
         _check_choice("forward_model.encoder_condition", self.forward_model.encoder_condition, ("type", "agent"))
+        _check_choice("forward_model.decoder_inputs", self.forward_model.decoder_inputs, ("bottleneck", "leaky"))
         for name, value in (
             ("budget_steps", self.budget_steps),
             ("num_worlds", self.num_worlds),
@@ -348,6 +374,7 @@ class TrainConfig:
             ("forward_model.decoder_size", self.forward_model.decoder_size),
             ("forward_model.batch_size", self.forward_model.batch_size),
             ("forward_model.steps_per_update", self.forward_model.steps_per_update),
+            ("forward_model.adversary_size", self.forward_model.adversary_size),
         ):
             if value <= 0:
                 raise ConfigError(f"{name}={value!r} must be a positive integer; give 1 or more")
@@ -375,6 +402,7 @@ class TrainConfig:
         for name, fvalue in (
             ("learner.lr", self.learner.lr),
             ("forward_model.lr", self.forward_model.lr),
+            ("forward_model.type_probe_lr", self.forward_model.type_probe_lr),
             ("learner.grad_clip", self.learner.grad_clip),
             ("learner.explode_threshold", self.learner.explode_threshold),
             ("intrinsic.novelty_clip", self.intrinsic.novelty_clip),
@@ -389,6 +417,7 @@ class TrainConfig:
             ("intrinsic.other_type_weight", self.intrinsic.other_type_weight),
             ("forward_model.reward_loss_weight", self.forward_model.reward_loss_weight),
             ("forward_model.kl_weight", self.forward_model.kl_weight),
+            ("forward_model.adversary_weight", self.forward_model.adversary_weight),
         ):
             if fvalue < 0:
                 raise ConfigError(f"{name}={fvalue!r} must be >= 0")
@@ -579,8 +608,13 @@ def save_config(config: TrainConfig, path: Path) -> None:
 
 def load_config(path: Path) -> TrainConfig:
     """A run's config.json. A run written before reward scaling and input normalisation existed (no
-    `normalization` section) is read with them off, which is how it was trained."""
+    `normalization` section) is read with them off, which is how it was trained; one written before the type
+    bottleneck (no `forward_model.decoder_inputs`) with the leaky forward model and no type probe, likewise."""
     data = json.loads(path.read_text())
+    forward_model = data.get("forward_model") if isinstance(data, dict) else None
+    if isinstance(forward_model, dict) and "decoder_inputs" not in forward_model:
+        forward_model["decoder_inputs"] = "leaky"
+        forward_model.setdefault("type_probe", False)
     if isinstance(data, dict) and "normalization" not in data:
         data["normalization"] = {"scale_reward": False, "observations": False, "state": False}
         intrinsic = data.setdefault("intrinsic", {})
