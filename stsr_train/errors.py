@@ -8,6 +8,7 @@ __all__ = [
     "CompareError",
     "ConfigError",
     "PolicyInterfaceError",
+    "ReplayBufferError",
     "RetrainError",
     "StsrTrainError",
     "TeamSpecError",
@@ -54,3 +55,7 @@ class RetrainError(StsrTrainError, ValueError):
 
 class UntrustedCodeError(StsrTrainError, PermissionError):
     """A file (a run's config.json) names code to import that the user did not name on the command line."""
+
+
+class ReplayBufferError(StsrTrainError, ValueError):
+    """Episodes or a replay snapshot do not fit the replay buffer (capacity, team, or how episodes are laid out)."""

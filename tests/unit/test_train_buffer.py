@@ -62,7 +62,11 @@ def test_ring_buffer_overwrites_oldest_and_samples_cut_batches() -> None:
     buffer.insert(second)
     assert len(buffer) == 10
     # slots 0..1 now hold the last two episodes of the second insert
-    np.testing.assert_array_equal(buffer.storage.obs["scout"][:2], second.obs["scout"][4:])
+    kept = buffer.batch_of([0, 1])
+    for row, length in enumerate(second.lengths[4:]):
+        np.testing.assert_array_equal(
+            kept.obs["scout"][row, : length + 1].numpy(), second.obs["scout"][4 + row, : length + 1]
+        )
     batch = buffer.sample(4, np.random.default_rng(0))
     assert batch.batch_size == 4
     assert batch.obs["scout"].shape[1] == batch.max_steps + 1
