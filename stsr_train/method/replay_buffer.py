@@ -14,10 +14,16 @@ and the observation after the last), actions at L rows in the smallest unsigned 
 actions, reward at L rows, and three scalars (L, terminated at its last step, won): `filled` and `terminated` are
 derived from them, never stored. A sampled `EpisodeBatch` is what it always was: float32/bool/int64 tensors cut to the
 longest episode of the batch, zeros past each episode's end (which every loss masks out by `filled`).
+
+Each array's rows of every episode sit in one pool (`_RowPool`), one episode after the other in a ring (`_RowRing`),
+so that a batch is one gather per array. A pool reserves the rows of a full buffer of episodes at the limit, as the
+padded layout did, but the OS commits memory only where rows are written, and the ring hands an evicted episode's rows
+back: the resident memory is that of the rows stored.
 """
 
 from __future__ import annotations
 
+import mmap
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -132,35 +138,69 @@ def action_dtype(n_actions: int) -> np.dtype[np.unsignedinteger[Any]]:
     return dtype
 
 
-class _StoredEpisode:
-    """One episode as the buffer keeps it: its L played steps, and obs/avail/state at the L+1 rows they saw."""
+class _RowPool:
+    """One array's rows for every stored episode: `rows` rows, then one row of zeros that is never written (what a
+    batch reads past an episode's end), in anonymous memory that the OS commits only where a row is written."""
 
-    __slots__ = ("actions", "avail", "length", "obs", "reward", "state", "terminated", "won")
+    def __init__(self, rows: int, row_shape: tuple[int, ...], dtype: np.dtype[Any]) -> None:
+        total = rows + 1
+        self.row_bytes = int(np.prod(row_shape, dtype=np.int64)) * dtype.itemsize
+        # private: MADV_DONTNEED frees private anonymous pages (a shared mapping would keep them)
+        self._memory = mmap.mmap(-1, max(total * self.row_bytes, 1), flags=mmap.MAP_PRIVATE)
+        # huge pages where the kernel gives them on request, as numpy asks for its own large arrays: a batch reads
+        # rows from all over the pool
+        if hasattr(mmap, "MADV_HUGEPAGE"):
+            self._memory.madvise(mmap.MADV_HUGEPAGE)
+        flat = np.frombuffer(self._memory, dtype, count=total * self.row_bytes // dtype.itemsize)
+        self.rows: npt.NDArray[Any] = flat.reshape(total, *row_shape)
+        self.zero_row = rows
 
-    def __init__(
-        self,
-        *,
-        length: int,
-        terminated: bool,
-        won: bool,
-        obs: dict[str, npt.NDArray[np.float32]],
-        avail: dict[str, npt.NDArray[np.bool_]],
-        actions: dict[str, npt.NDArray[np.unsignedinteger[Any]]],
-        state: npt.NDArray[np.float32],
-        reward: npt.NDArray[np.float32],
-    ) -> None:
-        self.length, self.terminated, self.won = length, terminated, won
-        self.obs, self.avail, self.actions = obs, avail, actions
-        self.state, self.reward = state, reward
-
-    @property
-    def nbytes(self) -> int:
-        arrays = [*self.obs.values(), *self.avail.values(), *self.actions.values(), self.state, self.reward]
-        return sum(a.nbytes for a in arrays) + _SCALAR_BYTES
+    def release(self, start: int, stop: int, live_below: int) -> None:
+        """Hand back the memory pages that hold dead rows only: rows [start, stop) are dead, and so is every row
+        from `live_below` up to `start`. Released rows read as zeros."""
+        page = mmap.PAGESIZE
+        first = max(start * self.row_bytes // page * page, -(-live_below * self.row_bytes // page) * page)
+        last = stop * self.row_bytes // page * page
+        if last > first:
+            self._memory.madvise(mmap.MADV_DONTNEED, first, last - first)
 
 
-# length (int32 would do; counted as 4 bytes) + terminated + won (one byte each)
-_SCALAR_BYTES = 6
+class _RowRing:
+    """Where each episode's rows go in the pools of one kind (obs-like: L+1 rows, step-like: L rows).
+
+    Episodes are placed one after the other, and a placement that would pass the end starts again at row 0; they are
+    evicted in the order they came (the buffer is a ring of episodes). Room for C + 2 episodes at the limit is enough
+    for C: the stored rows span at most C - 1 episodes and one skipped end of the ring when the next is placed, which
+    leaves more than one episode at the limit free after the head. Evicting hands back the pages of the dead rows, so
+    at most one page of them per pool stays resident.
+    """
+
+    def __init__(self, rows: int, pools: list[_RowPool]) -> None:
+        self.size = rows
+        self.pools = pools
+        self.head = 0  # the next placement starts here
+        self._freed = 0  # every row before this one, back to the last wrap, is dead and handed back
+
+    def place(self, count: int) -> int:
+        start = self.head if self.head + count <= self.size else 0
+        self.head = start + count
+        return start
+
+    def evict(self, start: int, count: int) -> None:
+        """The oldest stored episode, at rows [start, start + count), is dead."""
+        if start < self._freed:  # it was placed after a wrap: the skipped end of the ring is dead too
+            self._release(self._freed, self.size)
+            self._freed = 0
+        self._release(self._freed, start + count)
+        self._freed = start + count
+
+    def _release(self, start: int, stop: int) -> None:
+        # below `start`, the rows are dead down to the newest stored ones: those before the head once it wrapped
+        live_below = self.head if self.head <= start else 0
+        for pool in self.pools:
+            pool.release(start, stop, live_below)
+
+
 _SNAPSHOT_KEYS = ("size", "filled", "won", "state", "reward", "terminated")
 
 
@@ -172,16 +212,35 @@ class EpisodeBuffer:
         self.capacity = capacity
         self.size = 0
         self._next = 0
-        self._slots: list[_StoredEpisode | None] = [None] * capacity
-        self._action_dtypes = {t.name: action_dtype(t.n_actions) for t in spec.types}
+        limit = spec.episode_limit
+        obs_rows, step_rows = (capacity + 2) * (limit + 1), (capacity + 2) * limit
+        f32, boolean = np.dtype(np.float32), np.dtype(np.bool_)
+        self._obs = {t.name: _RowPool(obs_rows, (t.n_agents, t.obs_size), f32) for t in spec.types}
+        self._avail = {t.name: _RowPool(obs_rows, (t.n_agents, t.n_actions), boolean) for t in spec.types}
+        self._state = _RowPool(obs_rows, (spec.state_size,), f32)
+        self._actions = {t.name: _RowPool(step_rows, (t.n_agents,), action_dtype(t.n_actions)) for t in spec.types}
+        self._reward = _RowPool(step_rows, (), f32)
+        self._obs_ring = _RowRing(obs_rows, [*self._obs.values(), *self._avail.values(), self._state])
+        self._step_ring = _RowRing(step_rows, [*self._actions.values(), self._reward])
+        # per slot: where its rows start in each ring, its length, and the two flags
+        self._obs_start = np.zeros(capacity, np.int64)
+        self._step_start = np.zeros(capacity, np.int64)
+        self._length = np.zeros(capacity, np.int64)
+        self._terminated = np.zeros(capacity, np.bool_)
+        self._won = np.zeros(capacity, np.bool_)
 
     def __len__(self) -> int:
         return self.size
 
     @property
     def nbytes(self) -> int:
-        """Bytes of the stored episodes' arrays and scalars (not counting Python's per-object overhead)."""
-        return sum(episode.nbytes for episode in self._slots if episode is not None)
+        """Bytes of the stored episodes' rows, plus the bookkeeping of every slot (where its rows start, its length
+        and two flags: 26 bytes a slot)."""
+        lengths = self._length[: self.size]
+        obs_row = sum(p.row_bytes for p in self._obs_ring.pools)
+        step_row = sum(p.row_bytes for p in self._step_ring.pools)
+        slots = (self._obs_start, self._step_start, self._length, self._terminated, self._won)
+        return int((lengths + 1).sum() * obs_row + lengths.sum() * step_row + sum(a.nbytes for a in slots))
 
     def insert(self, episodes: EpisodeArrays) -> None:
         count = episodes.num_episodes
@@ -196,19 +255,31 @@ class EpisodeBuffer:
             self._check_actions(name, actions[played])
         for row in range(count):
             length = int(lengths[row])
-            stored = _StoredEpisode(
-                length=length,
-                terminated=bool(length > 0 and episodes.terminated[row, length - 1]),
-                won=bool(episodes.won[row]),
-                obs={k: v[row, : length + 1].copy() for k, v in episodes.obs.items()},
-                avail={k: v[row, : length + 1].copy() for k, v in episodes.avail.items()},
-                actions={k: v[row, :length].astype(self._action_dtypes[k]) for k, v in episodes.actions.items()},
-                state=episodes.state[row, : length + 1].copy(),
-                reward=episodes.reward[row, :length].copy(),
-            )
-            self._slots[(self._next + row) % self.capacity] = stored
-        self._next = int((self._next + count) % self.capacity)
-        self.size = min(self.capacity, self.size + count)
+            obs_start, step_start = self._place(self._next, length, evict=self._next < self.size)
+            obs_rows, step_rows = slice(obs_start, obs_start + length + 1), slice(step_start, step_start + length)
+            for name, pool in self._obs.items():
+                pool.rows[obs_rows] = episodes.obs[name][row, : length + 1]
+            for name, pool in self._avail.items():
+                pool.rows[obs_rows] = episodes.avail[name][row, : length + 1]
+            self._state.rows[obs_rows] = episodes.state[row, : length + 1]
+            for name, pool in self._actions.items():
+                pool.rows[step_rows] = episodes.actions[name][row, :length]  # checked to fit above
+            self._reward.rows[step_rows] = episodes.reward[row, :length]
+            self._terminated[self._next] = length > 0 and episodes.terminated[row, length - 1]
+            self._won[self._next] = episodes.won[row]
+            self.size = max(self.size, self._next + 1)
+            self._next = (self._next + 1) % self.capacity
+
+    def _place(self, slot: int, length: int, *, evict: bool) -> tuple[int, int]:
+        """Place an episode of `length` steps in `slot` (with `evict`: evicting the one there, the oldest)."""
+        if evict:
+            old = int(self._length[slot])
+            self._obs_ring.evict(int(self._obs_start[slot]), old + 1)
+            self._step_ring.evict(int(self._step_start[slot]), old)
+        self._obs_start[slot] = self._obs_ring.place(length + 1)
+        self._step_start[slot] = self._step_ring.place(length)
+        self._length[slot] = length
+        return int(self._obs_start[slot]), int(self._step_start[slot])
 
     def _check_played(self, filled: npt.NDArray[np.bool_], terminated: npt.NDArray[np.bool_]) -> npt.NDArray[np.int64]:
         """Each episode's length, after checking that what the buffer derives is exact: `filled` is a prefix of the
@@ -249,87 +320,72 @@ class EpisodeBuffer:
         if not self.can_sample(batch_size):
             raise ReplayBufferError(f"buffer holds {self.size} episodes, fewer than batch_size={batch_size}")
         index = rng.choice(self.size, size=batch_size, replace=False).astype(np.int64)
-        return self.batch_of(np.sort(index).tolist())
+        return self.batch_of(np.sort(index))
 
-    def batch_of(self, slots: Sequence[int]) -> EpisodeBatch:
+    def batch_of(self, slots: Sequence[int] | npt.NDArray[np.int64]) -> EpisodeBatch:
         """The episodes of ring slots `slots` as a batch cut to its longest episode, zeros past each one's end."""
-        episodes = [self._stored(slot) for slot in slots]
-        rows = len(episodes)
-        lengths = np.array([e.length for e in episodes], np.int64)
+        chosen = np.asarray(slots, np.int64)
+        if chosen.size and (chosen.min() < 0 or chosen.max() >= self.size):
+            raise ReplayBufferError(f"slots {chosen.tolist()!r} reach outside the stored slots 0..{self.size - 1}")
+        lengths = self._length[chosen]
         steps = max(1, int(lengths.max(initial=0)))
+        offsets = np.arange(steps + 1)
+        seen = offsets[None, :] <= lengths[:, None]  # (B, L + 1): the played steps and the observation after
+        filled = seen[:, :-1] & (offsets[None, :-1] < lengths[:, None])
+        terminated = np.zeros(filled.shape, np.bool_)
+        ended = np.flatnonzero(self._terminated[chosen])
+        terminated[ended, lengths[ended] - 1] = True
+        # one gather per array: each episode's rows, then the pool's row of zeros past its end
+        obs_rows = np.where(seen, self._obs_start[chosen, None] + offsets, self._state.zero_row)
+        step_rows = np.where(filled, self._step_start[chosen, None] + offsets[:-1], self._reward.zero_row)
 
-        def gather(pick: Any, shape: tuple[int, ...], dtype: type[np.generic], extra: int) -> torch.Tensor:
-            out = np.zeros((rows, steps + extra, *shape), dtype)
-            for row, episode in enumerate(episodes):
-                part = pick(episode)
-                out[row, : len(part)] = part
-            return torch.from_numpy(out)
+        def gather(pool: _RowPool, obs_like: bool, dtype: type[np.generic] | None = None) -> torch.Tensor:
+            taken = np.take(pool.rows, obs_rows if obs_like else step_rows, axis=0)  # faster than pool.rows[rows]
+            return torch.from_numpy(taken if dtype is None else taken.astype(dtype))
 
-        spec = self.spec
-        filled = np.arange(steps)[None, :] < lengths[:, None]
-        terminated = np.zeros((rows, steps), np.bool_)
-        ended = np.array([e.terminated for e in episodes], np.bool_)
-        terminated[np.flatnonzero(ended), lengths[ended] - 1] = True
         return EpisodeBatch(
-            obs={
-                t.name: gather(lambda e, k=t.name: e.obs[k], (t.n_agents, t.obs_size), np.float32, 1)
-                for t in spec.types
-            },
-            avail={
-                t.name: gather(lambda e, k=t.name: e.avail[k], (t.n_agents, t.n_actions), np.bool_, 1)
-                for t in spec.types
-            },
-            actions={t.name: gather(lambda e, k=t.name: e.actions[k], (t.n_agents,), np.int64, 0) for t in spec.types},
-            state=gather(lambda e: e.state, (spec.state_size,), np.float32, 1),
-            reward=gather(lambda e: e.reward, (), np.float32, 0),
+            obs={k: gather(pool, True) for k, pool in self._obs.items()},
+            avail={k: gather(pool, True) for k, pool in self._avail.items()},
+            actions={k: gather(pool, False, np.int64) for k, pool in self._actions.items()},
+            state=gather(self._state, True),
+            reward=gather(self._reward, False),
             terminated=torch.from_numpy(terminated),
             filled=torch.from_numpy(filled),
         )
 
-    def _stored(self, slot: int) -> _StoredEpisode:
-        episode = self._slots[slot] if 0 <= slot < self.size else None
-        if episode is None:
-            raise ReplayBufferError(f"slot {slot!r} holds no episode; the buffer holds slots 0..{self.size - 1}")
-        return episode
-
     # ----- snapshot for checkpoints -----
     def state_tensors(self) -> dict[str, torch.Tensor]:
-        """The stored episodes as flat tensors, each episode cut to its own length (steps, plus the final observation).
+        """The stored episodes as flat tensors in slot order, each cut to its own length (steps, plus the final
+        observation).
 
         Slots keep their ring positions (sampling draws slot indices). The layout is the one the padded buffer wrote
         (per-step `filled` and `terminated`, int64 actions), so checkpoints of either buffer load in both.
         """
-        episodes = [self._stored(slot) for slot in range(self.size)]
-        limit = self.spec.episode_limit
-        lengths = np.array([e.length for e in episodes], np.int64)
+        size, limit = self.size, self.spec.episode_limit
+        lengths = self._length[:size]
         filled = np.arange(limit)[None, :] < lengths[:, None]
-        terminated = [
-            np.arange(e.length) == e.length - 1 if e.terminated else np.zeros(e.length, np.bool_) for e in episodes
-        ]
-
-        def flat(parts: list[npt.NDArray[Any]], shape: tuple[int, ...], dtype: type[np.generic]) -> torch.Tensor:
-            joined = np.concatenate(parts) if parts else np.zeros((0, *shape), dtype)
-            return torch.from_numpy(joined.astype(dtype, copy=False))
-
-        spec = self.spec
+        obs_rows = _ranges(self._obs_start[:size], lengths + 1)
+        step_rows = _ranges(self._step_start[:size], lengths)
+        terminated = np.zeros(int(lengths.sum()), np.bool_)
+        ends = np.cumsum(lengths) - 1
+        terminated[ends[self._terminated[:size]]] = True
         tensors = {
-            "size": torch.tensor([self.size, self._next, self.capacity], dtype=torch.int64),
+            "size": torch.tensor([size, self._next, self.capacity], dtype=torch.int64),
             "filled": torch.from_numpy(filled),
-            "won": torch.from_numpy(np.array([e.won for e in episodes], np.bool_)),
-            "state": flat([e.state for e in episodes], (spec.state_size,), np.float32),
-            "reward": flat([e.reward for e in episodes], (), np.float32),
-            "terminated": flat(terminated, (), np.bool_),
+            "won": torch.from_numpy(self._won[:size].copy()),
+            "state": torch.from_numpy(self._state.rows[obs_rows]),
+            "reward": torch.from_numpy(self._reward.rows[step_rows]),
+            "terminated": torch.from_numpy(terminated),
         }
-        for t in spec.types:
-            name = t.name
-            tensors[f"obs.{name}"] = flat([e.obs[name] for e in episodes], (t.n_agents, t.obs_size), np.float32)
-            tensors[f"avail.{name}"] = flat([e.avail[name] for e in episodes], (t.n_agents, t.n_actions), np.bool_)
-            tensors[f"actions.{name}"] = flat([e.actions[name] for e in episodes], (t.n_agents,), np.int64)
+        for t in self.spec.types:
+            tensors[f"obs.{t.name}"] = torch.from_numpy(self._obs[t.name].rows[obs_rows])
+            tensors[f"avail.{t.name}"] = torch.from_numpy(self._avail[t.name].rows[obs_rows])
+            tensors[f"actions.{t.name}"] = torch.from_numpy(self._actions[t.name].rows[step_rows].astype(np.int64))
         return tensors
 
     def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
-        """Restore a snapshot of `state_tensors`; refuses one of another capacity or team (ReplayBufferError, a
-        ValueError, names it)."""
+        """Restore a snapshot of `state_tensors` (of this buffer or of the padded one before it) into this empty
+        buffer; refuses one of another capacity or team (ReplayBufferError, a ValueError, names it)."""
         missing = sorted(set(_SNAPSHOT_KEYS) - set(tensors))
         if missing or tensors["size"].numel() != 3:
             what = missing or ["a 3-value size"]
@@ -339,56 +395,72 @@ class EpisodeBuffer:
             raise ReplayBufferError(
                 f"replay snapshot has capacity {capacity}, this buffer {self.capacity} (learner.buffer_episodes)"
             )
+        if self.size:
+            raise ReplayBufferError(f"this buffer holds {self.size} episodes; restore a snapshot into an empty one")
         expected = {f"obs.{t.name}" for t in self.spec.types}
         found = {k for k in tensors if k.startswith("obs.")}
         if found != expected:
             raise ReplayBufferError(f"replay snapshot holds types {sorted(found)!r}, this team {sorted(expected)!r}")
+        if not (0 <= size <= capacity and 0 <= next_slot < capacity and size in (capacity, next_slot)):
+            raise ReplayBufferError(
+                f"replay snapshot has size {size}, next slot {next_slot} and capacity {capacity}: a ring of episodes "
+                "that is not full continues at its size; the snapshot is damaged"
+            )
+        fresh = EpisodeBuffer(self.spec, self.capacity)  # nothing half-restored stays in this one
         try:
-            slots = self._episodes_of_snapshot(tensors, size)
+            fresh._restore(tensors, size, next_slot)
         except (ValueError, KeyError, IndexError) as error:
             raise ReplayBufferError(f"replay snapshot does not fit this team's episode arrays: {error}") from error
-        self._slots = slots + [None] * (self.capacity - size)
-        self.size, self._next = size, next_slot
+        self.__dict__.update(fresh.__dict__)
 
-    def _episodes_of_snapshot(self, tensors: dict[str, torch.Tensor], size: int) -> list[_StoredEpisode]:
-        """The snapshot's episodes, checked as `insert` checks them, each in its own compact arrays."""
+    def _restore(self, tensors: dict[str, torch.Tensor], size: int, next_slot: int) -> None:
+        """Store the snapshot's episodes from the oldest to the newest, checked as `insert` checks them."""
         limit = self.spec.episode_limit
         filled = tensors["filled"].numpy()
         if filled.shape != (size, limit):
             raise ValueError(f"filled has shape {tuple(filled.shape)!r}, not (size, episode_limit) = {(size, limit)!r}")
         lengths = filled.sum(axis=1).astype(np.int64)
-        step_rows = np.arange(limit)[None, :] < lengths[:, None]
+        step_mask = np.arange(limit)[None, :] < lengths[:, None]
         terminated = np.zeros((size, limit), np.bool_)
-        terminated[step_rows] = tensors["terminated"].numpy()
+        terminated[step_mask] = tensors["terminated"].numpy()
         self._check_played(filled, terminated)
-        won = tensors["won"].numpy()
         obs_end, step_end = np.cumsum(lengths + 1), np.cumsum(lengths)
 
-        def rows(key: str, per_step: bool) -> list[npt.NDArray[Any]]:
-            flat = tensors[key].numpy()
-            ends = step_end if per_step else obs_end
-            if flat.shape[0] != (int(ends[-1]) if size else 0):
-                raise ValueError(f"{key} holds {flat.shape[0]} rows, the episodes' lengths say {int(ends[-1])}")
-            return [part.copy() for part in np.split(flat, ends[:-1])] if size else []
+        def flat(key: str, per_step: bool) -> npt.NDArray[Any]:
+            array: npt.NDArray[Any] = tensors[key].numpy()
+            rows = int(step_end[-1] if per_step else obs_end[-1]) if size else 0
+            if array.shape[0] != rows:
+                raise ValueError(f"{key} holds {array.shape[0]} rows, the episodes' lengths say {rows}")
+            return array
 
-        obs = {t.name: rows(f"obs.{t.name}", False) for t in self.spec.types}
-        avail = {t.name: rows(f"avail.{t.name}", False) for t in self.spec.types}
-        actions = {}
-        for t in self.spec.types:
-            played = rows(f"actions.{t.name}", True)
-            self._check_actions(t.name, np.concatenate(played) if played else np.zeros(0, np.int64))
-            actions[t.name] = [a.astype(self._action_dtypes[t.name]) for a in played]
-        state, reward = rows("state", False), rows("reward", True)
-        return [
-            _StoredEpisode(
-                length=int(lengths[k]),
-                terminated=bool(terminated[k].any()),
-                won=bool(won[k]),
-                obs={name: obs[name][k] for name in obs},
-                avail={name: avail[name][k] for name in avail},
-                actions={name: actions[name][k] for name in actions},
-                state=state[k],
-                reward=reward[k],
-            )
-            for k in range(size)
-        ]
+        obs = {k: flat(f"obs.{k}", False) for k in self._obs}
+        avail = {k: flat(f"avail.{k}", False) for k in self._avail}
+        actions = {k: flat(f"actions.{k}", True) for k in self._actions}
+        for name, played in actions.items():
+            self._check_actions(name, played)
+        state, reward, won = flat("state", False), flat("reward", True), tensors["won"].numpy()
+        oldest = next_slot if size == self.capacity else 0
+        for slot in [(oldest + k) % self.capacity for k in range(size)]:  # the rings take them in age order
+            length = int(lengths[slot])
+            obs_from, step_from = int(obs_end[slot]) - length - 1, int(step_end[slot]) - length
+            obs_start, step_start = self._place(slot, length, evict=False)
+            obs_rows, step_rows = slice(obs_start, obs_start + length + 1), slice(step_start, step_start + length)
+            for name, pool in self._obs.items():
+                pool.rows[obs_rows] = obs[name][obs_from : obs_from + length + 1]
+            for name, pool in self._avail.items():
+                pool.rows[obs_rows] = avail[name][obs_from : obs_from + length + 1]
+            self._state.rows[obs_rows] = state[obs_from : obs_from + length + 1]
+            for name, pool in self._actions.items():
+                pool.rows[step_rows] = actions[name][step_from : step_from + length]
+            self._reward.rows[step_rows] = reward[step_from : step_from + length]
+            self._terminated[slot] = bool(terminated[slot].any())
+            self._won[slot] = bool(won[slot])
+        self.size, self._next = size, next_slot
+
+
+def _ranges(starts: npt.NDArray[np.int64], counts: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """The row indices start, start + 1, ..., start + count - 1 of every (start, count), one after the other."""
+    total = int(counts.sum())
+    offsets = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+    rows: npt.NDArray[np.int64] = np.repeat(starts, counts) + offsets
+    return rows

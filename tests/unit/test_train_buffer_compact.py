@@ -1,9 +1,9 @@
 """The compact replay buffer against the padded one it replaced: same batches, same runs, bit for bit.
 
-`PaddedEpisodeBuffer` below is the padded buffer of commit 87e2762, kept verbatim in this test only. The comparison runs
-both in the same process rather than against committed numbers, because the same code and seed give different float
-rounding on another CPU (README: an AVX-512 machine): expectations written on one machine would fail on the next,
-while two layouts on one machine must agree exactly.
+`PaddedEpisodeBuffer` (tests/helpers/padded_buffer.py) is the padded buffer of commit 87e2762, kept verbatim for this
+test and bench/bench_buffer.py only. Both run in the same process rather than against committed numbers, because the
+same code and seed give different float rounding on another CPU (README: an AVX-512 machine): expectations written on
+one machine would fail on the next, while two layouts on one machine must agree exactly.
 """
 
 from __future__ import annotations
@@ -20,114 +20,12 @@ from safetensors.torch import load_file
 from stsr_ros.contract import TeamSpec
 from stsr_train.config import TrainConfig
 from stsr_train.errors import ReplayBufferError
-from stsr_train.method.replay_buffer import EpisodeArrays, EpisodeBatch, EpisodeBuffer, action_dtype
+from stsr_train.method.replay_buffer import EpisodeArrays, EpisodeBatch, EpisodeBuffer, _RowPool, action_dtype
 from stsr_train.running import trainer
 from stsr_train.running.rollout import run_episodes
 from stsr_train.running.run_logs import read_csv
+from tests.helpers.padded_buffer import PaddedEpisodeBuffer
 from tests.helpers.toy_env import ToyTeamEnv
-
-
-class PaddedEpisodeBuffer:
-    """The buffer as it was before the compact layout (commit 87e2762), verbatim: every episode padded to the limit."""
-
-    def __init__(self, spec: TeamSpec, capacity: int) -> None:
-        self.spec = spec
-        self.capacity = capacity
-        self.storage = EpisodeArrays.empty(spec, capacity)
-        self.size = 0
-        self._next = 0
-
-    def __len__(self) -> int:
-        return self.size
-
-    def insert(self, episodes: EpisodeArrays) -> None:
-        count = episodes.num_episodes
-        if count > self.capacity:
-            raise ValueError(
-                f"inserting {count} episodes into a buffer of capacity {self.capacity}; "
-                "raise learner.buffer_episodes above num_worlds"
-            )
-        slots = (self._next + np.arange(count)) % self.capacity
-        store = self.storage
-        for name in store.obs:
-            store.obs[name][slots] = episodes.obs[name]
-            store.avail[name][slots] = episodes.avail[name]
-            store.actions[name][slots] = episodes.actions[name]
-        store.state[slots] = episodes.state
-        store.reward[slots] = episodes.reward
-        store.terminated[slots] = episodes.terminated
-        store.filled[slots] = episodes.filled
-        store.won[slots] = episodes.won
-        self._next = int((self._next + count) % self.capacity)
-        self.size = min(self.capacity, self.size + count)
-
-    # ----- snapshot for checkpoints -----
-    def state_tensors(self) -> dict[str, torch.Tensor]:
-        """The stored episodes as flat tensors, each episode cut to its own length (steps, plus the final observation).
-
-        Slots keep their ring positions (sampling draws slot indices); what a rollout wrote past an episode's end is
-        not kept and comes back as zeros, which no loss reads (those steps are masked by `filled`).
-        """
-        size, store = self.size, self.storage
-        lengths = store.filled[:size].sum(axis=1)
-        step_rows = np.arange(store.reward.shape[1])[None, :] < lengths[:, None]  # (size, T)
-        obs_rows = np.arange(store.reward.shape[1] + 1)[None, :] <= lengths[:, None]  # (size, T + 1)
-        tensors = {
-            "size": torch.tensor([size, self._next, self.capacity], dtype=torch.int64),
-            "filled": torch.from_numpy(store.filled[:size].copy()),
-            "won": torch.from_numpy(store.won[:size].copy()),
-            "state": torch.from_numpy(store.state[:size][obs_rows]),
-            "reward": torch.from_numpy(store.reward[:size][step_rows]),
-            "terminated": torch.from_numpy(store.terminated[:size][step_rows]),
-        }
-        for name in store.obs:
-            tensors[f"obs.{name}"] = torch.from_numpy(store.obs[name][:size][obs_rows])
-            tensors[f"avail.{name}"] = torch.from_numpy(store.avail[name][:size][obs_rows])
-            tensors[f"actions.{name}"] = torch.from_numpy(store.actions[name][:size][step_rows])
-        return tensors
-
-    def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
-        """Restore a snapshot of `state_tensors`; refuses one of another capacity or team (ValueError names it)."""
-        missing = sorted({"size", "filled", "won", "state", "reward", "terminated"} - set(tensors))
-        if missing or tensors["size"].numel() != 3:
-            what = missing or ["a 3-value size"]
-            raise ValueError(f"replay snapshot lacks {what!r}; it was not written by this trainer")
-        size, next_slot, capacity = (int(x) for x in tensors["size"])
-        if capacity != self.capacity:
-            raise ValueError(
-                f"replay snapshot has capacity {capacity}, this buffer {self.capacity} (learner.buffer_episodes)"
-            )
-        expected = {f"obs.{t.name}" for t in self.spec.types}
-        found = {k for k in tensors if k.startswith("obs.")}
-        if found != expected:
-            raise ValueError(f"replay snapshot holds types {sorted(found)!r}, this team {sorted(expected)!r}")
-        fresh = EpisodeArrays.empty(self.spec, self.capacity)
-        filled = tensors["filled"].numpy()
-        lengths = filled.sum(axis=1)
-        step_rows = np.arange(fresh.reward.shape[1])[None, :] < lengths[:, None]
-        obs_rows = np.arange(fresh.reward.shape[1] + 1)[None, :] <= lengths[:, None]
-        try:
-            fresh.filled[:size] = filled
-            fresh.won[:size] = tensors["won"].numpy()
-            fresh.state[:size][obs_rows] = tensors["state"].numpy()
-            fresh.reward[:size][step_rows] = tensors["reward"].numpy()
-            fresh.terminated[:size][step_rows] = tensors["terminated"].numpy()
-            for name in fresh.obs:
-                fresh.obs[name][:size][obs_rows] = tensors[f"obs.{name}"].numpy()
-                fresh.avail[name][:size][obs_rows] = tensors[f"avail.{name}"].numpy()
-                fresh.actions[name][:size][step_rows] = tensors[f"actions.{name}"].numpy()
-        except (ValueError, KeyError) as error:
-            raise ValueError(f"replay snapshot does not fit this team's episode arrays: {error}") from error
-        self.storage, self.size, self._next = fresh, size, next_slot
-
-    def can_sample(self, batch_size: int) -> bool:
-        return self.size >= batch_size
-
-    def sample(self, batch_size: int, rng: np.random.Generator) -> EpisodeBatch:
-        if not self.can_sample(batch_size):
-            raise ValueError(f"buffer holds {self.size} episodes, fewer than batch_size={batch_size}")
-        index = rng.choice(self.size, size=batch_size, replace=False).astype(np.int64)
-        return EpisodeBatch.from_arrays(self.storage, np.sort(index))
 
 
 def _toy(num_worlds: int) -> ToyTeamEnv:
@@ -195,6 +93,37 @@ def test_batches_are_the_padded_buffers_with_zeros_past_each_episodes_end() -> N
     _assert_same_batch(compact.sample(10, np.random.default_rng(7)), restored.sample(10, np.random.default_rng(7)))
 
 
+def test_every_stored_episode_stays_exact_while_the_rows_wrap_many_times() -> None:
+    """The row rings of 22 episodes at the limit wrap every ~40 short episodes: 200 inserts wrap them ~5 times."""
+    env = _toy(8)
+    compact, padded = EpisodeBuffer(env.spec, 20), PaddedEpisodeBuffer(env.spec, 20)
+    every = list(range(20))
+    placed = 0
+    for episodes in _rollouts(env, 25, seed=4):
+        compact.insert(episodes)
+        padded.insert(episodes)
+        placed += int((episodes.lengths + 1).sum())
+        _assert_same_batch(compact.batch_of(every[: len(compact)]), _played_part(_padded_batch(padded, len(compact))))
+    assert placed > 3 * compact._obs_ring.size  # the rows went round the ring more than three times
+
+
+def _padded_batch(padded: PaddedEpisodeBuffer, size: int) -> EpisodeBatch:
+    return EpisodeBatch.from_arrays(padded.storage, np.arange(size))
+
+
+def test_a_released_page_reads_zeros_and_a_page_with_a_live_row_is_kept() -> None:
+    pool = _RowPool(64, (256,), np.dtype(np.float32))  # one 1 KiB row: four rows a 4 KiB page
+    pool.rows[:64] = 1.0
+    pool.release(0, 6, 0)  # rows 0-5 are dead: the first page (rows 0-3) goes, the second holds live rows 6-7
+    assert not pool.rows[:4].any()
+    assert pool.rows[4:64].all()
+    pool.release(6, 13, 5)  # rows 5-12 are dead, row 4 lives: only the third page (rows 8-11) goes
+    assert pool.rows[4:8].all()
+    assert not pool.rows[8:12].any()
+    assert pool.rows[12:64].all()
+    assert not pool.rows[pool.zero_row].any()
+
+
 def test_snapshots_of_either_layout_load_in_the_other() -> None:
     env = _toy(8)
     compact, padded = EpisodeBuffer(env.spec, 20), PaddedEpisodeBuffer(env.spec, 20)
@@ -227,7 +156,8 @@ def test_the_buffer_holds_the_played_steps_only_at_the_smallest_exact_dtypes() -
     for episodes in _rollouts(env, 2):
         buffer.insert(episodes)
         lengths += episodes.lengths.tolist()
-    assert buffer.nbytes == _floor_bytes(env.spec, np.array(lengths))
+    floor = _floor_bytes(env.spec, np.array(lengths))
+    assert buffer.nbytes == floor - 6 * len(lengths) + 26 * 16  # the floor's scalars are the slots' bookkeeping
     assert [action_dtype(n) for n in (5, 256, 257)] == [np.uint8, np.uint8, np.uint16]
     assert buffer.sample(4, np.random.default_rng(0)).actions["scout"].dtype == torch.int64
 
