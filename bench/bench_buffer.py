@@ -16,9 +16,11 @@
    Then measured: the process's RSS grows by what a compact buffer of 5000 episodes takes after 10000 inserts (the
    recorded episodes in cycles, so that evicted rows are handed back as in a long run), against its `nbytes`.
 4. Sampling: batches of 32 from both buffers holding the same 1000 episodes, drawn with the same RNG seed, timed in
-   alternation (`--samples` pairs, median of the per-pair ratio compact / padded; target: <= 1.0, not slower).
-5. RSS of a run: the peak RSS (ru_maxrss) of a short real MMM2 QMIX training run (`--run-steps` env steps, the
-   defaults otherwise, replay snapshots in the checkpoints on), once with each buffer, each in its own process.
+   alternation (`--samples` pairs, median of the per-pair ratio compact / padded; target: <= 1.0, not slower), and
+   one QMIX learner update on such a batch (torch's default threads), for scale.
+5. RSS of a run: a short real MMM2 QMIX training run (`--run-steps` env steps, the defaults otherwise, replay
+   snapshots in the checkpoints on), once with each buffer, each in its own process: its RSS at each checkpoint (the
+   buffer then holds every episode of the run so far) and its peak (numba compiling the simulator at start-up).
 
 The load average is recorded before and after: figures of a shared machine are comparable only under similar load.
 """
@@ -40,12 +42,15 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from stsr_ros.contract import TeamSpec  # noqa: E402
+from stsr_train.config import TrainConfig  # noqa: E402
 from stsr_train.envs import make_env  # noqa: E402
+from stsr_train.method.learner import Learner  # noqa: E402
 from stsr_train.method.replay_buffer import EpisodeArrays, EpisodeBuffer  # noqa: E402
 from stsr_train.running.rollout import run_episodes  # noqa: E402
 from tests.helpers.padded_buffer import PaddedEpisodeBuffer  # noqa: E402
@@ -55,7 +60,9 @@ WORLDS = 16
 BATCH = 32
 GB = 1e9
 
-# one short training run in its own process; argv: run_dir, budget, layout ("compact" or "padded")
+# one short training run in its own process; argv: run_dir, budget, layout ("compact" or "padded"). Its RSS is read
+# at each checkpoint (the buffer is full of the run's episodes then); the peak (ru_maxrss) is numba's compilation of
+# the simulator at start-up, the same with either buffer.
 _RUN = """
 import json, resource, sys
 sys.path.insert(0, {root!r})
@@ -65,11 +72,19 @@ from tests.helpers.padded_buffer import PaddedEpisodeBuffer
 run_dir, budget, layout = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 if layout == "padded":
     trainer.EpisodeBuffer = PaddedEpisodeBuffer
+at_checkpoints = []
+checkpoint = trainer._checkpoint
+def measured(*args, **kwargs):
+    status = open("/proc/self/status").read().split("VmRSS:")[1].split()[0]
+    at_checkpoints.append(round(int(status) * 1024 / 1e9, 3))
+    return checkpoint(*args, **kwargs)
+trainer._checkpoint = measured
 config = TrainConfig(scenario={scenario!r}, method="qmix", budget_steps=budget, run_dir=run_dir, progress=False,
-                     eval_interval_steps=budget, checkpoint_interval_steps=budget // 2)
+                     eval_interval_steps=budget, checkpoint_interval_steps=budget // 2, torch_threads=1)
 result = trainer.train(config)
 peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9
-print(json.dumps({{"env_steps": result.env_steps, "max_rss_gb": round(peak_gb, 3)}}))
+print(json.dumps({{"env_steps": result.env_steps, "rss_gb_at_checkpoints":
+                  at_checkpoints, "peak_rss_gb": round(peak_gb, 3)}}))
 """
 
 
@@ -134,6 +149,19 @@ def time_sampling(compact: EpisodeBuffer, padded: PaddedEpisodeBuffer, pairs: in
     }
 
 
+def update_ms(spec: TeamSpec, buffer: EpisodeBuffer, repeats: int = 5) -> float:
+    """Median time of one QMIX learner update on a sampled batch: what a sample's time is a share of."""
+    torch.set_num_threads(1)  # the trainer's default (TrainConfig.torch_threads)
+    learner = Learner(spec, TrainConfig(scenario=SCENARIO, method="qmix"))
+    times = []
+    for k in range(repeats):
+        batch = buffer.sample(BATCH, np.random.default_rng(k))
+        start = time.perf_counter()
+        learner.train_step(batch, 0)
+        times.append(time.perf_counter() - start)
+    return round(1e3 * statistics.median(times), 1)
+
+
 def run_rss(layout: str, steps: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         code = _RUN.format(root=str(ROOT), scenario=SCENARIO)
@@ -177,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         compact.insert(rollouts[k % len(rollouts)])
         padded.insert(rollouts[k % len(rollouts)])
     sampling = time_sampling(compact, padded, args.samples)
+    sampling["qmix_update_ms_median"] = update_ms(spec, compact)
     del compact, padded
     gc.collect()
 
@@ -240,8 +269,8 @@ def main(argv: list[str] | None = None) -> int:
         },
         "sampling": sampling,
         "run_rss": {
-            "what": f"peak RSS of a {args.run_steps}-step MMM2 QMIX train() run (defaults, 1000-episode buffer, a "
-            "checkpoint with its replay snapshot half way), one process per buffer",
+            "what": f"RSS at the checkpoints (half way, end) and peak RSS of a {args.run_steps}-step MMM2 QMIX train() "
+            "run (defaults, 1000-episode buffer, torch_threads 1), one process per buffer",
             "runs": runs,
         },
         "load_average_1_5_15_before": [round(x, 2) for x in load_before],

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 from stsr_train.cli._dataclass_args import Subcommand, flatten
 from stsr_train.config import PRESETS, TrainConfig, apply_preset
 from stsr_train.errors import StsrTrainError
+from stsr_train.running.collapse import COLLAPSE_HIGH, COLLAPSE_LOW
 
 if TYPE_CHECKING:  # the CLI imports torch only when a command runs
     from stsr_train.running.trainer import TrainResult
@@ -59,7 +60,8 @@ def train(args: TrainArgs) -> int:
 
 
 def print_best(result: TrainResult) -> None:
-    """A line about the best evaluation when the run ended below it (what `export --best` would deploy)."""
+    """Lines about the run's best evaluation (what `export --best` deploys) and, when it collapsed, a warning, so that
+    nobody ships a collapsed last policy by accident."""
     best, final = result.best_eval, result.final_eval
     if best is not None and best.key() > (final.win_rate, final.mean_return):
         print(
@@ -67,6 +69,20 @@ def print_best(result: TrainResult) -> None:
             f"{best.mean_return:.2f}, above the final one on the same evaluation seeds (the best of many noisy "
             f"evaluations, so optimistic): `eval RUN --best --seed 2000000` scores it on unseen episodes; "
             f"`export --best` deploys it (checkpoints/best.json)"
+        )
+    elif best is not None:
+        print(
+            f"best greedy evaluation at {best.env_step} env steps: win rate {best.win_rate:.3f}, return "
+            f"{best.mean_return:.2f}; the final one is not below it, so `export` (the latest) and `export --best` "
+            "deploy policies that scored alike"
+        )
+    if result.collapse is not None:
+        collapse = result.collapse
+        print(
+            f"WARNING: the run collapsed: test win rate {collapse.win_rate:.3f} at {collapse.env_step} env steps "
+            f"after {collapse.high_win_rate:.3f} at {collapse.high_step} (below {100 * COLLAPSE_LOW:.0f} % after "
+            f">= {100 * COLLAPSE_HIGH:.0f} %; eval.csv column `collapsed`); check the final evaluation before "
+            "deploying the latest policy, or deploy the best one (`export --best`)"
         )
 
 

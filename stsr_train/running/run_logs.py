@@ -34,8 +34,20 @@ TRAIN_COLUMNS = (
     "return_mean",
     "q_return_ratio",
     "q_warning",
+    "test_collapsed",
 )
-EVAL_COLUMNS = ("env_step", "episodes", "wall_s", "test_win_rate", "test_return", "test_episodes", "eval_seed")
+EVAL_COLUMNS = (
+    "env_step",
+    "episodes",
+    "wall_s",
+    "test_win_rate",
+    "test_return",
+    "test_episodes",
+    "eval_seed",
+    "collapsed",
+)
+"""`collapsed` (and metrics.csv's `test_collapsed`, of the latest evaluation): 1 where the evaluation meets the collapse
+rule of stsr_train.running.collapse."""
 
 
 class CsvLog:

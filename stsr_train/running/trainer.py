@@ -42,6 +42,7 @@ from stsr_train.running.checkpoint import (
     sync_best,
     write_best,
 )
+from stsr_train.running.collapse import COLLAPSE_HIGH, COLLAPSE_LOW, Collapse, is_collapsed
 from stsr_train.running.rollout import run_episodes
 from stsr_train.running.run_logs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, plot_learning_curves
 
@@ -84,6 +85,8 @@ class TrainResult:
     """The run had reached budget_steps before this call: nothing was trained and no file was written."""
     best_eval: BestEvaluation | None = None
     """The run's best greedy evaluation (checkpoints/best.json), None when it kept none."""
+    collapse: Collapse | None = None
+    """The run's first collapsed evaluation (stsr_train.running.collapse), None when it never collapsed."""
 
 
 @dataclass
@@ -105,6 +108,13 @@ class _Progress:
     best_win_rate: float = float("nan")
     best_return: float = float("nan")
     best_episodes: int = 0
+    high_step: int = -1
+    """Env step of the first greedy evaluation at COLLAPSE_HIGH wins or more; -1: none yet."""
+    high_win_rate: float = float("nan")
+    collapse_step: int = -1
+    """Env step of the first evaluation below COLLAPSE_LOW after `high_step` (a collapse); -1: none."""
+    collapse_win_rate: float = float("nan")
+    last_eval_collapsed: bool = False
     window: dict[str, list[float]] = field(default_factory=dict)
 
 
@@ -282,6 +292,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
         "wall_s": round(time.perf_counter() - started, 2),
         "final_eval": final.as_dict(),
         "best_eval": _best_so_far(progress).as_dict() if progress.best_step >= 0 else None,
+        "collapse": collapse.as_dict() if (collapse := _collapse_of(progress)) is not None else None,
         "pretrain_loss_first": progress.pretrain_loss_first,
         "pretrain_loss_last": progress.pretrain_loss_last,
         "resumed_from": resumed_from,
@@ -290,7 +301,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
     }
     (run_dir / "final_eval.json").write_text(json.dumps(summary, indent=1) + "\n")
     best = _best_so_far(progress) if progress.best_step >= 0 else None
-    return TrainResult(run_dir, progress.env_step, final, resumed_from, best_eval=best)
+    return TrainResult(run_dir, progress.env_step, final, resumed_from, best_eval=best, collapse=_collapse_of(progress))
 
 
 # ----- helpers of the loop -----
@@ -322,6 +333,7 @@ def _evaluate_and_log(
     result = evaluate_learner(eval_env, learner, seeds)
     progress.last_test_win_rate = result.win_rate
     progress.next_eval = progress.env_step + config.eval_interval_steps
+    _watch_collapse(progress, result.win_rate)
     log.write(
         {
             "env_step": progress.env_step,
@@ -331,12 +343,40 @@ def _evaluate_and_log(
             "test_return": result.mean_return,
             "test_episodes": result.episodes,
             "eval_seed": config.eval_seed,
+            "collapsed": int(progress.last_eval_collapsed),
         }
     )
     writer.add_scalar("test/win_rate", result.win_rate, progress.env_step)
     writer.add_scalar("test/return", result.mean_return, progress.env_step)
     bar.set_postfix(test_win=f"{result.win_rate:.2f}", test_ret=f"{result.mean_return:.2f}", refresh=False)
     return result
+
+
+def _watch_collapse(progress: _Progress, win_rate: float) -> None:
+    """Apply the collapse rule to this evaluation; the first collapse of a run is logged as a warning."""
+    progress.last_eval_collapsed = is_collapsed(win_rate, reached_high=progress.high_step >= 0)
+    if progress.last_eval_collapsed and progress.collapse_step < 0:
+        progress.collapse_step, progress.collapse_win_rate = progress.env_step, win_rate
+        log.warning(
+            "test win rate %.3f at env step %d after %.3f at step %d: the policy collapsed (below %.0f %% after "
+            ">= %.0f %%); the latest checkpoint holds it: deploy the best evaluation's instead (`export --best`, "
+            "checkpoints/best.json at step %d)",
+            win_rate,
+            progress.env_step,
+            progress.high_win_rate,
+            progress.high_step,
+            100 * COLLAPSE_LOW,
+            100 * COLLAPSE_HIGH,
+            progress.best_step,
+        )
+    if progress.high_step < 0 and win_rate >= COLLAPSE_HIGH:
+        progress.high_step, progress.high_win_rate = progress.env_step, win_rate
+
+
+def _collapse_of(progress: _Progress) -> Collapse | None:
+    if progress.collapse_step < 0:
+        return None
+    return Collapse(progress.collapse_step, progress.collapse_win_rate, progress.high_step, progress.high_win_rate)
 
 
 def _best_so_far(progress: _Progress) -> BestEvaluation:
@@ -380,6 +420,7 @@ def _log_train(
         "wall_s": wall,
         "steps_per_s": progress.env_step / max(wall, 1e-9),
         "epsilon": epsilon,
+        "test_collapsed": int(progress.last_eval_collapsed),
     }
     for key, values in progress.window.items():
         row[key] = float(np.mean(values))
@@ -487,6 +528,7 @@ def _finished_run(config: TrainConfig, run_dir: Path, resume_dir: Path) -> Train
         return None
     resumed = summary.get("resumed_from")
     found = best_checkpoint(run_dir / "checkpoints")
+    collapse = summary.get("collapse")  # absent from runs finished before the trainer applied the rule
     return TrainResult(
         run_dir,
         env_steps,
@@ -494,6 +536,16 @@ def _finished_run(config: TrainConfig, run_dir: Path, resume_dir: Path) -> Train
         resumed if isinstance(resumed, int) else None,
         already_finished=True,
         best_eval=found[1] if found is not None else None,
+        collapse=(
+            Collapse(
+                int(collapse["env_step"]),
+                float(collapse["win_rate"]),
+                int(collapse["high_step"]),
+                float(collapse["high_win_rate"]),
+            )
+            if isinstance(collapse, dict)
+            else None
+        ),
     )
 
 
