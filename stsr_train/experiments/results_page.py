@@ -25,6 +25,7 @@ from stsr_train.experiments.campaign import campaign_status, format_status
 from stsr_train.experiments.claims import judge_claims
 from stsr_train.experiments.grid import GridSpec, Job, RunSpec, ScenarioSpec, SectionSpec, Variant, grid_runs
 from stsr_train.experiments.plots import plot_section
+from stsr_train.running.collapse import COLLAPSE_HIGH, COLLAPSE_LOW
 
 __all__ = ["verdict", "write_results_page"]
 
@@ -171,8 +172,9 @@ def _reach_table(results: GridResults, section: SectionSpec) -> list[str]:
 
 STABILITY_WINDOW = 5
 """Evaluations (the last ones up to the budget) whose mean the stability table shows beside the final one."""
-DROP_HIGH, DROP_LOW = 0.8, 0.2
-"""A run *dropped* when it evaluated below ``DROP_LOW`` after having reached ``DROP_HIGH`` test wins."""
+DROP_HIGH, DROP_LOW = COLLAPSE_HIGH, COLLAPSE_LOW
+"""A run *dropped* when it evaluated below ``DROP_LOW`` after having reached ``DROP_HIGH`` test wins: the trainer's
+collapse rule (stsr_train.running.collapse), which warns and flags the same evaluations."""
 
 
 def _stability_table(results: GridResults, section: SectionSpec) -> list[str]:
