@@ -11,6 +11,7 @@ import copy
 import logging
 import math
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import torch
@@ -184,6 +185,24 @@ class Learner:
             out["forward_model_optimizer"] = self.forward_model_optimizer
         return out
 
+    # ----- what a checkpoint's state.json holds of the learner (its tensors: `modules`, `optimizers`) -----
+    def state(self) -> dict[str, Any]:
+        return {
+            "updates": self.updates,
+            "novelty": self.novelty.state(),
+            "reward_scale": self.reward_scaler.state(),
+            "q_warned": self.q_warned,
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore `state()`: a checkpoint from before reward scaling has no reward_scale (its run has scaling off),
+        one from before the Q check no q_warned."""
+        self.updates = int(state["updates"])
+        self.novelty.load_state(state["novelty"])
+        if "reward_scale" in state:
+            self.reward_scaler.load_state(state["reward_scale"])
+        self.q_warned = bool(state.get("q_warned", False))
+
     # ----- reward and input statistics (every method) -----
     def observe(self, episodes: EpisodeArrays, *, update_reward_scale: bool = True) -> None:
         """Update the reward scale (while `update_reward_scale`) and the observation/state statistics with a training
@@ -228,9 +247,17 @@ class Learner:
             losses.append(self.forward_model_update(Transitions.from_batch(self.spec, batch)))
         if self.config.init_from_forward_model:
             self.initialise_from_forward_model()
-        if not self.config.update_representation:
-            self.freeze_representation()
+        self.enter_rl_phase()
         return losses
+
+    def enter_rl_phase(self) -> None:
+        """The learner as RL trains it, after representation pretraining: with ablation no-repr-update the shared
+        basis is frozen (and the RL optimiser rebuilt without it). `pretrain_forward_model` ends here; a learner that
+        loads a run's checkpoint (resume, evaluation, export) enters the phase first, so that its optimiser matches
+        the saved one. Entering twice changes nothing."""
+        frozen = not self.config.update_representation and self.forward_model is not None
+        if frozen and any(p.requires_grad for p in self.representation_parameters()):
+            self.freeze_representation()
 
     def freeze_representation(self) -> None:
         """Ablation no-repr-update: the shared basis keeps its initial values; the RL optimiser skips it."""

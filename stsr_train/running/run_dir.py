@@ -67,8 +67,7 @@ def load_run(
         version = latest_model_version(run_dir)
     directory = version or (_best_directory(run_dir) if best else find_checkpoint(run_dir / "checkpoints", step))
     learner = Learner(spec, config, device)
-    if learner.forward_model is not None and not config.update_representation:
-        learner.freeze_representation()
+    learner.enter_rl_phase()  # as the checkpoint was trained
     load_checkpoint(directory, learner.modules())
     saved_step = int(json.loads((directory / "state.json").read_text())["step"])
     for module in learner.modules().values():

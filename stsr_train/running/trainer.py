@@ -169,8 +169,7 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
 
     resumed_from: int | None = None
     if resume_dir is not None:
-        if learner.forward_model is not None and not config.update_representation:
-            learner.freeze_representation()
+        learner.enter_rl_phase()  # a checkpoint is of the RL phase: its optimiser state matches that learner's
         state, extras = load_checkpoint(resume_dir, learner.modules(), learner.optimizers())
         _restore(progress, learner, rng, state, extras)
         replay = load_replay(resume_dir)
@@ -445,10 +444,7 @@ def _checkpoint(
     progress.next_checkpoint = progress.env_step + learner.config.checkpoint_interval_steps
     state = {
         "progress": {k: v for k, v in progress.__dict__.items() if k != "window"},
-        "updates": learner.updates,
-        "novelty": learner.novelty.state(),
-        "reward_scale": learner.reward_scaler.state(),
-        "q_warned": learner.q_warned,
+        **learner.state(),
         "numpy_rng": rng.bit_generator.state,
     }
     prepared = prepare_checkpoint(
@@ -473,11 +469,7 @@ def _restore(
     for key, value in state["progress"].items():
         setattr(progress, key, value)
     progress.window = {}
-    learner.updates = int(state["updates"])
-    learner.novelty.load_state(state["novelty"])
-    if "reward_scale" in state:  # absent from checkpoints written before reward scaling (which is then off)
-        learner.reward_scaler.load_state(state["reward_scale"])
-    learner.q_warned = bool(state.get("q_warned", False))
+    learner.load_state(state)
     rng.bit_generator.state = state["numpy_rng"]
     torch.set_rng_state(extras["torch_rng"])
 
