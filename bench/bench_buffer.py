@@ -16,7 +16,8 @@
    Then measured: the process's RSS grows by what a compact buffer of 5000 episodes takes after 10000 inserts (the
    recorded episodes in cycles, so that evicted rows are handed back as in a long run), against its `nbytes`.
 4. Sampling: batches of 32 from both buffers holding the same 1000 episodes, drawn with the same RNG seed, timed in
-   alternation (`--samples` pairs, median of the per-pair ratio compact / padded; target: <= 1.0, not slower), and
+   alternation, first one then the other first (`--samples` pairs, median of the per-pair ratio compact / padded;
+   target: <= 1.0, not slower), and
    one QMIX learner update on such a batch (torch's default threads), for scale.
 5. RSS of a run: a short real MMM2 QMIX training run (`--run-steps` env steps, the defaults otherwise, replay
    snapshots in the checkpoints on), once with each buffer, each in its own process: its RSS at each checkpoint (the
@@ -130,15 +131,16 @@ def committed_mmm2_length() -> float | None:
 def time_sampling(compact: EpisodeBuffer, padded: PaddedEpisodeBuffer, pairs: int) -> dict[str, Any]:
     ratios, new_s, old_s = [], [], []
     for k in range(pairs):
-        start = time.perf_counter()
-        compact.sample(BATCH, np.random.default_rng(k))
-        new = time.perf_counter() - start
-        start = time.perf_counter()
-        padded.sample(BATCH, np.random.default_rng(k))
-        old = time.perf_counter() - start
-        ratios.append(new / old)
-        new_s.append(new)
-        old_s.append(old)
+        timed = {}
+        # alternate which goes first, so that neither always meets the caches the other left
+        for name in ("compact", "padded") if k % 2 == 0 else ("padded", "compact"):
+            buffer = compact if name == "compact" else padded
+            start = time.perf_counter()
+            buffer.sample(BATCH, np.random.default_rng(k))
+            timed[name] = time.perf_counter() - start
+        ratios.append(timed["compact"] / timed["padded"])
+        new_s.append(timed["compact"])
+        old_s.append(timed["padded"])
     return {
         "batch_size": BATCH,
         "pairs": pairs,
