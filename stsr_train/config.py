@@ -22,6 +22,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ABLATIONS",
+    "EVAL_SEED",
     "METHODS",
     "PRESETS",
     "Device",
@@ -35,6 +36,7 @@ __all__ = [
     "apply_preset",
     "config_from_dict",
     "config_to_dict",
+    "file_name_part",
     "load_config",
     "resolve_device",
     "resolve_threads",
@@ -49,6 +51,13 @@ Layout = Literal["type", "shared", "agent"]
 
 METHODS: tuple[str, ...] = get_args(Method)
 ABLATIONS: tuple[str, ...] = get_args(Ablation)
+EVAL_SEED = 1_000_000
+"""Seed of the first greedy evaluation episode (then +1, ...): the trainer's evaluations and `eval`'s default."""
+
+
+def file_name_part(scenario: str) -> str:
+    """A scenario name, .json path or import path as one part of a file name (run directories, eval files)."""
+    return scenario.replace(":", "_").replace("/", "_").replace(".", "_")
 
 
 @dataclass
@@ -205,7 +214,7 @@ class TrainConfig:
     """Greedy evaluation every this many env steps."""
     eval_episodes: int = 32
     """Greedy evaluation episodes (played as one batched rollout)."""
-    eval_seed: int = 1_000_000
+    eval_seed: int = EVAL_SEED
     """Base seed of evaluation episodes; the same episodes are played at every evaluation."""
     checkpoint_interval_steps: int = 50_000
     """Checkpoint every this many env steps (and at the end)."""
@@ -286,8 +295,7 @@ class TrainConfig:
         if self.run_dir:
             return Path(self.run_dir)
         suffix = "".join(f"-{a}" for a in self.ablations)
-        name = self.scenario.replace(":", "_").replace("/", "_").replace(".", "_")
-        return Path("runs") / f"{name}-{self.method}{suffix}-s{self.seed}"
+        return Path("runs") / f"{file_name_part(self.scenario)}-{self.method}{suffix}-s{self.seed}"
 
     def validate(self) -> TrainConfig:
         """Raise ConfigError naming the field, its value and the allowed values; return self when valid."""

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from stsr_train.cli._dataclass_args import Subcommand, positional
-from stsr_train.config import Device
+from stsr_train.config import EVAL_SEED, Device, file_name_part
 from stsr_train.errors import StsrTrainError
 
 __all__ = ["COMMAND", "EvalArgs"]
@@ -23,8 +23,8 @@ class EvalArgs:
     a 3s5z_vs_3s6z run) gets the type policies copied onto the new agents: zero-shot transfer."""
     episodes: int = 32
     """Greedy episodes."""
-    seed: int = 1_000_000
-    """Seed of the first episode (then seed+1, ...)."""
+    seed: int = EVAL_SEED
+    """Seed of the first episode (then seed+1, ...); the training evaluations' by default."""
     step: int | None = None
     """Checkpoint step; default: the latest."""
     best: bool = False
@@ -55,8 +55,7 @@ def evaluate_saved_run(args: EvalArgs) -> int:
         trust_run=args.trust_run,
         device=args.device,
     )
-    name = str(result["scenario"]).replace(":", "_").replace("/", "_")
-    out = args.out or args.run_dir / f"eval_{name}.json"
+    out = args.out or args.run_dir / f"eval_{file_name_part(str(result['scenario']))}.json"
     write_eval(result, out)
     print(json.dumps(result, indent=1))
     print(f"written: {out}", file=sys.stderr)

@@ -121,12 +121,8 @@ def report_bags(bags: Sequence[Path], spec: TeamSpec, scenario: str | None) -> B
 def offline_evaluation(run: Path, episodes: int, *, trust_run: bool = False, best: bool = False) -> dict[str, Any]:
     """The run's greedy policy (its latest model version, else checkpoint; ``best``: the checkpoint of its best
     evaluation, what `export --best` deployed) played offline on ``episodes`` episodes."""
-    from stsr_train.envs import make_env
-    from stsr_train.running.run_dir import load_run, scenario_to_play
-    from stsr_train.running.trainer import evaluate_learner
+    from stsr_train.running.evaluation import evaluate_run
 
-    loaded = load_run(run, best=best, model_versions=True)
-    config = loaded.config
-    env = make_env(scenario_to_play(loaded, None, trust_run=trust_run), min(max(episodes, 1), 32), config.env_kwargs)
-    result = evaluate_learner(env, loaded.learner, [config.eval_seed + i for i in range(max(episodes, 1))])
-    return {"checkpoint": str(loaded.checkpoint_dir), **result.as_dict()}
+    played = evaluate_run(run, episodes=max(episodes, 1), best=best, model_versions=True, trust_run=trust_run)
+    fields = ("win_rate", "mean_return", "episodes", "seed_first", "seed_last", "mean_length")
+    return {"checkpoint": played["checkpoint_dir"], **{key: played[key] for key in fields}}

@@ -33,7 +33,6 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 import torch
-from safetensors.torch import load_file, save_file
 
 from stsr_ros.bags import BagError, TeamSteps, TransitionStats, iter_team_steps
 from stsr_ros.contract import TeamSpec
@@ -44,12 +43,11 @@ from stsr_train.method.learner import Learner
 from stsr_train.running.checkpoint import (
     BEST,
     LATEST,
-    STATE,
-    WEIGHTS,
     best_checkpoint,
     latest_checkpoint,
     load_checkpoint,
     load_spec,
+    write_derived_checkpoint,
 )
 from stsr_train.running.run_dir import VERSIONS, latest_model_version
 
@@ -304,17 +302,8 @@ def _write_version(run: Path, base: Path, learner: Learner, record: dict[str, An
     name = f"v{max(numbers, default=0) + 1:04d}"
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{name}-", dir=versions))
     try:
-        tensors = load_file(str(base / WEIGHTS))
-        for module_name in ("forward_model", "agent", "target_agent"):
-            module = learner.modules().get(module_name)
-            if module is None:
-                continue
-            for key, value in module.state_dict().items():
-                tensors[f"{module_name}.{key}"] = value.detach().clone().contiguous()
-        save_file(tensors, str(tmp / WEIGHTS))
-        state = json.loads((base / STATE).read_text())
-        state["model_version"] = {"name": name, **record}
-        (tmp / STATE).write_text(json.dumps(state, indent=1) + "\n")
+        retrained = {k: m for k, m in learner.modules().items() if k in ("forward_model", "agent", "target_agent")}
+        write_derived_checkpoint(base, tmp, retrained, {"model_version": {"name": name, **record}})
         record = {"name": name, "created": time.strftime("%Y-%m-%dT%H:%M:%S"), **record}
         (tmp / "version.json").write_text(json.dumps(record, indent=1) + "\n")
         final = versions / name

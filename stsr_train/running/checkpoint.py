@@ -55,6 +55,7 @@ __all__ = [
     "sync_best",
     "write_best",
     "write_checkpoint",
+    "write_derived_checkpoint",
 ]
 
 # module state added by issue 11 (input normalisers, the forward model's copy of the reward scale): a checkpoint
@@ -268,6 +269,22 @@ def best_checkpoint(checkpoint_root: Path) -> tuple[Path, BestEvaluation] | None
         int(record["env_step"]), float(record["win_rate"]), float(record["mean_return"]), int(record["episodes"])
     )
     return directory, evaluation
+
+
+def write_derived_checkpoint(
+    base: Path, directory: Path, modules: dict[str, nn.Module], state_updates: dict[str, Any]
+) -> None:
+    """Write into ``directory`` the checkpoint ``base`` with the tensors of ``modules`` replaced by theirs (the other
+    modules' and the optimisers' tensors kept) and ``state_updates`` added to its state (``retrain-model``'s model
+    versions: the layout of a checkpoint, so that `load_checkpoint` and export take them like ``step_*``)."""
+    tensors = load_file(str(base / WEIGHTS))
+    for name, module in modules.items():
+        for key, value in module.state_dict().items():
+            tensors[f"{name}.{key}"] = _host_copy(value)
+    save_file(tensors, str(directory / WEIGHTS))
+    state = json.loads((base / STATE).read_text())
+    state.update(state_updates)
+    (directory / STATE).write_text(json.dumps(state, indent=1) + "\n")
 
 
 def load_replay(directory: Path) -> dict[str, torch.Tensor] | None:

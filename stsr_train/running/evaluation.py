@@ -27,21 +27,26 @@ def evaluate_run(
     *,
     scenario: str | None = None,
     episodes: int = 32,
-    seed: int = 1_000_000,
+    seed: int | None = None,
     step: int | None = None,
     best: bool = False,
+    model_versions: bool = False,
     num_worlds: int = 32,
     trust_run: bool = False,
     device: Device = "cpu",
 ) -> dict[str, Any]:
-    """Win rate and mean return of greedy play over `episodes` seeds starting at `seed`.
+    """Win rate and mean return of greedy play over `episodes` seeds starting at `seed` (None: the run's own
+    `eval_seed`, the seeds of its training evaluations; `EVAL_SEED` unless the run chose another). The one greedy
+    evaluation of a saved run: `eval` and `bag-report --compare` call it.
 
     `best`: play the checkpoint of the run's best greedy evaluation during training (`checkpoints/best.json`).
+    `model_versions`: without `step` or `best`, play the run's latest model version (``retrain-model``) when it has
+    one, as `export` deploys it.
     `trust_run`: follow an import-path scenario that only the run's config.json names (`scenario_to_play`).
     `device`: where the networks play (cpu, cuda, auto as `TrainConfig.device`), whatever device trained the run.
     """
     on = resolve_device(device)
-    run = load_run(run_dir, step, best=best, device=on)
+    run = load_run(run_dir, step, best=best, model_versions=model_versions, device=on)
     target = scenario_to_play(run, scenario, trust_run=trust_run)
     env = make_env(target, min(num_worlds, episodes), run.config.env_kwargs)
     learner = run.learner
@@ -51,7 +56,8 @@ def evaluate_run(
         learner = Learner(env.spec, run.config, on)
         learner.agent.load_state_dict(run.learner.agent.state_dict())
         learner.agent.eval()
-    result = evaluate_learner(env, learner, [seed + k for k in range(episodes)])
+    first = run.config.eval_seed if seed is None else seed
+    result = evaluate_learner(env, learner, [first + k for k in range(episodes)])
     return {
         **result.as_dict(),
         "run_dir": str(run.run_dir),
@@ -60,6 +66,7 @@ def evaluate_run(
         "transfer": transfer,
         "step": run.step,
         "checkpoint": "best" if best else "step",
+        "checkpoint_dir": str(run.checkpoint_dir),
         "method": run.config.method,
         "team": {t.name: t.n_agents for t in env.spec.types},
         "device": str(on),
