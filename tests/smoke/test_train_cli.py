@@ -66,6 +66,9 @@ def test_train_every_method(tmp_path: Path, method: str) -> None:
     final = json.loads((run_dir / "final_eval.json").read_text())
     assert final["env_steps"] >= 1200
     assert final["final_eval"]["episodes"] == 4
+    # the summary names the best evaluation and its step, and a collapse when there was one (issue 28)
+    assert f"best greedy evaluation at {final['best_eval']['env_step']} env steps" in done.stdout
+    assert ("WARNING: the run collapsed" in done.stdout) == (final["collapse"] is not None)
 
 
 def test_all_ablations_together(tmp_path: Path) -> None:
