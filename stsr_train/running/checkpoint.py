@@ -43,6 +43,7 @@ __all__ = [
     "CheckpointWriter",
     "PreparedCheckpoint",
     "best_checkpoint",
+    "checkpoint_step",
     "drop_replay",
     "latest_checkpoint",
     "load_checkpoint",
@@ -364,6 +365,11 @@ def load_checkpoint(
         optimizer.load_state_dict({"state": state, "param_groups": record["param_groups"]})
     extras = {k[len("extra.") :]: v for k, v in tensors.items() if k.startswith("extra.")}
     return saved["state"], extras
+
+
+def checkpoint_step(directory: Path) -> int:
+    """The env step a checkpoint directory (or a model version) was written at, from its state.json."""
+    return int(json.loads((directory / STATE).read_text())["step"])
 
 
 def load_module_tensors(directory: Path, name: str) -> dict[str, torch.Tensor]:

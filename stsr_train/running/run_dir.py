@@ -16,6 +16,7 @@ from stsr_train.running.checkpoint import (
     LATEST,
     WEIGHTS,
     best_checkpoint,
+    checkpoint_step,
     find_checkpoint,
     load_checkpoint,
     load_spec,
@@ -69,7 +70,7 @@ def load_run(
     learner = Learner(spec, config, device)
     learner.enter_rl_phase()  # as the checkpoint was trained
     load_checkpoint(directory, learner.modules())
-    saved_step = int(json.loads((directory / "state.json").read_text())["step"])
+    saved_step = checkpoint_step(directory)
     for module in learner.modules().values():
         module.eval()
     return LoadedRun(run_dir, config, spec, learner, saved_step, directory, version.name if version else "")

@@ -33,6 +33,7 @@ from stsr_train.running.checkpoint import (
     BestEvaluation,
     CheckpointWriter,
     best_checkpoint,
+    checkpoint_step,
     drop_replay,
     latest_checkpoint,
     load_checkpoint,
@@ -501,7 +502,7 @@ def _finished_run(config: TrainConfig, run_dir: Path, resume_dir: Path) -> Train
         return None
     try:
         summary = json.loads(final_path.read_text())
-        step = int(json.loads((resume_dir / "state.json").read_text())["step"])
+        step = checkpoint_step(resume_dir)
         env_steps, final = int(summary["env_steps"]), summary["final_eval"]
         seeds = list(range(int(final["seed_first"]), int(final["seed_last"]) + 1))
         result = EvalResult(
