@@ -139,6 +139,10 @@ def test_snapshots_of_either_layout_load_in_the_other() -> None:
     from_old.load_state_tensors(old_snapshot)
     assert (len(from_old), from_old._next) == (20, 4)
     _assert_same_batch(from_old.sample(12, np.random.default_rng(3)), compact.sample(12, np.random.default_rng(3)))
+    for episodes in _rollouts(env, 8, seed=9):  # evictions after a restore: the rows go round the ring again
+        from_old.insert(episodes)
+        compact.insert(episodes)
+        _assert_same_batch(from_old.batch_of(list(range(20))), compact.batch_of(list(range(20))))
 
 
 def _floor_bytes(spec: TeamSpec, lengths: npt.NDArray[np.int64]) -> int:
