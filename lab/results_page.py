@@ -26,6 +26,7 @@ from lab.claims import judge_claims
 from lab.grid import GridSpec, Job, RunSpec, ScenarioSpec, SectionSpec, Variant, grid_runs
 from lab.plots import plot_section
 from lab.verdict import verdict
+from stsr_train.running.collapse import COLLAPSE_HIGH, COLLAPSE_LOW
 
 __all__ = ["write_results_page"]
 
@@ -154,8 +155,9 @@ def _reach_table(results: GridResults, section: SectionSpec) -> list[str]:
 
 STABILITY_WINDOW = 5
 """Evaluations (the last ones up to the budget) whose mean the stability table shows beside the final one."""
-DROP_HIGH, DROP_LOW = 0.8, 0.2
-"""A run *dropped* when it evaluated below ``DROP_LOW`` after having reached ``DROP_HIGH`` test wins."""
+DROP_HIGH, DROP_LOW = COLLAPSE_HIGH, COLLAPSE_LOW
+"""A run *dropped* when it evaluated below ``DROP_LOW`` after having reached ``DROP_HIGH`` test wins: the trainer's
+collapse rule (stsr_train.running.collapse), which warns and flags the same evaluations."""
 
 
 def _stability_table(results: GridResults, section: SectionSpec) -> list[str]:

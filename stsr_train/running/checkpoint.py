@@ -43,6 +43,7 @@ __all__ = [
     "CheckpointWriter",
     "PreparedCheckpoint",
     "best_checkpoint",
+    "checkpoint_step",
     "drop_replay",
     "latest_checkpoint",
     "load_checkpoint",
@@ -55,6 +56,7 @@ __all__ = [
     "sync_best",
     "write_best",
     "write_checkpoint",
+    "write_derived_checkpoint",
 ]
 
 # module state added by issue 11 (input normalisers, the forward model's copy of the reward scale): a checkpoint
@@ -270,6 +272,22 @@ def best_checkpoint(checkpoint_root: Path) -> tuple[Path, BestEvaluation] | None
     return directory, evaluation
 
 
+def write_derived_checkpoint(
+    base: Path, directory: Path, modules: dict[str, nn.Module], state_updates: dict[str, Any]
+) -> None:
+    """Write into ``directory`` the checkpoint ``base`` with the tensors of ``modules`` replaced by theirs (the other
+    modules' and the optimisers' tensors kept) and ``state_updates`` added to its state (``retrain-model``'s model
+    versions: the layout of a checkpoint, so that `load_checkpoint` and export take them like ``step_*``)."""
+    tensors = load_file(str(base / WEIGHTS))
+    for name, module in modules.items():
+        for key, value in module.state_dict().items():
+            tensors[f"{name}.{key}"] = _host_copy(value)
+    save_file(tensors, str(directory / WEIGHTS))
+    state = json.loads((base / STATE).read_text())
+    state.update(state_updates)
+    (directory / STATE).write_text(json.dumps(state, indent=1) + "\n")
+
+
 def load_replay(directory: Path) -> dict[str, torch.Tensor] | None:
     """The replay snapshot of a checkpoint, or None when it has none."""
     path = directory / REPLAY
@@ -347,6 +365,11 @@ def load_checkpoint(
         optimizer.load_state_dict({"state": state, "param_groups": record["param_groups"]})
     extras = {k[len("extra.") :]: v for k, v in tensors.items() if k.startswith("extra.")}
     return saved["state"], extras
+
+
+def checkpoint_step(directory: Path) -> int:
+    """The env step a checkpoint directory (or a model version) was written at, from its state.json."""
+    return int(json.loads((directory / STATE).read_text())["step"])
 
 
 def load_module_tensors(directory: Path, name: str) -> dict[str, torch.Tensor]:
