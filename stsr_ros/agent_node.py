@@ -47,6 +47,7 @@ from rclpy.timer import Timer
 from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
 
+from stsr_ros import topics
 from stsr_ros._params import AWAITING_CONFIGURE, ParameterSpec, declare_parameters, help_text, wants_help
 from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyOutputError, PolicyRuntimeError
 from stsr_ros.export_manifest import MANIFEST_FILE, ExportManifest
@@ -155,11 +156,13 @@ class AgentNode(LifecycleNode):
             self.get_logger().error("no agent_id: set -p agent_id:=<name> or run the node in the robot's namespace")
             return TransitionCallbackReturn.FAILURE
         # The topics first: DDS discovery of them (in its own threads) then overlaps with loading numpy and the policy.
-        self._action_publisher = self.create_lifecycle_publisher(AgentAction, "action", ACTION_QOS)
-        self._diagnostics_publisher = self.create_lifecycle_publisher(AgentDiagnostics, "diagnostics", DIAGNOSTICS_QOS)
+        self._action_publisher = self.create_lifecycle_publisher(AgentAction, topics.ACTION, ACTION_QOS)
+        self._diagnostics_publisher = self.create_lifecycle_publisher(
+            AgentDiagnostics, topics.DIAGNOSTICS, DIAGNOSTICS_QOS
+        )
         self._observation_subscription = self.create_subscription(
             AgentObservation,
-            "observation",
+            topics.OBSERVATION,
             self._on_observation,
             OBSERVATION_QOS,
             event_callbacks=SubscriptionEventCallbacks(matched=self.on_observation_writers_changed),

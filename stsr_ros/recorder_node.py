@@ -40,20 +40,19 @@ from stsr_ros import bag_schema
 from stsr_ros._params import ParameterSpec, declare_parameters, help_text, wants_help
 from stsr_ros.bags.writer import STORAGE_PLUGINS, FlushingWriter
 from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, EPISODE_QOS, OBSERVATION_QOS
+from stsr_ros.topics import ACTION, ACTION_TYPE, DIAGNOSTICS_TYPE, EPISODE_TYPE, OBSERVATION, OBSERVATION_TYPE
 
 __all__ = ["RecorderNode", "main"]
 
 _TYPES = {
-    "stsr_msgs/msg/AgentObservation": (AgentObservation, OBSERVATION_QOS),
-    "stsr_msgs/msg/AgentAction": (AgentAction, ACTION_QOS),
-    "stsr_msgs/msg/EpisodeStatus": (EpisodeStatus, EPISODE_QOS),
-    "stsr_msgs/msg/AgentDiagnostics": (AgentDiagnostics, DIAGNOSTICS_QOS),
+    OBSERVATION_TYPE: (AgentObservation, OBSERVATION_QOS),
+    ACTION_TYPE: (AgentAction, ACTION_QOS),
+    EPISODE_TYPE: (EpisodeStatus, EPISODE_QOS),
+    DIAGNOSTICS_TYPE: (AgentDiagnostics, DIAGNOSTICS_QOS),
 }
 # The recorder matches each topic's reliability and durability, but keeps a deep queue: a burst that arrives while the
 # executor is writing must wait in the subscription, not overwrite older samples (KEEP_LAST 4 would drop them).
 _RECORDER_DEPTH = 1000
-_EPISODE_TYPE = "stsr_msgs/msg/EpisodeStatus"
-_OBSERVATION_TYPE = "stsr_msgs/msg/AgentObservation"
 # A drain ends after this many consecutive executor turns in which no message arrived.
 _IDLE_TURNS = 3
 _TURN_S = 0.05
@@ -116,8 +115,8 @@ class RecorderNode(rclpy.node.Node):
             known = [t for t in types if t in _TYPES]
             if known:
                 found.append((topic, known[0]))
-        for topic, msgtype in sorted(found, key=lambda item: item[1] == _EPISODE_TYPE):
-            if msgtype == _EPISODE_TYPE and not self._loop_recorded():
+        for topic, msgtype in sorted(found, key=lambda item: item[1] == EPISODE_TYPE):
+            if msgtype == EPISODE_TYPE and not self._loop_recorded():
                 continue  # the next discovery looks again
             self._record(topic, msgtype)
 
@@ -125,7 +124,7 @@ class RecorderNode(rclpy.node.Node):
         """Every robot's action topic (of those to record) has a matched writer, or observations already flow."""
         if self.observations_received:
             return True  # the simulator did not wait for this recorder: take /episode's history now
-        actions = [topic.removesuffix("/observation") + "/action" for topic in self._observation_topics]
+        actions = [topic.removesuffix("/" + OBSERVATION) + "/" + ACTION for topic in self._observation_topics]
         required = [topic for topic in actions if not self.fixed_topics or topic in self.fixed_topics]
         return all(t in self._recorded_topics and self._recorded_topics[t].get_publisher_count() > 0 for t in required)
 
@@ -138,7 +137,7 @@ class RecorderNode(rclpy.node.Node):
             durability=profile.durability,
         )
         connection = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
-        is_observation = msgtype == _OBSERVATION_TYPE
+        is_observation = msgtype == OBSERVATION_TYPE
 
         def write(data: bytes, connection: object = connection) -> None:
             self.writer.write(connection, time.time_ns(), data)  # type: ignore[arg-type]

@@ -43,6 +43,7 @@ from sim_node.scenarios import load_scenario
 from stsr_ros._params import declare_parameters, help_text, wants_help
 from stsr_ros.qos import ACTION_QOS, EPISODE_QOS, OBSERVATION_QOS
 from stsr_ros.sim_parameters import SIM_PARAMETERS
+from stsr_ros.topics import ACTION, EPISODE, OBSERVATION, robot_topic
 
 __all__ = ["RunSummary", "SimNode", "SimNodeConflictError", "SimNodeParameterError", "main"]
 
@@ -109,18 +110,18 @@ class SimNode(Node):
         self.summary = RunSummary(scenario=self.scenario_name)
         self._stop_action = {t.name: t.safe_action for t in self.spec.types}
         self._observation_publishers = {
-            agent: self.create_publisher(AgentObservation, f"/{agent}/observation", OBSERVATION_QOS)
+            agent: self.create_publisher(AgentObservation, robot_topic(agent, OBSERVATION), OBSERVATION_QOS)
             for agent in self.spec.agent_names
         }
         # Each robot's action topic accepts that robot's actions only: the callback knows whose topic it serves.
         self._action_subscriptions = [
             self.create_subscription(
-                AgentAction, f"/{agent}/action", functools.partial(self._on_action, agent), ACTION_QOS
+                AgentAction, robot_topic(agent, ACTION), functools.partial(self._on_action, agent), ACTION_QOS
             )
             for agent in self.spec.agent_names
         ]
         self._foreign_logged_at = -math.inf
-        self._episode_publisher = self.create_publisher(EpisodeStatus, "/episode", EPISODE_QOS)
+        self._episode_publisher = self.create_publisher(EpisodeStatus, EPISODE, EPISODE_QOS)
         self._pending: dict[str, AgentAction] = {}
         self._awaited: tuple[int, int] = (-1, -1)  # (episode_id, step) whose actions are being collected
         self._executor = SingleThreadedExecutor(context=self.context)
@@ -174,16 +175,16 @@ class SimNode(Node):
             return agents, []
         # Readers beyond the robot's agent (observation), the simulator itself (action) and none (/episode).
         readers = {
-            f"/{agent}/observation": publisher.get_subscription_count() - 1
+            robot_topic(agent, OBSERVATION): publisher.get_subscription_count() - 1
             for agent, publisher in self._observation_publishers.items()
         }
         readers.update(
             {
-                f"/{agent}/action": self.count_subscribers(f"/{agent}/action") - 1
+                robot_topic(agent, ACTION): self.count_subscribers(robot_topic(agent, ACTION)) - 1
                 for agent in self._observation_publishers
             }
         )
-        readers["/episode"] = self._episode_publisher.get_subscription_count()
+        readers[EPISODE] = self._episode_publisher.get_subscription_count()
         return agents, sorted(topic for topic, count in readers.items() if count < recorders)
 
     def foreign_writers(self) -> dict[str, int]:
@@ -192,10 +193,10 @@ class SimNode(Node):
         This node is the only writer of ``/episode`` and of every ``/<robot>/observation``; each ``/<robot>/action``
         has one writer, the robot's agent. More means a second simulator or a second team on this domain.
         """
-        counts = {"/episode": self.count_publishers("/episode") - 1}
+        counts = {EPISODE: self.count_publishers(EPISODE) - 1}
         for agent in self._observation_publishers:
-            counts[f"/{agent}/observation"] = self.count_publishers(f"/{agent}/observation") - 1
-            counts[f"/{agent}/action"] = self.count_publishers(f"/{agent}/action") - 1
+            counts[robot_topic(agent, OBSERVATION)] = self.count_publishers(robot_topic(agent, OBSERVATION)) - 1
+            counts[robot_topic(agent, ACTION)] = self.count_publishers(robot_topic(agent, ACTION)) - 1
         return {topic: count + 1 for topic, count in counts.items() if count > 0}
 
     def wait_for_agents(self) -> bool:

@@ -21,12 +21,13 @@ from rosbags.rosbag2 import Reader, ReaderError
 from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from stsr_ros import bag_schema
+from stsr_ros import bag_schema, topics
 from stsr_ros.bags._cdr import Columns, decode_columns
 from stsr_ros.bags.errors import BagContentError, BagFormatError, BagSchemaError
 from stsr_ros.bags.integrity import check_summary, scan_mcap
 from stsr_ros.contract import TeamSpec
 from stsr_ros.errors import MessageDefinitionError
+from stsr_ros.topics import ACTION_TYPE, EPISODE_TYPE, OBSERVATION_TYPE
 
 __all__ = [
     "ACTION_TYPE",
@@ -42,18 +43,9 @@ __all__ = [
     "open_reader",
 ]
 
-OBSERVATION_TYPE = "stsr_msgs/msg/AgentObservation"
-ACTION_TYPE = "stsr_msgs/msg/AgentAction"
-EPISODE_TYPE = "stsr_msgs/msg/EpisodeStatus"
-DIAGNOSTICS_TYPE = "stsr_msgs/msg/AgentDiagnostics"
 
 _FIRST, _SECOND, _THIRD, _ID = itemgetter(0), itemgetter(1), itemgetter(2), attrgetter("id")
-_EXPECTED_TYPE = {
-    "observation": OBSERVATION_TYPE,
-    "action": ACTION_TYPE,
-    "episode": EPISODE_TYPE,
-    "diagnostics": DIAGNOSTICS_TYPE,
-}
+_EXPECTED_TYPE = {**topics.ROBOT_ROLES, "episode": EPISODE_TYPE}
 
 
 @dataclass(frozen=True)
@@ -72,9 +64,9 @@ def _topic_role(topic: str) -> tuple[str, str]:
     if not parts:
         return "", ""
     last = parts[-1]
-    if last == "episode":
+    if "/" + last == topics.EPISODE:
         return "episode", ""
-    if last in ("observation", "action", "diagnostics") and len(parts) >= 2:
+    if last in topics.ROBOT_ROLES and len(parts) >= 2:
         return last, parts[-2]
     return "", ""
 

@@ -27,8 +27,8 @@ from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 
 from stsr_ros import bag_schema
-from stsr_ros.bags.reader import ACTION_TYPE, EPISODE_TYPE, OBSERVATION_TYPE
 from stsr_ros.contract import TeamSpec
+from stsr_ros.topics import ACTION, ACTION_TYPE, EPISODE, EPISODE_TYPE, OBSERVATION, OBSERVATION_TYPE, robot_topic
 
 __all__ = ["STORAGE_PLUGINS", "FlushingWriter", "TeamBagWriter"]
 
@@ -139,13 +139,13 @@ class TeamBagWriter:
         self._action: dict[str, Connection] = {}
         for agent in spec.agent_names:
             self._observation[agent] = self.writer.add_connection(
-                f"/{agent}/observation", OBSERVATION_TYPE, typestore=self.typestore, offered_qos_profiles=qos
+                robot_topic(agent, OBSERVATION), OBSERVATION_TYPE, typestore=self.typestore, offered_qos_profiles=qos
             )
             self._action[agent] = self.writer.add_connection(
-                f"/{agent}/action", ACTION_TYPE, typestore=self.typestore, offered_qos_profiles=qos
+                robot_topic(agent, ACTION), ACTION_TYPE, typestore=self.typestore, offered_qos_profiles=qos
             )
         self._episode = self.writer.add_connection(
-            "/episode", EPISODE_TYPE, typestore=self.typestore, offered_qos_profiles=qos
+            EPISODE, EPISODE_TYPE, typestore=self.typestore, offered_qos_profiles=qos
         )
         types = self.typestore.types
         self._Observation = types[OBSERVATION_TYPE]
