@@ -12,12 +12,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from sim_node.core._tables import N_BASE_ACTIONS
+from stsr_ros.contract import observation as rules
+from stsr_ros.contract.observation import MOVE_X, MOVE_Y, N_BASE_ACTIONS
 
 __all__ = [
     "APPROACH_MARGIN",
     "HEALER_FOLLOW_DISTANCE",
-    "MISSING_HEALTH_SCALE",
     "READY",
     "check_actions",
     "decode_actions",
@@ -33,31 +33,18 @@ __all__ = [
 APPROACH_MARGIN = np.float32(0.05)
 # A healer with nothing to heal follows its nearest fighter until it is this close (edge to edge).
 HEALER_FOLLOW_DISTANCE = np.float32(1.0)
-# Healers see the missing health of an ally in units of 100 hit points.
-MISSING_HEALTH_SCALE = np.float32(100.0)
 # A weapon is ready when its cooldown is at most this (float rounding).
 READY = np.float32(1e-6)
-_HURT = np.float32(1e-3)  # an ally missing more health than this can be healed
+_HURT = rules.HURT  # an ally missing more health than this can be healed
 _INF = np.float32(np.inf)
-# (dx, dy) of north, south, east, west: north is +y.
-_MOVE_X = np.array([0.0, 0.0, 1.0, -1.0], dtype=np.float32)
-_MOVE_Y = np.array([1.0, -1.0, 0.0, 0.0], dtype=np.float32)
+_MOVE_X, _MOVE_Y = MOVE_X, MOVE_Y
 
-
-@njit(cache=True, error_model="numpy")
-def _insert(units, dists, count, k, unit, dist):  # type: ignore[no-untyped-def]
-    """Insert (unit, dist) into the sorted first `count` entries of length-k arrays; ties keep index order."""
-    if count == k and dist >= dists[k - 1]:
-        return count
-    position = count if count < k else k - 1
-    while position > 0 and dists[position - 1] > dist:
-        if position < k:
-            units[position] = units[position - 1]
-            dists[position] = dists[position - 1]
-        position -= 1
-    units[position] = unit
-    dists[position] = dist
-    return count + 1 if count < k else k
+# The observation rules of the shared contract (stsr_ros/contract/observation.py), compiled: the robots' observation
+# providers run the same functions uncompiled, so neither side restates a feature.
+_pair_distance = njit(cache=True, error_model="numpy")(rules.pair_distance)
+_select_views = njit(cache=True, error_model="numpy")(rules.select_views)
+_fill_observation = njit(cache=True, error_model="numpy")(rules.fill_observation)
+_fill_mask = njit(cache=True, error_model="numpy")(rules.fill_mask)
 
 
 @njit(cache=True, error_model="numpy")
@@ -85,9 +72,6 @@ def refresh_views(  # type: ignore[no-untyped-def]
 ):
     """Pairwise geometry, then for every ally its nearest visible allies and enemies (sorted) and target slots."""
     B, U = alive.shape
-    k_allies = ally_unit.shape[2]
-    k_enemies = enemy_unit.shape[2]
-    T = target_unit.shape[2]
     for b in range(B):
         for i in range(U):
             dx[b, i, i] = 0.0
@@ -97,7 +81,7 @@ def refresh_views(  # type: ignore[no-untyped-def]
             for j in range(i + 1, U):  # symmetric: compute each pair once
                 ddx = positions[b, j, 0] - positions[b, i, 0]
                 ddy = positions[b, j, 1] - positions[b, i, 1]
-                d = np.sqrt(ddx * ddx + ddy * ddy)
+                d = _pair_distance(ddx, ddy)
                 gap = d - radius[i] - radius[j]
                 dx[b, i, j] = ddx
                 dx[b, j, i] = -ddx
@@ -108,32 +92,25 @@ def refresh_views(  # type: ignore[no-untyped-def]
                 edge[b, i, j] = gap
                 edge[b, j, i] = gap
         for i in range(n_allies):
-            sight = ally_sight[i]
-            ally_unit[b, i, :] = U
-            ally_dist[b, i, :] = _INF
-            enemy_unit[b, i, :] = U
-            enemy_dist[b, i, :] = _INF
-            count = 0
-            for j in range(n_allies):
-                if j != i and alive[b, j] and distance[b, i, j] <= sight and k_allies > 0:
-                    count = _insert(ally_unit[b, i], ally_dist[b, i], count, k_allies, j, distance[b, i, j])
-            count = 0
-            for j in range(n_allies, U):
-                if alive[b, j] and distance[b, i, j] <= sight and k_enemies > 0:
-                    count = _insert(enemy_unit[b, i], enemy_dist[b, i], count, k_enemies, j, distance[b, i, j])
-            for k in range(T):
-                unit = U
-                dist = _INF
-                if k < ally_n_targets[i]:
-                    if ally_is_healer[i]:
-                        unit, dist = ally_unit[b, i, k], ally_dist[b, i, k]
-                    else:
-                        unit, dist = enemy_unit[b, i, k], enemy_dist[b, i, k]
-                target_unit[b, i, k] = unit
-                ok = unit < U and alive[b, i] and dist - radius[i] - radius[unit] <= ally_reach[i]
-                if ok and ally_is_healer[i]:
-                    ok = max_health[unit] - health[b, unit] > _HURT
-                targetable[b, i, k] = ok
+            _select_views(
+                i,
+                distance[b, i],
+                alive[b],
+                health[b],
+                n_allies,
+                radius,
+                max_health,
+                ally_sight[i],
+                ally_is_healer[i],
+                ally_reach[i],
+                ally_n_targets[i],
+                ally_unit[b, i],
+                ally_dist[b, i],
+                enemy_unit[b, i],
+                enemy_dist[b, i],
+                target_unit[b, i],
+                targetable[b, i],
+            )
 
 
 @njit(cache=True, error_model="numpy")
@@ -436,97 +413,55 @@ def fill_observations(  # type: ignore[no-untyped-def]
     healer ally slots add healable and missing health (/100); fighter enemy slots add attackable.
     """
     B, n, _ = out.shape
-    U = alive.shape[1]
-    out[:] = 0.0
     for b in range(B):
         for a in range(n):
             i = start + a
-            if not alive[b, i]:
-                continue
-            row = out[b, a]
-            row[0] = health[b, i] / max_health[i]
-            o = 1
-            if has_shield:
-                row[o] = shield[b, i] * inverse_max_shield[i]
-                o += 1
-            if not is_healer:
-                row[o] = max(cooldown[b, i], np.float32(0.0)) / weapon_cooldown[i]
-                o += 1
-            row[o] = (positions[b, i, 0] - centre_x) / centre_x
-            row[o + 1] = (positions[b, i, 1] - centre_y) / centre_y
-            o += 2
-            sight = inverse_ally_sight[i]
-            for k in range(k_allies):
-                j = ally_unit[b, i, k]
-                if j < U:
-                    row[o] = 1.0
-                    row[o + 1] = ally_dist[b, i, k] * sight
-                    row[o + 2] = (positions[b, j, 0] - positions[b, i, 0]) * sight
-                    row[o + 3] = (positions[b, j, 1] - positions[b, i, 1]) * sight
-                    _unit_features(
-                        row,
-                        o + 4,
-                        b,
-                        j,
-                        health,
-                        shield,
-                        cooldown,
-                        max_health,
-                        inverse_max_shield,
-                        weapon_cooldown,
-                        kind,
-                        n_kinds,
-                    )
-                    if is_healer:
-                        row[o + ally_slot_size - 2] = 1.0 if k < n_targets and targetable[b, i, k] else 0.0
-                        row[o + ally_slot_size - 1] = (max_health[j] - health[b, j]) / MISSING_HEALTH_SCALE
-                o += ally_slot_size
-            for k in range(k_enemies):
-                j = enemy_unit[b, i, k]
-                if j < U:
-                    row[o] = 1.0
-                    row[o + 1] = enemy_dist[b, i, k] * sight
-                    row[o + 2] = (positions[b, j, 0] - positions[b, i, 0]) * sight
-                    row[o + 3] = (positions[b, j, 1] - positions[b, i, 1]) * sight
-                    _unit_features(
-                        row,
-                        o + 4,
-                        b,
-                        j,
-                        health,
-                        shield,
-                        cooldown,
-                        max_health,
-                        inverse_max_shield,
-                        weapon_cooldown,
-                        kind,
-                        n_kinds,
-                    )
-                    if not is_healer:
-                        row[o + enemy_slot_size - 1] = 1.0 if k < n_targets and targetable[b, i, k] else 0.0
-                o += enemy_slot_size
+            _fill_observation(
+                out[b, a],
+                i,
+                ally_slot_size,
+                enemy_slot_size,
+                has_shield,
+                is_healer,
+                n_targets,
+                positions[b],
+                health[b],
+                shield[b],
+                cooldown[b],
+                alive[b],
+                ally_unit[b, i, :k_allies],
+                ally_dist[b, i, :k_allies],
+                enemy_unit[b, i, :k_enemies],
+                enemy_dist[b, i, :k_enemies],
+                targetable[b, i],
+                max_health,
+                inverse_max_shield,
+                weapon_cooldown,
+                kind,
+                n_kinds,
+                inverse_ally_sight[i],
+                centre_x,
+                centre_y,
+            )
 
 
 @njit(cache=True, error_model="numpy")
 def fill_masks(mask, alive, done, positions, move_per_step, targetable, width, height):  # type: ignore[no-untyped-def]
     """(B, A, max_actions): no-op only when dead or the world is done; moves that stay on the map; targets."""
-    B, A, n_actions = mask.shape
-    mask[:] = False
+    B, A, _ = mask.shape
     for b in range(B):
         for i in range(A):
-            if not alive[b, i] or done[b]:
-                mask[b, i, 0] = True
-                continue
-            mask[b, i, 1] = True
-            step = move_per_step[i]
-            if step > 0:
-                x, y = positions[b, i, 0], positions[b, i, 1]
-                mask[b, i, 2] = y + step <= height
-                mask[b, i, 3] = y - step >= 0
-                mask[b, i, 4] = x + step <= width
-                mask[b, i, 5] = x - step >= 0
-            for k in range(n_actions - N_BASE_ACTIONS):
-                mask[b, i, N_BASE_ACTIONS + k] = targetable[b, i, k]
+            _fill_mask(
+                mask[b, i],
+                alive[b, i],
+                done[b],
+                positions[b, i, 0],
+                positions[b, i, 1],
+                move_per_step[i],
+                targetable[b, i],
+                width,
+                height,
+            )
 
 
 @njit(cache=True, error_model="numpy")

@@ -13,19 +13,26 @@ import numpy.typing as npt
 
 from sim_node.scenarios import Archetype, Scenario
 from stsr_ros.contract import AgentTypeSpec, TeamSpec
+from stsr_ros.contract.observation import (
+    MOVE_NAMES,
+    N_BASE_ACTIONS,
+    UNIT_FEATURES_BASE,
+    TypeDescription,
+    UnitDescription,
+    WorldDescription,
+    ally_slot_size,
+    enemy_slot_size,
+    own_size,
+    type_action_names,
+)
 
-__all__ = ["MOVE_NAMES", "N_BASE_ACTIONS", "TypeLayout", "UnitTable", "compile_scenario"]
+__all__ = ["MOVE_NAMES", "N_BASE_ACTIONS", "TypeLayout", "UnitTable", "compile_scenario", "describe_world"]
 
 F32 = npt.NDArray[np.float32]
 I64 = npt.NDArray[np.int64]
 B8 = npt.NDArray[np.bool_]
 
-MOVE_NAMES = ("north", "south", "east", "west")
-N_BASE_ACTIONS = 6  # no_op, stop, four moves
-# Per-unit features every observer reads about another unit: health, shield, cooldown fractions + kind one-hot.
-UNIT_FEATURES_BASE = 3
-# Slot features before the unit features: visible, distance, dx, dy (the last three divided by the sight range).
-SLOT_GEOMETRY = 4
+# The observation layout (sizes, features, action names) is owned by stsr_ros/contract/observation.py.
 
 
 @dataclass(frozen=True)
@@ -149,12 +156,9 @@ def compile_scenario(scenario: Scenario) -> tuple[UnitTable, tuple[TypeLayout, .
 
     layouts: list[TypeLayout] = []
     start = 0
-    unit_features = UNIT_FEATURES_BASE + n_kinds
     for entry in scenario.allies:
         archetype = scenario.archetypes[entry.archetype]
-        target_word = "heal" if archetype.is_healer else "attack"
-        action_names = ("no_op", "stop", *MOVE_NAMES, *(f"{target_word}_{k}" for k in range(archetype.n_targets)))
-        own_size = 1 + int(archetype.shield > 0) + int(not archetype.is_healer) + 2
+        has_shield, is_healer = archetype.shield > 0, archetype.is_healer
         layouts.append(
             TypeLayout(
                 name=archetype.name,
@@ -163,12 +167,10 @@ def compile_scenario(scenario: Scenario) -> tuple[UnitTable, tuple[TypeLayout, .
                 stop=start + entry.count,
                 k_allies=archetype.obs_allies,
                 k_enemies=archetype.obs_enemies,
-                own_size=own_size,
-                # healers also see whether an ally is healable and how much health it misses
-                ally_slot_size=SLOT_GEOMETRY + unit_features + (2 if archetype.is_healer else 0),
-                # fighters also see whether an enemy is attackable now
-                enemy_slot_size=SLOT_GEOMETRY + unit_features + (0 if archetype.is_healer else 1),
-                action_names=action_names,
+                own_size=own_size(has_shield, is_healer),
+                ally_slot_size=ally_slot_size(n_kinds, is_healer),
+                enemy_slot_size=enemy_slot_size(n_kinds, is_healer),
+                action_names=type_action_names(is_healer, archetype.n_targets),
             )
         )
         start += entry.count
@@ -189,3 +191,52 @@ def compile_scenario(scenario: Scenario) -> tuple[UnitTable, tuple[TypeLayout, .
         episode_limit=scenario.episode_limit,
     )
     return table, tuple(layouts), spec
+
+
+def opponent_name(index: int) -> str:
+    """The name of the opponent unit ``index`` (0-based among the opponents): its topics are ``/opponent_<j>/...``."""
+    return f"opponent_{index}"
+
+
+def describe_world(scenario: Scenario) -> WorldDescription:
+    """The constants the observation rules read, taken from the compiled tables (so exactly the core's float32)."""
+    units, layouts, spec = compile_scenario(scenario)
+    names = (*spec.agent_names, *(opponent_name(j) for j in range(units.n_enemies)))
+    reach = np.where(units.is_healer, units.heal_range, units.attack_range)
+    return WorldDescription(
+        scenario=scenario.name,
+        width=float(np.float32(scenario.width)),
+        height=float(np.float32(scenario.height)),
+        step_seconds=float(scenario.step_seconds),
+        n_kinds=len(scenario.unit_kinds),
+        units=tuple(
+            UnitDescription(
+                name=names[u],
+                team=int(units.team[u]),
+                archetype=units.archetype_names[u],
+                kind=int(units.kind[u]),
+                radius=float(units.radius[u]),
+                max_health=float(units.max_health[u]),
+                max_shield=float(units.max_shield[u]),
+                weapon_cooldown=float(units.weapon_cooldown[u]),
+                sight_range=float(units.sight_range[u]),
+                reach=float(reach[u]),
+                move_per_step=float(units.move_per_step[u]),
+                is_healer=bool(units.is_healer[u]),
+            )
+            for u in range(units.n_units)
+        ),
+        types=tuple(
+            TypeDescription(
+                name=layout.name,
+                start=layout.start,
+                stop=layout.stop,
+                k_allies=layout.k_allies,
+                k_enemies=layout.k_enemies,
+                n_targets=layout.n_targets,
+                has_shield=layout.has_shield,
+                is_healer=layout.archetype.is_healer,
+            )
+            for layout in layouts
+        ),
+    )

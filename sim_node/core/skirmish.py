@@ -19,6 +19,7 @@ from sim_node.core._tables import N_BASE_ACTIONS, TypeLayout, compile_scenario
 from sim_node.errors import InvalidActionError, SimError
 from sim_node.scenarios import Scenario, check_core_memory, load_scenario
 from stsr_ros.contract import StepOutput
+from stsr_ros.contract.observation import inverse_or_zero
 
 __all__ = ["SkirmishCore"]
 
@@ -62,8 +63,8 @@ class SkirmishCore:
         self._k_enemies = max(t.k_enemies for t in self.layouts)
         self._ally_n_targets = np.concatenate([np.full(t.n_agents, t.n_targets) for t in self.layouts]).astype(np.int64)
         self._ally_reach = np.where(u.is_healer[:A], u.heal_range[:A], u.attack_range[:A]).astype(f32)
-        self._inverse_ally_sight = (1.0 / u.sight_range[:A]).astype(f32)
-        self._inverse_max_shield = np.divide(1.0, u.max_shield, out=np.zeros_like(u.max_shield), where=u.max_shield > 0)
+        self._inverse_ally_sight = inverse_or_zero(u.sight_range[:A])
+        self._inverse_max_shield = inverse_or_zero(u.max_shield)
         self._n_kinds = int(u.kind_one_hot.shape[1])
         self._movable = u.move_per_step > 0
         self._ally_names = self.spec.agent_names

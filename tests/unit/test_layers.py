@@ -47,7 +47,7 @@ def test_a_forbidden_import_breaks_a_contract(tmp_path: Path) -> None:
             "stsr_ros/policy_runtime.py": "import torch",
             "stsr_ros/bags/reader.py": "def _late():\n    from sim_node.core import SkirmishCore",
             "sim_node/core/skirmish.py": "from stsr_ros.qos import ACTION_QOS",
-            "stsr_ros/contract.py": "import onnxruntime",
+            "stsr_ros/contract/__init__.py": "import onnxruntime",
         },
     )
     assert found == [
