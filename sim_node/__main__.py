@@ -1,6 +1,7 @@
 """`python -m sim_node render ...` draws an episode; `python -m sim_node calibrate` writes docs/CALIBRATION.md;
 `python -m sim_node spec SCENARIO` prints a scenario's team (the TeamSpec) as JSON, for tools that must not import
-the simulator (the robots' team launcher)."""
+the simulator (the robots' team launcher); `python -m sim_node world SCENARIO --out FILE` writes the constants the
+robots' observation providers read (stsr_ros.contract.observation.WorldDescription)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from sim_node.calibrate import calibrate, calibration_markdown
-from sim_node.core import SkirmishCore
+from sim_node.core import SkirmishCore, describe_world
 from sim_node.errors import SimError
 from sim_node.heuristic import HeuristicPolicy, Policy, RandomPolicy
 
@@ -30,6 +31,9 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--fps", type=float, default=8.0, help="frames per second of the output")
     spec = commands.add_parser("spec", help="print the scenario's team (TeamSpec) as JSON")
     spec.add_argument("scenario", help="built-in scenario name or path to a .json file")
+    world = commands.add_parser("world", help="write the scenario's world description (what robots' providers read)")
+    world.add_argument("scenario", help="built-in scenario name or path to a .json file")
+    world.add_argument("--out", type=Path, required=True, help="JSON file to write")
     cal = commands.add_parser("calibrate", help="random and heuristic win rates on every scenario -> markdown")
     cal.add_argument("--episodes", type=int, default=200, help="episodes per scenario and policy")
     cal.add_argument("--scenarios", nargs="*", default=None, help="only these scenarios (default: all built in)")
@@ -51,6 +55,9 @@ def main(args: Sequence[str] | None = None) -> int:
             print(f"wrote {out} ({len(frames)} frames, won={bool(core.won[0])})")
         elif options.command == "spec":
             print(json.dumps(SkirmishCore(options.scenario, 1).spec.to_dict()))
+        elif options.command == "world":
+            describe_world(SkirmishCore(options.scenario, 1).scenario).write(options.out)
+            print(f"wrote {options.out}")
         else:
             results = calibrate(options.scenarios, options.episodes, options.seed)
             command = "python -m sim_node calibrate" + (
