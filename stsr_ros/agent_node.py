@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING
 
 from stsr_ros._rclpy import rclpy
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState, TransitionCallbackReturn
@@ -51,10 +52,13 @@ from stsr_ros import topics
 from stsr_ros._params import AWAITING_CONFIGURE, ParameterSpec, declare_parameters, help_text, wants_help
 from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyOutputError, PolicyRuntimeError
 from stsr_ros.export_manifest import MANIFEST_FILE, ExportManifest
-from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS
+from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS, STANDARD_DIAGNOSTICS_QOS
+from stsr_ros.robot_io.diagnostics import DiagnosticsReport
+from stsr_ros.robot_io.parameters import PROVIDER_IMPORT_FLAG, STANDARD_IO_PARAMETERS, take_provider_import
 
 if TYPE_CHECKING:
     from stsr_ros.policy_runtime import TypePolicyRuntime
+    from stsr_ros.robot_io.loop import StandardLoop
 
 __all__ = ["PARAMETERS", "AgentNode", "main"]
 
@@ -106,6 +110,7 @@ PARAMETERS = (
         "",
         "ed25519 public key (PEM file) the export must be signed with (python -m stsr_ros.signing); empty: no check.",
     ),
+    *STANDARD_IO_PARAMETERS,
 )
 
 
@@ -120,7 +125,7 @@ def _fallback_action(action_mask: Sequence[bool], safe_action: int, n_actions: i
 class AgentNode(LifecycleNode):
     """One robot's agent: observation in, greedy action of its type policy out."""
 
-    def __init__(self, **kwargs: object) -> None:
+    def __init__(self, provider_import: str = "", **kwargs: object) -> None:
         # Without the parameter services the executor waits on 6 fewer services at every observation (bench_deploy);
         # the parameters are given at launch and read at configure, so only `ros2 param` is lost, unless asked for.
         super().__init__("agent", start_parameter_services=False, **kwargs)  # type: ignore[arg-type]
@@ -146,6 +151,12 @@ class AgentNode(LifecycleNode):
         self._action_publisher: LifecyclePublisher | None = None
         self._diagnostics_publisher: LifecyclePublisher | None = None
         self._diagnostics_timer: Timer | None = None
+        # The standard-message loop (stsr_ros.robot_io): an import path only from the command line, see main().
+        self._provider_import = provider_import
+        self._standard: StandardLoop | None = None
+        self._standard_diagnostics: LifecyclePublisher | None = None
+        self._diagnostics_report: DiagnosticsReport | None = None
+        self.agent_type = ""
 
     # --- lifecycle ------------------------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -160,13 +171,20 @@ class AgentNode(LifecycleNode):
         self._diagnostics_publisher = self.create_lifecycle_publisher(
             AgentDiagnostics, topics.DIAGNOSTICS, DIAGNOSTICS_QOS
         )
-        self._observation_subscription = self.create_subscription(
-            AgentObservation,
-            topics.OBSERVATION,
-            self._on_observation,
-            OBSERVATION_QOS,
-            event_callbacks=SubscriptionEventCallbacks(matched=self.on_observation_writers_changed),
-        )
+        provider = str(self.get_parameter("observation_provider").value)
+        if not provider and not self._provider_import:
+            self._observation_subscription = self.create_subscription(
+                AgentObservation,
+                topics.OBSERVATION,
+                self._on_observation,
+                OBSERVATION_QOS,
+                event_callbacks=SubscriptionEventCallbacks(matched=self.on_observation_writers_changed),
+            )
+        if self.get_parameter("standard_diagnostics").value:
+            self._standard_diagnostics = self.create_lifecycle_publisher(
+                DiagnosticArray, topics.STANDARD_DIAGNOSTICS, STANDARD_DIAGNOSTICS_QOS
+            )
+            self._diagnostics_report = DiagnosticsReport(self.agent_id)
         from stsr_ros.policy_runtime import TypePolicyRuntime  # numpy: imported once the topics exist (see above)
 
         trusted_key = str(self.get_parameter("trusted_key").value) or None
@@ -174,6 +192,7 @@ class AgentNode(LifecycleNode):
             manifest = ExportManifest.read(Path(policy_dir), trusted_key=trusted_key)
             type_policy = manifest.type_policy(agent_type) if agent_type else manifest.type_of_agent(self.agent_id)
             self.safe_action = type_policy.safe_action
+            self.agent_type = type_policy.type_name
             self.runtime = TypePolicyRuntime(
                 policy_dir,
                 type_policy.type_name,
@@ -199,6 +218,15 @@ class AgentNode(LifecycleNode):
             )
         if self.runtime is None:
             self._fault("policy_unavailable", f"fallback mode, every answer is stop: {self.policy_error}", count=False)
+        if provider or self._provider_import:
+            from stsr_ros.robot_io.loop import StandardLoop  # the standard messages, imported only when used
+            from stsr_ros.robot_io.provider import ProviderError
+
+            try:
+                self._standard = StandardLoop(self, provider, self._provider_import, self.agent_type or agent_type)
+            except ProviderError as error:
+                self.get_logger().error(str(error))
+                return TransitionCallbackReturn.FAILURE
         return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -212,10 +240,14 @@ class AgentNode(LifecycleNode):
             )
             period = DEFAULT_DIAGNOSTICS_PERIOD_S
         self._diagnostics_timer = self.create_timer(period, self.publish_diagnostics)
+        if self._standard is not None:
+            self._standard.activate()
         return result
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = False
+        if self._standard is not None:
+            self._standard.deactivate()  # a zero twist while cmd_vel is still active
         if self._diagnostics_timer is not None:
             self.destroy_timer(self._diagnostics_timer)
             self._diagnostics_timer = None
@@ -231,6 +263,12 @@ class AgentNode(LifecycleNode):
         return super().on_shutdown(state)
 
     def _release(self) -> None:
+        if self._standard is not None:
+            self._standard.release()
+            self._standard = None
+        if self._standard_diagnostics is not None:
+            self.destroy_lifecycle_publisher(self._standard_diagnostics)
+            self._standard_diagnostics = None
         if self._observation_subscription is not None:
             self.destroy_subscription(self._observation_subscription)
             self._observation_subscription = None
@@ -367,6 +405,11 @@ class AgentNode(LifecycleNode):
         msg.counter_values = [int(v) for v in self.counters.values()]
         msg.last_error = self.last_error
         self._diagnostics_publisher.publish(msg)
+        if self._standard_diagnostics is not None and self._diagnostics_report is not None:
+            status = self._diagnostics_report.status(
+                self.counters, policy_error=self.policy_error, last_error=self.last_error, agent_type=self.agent_type
+            )
+            self._standard_diagnostics.publish(self._diagnostics_report.array(msg.header.stamp, status))
 
 
 def main(args: Sequence[str] | None = None) -> int:
@@ -374,9 +417,14 @@ def main(args: Sequence[str] | None = None) -> int:
     argv = list(args) if args is not None else sys.argv
     if wants_help(argv):
         print(help_text("ros2 run stsr_ros agent", __doc__.split("\n\n")[0], PARAMETERS))
+        print(
+            f"\n  {PROVIDER_IMPORT_FLAG} package.module:Factory\n      An observation provider of your own, by import "
+            "path (command line only, never a parameter; docs/DEPLOYMENT.md 'On your robots')."
+        )
         return 0
+    argv, provider_import = take_provider_import(argv)
     rclpy.init(args=argv)
-    node = AgentNode()
+    node = AgentNode(provider_import=provider_import)
     exit_code = 0
     try:
         if node.get_parameter("autostart").value:

@@ -9,7 +9,16 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ["ACTION_QOS", "DIAGNOSTICS_QOS", "EPISODE_QOS", "OBSERVATION_QOS"]
+__all__ = [
+    "ACTION_QOS",
+    "COMMAND_QOS",
+    "DIAGNOSTICS_QOS",
+    "EPISODE_QOS",
+    "MARKERS_QOS",
+    "OBSERVATION_QOS",
+    "ROBOT_STATE_QOS",
+    "STANDARD_DIAGNOSTICS_QOS",
+]
 
 # Every observation owes an action, so a dropped one is a missing action: reliable. Volatile, because a restarted
 # agent must rejoin at the next observation, not act on a step the simulator has already moved past. A short history
@@ -47,3 +56,22 @@ DIAGNOSTICS_QOS = QoSProfile(
     reliability=ReliabilityPolicy.BEST_EFFORT,
     durability=DurabilityPolicy.VOLATILE,
 )
+
+# The standard loop (stsr_ros.robot_io, the simulator's robot-world mode): odometry, battery and joint states, and the
+# cmd_vel / target_pose commands. ROS 2's default profile (reliable, volatile, depth 10), which robot drivers and base
+# controllers publish and subscribe with, so our nodes match them; reliable also because a lock-step world owes one
+# command per step. Volatile: a command or a pose of a past step must never reach a robot that (re)joins.
+ROBOT_STATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+COMMAND_QOS = ROBOT_STATE_QOS
+
+# /diagnostics: diagnostic_aggregator and rqt_robot_monitor subscribe with the default profile; a reliable writer
+# matches both reliable and best-effort readers. Depth 10 as diagnostic_updater publishes.
+STANDARD_DIAGNOSTICS_QOS = ROBOT_STATE_QOS
+
+# The world's markers: what RViz and Foxglove subscribe with by default (reliable, volatile); a recorder matches it.
+MARKERS_QOS = ROBOT_STATE_QOS

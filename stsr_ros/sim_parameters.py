@@ -10,7 +10,10 @@ from __future__ import annotations
 
 from stsr_ros._params import ParameterSpec
 
-__all__ = ["LAUNCHER_PASSES", "SIM_PARAMETERS", "sim_parameter"]
+__all__ = ["INTERFACES", "LAUNCHER_PASSES", "SIM_PARAMETERS", "sim_parameter"]
+
+INTERFACES = ("stsr", "standard")
+"""The simulator node's loops: our messages, or standard messages only (the robot-world mode)."""
 
 SIM_PARAMETERS = (
     ParameterSpec("scenario", "MMM2", "Built-in scenario name."),
@@ -31,6 +34,14 @@ SIM_PARAMETERS = (
         "episode 0, so a bag holds the first step (the team launcher sets 1 with a recorder).",
     ),
     ParameterSpec("trace_file", "", "JSON-lines trace of every step."),
+    ParameterSpec(
+        "interface",
+        "stsr",
+        "Messages of the loop: stsr (AgentObservation / AgentAction per robot) or standard (every unit's odom, "
+        "battery and joint_states; each robot's cmd_vel and target_pose: the simulator as a robot world, "
+        "docs/DEPLOYMENT.md 'On your robots').",
+    ),
+    ParameterSpec("markers", True, "Publish the world as visualization_msgs/MarkerArray on /world/markers each step."),
     ParameterSpec("summary_file", "", "Write the exit summary as JSON."),
 )
 

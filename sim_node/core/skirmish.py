@@ -111,6 +111,17 @@ class SkirmishCore:
         done: B8 = self.terminated | self.truncated
         return done
 
+    @property
+    def target_units(self) -> I64:
+        """(B, A, max_targets): the unit each agent's target slot k names now (U where none)."""
+        return self._target_unit
+
+    @property
+    def commanded_targets(self) -> I64:
+        """(B, U): the unit each unit was commanded to attack or heal in the last step (-1 where none)."""
+        targets: I64 = np.where(self._attack_target >= 0, self._attack_target, self._heal_target)
+        return targets
+
     def reset(self, seeds: Sequence[int], worlds: Sequence[int] | None = None) -> None:
         """Start new episodes: world b seeded seeds[b] (or only `worlds`, seeded by `seeds` in the same order)."""
         indices = list(range(self.num_worlds)) if worlds is None else [int(w) for w in worlds]

@@ -36,14 +36,17 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentObservation, EpisodeStatus
+from visualization_msgs.msg import MarkerArray
 
 from sim_node.core import SkirmishCore
 from sim_node.errors import SimError
+from sim_node.ros.markers import WorldMarkers
+from sim_node.ros.robot_world import RobotWorld
 from sim_node.scenarios import load_scenario
 from stsr_ros._params import declare_parameters, help_text, wants_help
-from stsr_ros.qos import ACTION_QOS, EPISODE_QOS, OBSERVATION_QOS
-from stsr_ros.sim_parameters import SIM_PARAMETERS
-from stsr_ros.topics import ACTION, EPISODE, OBSERVATION, robot_topic
+from stsr_ros.qos import ACTION_QOS, EPISODE_QOS, MARKERS_QOS, OBSERVATION_QOS
+from stsr_ros.sim_parameters import INTERFACES, SIM_PARAMETERS
+from stsr_ros.topics import ACTION, EPISODE, MARKERS, OBSERVATION, robot_topic
 
 __all__ = ["RunSummary", "SimNode", "SimNodeConflictError", "SimNodeParameterError", "main"]
 
@@ -104,22 +107,36 @@ class SimNode(Node):
         super().__init__("sim", **kwargs)
         declare_parameters(self, PARAMETERS)
         self._check_parameters()
+        self._interface = str(self.get_parameter("interface").value)
+        if self._interface not in INTERFACES:
+            raise SimNodeParameterError(
+                f"parameter interface={self._interface!r} is not one of {INTERFACES!r}; pass -p interface:=standard "
+                "for standard messages only"
+            )
         self.scenario_name = str(self.get_parameter("scenario").value)
         self.core = SkirmishCore(load_scenario(self.scenario_name), num_worlds=1)
         self.spec = self.core.spec
         self.summary = RunSummary(scenario=self.scenario_name)
         self._stop_action = {t.name: t.safe_action for t in self.spec.types}
-        self._observation_publishers = {
-            agent: self.create_publisher(AgentObservation, robot_topic(agent, OBSERVATION), OBSERVATION_QOS)
-            for agent in self.spec.agent_names
-        }
-        # Each robot's action topic accepts that robot's actions only: the callback knows whose topic it serves.
-        self._action_subscriptions = [
-            self.create_subscription(
-                AgentAction, robot_topic(agent, ACTION), functools.partial(self._on_action, agent), ACTION_QOS
-            )
-            for agent in self.spec.agent_names
-        ]
+        # interface:=standard (sim_node/ros/robot_world.py): the same loop over standard messages only.
+        self._world = RobotWorld(self, self.core, self._on_action) if self._interface == "standard" else None
+        self._markers = WorldMarkers(self.core, self.scenario_name) if self.get_parameter("markers").value else None
+        self._marker_publisher = self.create_publisher(MarkerArray, MARKERS, MARKERS_QOS) if self._markers else None
+        if self._world is not None:
+            self._observation_publishers = self._world.observation_publishers()
+            self._action_subscriptions = self._world.target_subscriptions
+        else:
+            self._observation_publishers = {
+                agent: self.create_publisher(AgentObservation, robot_topic(agent, OBSERVATION), OBSERVATION_QOS)
+                for agent in self.spec.agent_names
+            }
+            # Each robot's action topic accepts that robot's actions only: the callback knows whose topic it serves.
+            self._action_subscriptions = [
+                self.create_subscription(
+                    AgentAction, robot_topic(agent, ACTION), functools.partial(self._on_action, agent), ACTION_QOS
+                )
+                for agent in self.spec.agent_names
+            ]
         self._foreign_logged_at = -math.inf
         self._episode_publisher = self.create_publisher(EpisodeStatus, EPISODE, EPISODE_QOS)
         self._pending: dict[str, AgentAction] = {}
@@ -266,8 +283,13 @@ class SimNode(Node):
     def _publish_observations(
         self, episode_id: int, step: int, reward: float, terminated: bool, truncated: bool
     ) -> None:
-        observations, masks = self.core.observations(), self.core.action_masks()
         stamp = self.get_clock().now().to_msg()
+        if self._markers is not None and self._marker_publisher is not None:
+            self._marker_publisher.publish(self._markers.array(episode_id, step, stamp))
+        if self._world is not None:
+            self._world.publish(episode_id, step)
+            return
+        observations, masks = self.core.observations(), self.core.action_masks()
         for agent_type in self.spec.types:
             for index, agent in enumerate(agent_type.agent_names):
                 msg = AgentObservation()

@@ -84,7 +84,7 @@ def component(module: str) -> str:
     """The box a module is drawn in: a package's sub-folder, or its top-level modules together."""
     parts = module.split(".")
     if parts[0] == "stsr_ros":
-        if len(parts) > 1 and parts[1] in ("contract", "bags"):
+        if len(parts) > 1 and parts[1] in ("contract", "bags", "robot_io"):
             return f"stsr_ros.{parts[1]}"
         if len(parts) > 1 and parts[1] in ("_params", "sim_parameters"):
             return "stsr_ros (node parameters)"
