@@ -35,12 +35,21 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import try_shutdown
 from rosbags.rosbag2 import WriterError
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation, EpisodeStatus
+from visualization_msgs.msg import MarkerArray
 
 from stsr_ros import bag_schema
 from stsr_ros._params import ParameterSpec, declare_parameters, help_text, wants_help
 from stsr_ros.bags.writer import STORAGE_PLUGINS, FlushingWriter
-from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, EPISODE_QOS, OBSERVATION_QOS
-from stsr_ros.topics import ACTION, ACTION_TYPE, DIAGNOSTICS_TYPE, EPISODE_TYPE, OBSERVATION, OBSERVATION_TYPE
+from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, EPISODE_QOS, MARKERS_QOS, OBSERVATION_QOS
+from stsr_ros.topics import (
+    ACTION,
+    ACTION_TYPE,
+    DIAGNOSTICS_TYPE,
+    EPISODE_TYPE,
+    MARKERS_TYPE,
+    OBSERVATION,
+    OBSERVATION_TYPE,
+)
 
 __all__ = ["RecorderNode", "main"]
 
@@ -49,6 +58,7 @@ _TYPES = {
     ACTION_TYPE: (AgentAction, ACTION_QOS),
     EPISODE_TYPE: (EpisodeStatus, EPISODE_QOS),
     DIAGNOSTICS_TYPE: (AgentDiagnostics, DIAGNOSTICS_QOS),
+    MARKERS_TYPE: (MarkerArray, MARKERS_QOS),  # the world as RViz / Foxglove draw it (sim_node/ros/markers.py)
 }
 # The recorder matches each topic's reliability and durability, but keeps a deep queue: a burst that arrives while the
 # executor is writing must wait in the subscription, not overwrite older samples (KEEP_LAST 4 would drop them).
@@ -62,7 +72,9 @@ _TURN_S = 0.05
 PARAMETERS = (
     ParameterSpec("output", "", "Bag directory to create (must not exist yet)."),
     ParameterSpec("storage", "mcap", "Storage plugin of the bag: mcap or sqlite3."),
-    ParameterSpec("topics", [""], "Topics to record; empty: discover every topic of an stsr_msgs type."),
+    ParameterSpec(
+        "topics", [""], "Topics to record; empty: discover every topic of an stsr_msgs type and the world's markers."
+    ),
     ParameterSpec("discovery_period_s", 0.5, "Seconds between topic discoveries."),
     ParameterSpec("flush_period_s", 1.0, "Seconds between flushes (a kill -9 loses at most this much)."),
     ParameterSpec("drain_timeout_s", 2.0, "At SIGINT/SIGTERM, at most this long to record what is still queued."),

@@ -27,6 +27,10 @@ class BagReportArgs:
     """With --compare: evaluate the run's best-evaluation checkpoint (a team deployed with `export --best`)."""
     json: Path | None = None
     """Also write the report as JSON here."""
+    render: Path | None = None
+    """Draw one recorded episode into this PNG from the bags' /world/markers alone (the first bag)."""
+    render_episode: int | None = None
+    """With --render: the episode to draw (default: the first one recorded)."""
     trust_run: bool = False
     """Follow a 'package.module:factory' scenario that only the run's config.json names (importing it runs its
     code); without it such a run needs --scenario on the command line."""
@@ -38,6 +42,11 @@ def bag_report(args: BagReportArgs) -> int:
     from stsr_train.robots.bag_report import bag_scenario, offline_evaluation, report_bags
     from stsr_train.running.checkpoint import load_spec
 
+    if args.render is not None:
+        from stsr_train.robots.bag_render import render_episode
+
+        episode, panels = render_episode(args.bags[0], args.render, args.render_episode)
+        print(f"wrote {args.render}: episode {episode} of {args.bags[0]}, {panels} frames from its markers")
     if args.best and args.compare is None:
         raise StsrTrainError("--best chooses the checkpoint --compare RUN evaluates; give --compare RUN with it")
     run = args.run or args.compare
