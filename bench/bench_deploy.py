@@ -66,6 +66,42 @@ except KeyboardInterrupt:
 """
 
 
+# The floor of the standard loop: a node that takes the same standard messages (every unit's odometry, battery and
+# joint states of one step) and answers a zero twist and a target pose once the step is complete; no provider, no
+# policy. The agent node with the reference provider does the same work plus building the observation and the policy.
+STANDARD_ECHO = """
+import sys
+from stsr_ros._rclpy import rclpy
+from geometry_msgs.msg import PoseStamped, Twist
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import BatteryState, JointState
+from stsr_ros import topics
+from stsr_ros.qos import COMMAND_QOS, ROBOT_STATE_QOS
+rclpy.init()
+robot, units = sys.argv[1], sys.argv[2:]
+node = rclpy.node.Node("standard_echo", namespace="/" + robot)
+twist = node.create_publisher(Twist, topics.CMD_VEL, COMMAND_QOS)
+pose = node.create_publisher(PoseStamped, topics.TARGET_POSE, COMMAND_QOS)
+arrived = {}
+def heard(msg):
+    key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+    arrived[key] = arrived.get(key, 0) + 1
+    if arrived[key] == 3 * len(units):
+        del arrived[key]
+        answer = PoseStamped()
+        answer.header.stamp = msg.header.stamp
+        twist.publish(Twist())
+        pose.publish(answer)
+for unit in units:
+    for role, kind in ((topics.ODOMETRY, Odometry), (topics.BATTERY, BatteryState), (topics.JOINT_STATES, JointState)):
+        node.create_subscription(kind, topics.robot_topic(unit, role), heard, ROBOT_STATE_QOS)
+try:
+    rclpy.spin(node)
+except KeyboardInterrupt:
+    pass
+"""
+
+
 class Driver:
     """Plays the simulator for one robot and times each observation -> action."""
 
@@ -126,6 +162,114 @@ class Driver:
     def close(self) -> None:
         self.node.destroy_node()
         rclpy.shutdown()
+
+
+class StandardDriver:
+    """Plays the robots' drivers for every unit of a scenario (one step's messages at a time) and times each step's
+    messages -> the robot's cmd_vel and target_pose."""
+
+    def __init__(self, driver: Driver, robot: str, scenario: str) -> None:
+        from sim_node.core import SkirmishCore, describe_world
+        from sim_node.ros.robot_world import RobotWorld
+
+        self.node, self.executor = driver.node, driver.executor
+        core = SkirmishCore(scenario, 1)
+        core.reset([0])
+        self.world = describe_world(core.scenario)
+        self.units = [unit.name for unit in self.world.units]
+        self.robot = robot
+        # The simulator's own robot world: the messages are exactly what the sim node sends, and a step is answered
+        # when it has decoded the robot's twist and target pose of that step.
+        self.robot_world = RobotWorld(self.node, core, self._on_answer)
+        self.answers: list[tuple[int, int]] = []
+        self.episode = 0
+
+    def _on_answer(self, agent: str, answer: AgentAction) -> None:
+        if agent == self.robot:
+            self.answers.append((int(answer.episode_id), int(answer.step)))
+
+    def round_trips(self, count: int, timeout: float = 2.0) -> list[float]:
+        """Milliseconds from publishing a step's messages to the robot's twist and target pose of that step."""
+        self.episode += 1
+        times = []
+        for step in range(count):
+            key = (self.episode, step)
+            started = time.perf_counter()
+            self.robot_world.publish(self.episode, step)
+            deadline = started + timeout
+            while key not in self.answers[-1:] and time.perf_counter() < deadline:
+                self.executor.spin_once(timeout_sec=deadline - time.perf_counter())
+            if key in self.answers[-1:]:
+                times.append((time.perf_counter() - started) * 1e3)
+        return times
+
+    def first_answer_after(self, started: float, timeout: float) -> float | None:
+        self.episode += 1
+        deadline = time.monotonic() + timeout
+        step = 0
+        while time.monotonic() < deadline:
+            self.robot_world.publish(self.episode, step)
+            end = time.monotonic() + 0.05
+            while time.monotonic() < end:
+                self.executor.spin_once(timeout_sec=max(end - time.monotonic(), 0.0))
+                if self.answers and self.answers[-1][0] == self.episode:
+                    return time.monotonic() - started
+            step += 1
+        return None
+
+
+def bench_standard_round_trip(export_dir: Path, samples: int, blocks: int, backend: str) -> dict[str, Any]:
+    """The agent node on standard messages (reference provider + command adapter) against the bare echo of our
+    messages and a bare echo of the same standard messages, in alternating blocks of the same run."""
+    manifest = ExportManifest.read(export_dir)
+    entry = manifest.types[0]
+    robot = entry.agent_names[0]
+    driver = Driver(robot, entry.type_name, entry.obs_size, entry.n_actions)
+    standard = StandardDriver(driver, robot, manifest.scenario)
+    world_file = Path(tempfile.mkdtemp()) / "world.json"
+    standard.world.write(world_file)
+    agent = _agent_argv(export_dir, robot, entry.type_name, backend)
+    agent += ["-p", "observation_provider:=skirmish", "-p", f"world_file:={world_file}"]
+    agent += ["-p", "observation_timeout_s:=30.0"]
+    argvs = {
+        "echo": [sys.executable, "-c", ECHO, robot],
+        "standard_echo": [sys.executable, "-c", STANDARD_ECHO, robot, *standard.units],
+        "agent_standard": agent,
+    }
+    results: dict[str, list[float]] = {name: [] for name in argvs}
+    try:
+        for block in range(blocks):
+            order = list(argvs) if block % 2 == 0 else list(reversed(argvs))
+            for name in order:
+                loop = driver if name == "echo" else standard
+                started = time.monotonic()
+                process = subprocess.Popen(argvs[name], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                try:
+                    if loop.first_answer_after(started, 60.0) is None:
+                        raise RuntimeError(f"{name} did not answer within 60 s of its start")
+                    loop.round_trips(200)  # warm-up
+                    results[name] += loop.round_trips(samples // blocks)
+                finally:
+                    _stop(process)
+                print(f"block {block} {name}: median {np.median(results[name]):.3f} ms", flush=True)
+    finally:
+        driver.close()
+    stats = {name: _stats(values) for name, values in results.items()}
+    return {
+        "scenario": manifest.scenario,
+        "type": entry.type_name,
+        "obs_size": entry.obs_size,
+        "units": len(standard.units),
+        "messages_per_step": 3 * len(standard.units),
+        "backend": backend,
+        **stats,
+        "median_ratio_agent_standard_to_standard_echo": stats["agent_standard"]["median_ms"]
+        / stats["standard_echo"]["median_ms"],
+        "median_ratio_agent_standard_to_echo": stats["agent_standard"]["median_ms"] / stats["echo"]["median_ms"],
+        "median_ratio_standard_echo_to_echo": stats["standard_echo"]["median_ms"] / stats["echo"]["median_ms"],
+        "p99_ratio_agent_standard_to_standard_echo": stats["agent_standard"]["p99_ms"]
+        / stats["standard_echo"]["p99_ms"],
+    }
 
 
 def _agent_argv(export_dir: Path, robot: str, agent_type: str, backend: str = "auto") -> list[str]:
@@ -332,10 +476,31 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--busy-processes", type=int, default=0, help="also measure the round trip under N busy loops")
     parser.add_argument("--backend", choices=BACKENDS, default="auto", help="the agent's backend (its default: auto)")
+    parser.add_argument(
+        "--only-standard",
+        action="store_true",
+        help="only the standard-message round trip (provider + adapter against both echoes); writes "
+        "bench/results/deploy_standard.json",
+    )
     args = parser.parse_args()
     for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
         if key not in os.environ:
             parser.error(f"set {key} (e.g. ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=77)")
+    machine = {
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "load_average_1min_at_start": os.getloadavg()[0],
+    }
+    if args.only_standard:
+        standard = bench_standard_round_trip(args.export, args.samples, args.blocks, args.backend)
+        machine["load_average_1min_at_end"] = os.getloadavg()[0]
+        out = RESULTS.with_name("deploy_standard.json")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"command": " ".join(sys.argv), "machine": machine, "standard": standard}, indent=2))
+        print(json.dumps(standard, indent=2))
+        print(f"wrote {out}")
+        return
     results: dict[str, Any] = {
         "command": " ".join(sys.argv),
         "machine": {

@@ -117,7 +117,7 @@ def world(ros_domain: object) -> World:
     drivers.close()
 
 
-def _agent(processes: Processes, tmp_path: Path, policy: Path, ros2_cli: Ros2Cli | None = None) -> None:
+def _agent(processes: Processes, tmp_path: Path, policy: Path) -> None:
     world_file = tmp_path / "world.json"
     describe_world(SkirmishCore(SCENARIO, 1).scenario).write(world_file)
     argv = [sys.executable, "-m", "stsr_ros.agent_node", "--ros-args", "-r", f"__ns:=/{ROBOT}"]
@@ -173,7 +173,8 @@ def test_fallback_mode_sends_zero_twists_and_diagnostics_says_error(
     assert all(pose.header.frame_id == "" for pose in world.poses), "a fallback must not aim at a target"
     assert echo.wait(120.0) == 0, echo.output()
     echoed = echo.stdout()
-    assert "name: 'stsr_agent: stalker_0'" in echoed or "name: stsr_agent: stalker_0" in echoed, echoed
-    assert 'level: "\\x02"' in echoed or "level: 2" in echoed or "\\x02" in echoed, echoed
-    assert "no policy loaded, answering stop" in echoed, echoed
-    assert "key: fallbacks" in echoed, echoed
+    assert "- level: \"\\x02\"\n  name: 'stsr_agent: stalker_0'\n" in echoed, echoed  # ERROR
+    assert "  message: 'no policy loaded, answering stop: no manifest.json in" in echoed, echoed
+    assert "  hardware_id: stalker_0\n" in echoed, echoed
+    assert "  - key: fallbacks\n" in echoed, echoed
+    assert "  - key: observation_timeouts\n" in echoed, echoed
