@@ -81,6 +81,12 @@ class SkirmishObservation:
         self.enemy_dist = np.zeros(layout.k_enemies, dtype=np.float32)
         self.target_unit = np.full(layout.n_targets, U, dtype=np.int64)
         self.targetable = np.zeros(layout.n_targets, dtype=np.bool_)
+        self._n_allies = world.n_allies
+        self._ally_slot = layout.ally_slot_size(world.n_kinds)
+        self._enemy_slot = layout.enemy_slot_size(world.n_kinds)
+        # Filled in place by every build (the kernels clear them first).
+        self._observation = np.zeros(self.obs_size, dtype=np.float32)
+        self._mask = np.zeros(len(self.action_names), dtype=np.bool_)
 
     @property
     def speed(self) -> float:
@@ -88,7 +94,10 @@ class SkirmishObservation:
         return float(self._move_per_step) / self.world.step_seconds
 
     def build(self, states: UnitStates) -> tuple[F32, B8]:
-        """The observation (obs_size,) float32 and the action mask (n_actions,) bool of this agent now."""
+        """The observation (obs_size,) float32 and the action mask (n_actions,) bool of this agent now.
+
+        The two arrays are this builder's own buffers, overwritten by the next build: copy them to keep them.
+        """
         i, layout = self.index, self.layout
         offsets = states.positions - states.positions[i]
         distance = rules.pair_distance(offsets[:, 0], offsets[:, 1])
@@ -97,7 +106,7 @@ class SkirmishObservation:
             distance,
             states.alive,
             states.health,
-            self.world.n_allies,
+            self._n_allies,
             self._radius,
             self._max_health,
             self._sight,
@@ -111,12 +120,12 @@ class SkirmishObservation:
             self.target_unit,
             self.targetable,
         )
-        observation = np.zeros(self.obs_size, dtype=np.float32)
+        observation = self._observation
         rules.fill_observation(
             observation,
             i,
-            layout.ally_slot_size(self.world.n_kinds),
-            layout.enemy_slot_size(self.world.n_kinds),
+            self._ally_slot,
+            self._enemy_slot,
             layout.has_shield,
             layout.is_healer,
             layout.n_targets,
@@ -139,7 +148,7 @@ class SkirmishObservation:
             self._centre_x,
             self._centre_y,
         )
-        mask = np.zeros(len(self.action_names), dtype=np.bool_)
+        mask = self._mask
         x, y = states.positions[i]
         rules.fill_mask(
             mask, states.alive[i], False, x, y, self._move_per_step, self.targetable, self._width, self._height
