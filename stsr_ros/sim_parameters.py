@@ -53,6 +53,7 @@ LAUNCHER_PASSES = (
     "start_timeout_s",
     "trace_file",
     "summary_file",
+    "interface",
 )
 """The simulator parameters a launcher takes from its user; it sets scenario and recorders itself."""
 
