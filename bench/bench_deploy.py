@@ -79,7 +79,7 @@ from stsr_ros import topics
 from stsr_ros.qos import COMMAND_QOS, ROBOT_STATE_QOS
 rclpy.init()
 robot, units = sys.argv[1], sys.argv[2:]
-node = rclpy.node.Node("standard_echo", namespace="/" + robot)
+node = rclpy.node.Node("standard_echo", namespace="/" + robot, start_parameter_services=False)  # as the agent
 twist = node.create_publisher(Twist, topics.CMD_VEL, COMMAND_QOS)
 pose = node.create_publisher(PoseStamped, topics.TARGET_POSE, COMMAND_QOS)
 arrived = {}

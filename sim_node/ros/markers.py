@@ -29,7 +29,7 @@ _HEAL = ColorRGBA(r=0.2, g=0.9, b=0.3, a=0.9)
 
 def _color(team: int, kind: int, n_kinds: int, alive: bool) -> ColorRGBA:
     r, g, b = _ALLY if team == 0 else _OPPONENT
-    shade = 1.0 - 0.5 * kind / max(n_kinds - 1, 1)
+    shade = 1.0 - 0.35 * kind / max(n_kinds - 1, 1)
     return ColorRGBA(r=r * shade, g=g * shade, b=b * shade, a=0.9 if alive else 0.15)
 
 

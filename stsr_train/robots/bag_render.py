@@ -1,6 +1,6 @@
 """``bag-report --render``: one recorded episode drawn from the bag's world markers alone (no simulator, no run).
 
-Six frames of the episode, evenly spaced from its first to its last step, side by side: every unit as a disc in its
+Six frames of the episode, evenly spaced from its first to its last step, in two rows of three: every unit as a disc in its
 team's colour (faded when dead) with its name and health percent, and an arrow from each unit to the unit it was
 commanded to attack (yellow) or heal (green).
 """
@@ -39,8 +39,12 @@ def render_episode(bag: Path, out: Path, episode: int | None = None) -> tuple[in
     xs = [u.x for f in frames for u in f.units.values()]
     ys = [u.y for f in frames for u in f.units.values()]
     pad = 2.0
-    figure, axes = plt.subplots(1, count, figsize=(4.2 * count, 4.6), squeeze=False)
-    for ax, frame in zip(axes[0], chosen, strict=True):
+    columns = min(count, 3)
+    rows = (count + columns - 1) // columns
+    figure, axes = plt.subplots(rows, columns, figsize=(4.4 * columns, 4.4 * rows + 0.6), squeeze=False)
+    for ax in axes.flat[count:]:
+        ax.set_visible(False)
+    for ax, frame in zip(axes.flat, chosen, strict=False):
         ax.set_facecolor("#20242b")
         for unit in frame.units.values():
             ax.add_patch(Circle((unit.x, unit.y), unit.radius, color=unit.color[:3], alpha=max(unit.color[3], 0.15)))

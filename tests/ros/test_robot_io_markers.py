@@ -78,7 +78,8 @@ def test_a_recorded_bag_holds_the_world_markers_and_renders_from_them(
     assert done.returncode == 0, done.stdout + done.stderr
     assert f"wrote {png}: episode 0" in done.stdout
     pixels = np.asarray(Image.open(png).convert("RGB")).reshape(-1, 3).astype(int)
-    blue = ((pixels[:, 2] > 150) & (pixels[:, 0] < 120)).sum()
-    red = ((pixels[:, 0] > 150) & (pixels[:, 2] < 120) & (pixels[:, 1] < 120)).sum()
-    assert blue > 50, "no ally drawn"
-    assert red > 50, "no opponent drawn"
+    red, green, blue = pixels[:, 0], pixels[:, 1], pixels[:, 2]
+    allies = ((blue > red + 80) & (blue > green + 40)).sum()
+    opponents = ((red > green + 80) & (red > blue + 80)).sum()
+    assert allies > 500, "no ally drawn"
+    assert opponents > 500, "no opponent drawn"
