@@ -1,8 +1,8 @@
 """``bag-report --render``: one recorded episode drawn from the bag's world markers alone (no simulator, no run).
 
-Six frames of the episode, evenly spaced from its first to its last step, in two rows of three: every unit as a disc in its
-team's colour (faded when dead) with its name and health percent, and an arrow from each unit to the unit it was
-commanded to attack (yellow) or heal (green).
+Six frames of the episode, evenly spaced from its first to its last step, in two rows of three: every unit as a disc
+in its team's colour (faded when dead) with its name and health percent, and an arrow from each unit to the unit it
+was commanded to attack (yellow) or heal (green).
 """
 
 from __future__ import annotations
