@@ -41,7 +41,12 @@ SIM_PARAMETERS = (
         "battery and joint_states; each robot's cmd_vel and target_pose: the simulator as a robot world, "
         "docs/DEPLOYMENT.md 'On your robots').",
     ),
-    ParameterSpec("markers", True, "Publish the world as visualization_msgs/MarkerArray on /world/markers each step."),
+    ParameterSpec(
+        "markers",
+        True,
+        "Publish the world as visualization_msgs/MarkerArray on /world/markers each step, while the topic has a "
+        "subscriber (a recorder, RViz, Foxglove).",
+    ),
     ParameterSpec("summary_file", "", "Write the exit summary as JSON."),
 )
 

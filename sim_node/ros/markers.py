@@ -16,7 +16,6 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from sim_node.core import SkirmishCore, describe_world
 from stsr_ros import topics
-from stsr_ros.contract.observation import WorldDescription
 
 __all__ = ["STATUS_PREFIX", "WorldMarkers"]
 
@@ -34,64 +33,78 @@ def _color(team: int, kind: int, n_kinds: int, alive: bool) -> ColorRGBA:
 
 
 class WorldMarkers:
-    """Builds the marker arrays of world 0 of a core."""
+    """The marker array of world 0 of a core, built once and updated in place each step (building rosidl messages
+    is what costs; a 57-unit world's 172 markers are refreshed, not rebuilt)."""
 
     def __init__(self, core: SkirmishCore, scenario: str) -> None:
         self.core = core
         self.scenario = scenario
-        self.world = describe_world(core.scenario)
+        self.world = world = describe_world(core.scenario)
+        self._status = self._marker("status", 0, Marker.TEXT_VIEW_FACING)
+        self._status.pose.position.x, self._status.pose.position.y = world.width / 2, world.height + 1.0
+        self._status.scale.z = 1.0
+        self._status.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
+        self._bodies, self._labels, self._arrows = [], [], []
+        self._colors: list[tuple[ColorRGBA, ColorRGBA]] = []
+        for u, unit in enumerate(world.units):
+            body = self._marker("units", u, Marker.CYLINDER)
+            body.pose.position.z = 0.25
+            body.scale.x = body.scale.y = 2 * unit.radius
+            body.scale.z = 0.5
+            body.text = unit.archetype
+            self._colors.append(
+                (_color(unit.team, unit.kind, world.n_kinds, True), _color(unit.team, unit.kind, world.n_kinds, False))
+            )
+            label = self._marker("labels", u, Marker.TEXT_VIEW_FACING)
+            label.pose.position.z = 0.5
+            label.scale.z = 0.5
+            arrow = self._marker("targets", u, Marker.ARROW)
+            arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.08, 0.2, 0.2
+            arrow.color = _HEAL if unit.is_healer else _ATTACK
+            arrow.points = [Point(z=0.5), Point(z=0.5)]
+            self._bodies.append(body)
+            self._labels.append(label)
+            self._arrows.append(arrow)
+        self._label_alive = ColorRGBA(r=1.0, g=1.0, b=1.0, a=0.9)
+        self._label_dead = ColorRGBA(r=1.0, g=1.0, b=1.0, a=0.3)
+        self._array = MarkerArray()
+        self._array.markers = [
+            self._status,
+            *(m for u in zip(self._bodies, self._labels, self._arrows, strict=True) for m in u),
+        ]
 
-    def array(self, episode_id: int, step: int, stamp: Time) -> MarkerArray:
-        """The markers of the world now."""
-        return _markers(self.core, self.world, self.scenario, episode_id=episode_id, step=step, stamp=stamp)
-
-
-def _markers(
-    core: SkirmishCore, world: WorldDescription, scenario: str, *, episode_id: int, step: int, stamp: Time
-) -> MarkerArray:
-    positions, health, alive = core.positions[0], core.health[0], core.alive[0]
-    targets = core.commanded_targets[0]
-    markers: list[Marker] = []
-
-    def marker(namespace: str, identity: int, kind: int) -> Marker:
+    @staticmethod
+    def _marker(namespace: str, identity: int, kind: int) -> Marker:
         m = Marker()
-        m.header.stamp = stamp
         m.header.frame_id = topics.WORLD_FRAME
         m.ns, m.id, m.type, m.action = namespace, identity, kind, Marker.ADD
         m.pose.orientation.w = 1.0
         return m
 
-    status = marker("status", 0, Marker.TEXT_VIEW_FACING)
-    status.text = f"{scenario} {STATUS_PREFIX} {episode_id} step {step}"
-    status.pose.position.x, status.pose.position.y = world.width / 2, world.height + 1.0
-    status.scale.z = 1.0
-    status.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
-    markers.append(status)
-    for u, unit in enumerate(world.units):
-        x, y = float(positions[u, 0]), float(positions[u, 1])
-        body = marker("units", u, Marker.CYLINDER)
-        body.pose.position.x, body.pose.position.y, body.pose.position.z = x, y, 0.25
-        body.scale.x = body.scale.y = 2 * unit.radius
-        body.scale.z = 0.5
-        body.color = _color(unit.team, unit.kind, world.n_kinds, bool(alive[u]))
-        body.text = unit.archetype
-        label = marker("labels", u, Marker.TEXT_VIEW_FACING)
-        label.pose.position.x, label.pose.position.y, label.pose.position.z = x, y + unit.radius + 0.4, 0.5
-        label.scale.z = 0.5
-        label.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=0.9 if alive[u] else 0.3)
-        label.text = f"{unit.name} {100.0 * float(health[u]) / unit.max_health:.0f}%"
-        arrow = marker("targets", u, Marker.ARROW)
-        target = int(targets[u])
-        if alive[u] and 0 <= target < len(world.units):
-            arrow.points = [
-                Point(x=x, y=y, z=0.5),
-                Point(x=float(positions[target, 0]), y=float(positions[target, 1]), z=0.5),
-            ]
-            arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.08, 0.2, 0.2
-            arrow.color = _HEAL if unit.is_healer else _ATTACK
-        else:
-            arrow.action = Marker.DELETE
-        markers.extend((body, label, arrow))
-    array = MarkerArray()
-    array.markers = markers
-    return array
+    def array(self, episode_id: int, step: int, stamp: Time) -> MarkerArray:
+        """The markers of the world now (the same array object, refreshed)."""
+        core, world = self.core, self.world
+        positions = core.positions[0].tolist()
+        health, alive = core.health[0].tolist(), core.alive[0].tolist()
+        targets = core.commanded_targets[0].tolist()
+        n_units = len(world.units)
+        self._status.header.stamp = stamp
+        self._status.text = f"{self.scenario} {STATUS_PREFIX} {episode_id} step {step}"
+        for u, unit in enumerate(world.units):
+            x, y = positions[u]
+            body, label, arrow = self._bodies[u], self._labels[u], self._arrows[u]
+            body.header.stamp = label.header.stamp = arrow.header.stamp = stamp
+            body.pose.position.x, body.pose.position.y = x, y
+            body.color = self._colors[u][0 if alive[u] else 1]
+            label.pose.position.x, label.pose.position.y = x, y + unit.radius + 0.4
+            label.color = self._label_alive if alive[u] else self._label_dead
+            label.text = f"{unit.name} {100.0 * health[u] / unit.max_health:.0f}%"
+            target = targets[u]
+            if alive[u] and 0 <= target < n_units:
+                arrow.action = Marker.ADD
+                start, end = arrow.points
+                start.x, start.y = x, y
+                end.x, end.y = positions[target]
+            else:
+                arrow.action = Marker.DELETE
+        return self._array

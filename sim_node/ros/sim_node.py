@@ -284,7 +284,8 @@ class SimNode(Node):
         self, episode_id: int, step: int, reward: float, terminated: bool, truncated: bool
     ) -> None:
         stamp = self.get_clock().now().to_msg()
-        if self._markers is not None and self._marker_publisher is not None:
+        # Markers only while someone subscribes (a recorder, RViz, Foxglove): converting them costs ms per step.
+        if self._markers is not None and self._marker_publisher and self._marker_publisher.get_subscription_count():
             self._marker_publisher.publish(self._markers.array(episode_id, step, stamp))
         if self._world is not None:
             self._world.publish(episode_id, step)
