@@ -41,6 +41,7 @@ from stsr_msgs.msg import AgentAction, AgentObservation
 from stsr_ros.export_manifest import ExportManifest
 from stsr_ros.policy_runtime import BACKENDS
 from stsr_ros.qos import ACTION_QOS, OBSERVATION_QOS
+from stsr_ros.topics import ACTION, OBSERVATION, robot_topic
 
 RESULTS = Path(__file__).parent / "results" / "deploy.json"
 
@@ -49,16 +50,17 @@ ECHO = """
 import sys
 from stsr_ros._rclpy import rclpy
 from stsr_msgs.msg import AgentAction, AgentObservation
+from stsr_ros import topics
 from stsr_ros.qos import ACTION_QOS, OBSERVATION_QOS
 rclpy.init()
 node = rclpy.node.Node("echo", namespace="/" + sys.argv[1])
-pub = node.create_publisher(AgentAction, "action", ACTION_QOS)
+pub = node.create_publisher(AgentAction, topics.ACTION, ACTION_QOS)
 def answer(obs):
     msg = AgentAction()
     msg.header.stamp = node.get_clock().now().to_msg()
     msg.agent_id, msg.episode_id, msg.step, msg.action = obs.agent_id, obs.episode_id, obs.step, 1
     pub.publish(msg)
-node.create_subscription(AgentObservation, "observation", answer, OBSERVATION_QOS)
+node.create_subscription(AgentObservation, topics.OBSERVATION, answer, OBSERVATION_QOS)
 try:
     rclpy.spin(node)
 except KeyboardInterrupt:
@@ -110,9 +112,9 @@ class Driver:
         self.node = rclpy.node.Node("bench_driver")
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        self.publisher = self.node.create_publisher(AgentObservation, f"/{robot}/observation", OBSERVATION_QOS)
+        self.publisher = self.node.create_publisher(AgentObservation, robot_topic(robot, OBSERVATION), OBSERVATION_QOS)
         self.answers: list[tuple[int, int]] = []
-        self.node.create_subscription(AgentAction, f"/{robot}/action", self._on_action, ACTION_QOS)
+        self.node.create_subscription(AgentAction, robot_topic(robot, ACTION), self._on_action, ACTION_QOS)
         self.robot, self.agent_type = robot, agent_type
         rng = np.random.default_rng(0)
         self.observation = rng.normal(size=obs_size).astype(np.float32).tolist()
