@@ -131,7 +131,7 @@ def component(module: str) -> str:
     if parts[0] == "lab":
         return "lab"
     if parts[0] == "stsr_ros":
-        if len(parts) > 1 and parts[1] in ("contract", "bags"):
+        if len(parts) > 1 and parts[1] in ("contract", "bags", "robot_io"):
             return f"stsr_ros.{parts[1]}"
         if len(parts) > 1 and parts[1] in ("_params", "sim_parameters"):
             return "stsr_ros (node parameters)"
