@@ -219,8 +219,8 @@ class AgentNode(LifecycleNode):
         if self.runtime is None:
             self._fault("policy_unavailable", f"fallback mode, every answer is stop: {self.policy_error}", count=False)
         if provider or self._provider_import:
-            from stsr_ros.robot_io.loop import StandardLoop  # the standard messages, imported only when used
-            from stsr_ros.robot_io.provider import ProviderError
+            from stsr_ros.robot_io.loop import StandardLoop  # noqa: PLC0415 - the standard messages, imported only when used
+            from stsr_ros.robot_io.provider import ProviderError  # noqa: PLC0415 - as above
 
             try:
                 self._standard = StandardLoop(self, provider, self._provider_import, self.agent_type or agent_type)

@@ -67,6 +67,7 @@ def file_name_part(scenario: str) -> str:
     """A scenario name, .json path or import path as one part of a file name (run directories, eval files)."""
     return scenario.replace(":", "_").replace("/", "_").replace(".", "_")
 
+
 # ----- what a field is to a run: its class, as field metadata (a field with none is a learning hyperparameter) -----
 IDENTITY: dict[str, bool] = {"identity": True}
 """Says which run it is or where it writes (scenario, method, seed, budget, run directory, evaluation schedule), not

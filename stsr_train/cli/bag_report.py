@@ -43,7 +43,7 @@ def bag_report(args: BagReportArgs) -> int:
     from stsr_train.running.checkpoint import load_spec  # noqa: PLC0415 - torch only when the command runs (fast --help)
 
     if args.render is not None:
-        from stsr_train.robots.bag_render import render_episode
+        from stsr_train.robots.bag_render import render_episode  # noqa: PLC0415 - matplotlib only for --render
 
         episode, panels = render_episode(args.bags[0], args.render, args.render_episode)
         print(f"wrote {args.render}: episode {episode} of {args.bags[0]}, {panels} frames from its markers")

@@ -19,11 +19,11 @@ N_PANELS = 6
 
 def render_episode(bag: Path, out: Path, episode: int | None = None) -> tuple[int, int]:
     """Draw ``episode`` of ``bag`` (default: the first one recorded) into ``out``; returns (episode, frames drawn)."""
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 - matplotlib (slow to import) only when a picture is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - after matplotlib.use, as matplotlib requires
+    from matplotlib.patches import Circle  # noqa: PLC0415 - as above
 
     frames: list[MarkerFrame] = []
     for frame in marker_frames(bag):
