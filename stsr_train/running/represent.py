@@ -71,6 +71,11 @@ class RepresentationReport:
     spread_rl: float
     spread_predictor: float
     png: str
+    silhouette_decoded: float
+    """Silhouette of the decoder's features once z is in (each agent given its type's mean z): with the type
+    bottleneck the decoder's other inputs hide the type, so this is where Fig. 8's type clusters are read."""
+    silhouette_decoded_2d: float
+    spread_decoded: float
 
 
 def represent_run(
@@ -101,15 +106,21 @@ def represent_run(
         obs = {k: v[:, :-1] for k, v in batch.obs.items()}
         previous = {k: v[:, :-1] for k, v in last_action_onehot(spec, batch.actions).items()}
         rl = run.learner.agent.representation(obs, previous)  # (M, T, N, latent)
-        predictor = forward_model.representation(obs, onehot_actions(spec, batch.actions))
+        actions = onehot_actions(spec, batch.actions)
+        predictor = forward_model.representation(obs, actions)
+        type_z = forward_model.type_latents()[forward_model.agent_type]  # (N, z): each agent its type's mean z
+        context = forward_model.context(obs, actions)
+        decoded = forward_model.decoded_features(context, type_z.expand(*context.shape[:-1], -1))
     valid = (active_agents(spec, {k: v[:, :-1] for k, v in batch.avail.items()}) & batch.filled.unsqueeze(-1)).numpy()
     type_of_slot = np.array([i for i, t in enumerate(spec.types) for _ in range(t.n_agents)])
     labels = np.broadcast_to(type_of_slot, valid.shape)[valid]
     rl_points, predictor_points = rl.numpy()[valid].astype(np.float64), predictor.numpy()[valid].astype(np.float64)
+    decoded_points = decoded.numpy()[valid].astype(np.float64)
     rng = np.random.default_rng(seed)
     if len(labels) > max_points:
         keep = np.sort(rng.choice(len(labels), max_points, replace=False))
         labels, rl_points, predictor_points = labels[keep], rl_points[keep], predictor_points[keep]
+        decoded_points = decoded_points[keep]
     rl_2d, predictor_2d = pca_2d(rl_points), pca_2d(predictor_points)
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / "representation.png"
@@ -124,6 +135,9 @@ def represent_run(
         spread_rl=_spread(rl_points, labels),
         spread_predictor=_spread(predictor_points, labels),
         png=str(png),
+        silhouette_decoded=silhouette_score(decoded_points, labels),
+        silhouette_decoded_2d=silhouette_score(pca_2d(decoded_points), labels),
+        spread_decoded=_spread(decoded_points, labels),
     )
     _plot(rl_2d, predictor_2d, labels, [t.name for t in spec.types], report=report, png=png)
     (out_dir / "representation.json").write_text(json.dumps(report.__dict__, indent=1) + "\n")
