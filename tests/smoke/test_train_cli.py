@@ -149,7 +149,8 @@ def test_eval_transfer_plot_and_represent(tmp_path: Path) -> None:
     report = json.loads((tmp_path / "rep" / "representation.json").read_text())
     assert -1.0 <= report["silhouette_rl"] <= 1.0
     # the decoder's features once z is in (where the type bottleneck puts Fig. 8's clusters)
-    assert -1.0 <= report["silhouette_decoded"] <= 1.0 and report["spread_decoded"] > 0.0
+    assert -1.0 <= report["silhouette_decoded"] <= 1.0
+    assert report["spread_decoded"] > 0.0
     assert (tmp_path / "rep" / "representation.png").is_file()
 
 
