@@ -24,7 +24,12 @@ delivery from the previous episode) is counted as ``stale_episode`` and dropped 
 moved on and would count the answer late) and without touching the recurrent state; a late duplicate of step 0 of
 the current episode is a repeated or out-of-order step like any other. The one exception: once a writer of the
 observation topic has left (a simulator that exited), step 0 of a lower episode id is taken as a new simulator run
-and opens an episode.
+and opens an episode. A forward jump of more than ``max_episode_jump`` episodes is counted ``implausible_episode``
+and dropped until 3 consecutive steps of that episode confirm it (``stsr_ros._episode_guard``), so one packet with
+episode id 2^64-1 cannot make the real episodes look stale.
+
+Lifecycle requests that the current state does not offer (``configure`` to an active node) are answered
+``success=False`` and logged, never a crash (``stsr_ros._lifecycle_guard``, the upstream rclpy fix applied here).
 """
 
 from __future__ import annotations
@@ -47,6 +52,8 @@ from rclpy.timer import Timer
 from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
 
+from stsr_ros._episode_guard import DEFAULT_MAX_EPISODE_JUMP, EpisodeJumpGuard
+from stsr_ros._lifecycle_guard import refuse_invalid_transitions
 from stsr_ros._params import AWAITING_CONFIGURE, ParameterSpec, declare_parameters, help_text, wants_help
 from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyOutputError, PolicyRuntimeError
 from stsr_ros.export_manifest import MANIFEST_FILE, ExportManifest
@@ -76,6 +83,7 @@ COUNTER_NAMES = (
     "non_finite_output",
     "forbidden_action",
     "stale_episode",
+    "implausible_episode",
 )
 DEFAULT_DIAGNOSTICS_PERIOD_S = 1.0
 
@@ -105,6 +113,12 @@ PARAMETERS = (
         "",
         "ed25519 public key (PEM file) the export must be signed with (python -m stsr_ros.signing); empty: no check.",
     ),
+    ParameterSpec(
+        "max_episode_jump",
+        DEFAULT_MAX_EPISODE_JUMP,
+        "A forward jump of more episodes than this is adopted only after 3 consecutive steps of it (one rogue "
+        "packet with a huge episode id cannot silence the robot).",
+    ),
 )
 
 
@@ -124,6 +138,8 @@ class AgentNode(LifecycleNode):
         # the parameters are given at launch and read at configure, so only `ros2 param` is lost, unless asked for.
         super().__init__("agent", start_parameter_services=False, **kwargs)  # type: ignore[arg-type]
         declare_parameters(self, PARAMETERS)
+        refuse_invalid_transitions(self)  # an invalid change_state request is answered, not a crash (rclpy PR 1319)
+        self._episode_guard = EpisodeJumpGuard(max(int(self.get_parameter("max_episode_jump").value), 1))
         if self.get_parameter("parameter_services").value:
             self._parameter_service = ParameterService(self)
         self.counters: Counter[str] = Counter({name: 0 for name in COUNTER_NAMES})
@@ -269,7 +285,16 @@ class AgentNode(LifecycleNode):
                 "dropped: episode ids only move forward (a late delivery, or a second simulator on this domain)",
             )
             return None
+        if not new_run and self._episode_guard.implausible(self._episode_id, episode_id, step):
+            self._fault(
+                "implausible_episode",
+                f"observation of episode {episode_id} (step {step}) arrived during episode {self._episode_id}, more "
+                f"than max_episode_jump={self._episode_guard.max_jump} ahead; dropped until consecutive steps of it "
+                "confirm it (a rogue or corrupted packet)",
+            )
+            return None
         if episode_id != self._episode_id:
+            self._episode_guard.reset()
             self._episode_id, self._last_step, self._writer_left = episode_id, None, False
             self.counters["episodes"] += 1
             if self.runtime is not None:

@@ -179,6 +179,9 @@ class ReferenceModel:
         self.last_step: int | None = None
         self.last_terminal = False
         self.counters: Counter[str] = Counter()
+        self.far: tuple[int, int, int] | None = None
+        """A far-ahead (episode, step, times seen in a row) awaiting confirmation: a jump of more than 1000 episodes
+        is adopted on its third consecutive step."""
 
     def expect(self, msg: AgentObservation) -> str:
         """'answer', 'repeat' (the previous answer again) or 'none'."""
@@ -190,8 +193,14 @@ class ReferenceModel:
         if self.episode is not None and episode < self.episode:
             self.counters["stale_episode"] += 1
             return "none"
+        if self.episode is not None and episode > self.episode + 1000:
+            run = self.far[2] + 1 if self.far and self.far[0] == episode and step == self.far[1] + 1 else 1
+            self.far = (episode, step, run)
+            if run < 3:
+                self.counters["implausible_episode"] += 1
+                return "none"
         if episode != self.episode:
-            self.episode, self.last_step = episode, None
+            self.episode, self.last_step, self.far = episode, None, None
             self.counters["episodes"] += 1
         elif self.last_step is not None and step == self.last_step:
             self.counters["repeated_steps"] += 1
