@@ -38,7 +38,6 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from stsr_ros._rclpy import rclpy
@@ -56,7 +55,7 @@ from stsr_ros._episode_guard import DEFAULT_MAX_EPISODE_JUMP, EpisodeJumpGuard
 from stsr_ros._lifecycle_guard import refuse_invalid_transitions
 from stsr_ros._params import AWAITING_CONFIGURE, ParameterSpec, declare_parameters, help_text, wants_help
 from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyOutputError, PolicyRuntimeError
-from stsr_ros.export_manifest import MANIFEST_FILE, ExportManifest
+from stsr_ros.export_manifest import MANIFEST_FILE
 from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS
 
 if TYPE_CHECKING:
@@ -112,6 +111,12 @@ PARAMETERS = (
         "trusted_key",
         "",
         "ed25519 public key (PEM file) the export must be signed with (python -m stsr_ros.signing); empty: no check.",
+    ),
+    ParameterSpec(
+        "oldest_signature",
+        "",
+        "With trusted_key: refuse an export signed before this ISO 8601 time (e.g. 2026-12-21T00:00:00Z), so an "
+        "older signed export cannot be rolled back onto the robot; empty: any signing time.",
     ),
     ParameterSpec(
         "max_episode_jump",
@@ -180,15 +185,19 @@ class AgentNode(LifecycleNode):
             OBSERVATION_QOS,
             event_callbacks=SubscriptionEventCallbacks(matched=self.on_observation_writers_changed),
         )
-        from stsr_ros.policy_runtime import TypePolicyRuntime  # numpy: imported once the topics exist (see above)
+        from stsr_ros.policy_runtime import TypePolicyRuntime, open_policy_export  # numpy: once the topics exist
 
         trusted_key = str(self.get_parameter("trusted_key").value) or None
         try:
-            manifest = ExportManifest.read(Path(policy_dir), trusted_key=trusted_key)
+            # One read of the manifest and one signature check; the runtime loads from this opened export.
+            export = open_policy_export(
+                policy_dir, trusted_key=trusted_key, oldest_signature=str(self.get_parameter("oldest_signature").value)
+            )
+            manifest = export.manifest
             type_policy = manifest.type_policy(agent_type) if agent_type else manifest.type_of_agent(self.agent_id)
             self.safe_action = type_policy.safe_action
             self.runtime = TypePolicyRuntime(
-                policy_dir,
+                export,
                 type_policy.type_name,
                 backend=str(self.get_parameter("backend").value),
                 intra_op_threads=int(self.get_parameter("intra_op_threads").value),

@@ -148,30 +148,32 @@ class ExportManifest:
         return path
 
     @classmethod
-    def read(cls, export_dir: Path, *, trusted_key: Path | str | None = None) -> ExportManifest:
-        """Read ``export_dir/manifest.json``; with ``trusted_key`` (an ed25519 public key PEM file), only if the
-        export carries a valid signature by that key (:mod:`stsr_ros.signing`), else a ``PolicySignatureError``."""
+    def read(cls, export_dir: Path) -> ExportManifest:
+        """Read ``export_dir/manifest.json`` as it is, checking nothing but its format (a launcher's team roster).
+
+        What a robot runs is checked through ``stsr_ros.export_integrity.open_export`` (one read of the manifest, its
+        signature when a key is trusted, one read of each policy file): never through this.
+        """
         path = Path(export_dir) / MANIFEST_FILE
         if not path.is_file():
             raise PolicyExportError(
                 f"no {MANIFEST_FILE} in {str(export_dir)!r}; pass a directory written by `python -m stsr_train export`"
             )
-        data = path.read_bytes()
-        if trusted_key is not None:
-            # Imported here: cryptography is needed only with a key, and a robot without one starts faster.
-            from stsr_ros.signing import verify_manifest
-
-            # Verified and parsed from the same bytes: the file cannot change between the check and the use.
-            verify_manifest(export_dir, data, trusted_key)
+        try:
+            data = path.read_bytes()
+        except OSError as error:
+            raise PolicyExportError(f"{str(path)!r} cannot be read ({error}); re-copy the export directory") from error
         return cls.parse(data, path)
 
     @classmethod
     def parse(cls, data: bytes, path: Path) -> ExportManifest:
         """The manifest in ``data`` (the bytes of ``path``, which names the file in error messages)."""
         try:
-            raw = json.loads(data)
-        except json.JSONDecodeError as error:
-            raise PolicyExportError(f"{str(path)!r} is not valid JSON ({error}); re-export the run") from error
+            raw = json.loads(data.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError, RecursionError) as error:  # ValueError: JSONDecodeError, huge ints
+            raise PolicyExportError(
+                f"{str(path)!r} is not UTF-8 JSON ({type(error).__name__}: {error}); re-export the run"
+            ) from error
         if not isinstance(raw, dict) or raw.get("format") != MANIFEST_FORMAT:
             found = raw.get("format") if isinstance(raw, dict) else type(raw).__name__
             raise PolicyExportError(f"{str(path)!r} has format {found!r}, expected {MANIFEST_FORMAT!r}")
@@ -192,7 +194,7 @@ class ExportManifest:
                 for entry in raw["types"]
             )
             return cls(**{**raw, "types": types})
-        except (KeyError, TypeError) as error:
+        except (KeyError, TypeError, ValueError) as error:
             raise PolicyExportError(
                 f"{str(path)!r} is missing or has unexpected fields ({error}); re-export the run"
             ) from error

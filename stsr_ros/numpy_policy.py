@@ -17,6 +17,7 @@ costs about the same CPU as the graph's ``session.run``.
 
 from __future__ import annotations
 
+import io
 import zipfile
 from pathlib import Path
 
@@ -70,6 +71,27 @@ def weight_shapes(
     return shapes
 
 
+def _check_normalizer(arrays: dict[str, Float32Array]) -> None:
+    """The one rule for the observation normaliser, which the numpy and the native step both load through: shift
+    and divisor finite, divisor > 0, clip > 0 (inf: no clipping); NaN anywhere is a damaged export, refused at load
+    (the two steps treated a NaN clip differently: numpy made every value NaN, C did not clip)."""
+    if "normalizer.shift" not in arrays:
+        return
+    shift, divisor, clip = arrays["normalizer.shift"], arrays["normalizer.divisor"], arrays["normalizer.clip"]
+    bad = []
+    if not np.isfinite(shift).all():
+        bad.append(f"shift holds {int((~np.isfinite(shift)).sum())} non-finite values")
+    if not (np.isfinite(divisor).all() and (divisor > 0).all()):
+        bad.append("divisor holds values that are not finite and > 0")
+    if not float(clip) > 0:  # NaN fails this too
+        bad.append(f"clip is {float(clip)!r}")
+    if bad:
+        raise PolicyExportError(
+            f"policy normaliser: {'; '.join(bad)}; a trained normaliser has finite shifts, positive divisors and a "
+            "positive clip: the export is damaged, re-export the run"
+        )
+
+
 class NumpyTypePolicy:
     """The exported graph's step, ``(observation, last_action, action_mask, hidden) -> (q, action, hidden_out)``,
     on arrays with a batch axis, as the graph's interface (``stsr_ros.export_manifest``) describes."""
@@ -90,6 +112,7 @@ class NumpyTypePolicy:
                     f"{shape!r} for obs_size={obs_size}, n_actions={n_actions}, hidden_size={hidden_size}: re-export "
                     "the run"
                 )
+        _check_normalizer(arrays)
         self.hidden_size = hidden_size
         self._normalize = "normalizer.shift" in arrays
         self._shift = arrays.get("normalizer.shift", np.zeros(obs_size, np.float32))
@@ -121,18 +144,19 @@ class NumpyTypePolicy:
 
     @classmethod
     def load(cls, path: Path, obs_size: int, n_actions: int, hidden_size: int) -> NumpyTypePolicy:
-        """Read ``path`` (an .npz of float32 arrays; pickled objects are refused)."""
-        return cls(cls.read_arrays(path), obs_size, n_actions, hidden_size)
+        """Read ``path`` (an .npz of float32 arrays; pickled objects are refused): the exporter's own check."""
+        return cls(cls.read_arrays(Path(path).read_bytes(), str(path)), obs_size, n_actions, hidden_size)
 
     @staticmethod
-    def read_arrays(path: Path) -> dict[str, Float32Array]:
-        """The arrays of an export's weights file, or a PolicyExportError (pickled objects are refused)."""
+    def read_arrays(data: bytes, name: str) -> dict[str, Float32Array]:
+        """The arrays of an export's weights file from its bytes ``data`` (read once, hashed, then parsed from the
+        same bytes: ``stsr_ros.export_integrity``), or a PolicyExportError naming ``name`` (pickles are refused)."""
         try:
-            with np.load(path, allow_pickle=False) as archive:
+            with np.load(io.BytesIO(data), allow_pickle=False) as archive:
                 return {name: archive[name] for name in archive.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+        except (OSError, ValueError, TypeError, KeyError, MemoryError, zipfile.BadZipFile, EOFError) as error:
             raise PolicyExportError(
-                f"weights {str(path)!r} cannot be read as an npz of arrays ({type(error).__name__}: {error}); the "
+                f"weights {name!r} cannot be read as an npz of arrays ({type(error).__name__}: {error}); the "
                 "export is damaged or was not written by this exporter: re-export the run"
             ) from error
 

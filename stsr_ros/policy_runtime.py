@@ -33,14 +33,15 @@ from stsr_ros.errors import (
     NonFiniteObservationError,
     NonFiniteOutputError,
     PolicyExportError,
-    PolicyIntegrityError,
     PolicyRuntimeError,
+    StsrRosError,
 )
-from stsr_ros.export_manifest import ExportManifest, TypePolicyManifest, file_sha256
+from stsr_ros.export_integrity import VerifiedExport, open_export
+from stsr_ros.export_manifest import TypePolicyManifest
 from stsr_ros.native_policy import BAD_OBSERVATION, BAD_OUTPUT, EMPTY_MASK, NativeTypePolicy, NativeUnavailableError
 from stsr_ros.numpy_policy import NumpyTypePolicy
 
-__all__ = ["BACKENDS", "TypePolicyRuntime", "safe_action_for"]
+__all__ = ["BACKENDS", "TypePolicyRuntime", "open_policy_export", "safe_action_for"]
 
 BACKENDS = ("auto", "native", "numpy", "onnxruntime")
 """How a runtime evaluates the policy: the export's weights in one compiled call (native, stsr_ros.native_policy),
@@ -67,6 +68,24 @@ def safe_action_for(action_mask: npt.ArrayLike, safe_action: int, n_actions: int
     return int(np.flatnonzero(mask)[0])
 
 
+def open_policy_export(
+    export_dir: Path | str, *, trusted_key: Path | str | None = None, oldest_signature: str = ""
+) -> VerifiedExport:
+    """The robot's one way to open an export: the manifest read once and, with ``trusted_key``, its signature checked
+    on those bytes (``stsr_ros.signing``, imported only then: cryptography is needed only with a key) and no older
+    than ``oldest_signature`` (ISO 8601, empty: any). Raises ``PolicyExportError`` or a subclass."""
+    if trusted_key is None:
+        if oldest_signature:
+            raise PolicyExportError(
+                f"oldest_signature={oldest_signature!r} needs trusted_key: without a key no signature is checked"
+            )
+        return open_export(export_dir)
+    from stsr_ros.signing import open_signed_export, parse_time
+
+    oldest = parse_time(oldest_signature, "oldest_signature") if oldest_signature else None
+    return open_signed_export(export_dir, trusted_key, oldest=oldest)
+
+
 def _mask_bytes(action_mask: npt.ArrayLike) -> bytes:
     return np.asarray(action_mask, dtype=np.bool_).reshape(-1).tobytes()
 
@@ -81,16 +100,56 @@ class TypePolicyRuntime:
 
     def __init__(
         self,
-        export_dir: Path | str,
+        export: Path | str | VerifiedExport,
         agent_type: str,
         *,
         backend: str = "auto",
         intra_op_threads: int = 1,
         trusted_key: Path | str | None = None,
+        oldest_signature: str = "",
     ) -> None:
-        self.export_dir = Path(export_dir)
-        # With a trusted key the sha256 below comes from a manifest whose signature was checked.
-        self.manifest = ExportManifest.read(self.export_dir, trusted_key=trusted_key)
+        """``export``: an export directory, opened here (with ``trusted_key``, only if signed by it, no earlier than
+        ``oldest_signature``), or one the caller opened already with ``open_policy_export`` (the agent: the
+        signature is verified once). Raises only ``PolicyExportError`` and its subclasses."""
+        try:
+            self._load(
+                export,
+                agent_type,
+                backend=backend,
+                intra_op_threads=intra_op_threads,
+                trusted_key=trusted_key,
+                oldest_signature=oldest_signature,
+            )
+        except StsrRosError:
+            raise
+        except (TypeError, ValueError, OverflowError, MemoryError, UnicodeDecodeError, OSError) as error:
+            raise PolicyExportError(
+                f"policy {agent_type!r} of {str(getattr(export, 'export_dir', export))!r} cannot be loaded "
+                f"({type(error).__name__}: {error}); check the arguments, or re-export the run"
+            ) from error
+
+    def _load(
+        self,
+        export: Path | str | VerifiedExport,
+        agent_type: str,
+        *,
+        backend: str,
+        intra_op_threads: int,
+        trusted_key: Path | str | None,
+        oldest_signature: str,
+    ) -> None:
+        if not isinstance(export, VerifiedExport):
+            export = open_policy_export(export, trusted_key=trusted_key, oldest_signature=oldest_signature)
+        elif trusted_key is not None and export.signature is None:
+            raise PolicyExportError(
+                f"export {str(export.export_dir)!r} was opened without a signature check but trusted_key is set; "
+                "open it with open_policy_export(..., trusted_key=...)"
+            )
+        if not isinstance(agent_type, str):
+            raise PolicyExportError(f"agent_type must be a type name (str), not {agent_type!r}")
+        self.export = export
+        self.export_dir = export.export_dir
+        self.manifest = export.manifest
         self.type_policy: TypePolicyManifest = self.manifest.type_policy(agent_type)
         spec = self.type_policy
         self._native: NativeTypePolicy | None = None
@@ -124,57 +183,36 @@ class TypePolicyRuntime:
         self._addresses = (self._hidden.ctypes.data, self._hidden_next.ctypes.data)
         self._q_address = self._q.ctypes.data
 
-    def _verified_file(self, file_name: str, what: str) -> Path:
-        """``export_dir/file_name`` after checking it against the manifest's sha256 (``what`` names its field)."""
-        spec = self.type_policy
-        path = self.export_dir / file_name
-        if not path.is_file():
-            raise PolicyExportError(
-                f"{what} {str(path)!r} of type {spec.type_name!r} is missing; re-export the run into this directory"
-            )
-        expected = spec.sha256 if what == "graph" else spec.weights_sha256
-        digest = file_sha256(path)
-        if digest != expected:
-            raise PolicyIntegrityError(
-                f"{what} {str(path)!r} has sha256 {digest!r} but the manifest records {expected!r}; the file was "
-                "changed or corrupted: re-export or re-copy the directory"
-            )
-        return path
-
-    def _weights(self) -> Path:
-        spec = self.type_policy
-        if not spec.weights_file:
-            raise PolicyExportError(
-                f"export {str(self.export_dir)!r} has no weights file for type {spec.type_name!r} (it was written "
-                "before exports carried one); re-export the run, or run this export with backend onnxruntime"
-            )
-        return self._verified_file(spec.weights_file, "weights")
+    def _weights(self) -> bytes:
+        """The type's weights file, read once and checked: the bytes every backend but onnxruntime loads."""
+        return self.export.file_bytes(self.type_policy, "weights")
 
     def _numpy_backend(self) -> _Step:
         spec = self.type_policy
-        return NumpyTypePolicy.load(self._weights(), spec.obs_size, spec.n_actions, spec.hidden_size).step
+        arrays = NumpyTypePolicy.read_arrays(self._weights(), str(self.export_dir / spec.weights_file))
+        return NumpyTypePolicy(arrays, spec.obs_size, spec.n_actions, spec.hidden_size).step
 
     def _native_backend(self) -> NativeTypePolicy:
         spec = self.type_policy
         if not spec.weights_file:  # an old export: auto falls back to numpy, which then says to re-export
             raise NativeUnavailableError(f"export {str(self.export_dir)!r} has no weights file")
-        return NativeTypePolicy.load(self._weights(), spec.obs_size, spec.n_actions, spec.hidden_size)
+        name = str(self.export_dir / spec.weights_file)
+        return NativeTypePolicy.load(self._weights(), name, spec.obs_size, spec.n_actions, spec.hidden_size)
 
     def _onnxruntime_backend(self, intra_op_threads: int) -> _Step:
         # Imported here: a robot on the numpy backend never loads onnxruntime (about 35 MB and 0.1 s of its start).
         import onnxruntime
 
         spec = self.type_policy
-        graph_path = self._verified_file(spec.graph_file, "graph")
+        graph_path = self.export_dir / spec.graph_file
+        graph = self.export.file_bytes(spec, "graph")  # read once, checked, and given to onnxruntime as these bytes
         options = onnxruntime.SessionOptions()
         # One robot runs one small policy per step; a thread pool only adds wake-up latency and memory.
         options.intra_op_num_threads = intra_op_threads
         options.inter_op_num_threads = 1
         options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
         try:
-            session = onnxruntime.InferenceSession(
-                str(graph_path), sess_options=options, providers=["CPUExecutionProvider"]
-            )
+            session = onnxruntime.InferenceSession(graph, sess_options=options, providers=["CPUExecutionProvider"])
         except Exception as error:  # onnxruntime raises its own unexported exception classes
             raise PolicyExportError(
                 f"graph {str(graph_path)!r} of type {spec.type_name!r} matches its sha256 but onnxruntime cannot load "
@@ -223,9 +261,19 @@ class TypePolicyRuntime:
         self, observation: npt.ArrayLike, action_mask: npt.ArrayLike
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
         """The observation and mask as [1, size] arrays, or an ``InputFaultError`` naming what is wrong."""
-        obs = np.asarray(observation, dtype=np.float32).reshape(1, -1)
-        mask = np.asarray(action_mask, dtype=np.bool_).reshape(1, -1)
         name = self.type_policy.type_name
+        try:
+            obs = np.asarray(observation, dtype=np.float32).reshape(1, -1)
+        except (TypeError, ValueError, OverflowError) as error:
+            raise BadObservationError(
+                f"observation for type {name!r} is not a vector of numbers ({type(error).__name__}: {error})"
+            ) from error
+        try:
+            mask = np.asarray(action_mask, dtype=np.bool_).reshape(1, -1)
+        except (TypeError, ValueError) as error:
+            raise BadActionMaskError(
+                f"action mask for type {name!r} is not a vector of booleans ({type(error).__name__}: {error})"
+            ) from error
         if obs.shape[1] != self.obs_size:
             raise BadObservationError(
                 f"observation of length {obs.shape[1]} for type {name!r}, which observes {self.obs_size} values; "
@@ -289,12 +337,12 @@ class TypePolicyRuntime:
         if isinstance(observation, array.array) and observation.typecode == "f":
             obs_address, obs_size = observation.buffer_info()  # a message's float32[] field: no copy
         else:
-            obs = np.ascontiguousarray(observation, dtype=np.float32).reshape(-1)
+            obs = np.ascontiguousarray(self.check_input(observation, action_mask)[0]).reshape(-1)
             obs_address, obs_size = obs.ctypes.data, obs.size
         try:  # a message's bool[] field is a list of bools: one byte each; anything else as numpy reads it
             mask = bytes(action_mask) if isinstance(action_mask, list) else _mask_bytes(action_mask)
         except (TypeError, ValueError):
-            mask = _mask_bytes(action_mask)
+            mask = _mask_bytes(self.check_input(observation, action_mask)[1])
         if obs_size != self.obs_size or len(mask) != self.n_actions:
             self.check_input(observation, action_mask)  # raises the error that names what is wrong
         assert self._native is not None
@@ -315,6 +363,13 @@ class TypePolicyRuntime:
                 f"type {self.type_policy.type_name!r}: the policy output is not finite (Q of allowed actions "
                 f"{bad_q[:8].tolist()!r}, {bad_hidden} of {self._hidden_next.size} hidden values) for an observation "
                 f"with max |value| {largest!r}; the recurrent state was reset: check the sensor pipeline's scaling"
+            )
+        if code >= self.n_actions or not mask[code]:
+            # The compiled step is code loaded from a cache: its answer is held to the mask as numpy's is.
+            raise ForbiddenActionError(
+                f"type {self.type_policy.type_name!r}: the native step chose action {code!r}, which the mask "
+                f"{list(np.frombuffer(mask, dtype=np.uint8) != 0)!r} forbids or which is out of range; the compiled "
+                "library may be damaged: delete the native cache or run backend numpy"
             )
         self._hidden, self._hidden_next = self._hidden_next, self._hidden
         self._addresses = self._addresses[::-1]

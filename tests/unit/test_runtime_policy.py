@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
+import stat
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -392,7 +393,9 @@ def test_the_native_step_is_built_once_into_its_cache(export_dir: Path, fresh_na
     assert runtime.backend_note == ""
     built = sorted(fresh_native.glob("policy_step-*.so"))
     assert len(built) == 1
-    assert list(fresh_native.iterdir()) == built  # no temporary left beside it
+    # No temporary left beside it; the sha256 its build recorded, which every later load checks.
+    assert sorted(fresh_native.iterdir()) == [built[0], built[0].with_name(built[0].name + ".sha256")]
+    assert stat.S_IMODE(fresh_native.stat().st_mode) == 0o700
     assert native_policy.library() is native_policy.library()
     stamp = built[0].stat().st_mtime_ns
     native_policy.library.cache_clear()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import stat
 import subprocess
@@ -20,7 +21,7 @@ from sim_node.core import SkirmishCore
 from stsr_ros.errors import PolicySignatureError
 from stsr_ros.export_manifest import MANIFEST_FILE, ExportManifest, file_sha256
 from stsr_ros.policy_runtime import TypePolicyRuntime
-from stsr_ros.signing import SIGNATURE_FILE, generate_key, sign_export
+from stsr_ros.signing import SIGNATURE_FILE, generate_key, open_signed_export, sign_export
 from stsr_train.config import NetworkConfig
 from stsr_train.method.networks import AgentNetwork
 from stsr_train.robots.export import export_type_policies
@@ -74,7 +75,7 @@ def test_key_pair_files(keys: tuple[Path, Path]) -> None:
 
 
 def test_signed_export_loads_with_its_key(signed_export: Path, keys: tuple[Path, Path]) -> None:
-    type_name = ExportManifest.read(signed_export, trusted_key=keys[1]).types[0].type_name
+    type_name = open_signed_export(signed_export, keys[1]).manifest.types[0].type_name
     runtime = TypePolicyRuntime(signed_export, type_name, trusted_key=keys[1])
     action = runtime.act(np.zeros(runtime.obs_size, np.float32), np.ones(runtime.n_actions, bool))
     assert 0 <= action < runtime.n_actions
@@ -93,7 +94,7 @@ def test_negated_weights_with_updated_hash_pass_without_key_but_not_with_it(
     ):
         TypePolicyRuntime(tampered, type_name, trusted_key=keys[1])
     with pytest.raises(PolicySignatureError, match="does not match its signature"):
-        ExportManifest.read(tampered, trusted_key=keys[1])
+        open_signed_export(tampered, keys[1]).manifest
 
 
 def test_unsigned_and_foreign_signatures_are_refused(
@@ -107,15 +108,15 @@ def test_unsigned_and_foreign_signatures_are_refused(
         match=rf"export '{unsigned}' has no manifest.json.sig and key "
         r"[0-9a-f]{16} is trusted: unsigned exports are refused",
     ):
-        ExportManifest.read(unsigned, trusted_key=keys[1])
+        open_signed_export(unsigned, keys[1]).manifest
     other_public = generate_key(tmp_path / "other_key")
     with pytest.raises(PolicySignatureError, match=r"is signed by key '[0-9a-f]{16}', not by the trusted key"):
-        ExportManifest.read(signed_export, trusted_key=other_public)
+        open_signed_export(signed_export, other_public).manifest
     (unsigned / SIGNATURE_FILE).write_text("{not json")
     with pytest.raises(PolicySignatureError, match=r"manifest.json.sig' is not a signature file"):
-        ExportManifest.read(unsigned, trusted_key=keys[1])
+        open_signed_export(unsigned, keys[1]).manifest
     with pytest.raises(PolicySignatureError, match=r"trusted key '.*missing.pub' cannot be read"):
-        ExportManifest.read(signed_export, trusted_key=tmp_path / "missing.pub")
+        open_signed_export(signed_export, tmp_path / "missing.pub").manifest
 
 
 def test_signing_refuses_an_export_whose_graph_does_not_match(
@@ -125,7 +126,7 @@ def test_signing_refuses_an_export_whose_graph_does_not_match(
     shutil.copytree(signed_export, broken)
     graph = broken / ExportManifest.read(broken).types[0].graph_file
     graph.write_bytes(graph.read_bytes() + b"\0")
-    with pytest.raises(PolicySignatureError, match=r"does not match the manifest's sha256; an export is signed only"):
+    with pytest.raises(PolicySignatureError, match=r"but the manifest records '[0-9a-f]{64}'.*An export is signed only as it was written"):
         sign_export(broken, keys[0])
 
 
@@ -149,7 +150,7 @@ def test_cli_keygen_sign_verify(signed_export: Path, tmp_path: Path) -> None:
     assert cli("sign", str(export), "--key", str(tmp_path / "k")).returncode == 0
     ok = cli("verify", str(export), "--key", str(tmp_path / "k.pub"))
     assert ok.returncode == 0, ok.stderr
-    assert "manifest matches" in ok.stdout
+    assert re.search(r"signed by key [0-9a-f]{16} at 20\d\d-\d\d-\d\dT.*Z; manifest and 4 files match", ok.stdout)
     _tamper(export, tmp_path / "tampered")
     refused = cli("verify", str(tmp_path / "tampered"), "--key", str(tmp_path / "k.pub"))
     assert refused.returncode == 2
