@@ -94,7 +94,7 @@ def test_negated_weights_with_updated_hash_pass_without_key_but_not_with_it(
     ):
         TypePolicyRuntime(tampered, type_name, trusted_key=keys[1])
     with pytest.raises(PolicySignatureError, match="does not match its signature"):
-        open_signed_export(tampered, keys[1]).manifest
+        open_signed_export(tampered, keys[1])
 
 
 def test_unsigned_and_foreign_signatures_are_refused(
@@ -108,15 +108,15 @@ def test_unsigned_and_foreign_signatures_are_refused(
         match=rf"export '{unsigned}' has no manifest.json.sig and key "
         r"[0-9a-f]{16} is trusted: unsigned exports are refused",
     ):
-        open_signed_export(unsigned, keys[1]).manifest
+        open_signed_export(unsigned, keys[1])
     other_public = generate_key(tmp_path / "other_key")
     with pytest.raises(PolicySignatureError, match=r"is signed by key '[0-9a-f]{16}', not by the trusted key"):
-        open_signed_export(signed_export, other_public).manifest
+        open_signed_export(signed_export, other_public)
     (unsigned / SIGNATURE_FILE).write_text("{not json")
     with pytest.raises(PolicySignatureError, match=r"manifest.json.sig' is not a signature file"):
-        open_signed_export(unsigned, keys[1]).manifest
+        open_signed_export(unsigned, keys[1])
     with pytest.raises(PolicySignatureError, match=r"trusted key '.*missing.pub' cannot be read"):
-        open_signed_export(signed_export, tmp_path / "missing.pub").manifest
+        open_signed_export(signed_export, tmp_path / "missing.pub")
 
 
 def test_signing_refuses_an_export_whose_graph_does_not_match(
@@ -126,7 +126,10 @@ def test_signing_refuses_an_export_whose_graph_does_not_match(
     shutil.copytree(signed_export, broken)
     graph = broken / ExportManifest.read(broken).types[0].graph_file
     graph.write_bytes(graph.read_bytes() + b"\0")
-    with pytest.raises(PolicySignatureError, match=r"but the manifest records '[0-9a-f]{64}'.*An export is signed only as it was written"):
+    with pytest.raises(
+        PolicySignatureError,
+        match=r"but the manifest records '[0-9a-f]{64}'.*An export is signed only as it was written",
+    ):
         sign_export(broken, keys[0])
 
 
