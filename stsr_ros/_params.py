@@ -30,6 +30,8 @@ __all__ = [
     "ParameterValue",
     "declare_parameters",
     "help_text",
+    "parse_value",
+    "shown_value",
     "wants_help",
 ]
 
@@ -73,6 +75,37 @@ def wants_help(argv: Sequence[str]) -> bool:
         elif not in_ros_args and argument in HELP_FLAGS:
             return True
     return False
+
+
+def shown_value(value: ParameterValue) -> str:
+    """A value as written on a command line (``true``, ``1.5``, ``''`` for the empty string)."""
+    return _shown(value)
+
+
+def parse_value(parameter: ParameterSpec, text: str) -> ParameterValue:
+    """``text`` (a launch argument, a ``NAME:=VALUE`` flag) as a value of ``parameter``'s type, or a ``ValueError``
+    naming the parameter, the text and the type expected. ``''`` as shown by :func:`shown_value` is the empty
+    string; a string[] is given as ``[a, b]``."""
+    default = parameter.default
+    if isinstance(default, bool):
+        lowered = text.strip().lower()
+        if lowered not in {"true", "false"}:
+            raise ValueError(f"parameter {parameter.name!r} is a bool: give true or false, not {text!r}")
+        return lowered == "true"
+    if isinstance(default, str):
+        return "" if text in {"''", '""'} else text
+    if isinstance(default, list):
+        inner = text.strip()
+        if not (inner.startswith("[") and inner.endswith("]")):
+            raise ValueError(f"parameter {parameter.name!r} is a string[]: write [a, b], not {text!r}")
+        return [item.strip().strip("'\"") for item in inner[1:-1].split(",") if item.strip()]
+    try:
+        return type(default)(text)
+    except ValueError:
+        raise ValueError(
+            f"parameter {parameter.name!r} is a{'n int' if isinstance(default, int) else ' double'}: {text!r} is "
+            "not one"
+        ) from None
 
 
 def _shown(value: ParameterValue) -> str:

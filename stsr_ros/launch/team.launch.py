@@ -1,25 +1,26 @@
 """``ros2 launch`` face of ``python -m stsr_ros.team``, for a full ROS 2 Jazzy install.
 
     ros2 launch stsr_ros team.launch.py export:=<export dir> [scenario:=MMM2] [with_sim:=true] \
-        [episodes:=10] [seed:=0] [step_timeout_s:=1.0] [step_period_s:=0.0] [with_recorder:=<bag dir>]
+        [episodes:=10] [seed:=0] [step_timeout_s:=1.0] [step_period_s:=0.0] [with_recorder:=<bag dir>] \
+        [trusted_key:=<KEY.pub>] [backend:=native] [...every other agent parameter]
 
 The same processes as the launcher: the robots come from ``stsr_ros.team.team_members`` (one ``stsr_ros agent`` per
 robot in its namespace, respawned when it exits, like the launcher's supervision), plus the ``sim_node sim``
 simulator (its exit shuts the launch down) and the ``stsr_ros recorder`` when asked for (the simulator then waits
-for its subscriptions before episode 0).
+for its subscriptions before episode 0). Every agent parameter other than the four this file sets per robot
+(``AGENT_PARAMETERS_SET_HERE``) is a launch argument with the agent's own default and description, read from the
+agent's parameter table (``stsr_ros.agent_node.PARAMETERS``, the one ``--help`` prints), so ``--show-args`` lists
+``trusted_key``; with a trusted key, an export without a valid signature by it is refused before any process starts.
 
-Each agent is a launch_ros ``LifecycleNode`` with ``autostart:=false``, driven by lifecycle events as ros2/demos'
-lifecycle launch does: once its process is up (it logs ``AWAITING_CONFIGURE`` when its lifecycle services exist; also
-after a respawn) it is asked to *configure*, and when it reaches *inactive* from *configuring* an
-``OnStateTransition`` handler asks it to *activate*. A hand-made ``ros2 lifecycle set ... deactivate`` is left alone
-(that reaches inactive from deactivating).
-
-The requests are this file's own ``change_state`` calls, not launch_ros' ``ChangeState`` event: that sends one request
-and waits for its answer without end, and after a respawn the killed process's server stays in the graph until its
-DDS lease ends, so ``wait_for_service`` passes at once and the request can reach only the dead server (seen in tests,
-also with a fixed delay before the request: the respawned agent was never configured). Here a request that gets no
-answer in ``ATTEMPT_S`` is sent again, until ``GIVE_UP_S``; a repeat that the node refuses because an earlier one got
-through (it is past *unconfigured* already) is not an error, which the node's ``get_state`` tells apart.
+Each agent is a launch_ros ``LifecycleNode`` with ``autostart:=false``, brought up by this file whenever its process
+starts (``OnProcessStart``, a process event: also after a respawn; never from its log, which carries text others
+can choose): it asks the node's ``get_state`` and acts on the answer only: *unconfigured* -> ``configure``,
+*inactive* -> ``activate``, *active* -> done. No answer (the respawned process's services are not up yet, or the
+request reached the killed process's server, which stays in the graph until its DDS lease ends) is asked again after
+a delay that doubles up to ``MAX_BACKOFF_S``, until ``GIVE_UP_S``. A request is never sent to a node in another state,
+so a retry cannot meet an active node (which the rclpy wheel answered with an exit before ``_lifecycle_guard``). A
+process that restarts again and again is brought up after a delay that doubles with each start within
+``CRASH_WINDOW_S``. A hand-made ``ros2 lifecycle set ... deactivate`` after that is left alone.
 """
 
 from __future__ import annotations
@@ -31,33 +32,31 @@ from typing import Any
 
 import launch.logging
 from launch import LaunchContext, LaunchDescription
-from launch.actions import (
-    DeclareLaunchArgument,
-    EmitEvent,
-    LogInfo,
-    OpaqueFunction,
-    RegisterEventHandler,
-    TimerAction,
-)
-from launch.event_handlers import OnProcessExit, OnProcessIO
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit, OnProcessStart
 from launch.events import Shutdown
-from launch.events.process import ProcessIO
+from launch.events.process import ProcessStarted
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
-from launch_ros.event_handlers import OnStateTransition
 from launch_ros.ros_adapters import get_ros_node
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.client import Client
 
-from stsr_ros._params import AWAITING_CONFIGURE
+from stsr_ros._params import ParameterSpec, parse_value, shown_value
+from stsr_ros.agent_node import PARAMETERS as AGENT_PARAMETERS
 from stsr_ros.export_manifest import ExportManifest
 from stsr_ros.sim_parameters import LAUNCHER_PASSES, sim_parameter
 from stsr_ros.team import team_members
 
 RESPAWN_CONFIGURE_DELAY_S = 2.0
 ATTEMPT_S = 5.0
+MAX_BACKOFF_S = 8.0
 GIVE_UP_S = 120.0
+CRASH_WINDOW_S = 60.0
+
+AGENT_PARAMETERS_SET_HERE = ("policy", "agent_id", "agent_type", "autostart")
+"""Set by this file per robot; every other agent parameter is a launch argument."""
 
 ARGUMENTS = {
     "export": ("", "export directory written by `python -m stsr_train export`"),
@@ -70,10 +69,18 @@ ARGUMENTS = {
         for name in LAUNCHER_PASSES
     },
 }
+AGENT_ARGUMENTS = {
+    # An agent parameter whose name a launch or simulator argument has already is offered as agent_<name>.
+    (spec.name if spec.name not in ARGUMENTS else f"agent_{spec.name}"): spec
+    for spec in AGENT_PARAMETERS
+    if spec.name not in AGENT_PARAMETERS_SET_HERE
+}
 
 
 def _answer(client: Client, request: Any, timeout_s: float, context: LaunchContext) -> Any | None:
     """The service's answer to one request, or None when none came in ``timeout_s`` (or the launch shuts down)."""
+    if not client.wait_for_service(timeout_sec=min(timeout_s, 1.0)):
+        return None
     answered = threading.Event()
     future = client.call_async(request)
     future.add_done_callback(lambda _: answered.set())
@@ -85,106 +92,115 @@ def _answer(client: Client, request: Any, timeout_s: float, context: LaunchConte
     return future.result()
 
 
-# transition -> (its name, the states that show an earlier request for it went through)
-_TRANSITIONS = {
-    Transition.TRANSITION_CONFIGURE: ("configure", {State.PRIMARY_STATE_INACTIVE, State.PRIMARY_STATE_ACTIVE}),
-    Transition.TRANSITION_ACTIVATE: ("activate", {State.PRIMARY_STATE_ACTIVE}),
-}
+def _pause(seconds: float, context: LaunchContext) -> None:
+    deadline = time.monotonic() + seconds
+    while not context.is_shutdown and time.monotonic() < deadline:
+        time.sleep(min(0.2, max(deadline - time.monotonic(), 0.0)))
 
 
-class _LifecycleClient:
-    """One agent's ``change_state`` and ``get_state`` clients, made once: a new client's endpoints would need
-    discovering again before its first request could arrive."""
+class _BringUp:
+    """Brings one agent from *unconfigured* to *active* after each start of its process, driven by its state."""
 
     def __init__(self, agent_id: str) -> None:
         self.agent_id = agent_id
         self._clients: tuple[Client, Client] | None = None
+        self._generation = 0
+        self._starts: list[float] = []
         self._logger = launch.logging.get_logger("launch.user")
 
-    def request(self, transition_id: int) -> OpaqueFunction:
-        """An action that asks for ``transition_id`` in the background, again while no answer comes."""
+    def on_start(self, event: ProcessStarted, context: LaunchContext) -> None:
+        """``OnProcessStart``: bring the new process up in the background (one bring-up per start)."""
+        if self._clients is None:  # made on the launch loop's thread, as launch_ros makes its own
+            node = get_ros_node(context)
+            self._clients = (
+                node.create_client(ChangeState, f"/{self.agent_id}/agent/change_state"),
+                node.create_client(GetState, f"/{self.agent_id}/agent/get_state"),
+            )
+        now = time.monotonic()
+        self._starts = [t for t in self._starts if now - t < CRASH_WINDOW_S] + [now]
+        self._generation += 1
+        delay = 0.0
+        if len(self._starts) > 1 or self._generation > 1:
+            # A respawn: give discovery a moment to match the new server; more after each quick restart.
+            delay = min(RESPAWN_CONFIGURE_DELAY_S * 2 ** (len(self._starts) - 1), GIVE_UP_S / 4)
+            self._logger.info(f"agent {self.agent_id!r} started again (pid {event.pid}); bringing it up in {delay} s")
+        else:
+            self._logger.info(f"agent {self.agent_id!r} is up; configuring")
+        future = context.asyncio_loop.run_in_executor(None, self._bring_up, self._generation, delay, context)
+        context.add_completion_future(future)
 
-        def start(context: LaunchContext) -> None:
-            if self._clients is None:  # made on the launch loop's thread, as launch_ros makes its own
-                node = get_ros_node(context)
-                self._clients = (
-                    node.create_client(ChangeState, f"/{self.agent_id}/agent/change_state"),
-                    node.create_client(GetState, f"/{self.agent_id}/agent/get_state"),
-                )
-            future = context.asyncio_loop.run_in_executor(None, self._call, transition_id, *self._clients, context)
-            context.add_completion_future(future)
-
-        return OpaqueFunction(function=start)
-
-    def _call(self, transition_id: int, change: Client, get_state: Client, context: LaunchContext) -> None:
-        label, done_states = _TRANSITIONS[transition_id]
+    def _bring_up(self, generation: int, delay: float, context: LaunchContext) -> None:
+        assert self._clients is not None
+        change, get_state = self._clients
         who = f"agent {self.agent_id!r}"
-        request = ChangeState.Request()
-        request.transition.id = transition_id
+        _pause(delay, context)
         give_up = time.monotonic() + GIVE_UP_S
-        attempt = 0
-        while not context.is_shutdown and time.monotonic() < give_up:
-            if not change.wait_for_service(timeout_sec=1.0):
-                continue
-            attempt += 1
-            response = _answer(change, request, ATTEMPT_S, context)
-            if response is None:
-                if not context.is_shutdown:
-                    self._logger.warning(f"{who}: {label} request {attempt} got no answer in {ATTEMPT_S} s; retrying")
-                continue
-            if response.success:
-                return
+        backoff = 0.5
+        while not context.is_shutdown and generation == self._generation and time.monotonic() < give_up:
             state = _answer(get_state, GetState.Request(), ATTEMPT_S, context)
-            now = "unknown" if state is None else state.current_state.label
-            if attempt > 1 and state is not None and state.current_state.id in done_states:
-                self._logger.info(f"{who}: {label} already done by an earlier request (now {now})")
-            else:
-                self._logger.error(f"{who} refused to {label} (now {now}); see its log")
-            return
-        if not context.is_shutdown:
-            self._logger.error(f"{who}: no answer to {label} in {GIVE_UP_S} s, {attempt} requests; giving up")
+            if generation != self._generation:
+                return  # the process started again: that start's bring-up takes over
+            current = None if state is None else state.current_state.id
+            if current == State.PRIMARY_STATE_ACTIVE:
+                return
+            if current in (State.PRIMARY_STATE_UNCONFIGURED, State.PRIMARY_STATE_INACTIVE):
+                configure = current == State.PRIMARY_STATE_UNCONFIGURED
+                request = ChangeState.Request()
+                request.transition.id = Transition.TRANSITION_CONFIGURE if configure else Transition.TRANSITION_ACTIVATE
+                response = _answer(change, request, ATTEMPT_S, context)
+                if response is not None and response.success:
+                    if configure:
+                        self._logger.info(f"{who} configured; activating")
+                    else:
+                        self._logger.info(f"{who} activated")
+                    backoff = 0.5
+                    continue  # ask the state again: the next step follows from it
+                if response is not None:  # refused: get_state tells a failed transition from a concurrent one
+                    after = _answer(get_state, GetState.Request(), ATTEMPT_S, context)
+                    if after is not None and after.current_state.id == current:
+                        label = "configure" if configure else "activate"
+                        self._logger.error(f"{who} refused to {label} (now {after.current_state.label}); see its log")
+                        return
+                    continue
+            elif current == State.PRIMARY_STATE_FINALIZED:
+                self._logger.error(f"{who} is finalized (shut down by a lifecycle request); not bringing it up")
+                return
+            # No answer yet, or a transition in progress: ask again later, less often each time.
+            _pause(backoff, context)
+            backoff = min(backoff * 2, MAX_BACKOFF_S)
+        if not context.is_shutdown and generation == self._generation:
+            self._logger.error(f"{who}: not active after {GIVE_UP_S} s of asking its state; giving up")
 
 
 def _lifecycle_handlers(agent: LifecycleNode, agent_id: str) -> list[object]:
-    """Configure the agent whenever its process is up, activate it once configured."""
-    lifecycle = _LifecycleClient(agent_id)
-    starts = 0
+    """Bring the agent up whenever its process starts (the first time and after every respawn)."""
+    bring_up = _BringUp(agent_id)
+    return [RegisterEventHandler(OnProcessStart(target_action=agent, on_start=bring_up.on_start))]
 
-    def configure_when_up(event: ProcessIO) -> list[object] | None:
-        nonlocal starts
-        if AWAITING_CONFIGURE.encode() not in event.text:
-            return None
-        starts += 1
-        configure = lifecycle.request(Transition.TRANSITION_CONFIGURE)
-        if starts == 1:
-            return [LogInfo(msg=f"agent {agent_id!r} is up; configuring"), configure]
-        # A respawn: give discovery a moment to match the new server before the first request (a lost one is repeated).
-        return [
-            LogInfo(msg=f"agent {agent_id!r} is up again; configuring in {RESPAWN_CONFIGURE_DELAY_S} s"),
-            TimerAction(period=RESPAWN_CONFIGURE_DELAY_S, actions=[configure]),
-        ]
 
-    return [
-        RegisterEventHandler(
-            OnProcessIO(target_action=agent, on_stdout=configure_when_up, on_stderr=configure_when_up)
-        ),
-        RegisterEventHandler(
-            OnStateTransition(
-                target_lifecycle_node=agent,
-                start_state="configuring",
-                goal_state="inactive",
-                entities=[
-                    LogInfo(msg=f"agent {agent_id!r} configured; activating"),
-                    lifecycle.request(Transition.TRANSITION_ACTIVATE),
-                ],
-            )
-        ),
-    ]
+def _launch_default(spec: ParameterSpec) -> str:
+    """The agent's default as a launch argument's text (a string as it is: launch shows it quoted)."""
+    return spec.default if isinstance(spec.default, str) else shown_value(spec.default)
+
+
+def _agent_parameters(value: dict[str, str]) -> dict[str, object]:
+    """The agent parameters given as launch arguments, as values of their types (ValueError names a bad one)."""
+    return {spec.name: parse_value(spec, value[argument]) for argument, spec in AGENT_ARGUMENTS.items()}
+
+
+def _refuse_unsigned(export_dir: Path, trusted_key: str) -> None:
+    """With a trusted key, stop the launch before any process starts when the export is not signed by it."""
+    from stsr_ros.signing import verify_export  # cryptography, only with a key
+
+    verify_export(export_dir, trusted_key=trusted_key)
 
 
 def _team(context: LaunchContext) -> list[object]:
-    value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    value = {name: LaunchConfiguration(name).perform(context) for name in (*ARGUMENTS, *AGENT_ARGUMENTS)}
     export_dir = Path(value["export"]).resolve()
+    agent_parameters = _agent_parameters(value)
+    if agent_parameters.get("trusted_key"):
+        _refuse_unsigned(export_dir, str(agent_parameters["trusted_key"]))
     scenario = value["scenario"] or ExportManifest.read(export_dir).scenario
     actions: list[object] = []
     for member in team_members(export_dir, scenario):
@@ -199,6 +215,7 @@ def _team(context: LaunchContext) -> list[object]:
                     "agent_type": member.agent_type,
                     "agent_id": member.agent_id,
                     "autostart": False,
+                    **agent_parameters,
                 }
             ],
             respawn=True,
@@ -233,5 +250,8 @@ def generate_launch_description() -> LaunchDescription:
     declared = [
         DeclareLaunchArgument(name, default_value=default, description=text)
         for name, (default, text) in ARGUMENTS.items()
+    ] + [
+        DeclareLaunchArgument(name, default_value=_launch_default(spec), description=f"agent: {spec.description}")
+        for name, spec in AGENT_ARGUMENTS.items()
     ]
     return LaunchDescription([*declared, OpaqueFunction(function=_team)])
