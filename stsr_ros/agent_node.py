@@ -54,6 +54,7 @@ from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
 from stsr_ros._episode_guard import DEFAULT_MAX_EPISODE_JUMP, EpisodeJumpGuard
 from stsr_ros._lifecycle_guard import refuse_invalid_transitions
 from stsr_ros._params import AWAITING_CONFIGURE, ParameterSpec, declare_parameters, help_text, wants_help
+from stsr_ros.domain_lock import DomainBusyError, hold_domain_lock
 from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyOutputError, PolicyRuntimeError
 from stsr_ros.export_manifest import MANIFEST_FILE
 from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS
@@ -167,10 +168,14 @@ class AgentNode(LifecycleNode):
         self._diagnostics_publisher: LifecyclePublisher | None = None
         self._diagnostics_timer: Timer | None = None
 
+    def resolved_agent_id(self) -> str:
+        """The robot's name: the agent_id parameter, else the last part of the namespace."""
+        return str(self.get_parameter("agent_id").value) or self.get_namespace().rstrip("/").split("/")[-1]
+
     # --- lifecycle ------------------------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         policy_dir = str(self.get_parameter("policy").value)
-        self.agent_id = str(self.get_parameter("agent_id").value) or self.get_namespace().rstrip("/").split("/")[-1]
+        self.agent_id = self.resolved_agent_id()
         agent_type = str(self.get_parameter("agent_type").value)
         if not self.agent_id:
             self.get_logger().error("no agent_id: set -p agent_id:=<name> or run the node in the robot's namespace")
@@ -408,6 +413,13 @@ def main(args: Sequence[str] | None = None) -> int:
         return 0
     rclpy.init(args=argv)
     node = AgentNode()
+    try:  # one robot of this name per domain on this host, before any topic exists (stsr_ros.domain_lock)
+        domain_lock = hold_domain_lock(f"agent-{node.resolved_agent_id()}")
+    except DomainBusyError as error:
+        node.get_logger().error(str(error))
+        node.destroy_node()
+        try_shutdown()
+        return 3
     exit_code = 0
     try:
         if node.get_parameter("autostart").value:
@@ -424,6 +436,7 @@ def main(args: Sequence[str] | None = None) -> int:
     finally:
         node.destroy_node()
         try_shutdown()
+        domain_lock.release()
     return exit_code
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 from types import FrameType
 
 from stsr_ros.contract import TeamSpec
+from stsr_ros.domain_lock import hold_domain_lock
 from stsr_ros.errors import StsrRosError, TeamLaunchError
 from stsr_ros.export_manifest import ExportManifest
 from stsr_ros.sim_parameters import LAUNCHER_PASSES, sim_parameter
@@ -282,13 +283,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"--agent-param {bad[0]!r} is not NAME:=VALUE; write e.g. --agent-param log_throttle_s:=1"
             )
         specs = team_processes(args)
+        # One team per domain on this host, taken before any child starts (stsr_ros.domain_lock): of two launchers
+        # started at once, one runs and the other stops here.
+        team_lock = hold_domain_lock("team")
     except (StsrRosError, ValueError, KeyError) as error:  # ours, and the simulator's scenario errors
         print(f"error: {error}", file=sys.stderr)
         return 2
     supervisor = Supervisor(specs, max_restarts=args.max_restarts, grace_s=args.grace_s)
     signal.signal(signal.SIGINT, supervisor.request_stop)
     signal.signal(signal.SIGTERM, supervisor.request_stop)
-    return supervisor.run()
+    try:
+        return supervisor.run()
+    finally:
+        team_lock.release()
 
 
 if __name__ == "__main__":

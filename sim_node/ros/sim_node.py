@@ -41,6 +41,7 @@ from sim_node.core import SkirmishCore
 from sim_node.errors import SimError
 from sim_node.scenarios import load_scenario
 from stsr_ros._params import declare_parameters, help_text, wants_help
+from stsr_ros.domain_lock import DomainBusyError, hold_domain_lock
 from stsr_ros.qos import ACTION_QOS, EPISODE_QOS, OBSERVATION_QOS
 from stsr_ros.sim_parameters import SIM_PARAMETERS
 
@@ -378,6 +379,11 @@ def main(args: Sequence[str] | None = None) -> int:
     if wants_help(argv):
         print(help_text("ros2 run sim_node sim", __doc__.split("\n\n")[0], PARAMETERS))
         return 0
+    try:  # one simulator per domain on this host, before it joins DDS (stsr_ros.domain_lock)
+        domain_lock = hold_domain_lock("sim")
+    except DomainBusyError as error:
+        print(f"sim: {error}", file=sys.stderr, flush=True)
+        return 2
     rclpy.init(args=argv)
     try:
         node = SimNode()
@@ -402,6 +408,7 @@ def main(args: Sequence[str] | None = None) -> int:
     finally:
         node.destroy_node()
         try_shutdown()
+        domain_lock.release()
     return exit_code
 
 

@@ -45,6 +45,7 @@ from rclpy.client import Client
 
 from stsr_ros._params import ParameterSpec, parse_value, shown_value
 from stsr_ros.agent_node import PARAMETERS as AGENT_PARAMETERS
+from stsr_ros.domain_lock import DomainLock, hold_domain_lock
 from stsr_ros.export_manifest import ExportManifest
 from stsr_ros.sim_parameters import LAUNCHER_PASSES, sim_parameter
 from stsr_ros.team import team_members
@@ -54,6 +55,9 @@ ATTEMPT_S = 5.0
 MAX_BACKOFF_S = 8.0
 GIVE_UP_S = 120.0
 CRASH_WINDOW_S = 60.0
+
+_HELD_LOCKS: list[DomainLock] = []
+"""The team lock of this launch, held for the life of the launch process."""
 
 AGENT_PARAMETERS_SET_HERE = ("policy", "agent_id", "agent_type", "autostart")
 """Set by this file per robot; every other agent parameter is a launch argument."""
@@ -202,6 +206,8 @@ def _team(context: LaunchContext) -> list[object]:
     if agent_parameters.get("trusted_key"):
         _refuse_unsigned(export_dir, str(agent_parameters["trusted_key"]))
     scenario = value["scenario"] or ExportManifest.read(export_dir).scenario
+    # One team per domain on this host (stsr_ros.domain_lock), held by the launch process until it exits.
+    _HELD_LOCKS.append(hold_domain_lock("team"))
     actions: list[object] = []
     for member in team_members(export_dir, scenario):
         agent = LifecycleNode(

@@ -51,10 +51,15 @@ def test_bad_parameters_are_refused_with_one_line_and_exit_code_2(
     assert "Traceback" not in done.stderr
 
 
-def test_a_second_simulator_on_the_domain_is_refused(processes: Processes) -> None:
+def test_a_second_simulator_on_the_domain_is_refused(
+    processes: Processes, ros_domain: RosDomain, tmp_path: Path
+) -> None:
     first = processes.start("first", [*SIM, "-p", "start_timeout_s:=30.0"])
     time.sleep(2.0)  # the first one's writers are up and discovered
-    second = processes.start("second", [*SIM, "-p", "start_timeout_s:=3.0"])
+    # Another lock directory: as if on another host, where only the DDS check can tell (tests/ros/test_rossec_teams.py
+    # has the same-host lock).
+    other_host = {**ros_domain.env(), "STSR_LOCK_DIR": str(tmp_path / "other-host-locks")}
+    second = processes.start("second", [*SIM, "-p", "start_timeout_s:=3.0"], env=other_host)
     assert second.wait(30.0) == 2, second.output()
     assert "sim: other writers on this team's topics {'/episode': 2," in second.stderr()
     assert "another simulator or another team runs in ROS_DOMAIN_ID=" in second.stderr()
