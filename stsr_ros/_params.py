@@ -23,6 +23,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
+from stsr_ros.errors import ParameterTypeError
+
 __all__ = [
     "AWAITING_CONFIGURE",
     "HELP_FLAGS",
@@ -58,10 +60,18 @@ class _DeclaringNode(Protocol):
 def declare_parameters(node: _DeclaringNode, parameters: Sequence[ParameterSpec]) -> None:
     """Declare every parameter on ``node`` with its default and its description as the descriptor."""
     from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.exceptions import InvalidParameterTypeException
 
     for parameter in parameters:
         descriptor = ParameterDescriptor(description=parameter.description)
-        node.declare_parameter(parameter.name, parameter.default, descriptor)
+        try:
+            node.declare_parameter(parameter.name, parameter.default, descriptor)
+        except InvalidParameterTypeException as error:  # a command-line value of another type: one clear line
+            shown = _shown(parameter.default)
+            raise ParameterTypeError(
+                f"parameter {parameter.name!r} is of type {_type_name(parameter.default)} (default {shown}): {error}; "
+                f"write e.g. -p {parameter.name}:={shown}"
+            ) from None
 
 
 def wants_help(argv: Sequence[str]) -> bool:

@@ -44,6 +44,7 @@ from stsr_ros._rclpy import rclpy
 
 from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter_service import ParameterService
 from rclpy.subscription import Subscription
@@ -55,7 +56,13 @@ from stsr_ros._episode_guard import DEFAULT_MAX_EPISODE_JUMP, EpisodeJumpGuard
 from stsr_ros._lifecycle_guard import refuse_invalid_transitions
 from stsr_ros._params import AWAITING_CONFIGURE, ParameterSpec, declare_parameters, help_text, wants_help
 from stsr_ros.domain_lock import DomainBusyError, hold_domain_lock
-from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyOutputError, PolicyRuntimeError
+from stsr_ros.errors import (
+    InputFaultError,
+    ParameterTypeError,
+    PolicyExportError,
+    PolicyOutputError,
+    PolicyRuntimeError,
+)
 from stsr_ros.export_manifest import MANIFEST_FILE
 from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS
 
@@ -63,6 +70,8 @@ if TYPE_CHECKING:
     from stsr_ros.policy_runtime import TypePolicyRuntime
 
 __all__ = ["PARAMETERS", "AgentNode", "main"]
+
+RCLError = _rclpy_impl.RCLError
 
 # Counters always present on the diagnostics topic, so a monitor sees zeros rather than missing names.
 COUNTER_NAMES = (
@@ -411,8 +420,13 @@ def main(args: Sequence[str] | None = None) -> int:
     if wants_help(argv):
         print(help_text("ros2 run stsr_ros agent", __doc__.split("\n\n")[0], PARAMETERS))
         return 0
-    rclpy.init(args=argv)
-    node = AgentNode()
+    try:
+        rclpy.init(args=argv)
+        node = AgentNode()
+    except (ParameterTypeError, RCLError) as error:  # a bad -p value or --ros-args rule: one line, no traceback
+        print(f"agent: {error}", file=sys.stderr, flush=True)
+        try_shutdown()
+        return 2
     try:  # one robot of this name per domain on this host, before any topic exists (stsr_ros.domain_lock)
         domain_lock = hold_domain_lock(f"agent-{node.resolved_agent_id()}")
     except DomainBusyError as error:

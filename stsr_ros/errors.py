@@ -16,6 +16,7 @@ __all__ = [
     "MessageDefinitionError",
     "NonFiniteObservationError",
     "NonFiniteOutputError",
+    "ParameterTypeError",
     "PolicyExportError",
     "PolicyIntegrityError",
     "PolicyOutputError",
@@ -41,6 +42,10 @@ class PolicyIntegrityError(PolicyExportError):
 
 class PolicySignatureError(PolicyExportError):
     """An export's ed25519 signature is missing, by another key or does not match its manifest (stsr_ros.signing)."""
+
+
+class ParameterTypeError(StsrRosError, ValueError):
+    """A node parameter was given a value of the wrong type on the command line (``-p episodes:=abc``)."""
 
 
 class PolicyRuntimeError(StsrRosError):

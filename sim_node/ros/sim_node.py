@@ -42,6 +42,7 @@ from sim_node.errors import SimError
 from sim_node.scenarios import load_scenario
 from stsr_ros._params import declare_parameters, help_text, wants_help
 from stsr_ros.domain_lock import DomainBusyError, hold_domain_lock
+from stsr_ros.errors import ParameterTypeError
 from stsr_ros.qos import ACTION_QOS, EPISODE_QOS, OBSERVATION_QOS
 from stsr_ros.sim_parameters import SIM_PARAMETERS
 
@@ -387,7 +388,7 @@ def main(args: Sequence[str] | None = None) -> int:
     rclpy.init(args=argv)
     try:
         node = SimNode()
-    except SimError as error:  # a bad scenario or parameter: say so, no traceback
+    except (SimError, ParameterTypeError) as error:  # a bad scenario or parameter: say so, no traceback
         print(f"sim: {error}", file=sys.stderr, flush=True)
         try_shutdown()
         return 2
