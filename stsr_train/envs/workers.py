@@ -27,6 +27,7 @@ import traceback
 import weakref
 from collections.abc import Mapping, Sequence
 from multiprocessing.connection import Connection
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,6 +40,10 @@ __all__ = ["WORKER_START_TIMEOUT_S", "WorkerTeamEnv", "check_workers", "serve_fd
 
 WORKER_START_TIMEOUT_S = 300.0
 """How long a worker may take to import and build its worlds (a JIT-compiled env can take minutes)."""
+WORKER_STEP_TIMEOUT_S = 600.0
+"""How long a worker may take to answer one reset or step before it is reported as hung (no env step takes minutes)."""
+WORKER_STOPPED_GRACE_S = 5.0
+"""How long a worker may sit stopped (SIGSTOP, a debugger: process state T) before it is reported."""
 _POLL_S = 1.0
 _WORKER_MAIN = "import sys; from stsr_train.envs.workers import serve_fd; serve_fd(int(sys.argv[1]))"
 
@@ -211,14 +216,24 @@ class WorkerTeamEnv:
         return [self._receive(k, None) for k in range(len(arguments))]
 
     def _receive(self, k: int, timeout_s: float | None) -> Any:
+        """Worker k's answer; ``timeout_s`` None: one step's or reset's answer, within WORKER_STEP_TIMEOUT_S."""
         conn, process = self._connections[k], self._processes[k]
-        waited = 0.0
+        waited = stopped = 0.0
         while not conn.poll(_POLL_S):
             waited += _POLL_S
             if process.poll() is not None:
                 raise self._dead(k, f"exited with code {process.returncode}")
+            stopped = stopped + _POLL_S if _is_stopped(process.pid) else 0.0
+            if stopped >= WORKER_STOPPED_GRACE_S:
+                raise self._dead(
+                    k,
+                    f"(pid {process.pid}) has been stopped for {stopped:g} s (process state T: SIGSTOP or a debugger); "
+                    f"resume it with `kill -CONT {process.pid}` or stop the run",
+                )
             if timeout_s is not None and waited >= timeout_s:
                 raise self._dead(k, f"did not build its env within {timeout_s:g} s")
+            if timeout_s is None and waited >= WORKER_STEP_TIMEOUT_S:
+                raise self._dead(k, f"(pid {process.pid}) sent no answer within {WORKER_STEP_TIMEOUT_S:g} s; it hangs")
         try:
             message = conn.recv()
         except (EOFError, OSError) as error:
@@ -237,6 +252,15 @@ class WorkerTeamEnv:
             f"env worker {k} (worlds {start}..{stop - 1} of {self._source!r}) {what}; its env may have crashed the "
             "process (see its output above): run without 'workers' to see the error in this process"
         )
+
+
+def _is_stopped(pid: int) -> bool:
+    """Whether process ``pid`` is stopped (state T or t in /proc; False where /proc cannot tell)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state in {"T", "t"}
 
 
 def serve_fd(fd: int) -> None:
