@@ -123,6 +123,10 @@ def test_two_teams_started_at_once_never_both_run(
         report = json.loads(summaries[1 - loser].read_text())
         assert (report["episodes"], report["missing_actions"], report["foreign_actions"]) == (1, 0, 0), report
         assert not summaries[loser].exists()
+        print(
+            f"round {round_}: team {1 - loser} ran ({report['missing_actions']} missing, 0 foreign), "
+            f"team {loser} refused"
+        )
 
 
 def test_a_second_agent_of_the_same_name_and_a_second_simulator_are_refused(
