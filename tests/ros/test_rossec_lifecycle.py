@@ -281,3 +281,38 @@ def test_one_packet_with_the_largest_episode_id_does_not_silence_the_robot(
         assert node.counters["implausible_episode"] == 3
     finally:
         node.destroy_node()
+
+
+def test_someone_elses_requests_cannot_spend_the_team_launchers_restarts(
+    processes: Processes, manager: Manager, export_dir: Path
+) -> None:
+    """Failed on the code of 2026-12-20: six configure requests used up zealot_0's restarts (each one killed it)."""
+    team = processes.start(
+        "team",
+        [
+            sys.executable,
+            "-m",
+            "stsr_ros.team",
+            "--export",
+            str(export_dir),
+            "--agent-param",
+            "backend:=numpy",
+            "--max-restarts",
+            "5",
+        ],
+    )
+    manager.spin_until(manager.change.service_is_ready, 60.0, "zealot_0's lifecycle services", team)
+    manager.spin_until(
+        lambda: (
+            manager.call(manager.get_state, GetState.Request(), team).current_state.id == State.PRIMARY_STATE_ACTIVE
+        ),
+        60.0,
+        "zealot_0 to be active",
+        team,
+    )
+    for _ in range(6):
+        assert manager.call(manager.change, _change(Transition.TRANSITION_CONFIGURE), team).success is False
+    assert manager.call(manager.get_state, GetState.Request(), team).current_state.id == State.PRIMARY_STATE_ACTIVE
+    time.sleep(1.0)  # a death would be seen by the launcher's next poll (0.1 s)
+    assert "exited with code" not in team.stderr(), team.output()
+    assert "restart" not in team.stderr()
