@@ -283,6 +283,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"--agent-param {bad[0]!r} is not NAME:=VALUE; write e.g. --agent-param log_throttle_s:=1"
             )
         specs = team_processes(args)
+        trusted_key = dict(item.split(":=", 1) for item in args.agent_param).get("trusted_key", "")
+        if trusted_key:  # refuse an export the robots would refuse, before any process starts
+            from stsr_ros.signing import verify_export  # cryptography, only with a key
+
+            verify_export(Path(args.export), trusted_key)
         # One team per domain on this host, taken before any child starts (stsr_ros.domain_lock): of two launchers
         # started at once, one runs and the other stops here.
         team_lock = hold_domain_lock("team")

@@ -376,3 +376,22 @@ def test_a_nan_normaliser_is_refused_by_both_steps_alike(
     _rewrite_manifest(export, weights_sha256=file_sha256(weights))
     with pytest.raises(PolicyExportError, match=r"policy normaliser: .*the export is damaged"):
         TypePolicyRuntime(export, TYPE, backend=backend)
+
+
+def test_the_team_launcher_refuses_an_unsigned_export_before_starting_anything(
+    signed_export: Path, keys: tuple[Path, Path], tmp_path: Path
+) -> None:
+    unsigned = _copy(signed_export, tmp_path / "unsigned")
+    (unsigned / SIGNATURE_FILE).unlink()
+    done = subprocess.run(
+        [sys.executable, "-m", "stsr_ros.team", "--export", str(unsigned), "--agent-param", f"trusted_key:={keys[1]}"],
+        cwd=ROOT,
+        env=dict(os.environ, PYTHONPATH=str(ROOT), STSR_LOCK_DIR=str(tmp_path / "locks")),
+        text=True,
+        capture_output=True,
+        check=False,
+        timeout=120,
+    )
+    assert done.returncode == 2, done.stderr
+    assert "unsigned exports are refused" in done.stderr
+    assert "[team] started" not in done.stderr
