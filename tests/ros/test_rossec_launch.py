@@ -127,8 +127,8 @@ def test_a_lifecycle_storm_and_an_agent_kill_cause_no_crash_loop(
         f"export:={export_dir}",
         "with_sim:=true",
         "backend:=numpy",
-        "episodes:=4",
-        "step_period_s:=0.05",
+        "episodes:=6",  # >= 36 s of episodes: the storm and the kill happen while they run
+        "step_period_s:=0.1",
         "step_timeout_s:=0.5",
         "log_throttle_s:=0.0",  # every foreign observation logged: the log carries the attacker's text
     )
@@ -147,6 +147,10 @@ def test_a_lifecycle_storm_and_an_agent_kill_cause_no_crash_loop(
         executor.add_node(node)
         clients = [node.create_client(ChangeState, f"/{agent}/agent/change_state") for agent in AGENTS]
         rogue = node.create_publisher(AgentObservation, "/zealot_0/observation", OBSERVATION_QOS)
+        deadline = time.monotonic() + 60.0  # a request sent before its service is matched is lost, not queued
+        while not all(client.service_is_ready() for client in clients) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert all(client.service_is_ready() for client in clients), launch.output()
         futures = []
         for _ in range(3):  # every transition id and the labels, to every agent, three rounds
             for client in clients:
@@ -173,6 +177,7 @@ def test_a_lifecycle_storm_and_an_agent_kill_cause_no_crash_loop(
         assert "process has died" not in _text(launch), launch.output()
     finally:
         rclpy.shutdown(context=context)
+    assert "sim summary" not in _text(launch), "the episodes ended before the kill; give them longer"
     victim = _agent_pid(launch.popen.pid, "zealot_0")
     assert victim is not None, launch.output()
     os.kill(victim, signal.SIGKILL)
@@ -183,5 +188,5 @@ def test_a_lifecycle_storm_and_an_agent_kill_cause_no_crash_loop(
     assert "agent 'zealot_0' started again" in text
     assert text.count("is up; configuring") == len(AGENTS)  # a log line with the rogue's text started nothing
     report = _sim_report(launch)
-    assert report["episodes"] == 4, report
+    assert report["episodes"] == 6, report
     print(f"missing actions after the storm and one kill: {report['missing_actions']} ({report})")
