@@ -24,7 +24,12 @@ delivery from the previous episode) is counted as ``stale_episode`` and dropped 
 moved on and would count the answer late) and without touching the recurrent state; a late duplicate of step 0 of
 the current episode is a repeated or out-of-order step like any other. The one exception: once a writer of the
 observation topic has left (a simulator that exited), step 0 of a lower episode id is taken as a new simulator run
-and opens an episode.
+and opens an episode. A forward jump of more than ``max_episode_jump`` episodes is counted ``implausible_episode``
+and dropped until 3 consecutive steps of that episode confirm it (``stsr_ros._episode_guard``), so one packet with
+episode id 2^64-1 cannot make the real episodes look stale.
+
+Lifecycle requests that the current state does not offer (``configure`` to an active node) are answered
+``success=False`` and logged, never a crash (``stsr_ros._lifecycle_guard``, the upstream rclpy fix applied here).
 """
 
 from __future__ import annotations
@@ -33,7 +38,6 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from stsr_ros._rclpy import rclpy
@@ -41,6 +45,7 @@ from stsr_ros._rclpy import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter_service import ParameterService
 from rclpy.subscription import Subscription
@@ -49,9 +54,18 @@ from rclpy.utilities import try_shutdown
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
 
 from stsr_ros import topics
+from stsr_ros._episode_guard import DEFAULT_MAX_EPISODE_JUMP, EpisodeJumpGuard
+from stsr_ros._lifecycle_guard import refuse_invalid_transitions
 from stsr_ros._params import AWAITING_CONFIGURE, ParameterSpec, declare_parameters, help_text, wants_help
-from stsr_ros.errors import InputFaultError, PolicyExportError, PolicyOutputError, PolicyRuntimeError
-from stsr_ros.export_manifest import MANIFEST_FILE, ExportManifest
+from stsr_ros.domain_lock import DomainBusyError, hold_domain_lock
+from stsr_ros.errors import (
+    InputFaultError,
+    ParameterTypeError,
+    PolicyExportError,
+    PolicyOutputError,
+    PolicyRuntimeError,
+)
+from stsr_ros.export_manifest import MANIFEST_FILE
 from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS, STANDARD_DIAGNOSTICS_QOS
 from stsr_ros.robot_io.diagnostics import DiagnosticsReport
 from stsr_ros.robot_io.parameters import PROVIDER_IMPORT_FLAG, STANDARD_IO_PARAMETERS, take_provider_import
@@ -61,6 +75,8 @@ if TYPE_CHECKING:
     from stsr_ros.robot_io.loop import StandardLoop
 
 __all__ = ["PARAMETERS", "AgentNode", "main"]
+
+RCLError = _rclpy_impl.RCLError
 
 # Counters always present on the diagnostics topic, so a monitor sees zeros rather than missing names.
 COUNTER_NAMES = (
@@ -81,6 +97,7 @@ COUNTER_NAMES = (
     "non_finite_output",
     "forbidden_action",
     "stale_episode",
+    "implausible_episode",
 )
 DEFAULT_DIAGNOSTICS_PERIOD_S = 1.0
 
@@ -110,6 +127,18 @@ PARAMETERS = (
         "",
         "ed25519 public key (PEM file) the export must be signed with (python -m stsr_ros.signing); empty: no check.",
     ),
+    ParameterSpec(
+        "oldest_signature",
+        "",
+        "With trusted_key: refuse an export signed before this ISO 8601 time (e.g. 2026-12-21T00:00:00Z), so an "
+        "older signed export cannot be rolled back onto the robot; empty: any signing time.",
+    ),
+    ParameterSpec(
+        "max_episode_jump",
+        DEFAULT_MAX_EPISODE_JUMP,
+        "A forward jump of more episodes than this is adopted only after 3 consecutive steps of it (one rogue "
+        "packet with a huge episode id cannot silence the robot).",
+    ),
     *STANDARD_IO_PARAMETERS,
 )
 
@@ -130,6 +159,8 @@ class AgentNode(LifecycleNode):
         # the parameters are given at launch and read at configure, so only `ros2 param` is lost, unless asked for.
         super().__init__("agent", start_parameter_services=False, **kwargs)  # type: ignore[arg-type]
         declare_parameters(self, PARAMETERS)
+        refuse_invalid_transitions(self)  # an invalid change_state request is answered, not a crash (rclpy PR 1319)
+        self._episode_guard = EpisodeJumpGuard(max(int(self.get_parameter("max_episode_jump").value), 1))
         if self.get_parameter("parameter_services").value:
             self._parameter_service = ParameterService(self)
         self.counters: Counter[str] = Counter({name: 0 for name in COUNTER_NAMES})
@@ -158,10 +189,14 @@ class AgentNode(LifecycleNode):
         self._diagnostics_report: DiagnosticsReport | None = None
         self.agent_type = ""
 
+    def resolved_agent_id(self) -> str:
+        """The robot's name: the agent_id parameter, else the last part of the namespace."""
+        return str(self.get_parameter("agent_id").value) or self.get_namespace().rstrip("/").split("/")[-1]
+
     # --- lifecycle ------------------------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         policy_dir = str(self.get_parameter("policy").value)
-        self.agent_id = str(self.get_parameter("agent_id").value) or self.get_namespace().rstrip("/").split("/")[-1]
+        self.agent_id = self.resolved_agent_id()
         agent_type = str(self.get_parameter("agent_type").value)
         if not self.agent_id:
             self.get_logger().error("no agent_id: set -p agent_id:=<name> or run the node in the robot's namespace")
@@ -185,16 +220,20 @@ class AgentNode(LifecycleNode):
                 DiagnosticArray, topics.STANDARD_DIAGNOSTICS, STANDARD_DIAGNOSTICS_QOS
             )
             self._diagnostics_report = DiagnosticsReport(self.agent_id)
-        from stsr_ros.policy_runtime import TypePolicyRuntime  # noqa: PLC0415 - numpy: imported once the topics exist (see above)
+        from stsr_ros.policy_runtime import TypePolicyRuntime, open_policy_export  # noqa: PLC0415 - numpy: once the topics exist
 
         trusted_key = str(self.get_parameter("trusted_key").value) or None
         try:
-            manifest = ExportManifest.read(Path(policy_dir), trusted_key=trusted_key)
+            # One read of the manifest and one signature check; the runtime loads from this opened export.
+            export = open_policy_export(
+                policy_dir, trusted_key=trusted_key, oldest_signature=str(self.get_parameter("oldest_signature").value)
+            )
+            manifest = export.manifest
             type_policy = manifest.type_policy(agent_type) if agent_type else manifest.type_of_agent(self.agent_id)
             self.safe_action = type_policy.safe_action
             self.agent_type = type_policy.type_name
             self.runtime = TypePolicyRuntime(
-                policy_dir,
+                export,
                 type_policy.type_name,
                 backend=str(self.get_parameter("backend").value),
                 intra_op_threads=int(self.get_parameter("intra_op_threads").value),
@@ -310,7 +349,16 @@ class AgentNode(LifecycleNode):
                 "dropped: episode ids only move forward (a late delivery, or a second simulator on this domain)",
             )
             return None
+        if not new_run and self._episode_guard.implausible(self._episode_id, episode_id, step):
+            self._fault(
+                "implausible_episode",
+                f"observation of episode {episode_id} (step {step}) arrived during episode {self._episode_id}, more "
+                f"than max_episode_jump={self._episode_guard.max_jump} ahead; dropped until consecutive steps of it "
+                "confirm it (a rogue or corrupted packet)",
+            )
+            return None
         if episode_id != self._episode_id:
+            self._episode_guard.reset()
             self._episode_id, self._last_step, self._writer_left = episode_id, None, False
             self.counters["episodes"] += 1
             if self.runtime is not None:
@@ -423,8 +471,20 @@ def main(args: Sequence[str] | None = None) -> int:
         )
         return 0
     argv, provider_import = take_provider_import(argv)
-    rclpy.init(args=argv)
-    node = AgentNode(provider_import=provider_import)
+    try:
+        rclpy.init(args=argv)
+        node = AgentNode(provider_import=provider_import)
+    except (ParameterTypeError, RCLError) as error:  # a bad -p value or --ros-args rule: one line, no traceback
+        print(f"agent: {error}", file=sys.stderr, flush=True)
+        try_shutdown()
+        return 2
+    try:  # one robot of this name per domain on this host, before any topic exists (stsr_ros.domain_lock)
+        domain_lock = hold_domain_lock(f"agent-{node.resolved_agent_id()}")
+    except DomainBusyError as error:
+        node.get_logger().error(str(error))
+        node.destroy_node()
+        try_shutdown()
+        return 3
     exit_code = 0
     try:
         if node.get_parameter("autostart").value:
@@ -441,6 +501,7 @@ def main(args: Sequence[str] | None = None) -> int:
     finally:
         node.destroy_node()
         try_shutdown()
+        domain_lock.release()
     return exit_code
 
 

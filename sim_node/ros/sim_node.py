@@ -44,6 +44,8 @@ from sim_node.ros.markers import WorldMarkers
 from sim_node.ros.robot_world import RobotWorld
 from sim_node.scenarios import load_scenario
 from stsr_ros._params import declare_parameters, help_text, wants_help
+from stsr_ros.domain_lock import DomainBusyError, hold_domain_lock
+from stsr_ros.errors import ParameterTypeError
 from stsr_ros.qos import ACTION_QOS, EPISODE_QOS, MARKERS_QOS, OBSERVATION_QOS
 from stsr_ros.sim_parameters import INTERFACES, SIM_PARAMETERS
 from stsr_ros.topics import ACTION, EPISODE, MARKERS, OBSERVATION, robot_topic
@@ -402,10 +404,15 @@ def main(args: Sequence[str] | None = None) -> int:
     if wants_help(argv):
         print(help_text("ros2 run sim_node sim", __doc__.split("\n\n")[0], PARAMETERS))
         return 0
+    try:  # one simulator per domain on this host, before it joins DDS (stsr_ros.domain_lock)
+        domain_lock = hold_domain_lock("sim")
+    except DomainBusyError as error:
+        print(f"sim: {error}", file=sys.stderr, flush=True)
+        return 2
     rclpy.init(args=argv)
     try:
         node = SimNode()
-    except SimError as error:  # a bad scenario or parameter: say so, no traceback
+    except (SimError, ParameterTypeError) as error:  # a bad scenario or parameter: say so, no traceback
         print(f"sim: {error}", file=sys.stderr, flush=True)
         try_shutdown()
         return 2
@@ -426,6 +433,7 @@ def main(args: Sequence[str] | None = None) -> int:
     finally:
         node.destroy_node()
         try_shutdown()
+        domain_lock.release()
     return exit_code
 
 

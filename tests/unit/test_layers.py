@@ -109,15 +109,9 @@ def test_the_parts_of_the_tree_import_each_other_without_cycles() -> None:
     assert sorted(a for a, bs in reachable.items() if a in bs) == []
 
 
-KNOWN_MODULE_CYCLES = [
-    # Issue 30 (another branch) makes the manifest a pure data format that signing reads; drop this line after merging.
-    ("stsr_ros.export_manifest", "stsr_ros.signing"),
-]
-
-
 def test_no_two_modules_import_each_other() -> None:
     """Module level, inside one component too (the component picture cannot show envs <-> envs.workers)."""
-    assert module_cycles(build_graph()) == KNOWN_MODULE_CYCLES
+    assert module_cycles(build_graph()) == []
 
 
 def test_a_planted_module_cycle_is_found(tmp_path: Path) -> None:
