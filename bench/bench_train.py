@@ -237,7 +237,7 @@ def forward_model_cost(repeats: int, threads: int, device: torch.device) -> dict
     built = {}
     for decoder_inputs in ("leaky", "bottleneck"):
         config = TrainConfig(scenario="3s5z_vs_3s6z", method="stsr")
-        config.forward_model.decoder_inputs = decoder_inputs  # type: ignore[assignment]
+        config.forward_model.decoder_inputs = decoder_inputs
         torch.manual_seed(0)
         built[decoder_inputs] = Learner(env.spec, config.validate(), device)
     leaky, bottleneck = built["leaky"], built["bottleneck"]
