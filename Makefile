@@ -2,6 +2,7 @@
 #
 #   make run    create .venv if needed, install everything, run the trainer on its default scenario
 #   make test   create .venv if needed, install everything, run ruff (lint and format check), mypy and the pytest tiers
+#   make test-fast  the unit tier without its slow tests, in parallel: the edit loop
 #
 # Each install step leaves a stamp in .venv and is redone only when its inputs change.
 
@@ -30,12 +31,18 @@ MSGS_INPUTS := $(wildcard msg_schemas/msg/*.msg) msg_schemas/CMakeLists.txt msg_
 # Every test and local run of ROS nodes keeps DDS discovery on loopback. pytest collects the tiers under tests/
 # (unit, ros, smoke, fuzz; tests/helpers holds shared helpers), which the markers `ros`, `smoke` and `fuzz` select.
 TEST_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# Parallel test workers (pytest-xdist), one per core of a 2-core machine. A test file stays on one worker (loadfile):
+# its module fixtures are built once, and a ROS test takes its own DDS domain (tests/conftest.py locks it across
+# processes), so workers never share one. PYTEST_WORKERS=0 runs in this process.
+PYTEST_WORKERS ?= 2
+PYTEST_PARALLEL := -n $(PYTEST_WORKERS) --dist loadfile
 
-.PHONY: help install run test lint typecheck pytest clean
+.PHONY: help install run test test-fast lint typecheck pytest clean
 
 help:
 	@echo "make run     set up .venv (first time) and run python -m stsr_train"
-	@echo "make test    set up .venv (first time) and run ruff, mypy and pytest (unit, ros, smoke)"
+	@echo "make test    set up .venv (first time) and run ruff, mypy and pytest (unit, ros, smoke, fuzz, install)"
+	@echo "make test-fast  the unit tier without the tests marked slow (the edit loop)"
 	@echo "make install set up or update .venv only"
 	@echo "make clean   remove .venv"
 
@@ -80,7 +87,10 @@ typecheck: install
 	$(VENV)/bin/mypy sim_node stsr_train stsr_ros lab bench
 
 pytest: install
-	$(TEST_ENV) $(PY) -m pytest tests
+	$(TEST_ENV) $(PY) -m pytest $(PYTEST_PARALLEL) tests
+
+test-fast: install
+	$(TEST_ENV) $(PY) -m pytest $(PYTEST_PARALLEL) -m "not slow" tests/unit
 
 test: lint typecheck pytest
 

@@ -640,7 +640,7 @@ def expand_jobs(grid: GridSpec, out: Path) -> list[Job]:
         job = Job(
             job_id=f"train:{run.run_id}",
             kind="train",
-            task=Task("lab.tasks:train", {"config": config_to_dict(config)}),
+            task=Task("lab.trainer_tasks:train", {"config": config_to_dict(config)}),
             config=config,
             keep=TRAIN_ARTEFACTS,
             directory=run_dir,
@@ -670,7 +670,7 @@ def expand_jobs(grid: GridSpec, out: Path) -> list[Job]:
                         job_id=f"transfer:{run.run_id}->{target}",
                         kind="transfer",
                         task=Task(
-                            "lab.tasks:transfer",
+                            "lab.trainer_tasks:transfer",
                             {
                                 "run_dir": str(needed.directory),
                                 "scenario": target,
@@ -703,7 +703,7 @@ def expand_jobs(grid: GridSpec, out: Path) -> list[Job]:
                 Job(
                     job_id=f"represent:{run.run_id}",
                     kind="represent",
-                    task=Task("lab.tasks:represent", {"run_dir": str(needed.directory), "out": str(directory)}),
+                    task=Task("lab.trainer_tasks:represent", {"run_dir": str(needed.directory), "out": str(directory)}),
                     directory=directory,
                     outputs=(directory / "representation.png", directory / "representation.json"),
                     requires=(needed.job_id,),

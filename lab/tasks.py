@@ -1,11 +1,10 @@
 """What a job does, as data: a function and its JSON keyword arguments, run in a worker process (``lab.worker``).
 
-A training run is ``train`` of a whole `TrainConfig` (as ``config_to_dict`` writes it), a transfer evaluation is
-``transfer`` of the evaluation's arguments, a representation job is ``represent``; an experiment script names one of
-its own functions (``experiments/mpe2_stability.py:train_one``). Each calls the product's own function of a typed
-argument dataclass (``stsr_train.cli.train.train(TrainArgs)`` and its siblings), in the worker process, on the code
-that process imports (a frozen copy of the packages, for a grid). Nothing is rendered as a command line and parsed
-back.
+A grid's training run is ``lab.trainer_tasks:train`` of a whole `TrainConfig` (as ``config_to_dict`` writes it), a
+transfer evaluation ``lab.trainer_tasks:transfer``, a representation job ``lab.trainer_tasks:represent``; an experiment
+script names one of its own functions (``experiments/mpe2_stability.py:train_task``). The function runs in the worker
+process, on the code that process imports (a frozen copy of the packages, for a grid). Nothing is rendered as a command
+line and parsed back. This module imports nothing of the product, so a worker starts on any code.
 """
 
 from __future__ import annotations
@@ -20,14 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from lab.errors import CompareError
-from stsr_train.cli.evaluate import EvalArgs, evaluate_saved_run
-from stsr_train.cli.represent import RepresentArgs
-from stsr_train.cli.represent import represent as represent_command
-from stsr_train.cli.train import TrainArgs
-from stsr_train.cli.train import train as train_command
-from stsr_train.config import config_from_dict
 
-__all__ = ["Task", "represent", "resolve", "run_task", "train", "transfer"]
+__all__ = ["Task", "resolve", "run_task"]
 
 
 @dataclass(frozen=True)
@@ -74,20 +67,3 @@ def run_task(task: Task) -> int:
     """Call the task's function; its return value (an exit code) or 0."""
     code = resolve(task.function)(**task.kwargs)
     return int(code) if isinstance(code, int) else 0
-
-
-# ----- the jobs of a grid -----
-def train(config: dict[str, Any]) -> int:
-    """A training run of ``config`` (a whole `TrainConfig` as a dict), as ``python -m stsr_train train`` runs it."""
-    return train_command(TrainArgs(config=config_from_dict(config)))
-
-
-def transfer(run_dir: str, scenario: str, episodes: int, seed: int, out: str) -> int:
-    """Greedy evaluation of a trained run on another team (zero-shot transfer), as ``eval`` runs it."""
-    args = EvalArgs(run_dir=Path(run_dir), scenario=scenario, episodes=episodes, seed=seed, out=Path(out))
-    return evaluate_saved_run(args)
-
-
-def represent(run_dir: str, out: str) -> int:
-    """Paper Fig. 8 of a trained run, as ``represent --trust-run`` makes it (the run is the grid's own)."""
-    return represent_command(RepresentArgs(run_dir=Path(run_dir), out=Path(out), trust_run=True))

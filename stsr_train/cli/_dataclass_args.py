@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
+import functools
 import inspect
 import itertools
 import json
@@ -59,6 +60,12 @@ def invocation() -> Any:
 
 def field_docs(cls: type[Any]) -> dict[str, str]:
     """Attribute docstrings (the string literal right after each field) of a dataclass."""
+    return dict(_field_docs(cls))  # type: ignore[arg-type]  # classes hash by identity; mypy cannot tell type[Any]
+
+
+@functools.cache
+def _field_docs(cls: type[Any]) -> dict[str, str]:
+    # Parsed once per class: a grid builds one configuration per run through the trainer's parser.
     tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
     body = tree.body[0].body  # type: ignore[attr-defined]
     docs = {}

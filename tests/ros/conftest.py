@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers.built_once import built_once
+
 TINY_RUN_SCENARIO = "1s1z_vs_1z"
 
 
@@ -15,9 +17,15 @@ TINY_RUN_SCENARIO = "1s1z_vs_1z"
 def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """A real run of the real trainer CLI on a tiny budget, exported by the real export CLI: (run dir, export dir).
 
-    Shared by the session, so a test that changes the run (retraining, re-exporting) works on a copy.
+    Shared by the session and its xdist workers (built once, ``built_once``), so a test that changes the run
+    (retraining, re-exporting) works on a copy.
     """
-    run_dir = tmp_path_factory.mktemp("run") / "tiny"
+    run_dir = built_once(tmp_path_factory, "trained-run", _train_and_export) / "tiny"
+    return run_dir, run_dir / "export"
+
+
+def _train_and_export(folder: Path) -> None:
+    run_dir = folder / "tiny"
     train = [
         sys.executable,
         "-m",
@@ -48,4 +56,3 @@ def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     export = [sys.executable, "-m", "stsr_train", "export", str(run_dir), "--out", str(run_dir / "export")]
     done = subprocess.run(export, capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 0, done.stdout + done.stderr
-    return run_dir, run_dir / "export"

@@ -126,6 +126,7 @@ def test_eta_uses_the_rate_of_finished_jobs() -> None:
     assert progress.eta_s() == pytest.approx((20.0 + 30.0) / 2)
 
 
+@pytest.mark.slow  # starts a local Ray instance
 def test_ray_local_runs_the_same_jobs(tmp_path: Path) -> None:
     pytest.importorskip("ray")
     jobs = [

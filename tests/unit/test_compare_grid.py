@@ -83,7 +83,7 @@ def test_expand_jobs_builds_trainer_commands_and_dependencies(tmp_path: Path) ->
     train = jobs["train:3s5z_vs_3s6z/stsr-no-re/seed1"]
     config = train.config
     assert config is not None
-    assert train.task.function == "lab.tasks:train"
+    assert train.task.function == "lab.trainer_tasks:train"
     assert train.task.kwargs["config"] == config_to_dict(config)  # the whole configuration, as data
     assert (config.scenario, config.budget_steps, config.seed, config.ablations) == (
         "3s5z_vs_3s6z",

@@ -13,6 +13,8 @@ from stsr_ros.contract import TeamEnv
 from stsr_train.envs import EnvAdapterError, make_env
 from stsr_train.envs.workers import WorkerTeamEnv, split_worlds
 
+pytestmark = pytest.mark.slow  # env worker processes and a training run through them: make test-fast skips this file
+
 WORLD_COMM = "mpe2.simple_world_comm_v3:parallel_env"
 TOY = "tests.helpers.toy_env:ToyTeamEnv"
 FAULTY = "tests.helpers.toy_env:FaultyToyTeamEnv"

@@ -29,6 +29,8 @@ from stsr_train.errors import PolicyInterfaceError
 from stsr_train.method.networks import AgentNetwork, TypePolicy
 from stsr_train.robots.export import OPSET, MaskedTypePolicy, export_type_policies
 
+pytestmark = pytest.mark.slow  # ONNX export and onnxruntime sessions: make test-fast skips this file
+
 SCENARIO = "1s1z_vs_1z"
 OBS_OFFSET, OBS_SPREAD = 250.0, 40.0
 

@@ -21,6 +21,8 @@ from pathlib import Path
 import pytest
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 
+pytestmark = pytest.mark.slow  # builds and installs the wheel: make test-fast skips this file
+
 REPO = Path(__file__).resolve().parents[2]
 
 # (ROS package, executable, console script, entry point): the contract between ros_resources/ and pyproject.toml.

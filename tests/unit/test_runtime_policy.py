@@ -34,6 +34,8 @@ from stsr_train.config import NetworkConfig
 from stsr_train.method.networks import AgentNetwork
 from stsr_train.robots.export import MaskedTypePolicy, export_type_policies
 
+pytestmark = pytest.mark.slow  # the native backend compiles its C step: make test-fast skips this file
+
 SCENARIO = "1s1z_vs_1z"
 HIDDEN = 16
 BACKENDS = ("native", "numpy", "onnxruntime")

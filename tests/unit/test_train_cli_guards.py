@@ -20,6 +20,8 @@ from stsr_train.errors import ConfigError
 from stsr_train.running.trainer import train
 from tests.helpers.toy_env import ToyTeamEnv
 
+pytestmark = pytest.mark.slow  # real training runs cut and resumed: make test-fast skips this file
+
 SCENARIO = ["--scenario", "1s1z_vs_1z"]
 
 

@@ -31,6 +31,8 @@ from stsr_train.running.trainer import train
 from tests.helpers.toy_env import ToyTeamEnv
 from tests.unit.test_train_trainer import _config, _final_weights, _InterruptedToy, _toy
 
+pytestmark = pytest.mark.slow  # real training runs on both devices: make test-fast skips this file
+
 _TOY = "tests.helpers.toy_env:make_toy_env"
 _NO_GPU = pytest.mark.skipif(torch.cuda.is_available(), reason="checks the behaviour of a machine without CUDA")
 

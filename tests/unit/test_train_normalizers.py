@@ -19,6 +19,8 @@ from stsr_train.method.replay_buffer import EpisodeArrays, EpisodeBatch, Episode
 from stsr_train.running.rollout import run_episodes
 from tests.helpers.toy_env import ToyTeamEnv
 
+pytestmark = pytest.mark.slow  # every method trained twice: make test-fast skips this file
+
 
 def _random_episodes(rng: np.random.Generator, rows: int = 16, steps: int = 12) -> tuple[np.ndarray, np.ndarray]:
     """Rewards of mixed sign and episodes of different lengths (some cut by the limit, i.e. truncated)."""

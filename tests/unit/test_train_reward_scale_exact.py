@@ -19,6 +19,8 @@ from stsr_train.running.run_logs import read_csv
 from stsr_train.running.trainer import train
 from tests.helpers.toy_env import ToyTeamEnv
 
+pytestmark = pytest.mark.slow  # whole training runs compared bit for bit: make test-fast skips this file
+
 
 class _ScaledToy(ToyTeamEnv):
     def __init__(self, num_worlds: int, scale: float) -> None:

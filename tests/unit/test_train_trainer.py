@@ -20,6 +20,8 @@ from stsr_train.running.run_logs import read_csv
 from stsr_train.running.trainer import train
 from tests.helpers.toy_env import ToyTeamEnv
 
+pytestmark = pytest.mark.slow  # real training runs and resumes: make test-fast skips this file
+
 
 def _config(run_dir: Path, method: str = "stsr", budget: int = 1200, seed: int = 0) -> TrainConfig:
     config = TrainConfig(
