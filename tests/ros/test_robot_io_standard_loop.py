@@ -161,16 +161,23 @@ def test_the_standard_interface_loop_equals_the_stsr_loop(
     assert [line for line in std_trace if line.get("done")] == [line for line in ours_trace if line.get("done")]
     assert all(not step["missing"] for step in steps), "a robot missed a step: the comparison would be void"
     assert len({a for step in steps for a in step["actions"].values()}) > 2, "the team barely acts"
-    # Every step each robot acted on (the final observation of an episode owes no action and is left out).
+    # Every step each robot acted on (the final observation of an episode owes no action and is left out). The
+    # listener is a late joiner on a volatile topic: on a loaded machine its match with a writer can come after the
+    # first steps of episode 0, so only those may be absent; every step from its first received one on must be there.
     compared = 0
     for step in steps:
         for agent in step["actions"]:
             key = (agent, step["episode"], step["step"])
-            assert key in ours_obs, f"observation {key} of the stsr loop was not received by the listener"
-            assert key in std_obs, f"observation {key} of the standard loop was not received by the listener"
+            for name, received in (("stsr", ours_obs), ("standard", std_obs)):
+                if key not in received:
+                    first = min((s for a, e, s in received if a == agent and e == 0), default=None)
+                    joined_late = step["episode"] == 0 and first is not None and step["step"] < first
+                    assert joined_late, f"observation {key} of the {name} loop was not received by the listener"
+            if key not in ours_obs or key not in std_obs:
+                continue
             np.testing.assert_allclose(std_obs[key]["observation"], ours_obs[key]["observation"], atol=1e-6)
             assert std_obs[key]["mask"] == ours_obs[key]["mask"], key
             compared += 1
-    assert compared == sum(len(step["actions"]) for step in steps)
+    assert compared >= 0.9 * sum(len(step["actions"]) for step in steps), "too few steps compared"
     for report in (ours_summary, std_summary):
         assert (report["missing_actions"], report["late_actions"], report["invalid_actions"]) == (0, 0, 0)

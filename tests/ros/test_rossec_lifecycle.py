@@ -95,6 +95,8 @@ class Manager:
         pytest.fail(f"timed out waiting for {what}\n{agent.output()}")
 
     def call(self, client: Any, request: Any, agent: StartedProcess) -> Any:
+        # A request sent before the client has matched the service is lost: wait for it (a loaded machine is slow).
+        self.spin_until(client.service_is_ready, 60.0, f"the service of {request}", agent)
         future = client.call_async(request)
         self.spin_until(future.done, 30.0, f"an answer to {request}", agent)
         return future.result()
