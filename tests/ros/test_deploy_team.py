@@ -105,12 +105,16 @@ def test_killed_agent_is_restarted_and_rejoins(processes: Processes, export_dir:
 
 
 def test_sigterm_stops_every_process(processes: Processes, export_dir: Path) -> None:
-    team = processes.start("team", [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir)])
+    # A generous grace: on a loaded machine an agent still starting up can take seconds to reach its SIGINT handler;
+    # what this test checks is that SIGINT alone stops it, not how fast.
+    team = processes.start(
+        "team", [sys.executable, "-m", "stsr_ros.team", "--export", str(export_dir), "--grace-s", "30"]
+    )
     _wait_for(lambda: len(_agent_pids(team)) == 2, 30.0, "both agents", team)
     pids = [p[0] for p in _agent_pids(team).values()]
     time.sleep(1.0)  # let the agents reach spin, so the shutdown is the clean path, not an interrupted import
     team.popen.send_signal(signal.SIGTERM)
-    assert team.wait(20.0) == 130
+    assert team.wait(60.0) == 130
     assert not [p for p in pids if _alive(p)]
     assert "pid" not in team.stderr().split("stop requested", 1)[1]  # no child needed SIGKILL
 
