@@ -68,10 +68,16 @@ class RobotWorld:
             self._joints.append(
                 node.create_publisher(JointState, topics.robot_topic(name, topics.JOINT_STATES), ROBOT_STATE_QOS)
             )
+        self.twist_subscriptions: list[Subscription] = []
         self.target_subscriptions: list[Subscription] = []
         for agent in self.agents:
-            node.create_subscription(
-                Twist, topics.robot_topic(agent, topics.CMD_VEL), functools.partial(self._on_twist, agent), COMMAND_QOS
+            self.twist_subscriptions.append(
+                node.create_subscription(
+                    Twist,
+                    topics.robot_topic(agent, topics.CMD_VEL),
+                    functools.partial(self._on_twist, agent),
+                    COMMAND_QOS,
+                )
             )
             self.target_subscriptions.append(
                 node.create_subscription(
@@ -89,8 +95,37 @@ class RobotWorld:
         self._previous = np.zeros((len(self.unit_names), 2), dtype=np.float32)
 
     def observation_publishers(self) -> dict[str, Publisher]:
-        """Each agent's own odometry publisher: connected when the robot's agent listens (the sim's start check)."""
+        """Each agent's own odometry publisher (the topics whose readers the sim's start check counts)."""
         return dict(zip(self.agents, self._odometry[: len(self.agents)], strict=True))
+
+    def state_publishers(self) -> list[Publisher]:
+        """Every unit's odometry, battery and joint-state publishers: each agent's provider reads all of them."""
+        return [*self._odometry, *self._battery, *self._joints]
+
+    def not_connected(self, recorders: int) -> tuple[list[str], list[str]]:
+        """The robots whose agent is not connected yet, and the state topics short of ``recorders`` more readers.
+
+        The sim node's start check in this mode. The reference provider reads every unit's state, so an agent is
+        connected when its ``cmd_vel`` and ``target_pose`` have a writer and every state topic has its reader: each
+        needs as many readers as there are agents. Readers are not named by agent (a robot's namespace need not be
+        its name), so when a state topic is short the robots named are those whose namespace reads none of it, or
+        every robot when namespaces do not tell.
+        """
+        agents = [
+            agent
+            for agent, twist, target in zip(
+                self.agents, self.twist_subscriptions, self.target_subscriptions, strict=True
+            )
+            if twist.get_publisher_count() == 0 or target.get_publisher_count() == 0
+        ]
+        counts = {publisher.topic_name: publisher.get_subscription_count() for publisher in self.state_publishers()}
+        short = [topic for topic, count in counts.items() if count < len(self.agents)]
+        if short:
+            readers = {info.node_namespace.rstrip("/") for info in self.node.get_subscriptions_info_by_topic(short[0])}
+            unread = [agent for agent in self.agents if f"/{agent}" not in readers] or list(self.agents)
+            agents = sorted(set(agents) | set(unread), key=self.agents.index)
+        unrecorded = sorted(topic for topic, count in counts.items() if count < len(self.agents) + recorders)
+        return agents, [] if short else unrecorded
 
     def publish(self, episode_id: int, step: int) -> None:
         """Every unit's odometry, battery and joint states of this step, stamped (sec=episode, nanosec=step)."""

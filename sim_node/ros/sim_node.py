@@ -183,6 +183,8 @@ class SimNode(Node):
 
     def _not_connected(self, recorders: int) -> tuple[list[str], list[str]]:
         """The robots whose agent is not connected yet, and the topics that lack a recorder's subscription."""
+        if self._world is not None:  # interface:=standard: readers of every unit's state, writers of the commands
+            return self._world.not_connected(recorders)
         agents = [
             agent
             for (agent, publisher), subscription in zip(
@@ -221,7 +223,9 @@ class SimNode(Node):
     def wait_for_agents(self) -> bool:
         """Spin until every robot's agent and the expected recorders are connected, or ``start_timeout_s``.
 
-        An agent is connected when its observation topic has a reader and its action topic a writer. With
+        An agent is connected when its observation topic has a reader and its action topic a writer (in
+        ``interface:=standard``: :meth:`RobotWorld.not_connected`, its commands' writers and all unit states' readers).
+        With
         ``recorders`` = n, every observation topic also needs n readers besides the agent, every action topic n besides
         the simulator, and /episode n, so the bag starts at step 0 of episode 0. Writers that are not ours
         (:meth:`foreign_writers`) must be gone by then too, else ``SimNodeConflictError``: two simulators or two teams

@@ -133,10 +133,6 @@ def _play(
 
 
 @pytest.mark.timeout(1500)
-# Known race, not fixed yet (closing note of 2026-12-21): in interface:=standard the simulator does not wait for every
-# agent's standard subscriptions before step 0, so an agent that subscribes late misses step 0 and the traces differ.
-# Until the robot world waits for its agents as the stsr_msgs world does, a failed run is retried.
-@pytest.mark.flaky(reruns=2)
 @pytest.mark.parametrize(("scenario", "episodes"), [("1s1z_vs_1z", 3), ("1c3s5z", 2)])
 def test_the_standard_interface_loop_equals_the_stsr_loop(
     processes: Processes,
