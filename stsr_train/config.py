@@ -36,6 +36,7 @@ __all__ = [
     "LearnerConfig",
     "NetworkConfig",
     "NormalizationConfig",
+    "Rule",
     "TrainConfig",
     "apply_preset",
     "build_dataclass",
@@ -80,19 +81,48 @@ FIELD_CLASSES = ("identity", "run_time")
 hyperparameter: a campaign declares it, and a resume must keep it."""
 
 
+# ----- what values a field takes, as field metadata too: `validate` walks the fields and checks each one's rule -----
+@dataclass(frozen=True)
+class Rule:
+    """A bound on a numeric field: ``holds(value)``, else ConfigError "<field>=<value> <says>"."""
+
+    holds: typing.Callable[[float], bool]
+    says: str
+
+
+def _rule(holds: typing.Callable[[float], bool], says: str) -> dict[str, Rule]:
+    return {"rule": Rule(holds, says)}
+
+
+POSITIVE = _rule(lambda v: v >= 1, "must be a positive integer; give 1 or more")
+COUNT = _rule(lambda v: v >= 0, "must be >= 0")
+"""A count or weight where 0 is meaningful (no pretraining, no warm-up, a switched-off term)."""
+GREATER_THAN_ZERO = _rule(lambda v: v > 0, "must be > 0")
+UNIT_INTERVAL = _rule(lambda v: 0.0 <= v <= 1.0, "must lie in [0.0, 1.0]")
+SEED_MAX = 2**31 - 1
+SEED = _rule(
+    lambda v: 0 <= v <= SEED_MAX,
+    f"is outside 0..{SEED_MAX} (2**31-1), the seeds numpy, torch and the envs all accept; give a non-negative "
+    "integer below 2**31",
+)
+"""A non-negative 31-bit seed fits numpy's SeedSequence, torch.manual_seed and 32-bit env RNGs alike."""
+THREADS = _rule(lambda v: v >= 0, "must be 0 (automatic) or a positive integer")
+SCALE_STEPS = _rule(lambda v: v >= 0, "must be >= 0 (0: the scale is never fixed)")
+
+
 @dataclass
 class NetworkConfig:
     """Sizes of the agent network (adapter -> shared layer -> GRU trunk -> Q head) and of the mixer."""
 
-    embed_size: int = 64
+    embed_size: int = field(default=64, metadata=POSITIVE)
     """Width of the shared observation/action space the per-type adapters map into."""
-    latent_size: int = 64
+    latent_size: int = field(default=64, metadata=POSITIVE)
     """Width of the shared representation layer (the layer copied from the forward model)."""
-    hidden_size: int = 64
+    hidden_size: int = field(default=64, metadata=POSITIVE)
     """GRU hidden size; also the `hidden[B, H]` of the exported per-type policies."""
-    mixer_embed_size: int = 32
+    mixer_embed_size: int = field(default=32, metadata=POSITIVE)
     """QMIX mixing-network width."""
-    hypernet_embed_size: int = 64
+    hypernet_embed_size: int = field(default=64, metadata=POSITIVE)
     """Hidden width of the QMIX hypernetworks that read the global state."""
 
 
@@ -100,43 +130,43 @@ class NetworkConfig:
 class ForwardModelConfig:
     """The forward model of paper Eq. 1 (STSR only): type-conditioned encoder, observation and reward decoders."""
 
-    z_size: int = 8
+    z_size: int = field(default=8, metadata=POSITIVE)
     """Size of the Gaussian latent z given by the type (or identity) encoder."""
-    decoder_size: int = 128
+    decoder_size: int = field(default=128, metadata=POSITIVE)
     """Hidden width of the observation/reward decoder."""
     encoder_condition: Literal["type", "agent"] = "type"
     """What the encoder sees: the agent's type (default, the paper's choice for STSR) or its identity."""
-    reward_loss_weight: float = 1.0
+    reward_loss_weight: float = field(default=1.0, metadata=COUNT)
     """lambda_e of Eq. 1: weight of the squared reward error against the next-observation error."""
-    kl_weight: float = 1e-3
+    kl_weight: float = field(default=1e-3, metadata=COUNT)
     """Weight of KL(q(z|type) || N(0, I))."""
-    lr: float = 1e-3
+    lr: float = field(default=1e-3, metadata=GREATER_THAN_ZERO)
     """Adam learning rate of the predictor branch."""
-    pretrain_episodes: int = 64
+    pretrain_episodes: int = field(default=64, metadata=COUNT)
     """Random-action episodes collected before RL; they go into the replay buffer and are reused by RL."""
-    pretrain_updates: int = 200
+    pretrain_updates: int = field(default=200, metadata=COUNT)
     """Gradient steps on Eq. 1 before RL starts."""
-    batch_size: int = 32
+    batch_size: int = field(default=32, metadata=POSITIVE)
     """Episodes per forward-model pretraining update (during RL it trains on the RL batch)."""
-    steps_per_update: int = 512
+    steps_per_update: int = field(default=512, metadata=POSITIVE)
     """(episode, step) rows of all agents drawn from the batch for one Eq. 1 update (bounds its cost)."""
     decoder_inputs: Literal["bottleneck", "leaky"] = "bottleneck"
     """What the decoder learns the agent's type from. bottleneck: only z (one shared adapter and observation head
     on the common padded layout, plus a type adversary with gradient reversal on the decoder's other inputs; the
     paper's section 4.1). leaky: the model before issue 27 (per-type adapter and head, so the type reaches the
     decoder without z), kept as an ablation and for runs written before it."""
-    adversary_weight: float = 10.0
+    adversary_weight: float = field(default=10.0, metadata=COUNT)
     """bottleneck: scale of the reversed gradient from the type adversary into the adapter and action embedding
     (how hard they are pushed to hide the type); 0 trains the adversary but leaves the representation alone. Eq. 1's
     error is summed over ~60-130 observation features, so its gradient dwarfs a cross-entropy's: at 1 the adapter
     kept the type (adversary 0.83 against chance 0.61 on 2s3z), at 10 the linear probe was within 0.05 of chance
     after 1000 updates and z was used most (type_error_ratio 1.29; 0: 1.19, 50: 1.17; docs/METHOD.md)."""
-    adversary_size: int = 64
+    adversary_size: int = field(default=64, metadata=POSITIVE)
     """bottleneck: hidden width of the type adversary (an MLP, stronger than the linear probe that checks it)."""
     type_probe: bool = True
     """Train a linear type probe on the side (detached, its own optimiser) on what the decoder sees besides z and
     log its accuracy (`type_probe_accuracy`, next to `type_probe_chance`) and `type_error_ratio` every update."""
-    type_probe_lr: float = 1e-2
+    type_probe_lr: float = field(default=1e-2, metadata=GREATER_THAN_ZERO)
     """Adam learning rate of the linear type probe."""
 
 
@@ -144,19 +174,19 @@ class ForwardModelConfig:
 class IntrinsicConfig:
     """Intrinsic rewards of paper Eqs. 2-4 and their decaying, bounded coefficients (STSR only)."""
 
-    exploration_coef: float = 0.05
+    exploration_coef: float = field(default=0.05, metadata=COUNT)
     """lambda_e of Eq. 4 at the start of training: weight of the normalised novelty reward r_e."""
-    distinction_coef: float = 0.02
+    distinction_coef: float = field(default=0.02, metadata=COUNT)
     """lambda_d of Eq. 4 at the start of training: weight of the type-distinguishability reward r_d."""
-    other_type_weight: float = 1.0
+    other_type_weight: float = field(default=1.0, metadata=COUNT)
     """lambda_h of Eq. 3: weight of the other types' prediction error against the own type's."""
     schedule: Literal["linear", "exponential"] = "linear"
     """How the coefficients decay with env steps: linearly to zero, or halving every `decay_steps / 4`."""
-    decay_fraction: float = 0.5
+    decay_fraction: float = field(default=0.5, metadata=UNIT_INTERVAL)
     """Fraction of the budget over which the coefficients decay (linear: reach zero there)."""
-    novelty_clip: float = 5.0
+    novelty_clip: float = field(default=5.0, metadata=GREATER_THAN_ZERO)
     """r_e is divided by its running mean and clipped to [0, novelty_clip] so that it stays bounded."""
-    novelty_momentum: float = 0.99
+    novelty_momentum: float = field(default=0.99, metadata=UNIT_INTERVAL)
     """Momentum of the running mean that normalises r_e."""
     relative_to_reward: bool = True
     """Coefficients are shares of the scaled extrinsic reward's mean |r| per step (0.05 = a 5 % exploration bonus);
@@ -169,7 +199,7 @@ class NormalizationConfig:
 
     scale_reward: bool = True
     """Divide the extrinsic reward by the std of the discounted return before the TD target (and Eq. 1)."""
-    reward_scale_steps: int = 50_000
+    reward_scale_steps: int = field(default=50_000, metadata=SCALE_STEPS)
     """Env steps over which that std is estimated; then it stays fixed. A scale that keeps growing with the policy's
     returns keeps shrinking the TD targets under the Q values already learned (measured on 2s3z: docs/TRAINING.md);
     fixed after a warm-up it is still proportional to the env's reward scale. 0: never fixed."""
@@ -177,7 +207,7 @@ class NormalizationConfig:
     """Per-type running normalisation of observations; the statistics are frozen into the exported graphs."""
     state: bool = True
     """Running normalisation of the global state the mixer (and its hypernetworks) read."""
-    clip: float = 10.0
+    clip: float = field(default=10.0, metadata=GREATER_THAN_ZERO)
     """Normalised observations and states are clipped to [-clip, clip]."""
 
 
@@ -185,34 +215,34 @@ class NormalizationConfig:
 class LearnerConfig:
     """Value decomposition learner: TD targets, optimiser, target network, replay."""
 
-    gamma: float = 0.99
+    gamma: float = field(default=0.99, metadata=UNIT_INTERVAL)
     """Discount factor."""
-    td_lambda: float = 0.6
+    td_lambda: float = field(default=0.6, metadata=UNIT_INTERVAL)
     """lambda of TD(lambda) targets; 0 gives one-step targets."""
     double_q: bool = True
     """Pick the bootstrap action with the online network, evaluate it with the target network."""
     optimizer: Literal["adam", "rmsprop"] = "adam"
     """Optimiser of the RL branch (agent network + mixer)."""
-    lr: float = 1e-3
+    lr: float = field(default=1e-3, metadata=GREATER_THAN_ZERO)
     """Learning rate of the RL branch."""
-    grad_clip: float = 10.0
+    grad_clip: float = field(default=10.0, metadata=GREATER_THAN_ZERO)
     """Gradient-norm clip of the RL branch."""
-    target_update_interval: int = 20
+    target_update_interval: int = field(default=20, metadata=POSITIVE)
     """Copy online -> target every this many updates (used when target_tau is 0); 20 updates = 160 episodes."""
-    target_tau: float = 0.0
+    target_tau: float = field(default=0.0, metadata=UNIT_INTERVAL)
     """Soft target update rate per learner update; 0 selects the periodic copy."""
-    batch_size: int = 32
+    batch_size: int = field(default=32, metadata=POSITIVE)
     """Episodes per learner update."""
-    buffer_episodes: int = 1000
+    buffer_episodes: int = field(default=1000, metadata=POSITIVE)
     """Replay capacity in episodes (oldest overwritten first)."""
-    updates_per_rollout: int = 2
+    updates_per_rollout: int = field(default=2, metadata=POSITIVE)
     """Learner updates after each batched rollout of `num_worlds` episodes (default: one per 8 episodes)."""
-    explode_threshold: float = 1e6
+    explode_threshold: float = field(default=1e6, metadata=GREATER_THAN_ZERO)
     """A TD loss or gradient norm above this (or NaN) stops training with TrainingDivergedError."""
-    q_check_ratio: float = 10.0
+    q_check_ratio: float = field(default=10.0, metadata=GREATER_THAN_ZERO)
     """Warn once (log line + metrics.csv q_warning) when mean |Q_tot| and the batch's mean |observed discounted
     return| differ by more than this factor."""
-    q_check_after_steps: int = 50_000
+    q_check_after_steps: int = field(default=50_000, metadata=COUNT)
     """Env steps of warm-up before the Q check applies (Q starts near zero; the returns do not)."""
 
 
@@ -220,11 +250,11 @@ class LearnerConfig:
 class ExplorationConfig:
     """Epsilon-greedy exploration over the masked actions."""
 
-    epsilon_start: float = 1.0
+    epsilon_start: float = field(default=1.0, metadata=UNIT_INTERVAL)
     """Epsilon at the first RL step."""
-    epsilon_finish: float = 0.05
+    epsilon_finish: float = field(default=0.05, metadata=UNIT_INTERVAL)
     """Epsilon after annealing."""
-    epsilon_anneal_steps: int = 50_000
+    epsilon_anneal_steps: int = field(default=50_000, metadata=COUNT)
     """Env steps (summed over worlds) over which epsilon goes linearly from start to finish."""
 
 
@@ -239,30 +269,30 @@ class TrainConfig:
     ablations: tuple[Ablation, ...] = field(default=(), metadata=IDENTITY)
     """STSR ablations: no-repr-learning, no-repr-update, no-re, no-rd, no-hard-sharing, leaky-decoder (the forward
     model before issue 27, as `forward_model.decoder_inputs='leaky'`: the grid's way to name that line)."""
-    budget_steps: int = field(default=300_000, metadata=IDENTITY | RUN_TIME)
+    budget_steps: int = field(default=300_000, metadata=IDENTITY | RUN_TIME | POSITIVE)
     """Env steps to train for, summed over worlds (random-action pretraining steps included)."""
-    seed: int = field(default=0, metadata=IDENTITY)
+    seed: int = field(default=0, metadata=IDENTITY | SEED)
     """Seed of torch, numpy and of every episode; the same seed on the same machine gives the same run."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments of make_env, as JSON on the command line, e.g. {"agent_types": {"scout": ["a_0"]}}."""
     run_dir: str = field(default="", metadata=IDENTITY | RUN_TIME)
     """Where the run writes; empty means runs/<scenario>-<method>-s<seed>."""
-    num_worlds: int = 16
+    num_worlds: int = field(default=16, metadata=POSITIVE)
     """Worlds stepped in parallel by one batched env; one batched forward pass per step."""
-    eval_interval_steps: int = field(default=20_000, metadata=IDENTITY)
+    eval_interval_steps: int = field(default=20_000, metadata=IDENTITY | POSITIVE)
     """Greedy evaluation every this many env steps."""
-    eval_episodes: int = field(default=32, metadata=IDENTITY)
+    eval_episodes: int = field(default=32, metadata=IDENTITY | POSITIVE)
     """Greedy evaluation episodes (played as one batched rollout)."""
-    eval_seed: int = EVAL_SEED
+    eval_seed: int = field(default=EVAL_SEED, metadata=SEED)
     """Base seed of evaluation episodes; the same episodes are played at every evaluation."""
-    checkpoint_interval_steps: int = 50_000
+    checkpoint_interval_steps: int = field(default=50_000, metadata=POSITIVE)
     """Checkpoint every this many env steps (and at the end)."""
-    log_interval_steps: int = 5_000
+    log_interval_steps: int = field(default=5_000, metadata=POSITIVE)
     """A metrics.csv row every this many env steps."""
     checkpoint_replay: bool = field(default=True, metadata=RUN_TIME)
     """Save the replay buffer with the latest checkpoint, so that an interrupted run resumes exactly as it would have
     continued (about 0.2 GB for 3s5z's 1000 episodes; a finished run deletes it). Off: a resume refills one batch."""
-    torch_threads: int = field(default=1, metadata=RUN_TIME)
+    torch_threads: int = field(default=1, metadata=RUN_TIME | THREADS)
     """torch threads of the learner updates (rollouts always run on one, stsr_train.running.rollout). 1 is robust; 2
     made an update 1.3-1.5x faster on an idle 2-core machine but 9x slower while one other busy process ran (threads
     spin waiting for each other; docs/TRAINING.md#speed). 0 = $OMP_NUM_THREADS if set, else the usable cores
@@ -343,10 +373,14 @@ class TrainConfig:
         return Path("runs") / f"{file_name_part(self.scenario)}-{self.method}{suffix}-s{self.seed}"
 
     def validate(self) -> TrainConfig:
-        """Raise ConfigError naming the field, its value and the allowed values; return self when valid."""
-        _check_choice("method", self.method, METHODS)
-        for ablation in self.ablations:
-            _check_choice("ablations", ablation, ABLATIONS)
+        """Raise ConfigError naming the field, its value and the allowed values; return self when valid.
+
+        Each field's own rule is its type (a Literal's values, int, float, bool, str) and its metadata's ``Rule``
+        (:func:`_field_errors`); what is checked here is what relates fields to each other.
+        """
+        errors = _field_errors(self)
+        if errors:
+            raise ConfigError(errors[0])
         if self.ablations and self.method != "stsr":
             raise ConfigError(
                 f"ablations={list(self.ablations)!r} given with method={self.method!r}; ablations switch off parts of "
@@ -358,101 +392,57 @@ class TrainConfig:
             raise ConfigError(
                 "scenario='' is empty; give a scenario name (e.g. '2s3z') or an import path 'module:factory'"
             )
-        _check_choice("device", self.device, get_args(Device))
-        _check_choice("learner.optimizer", self.learner.optimizer, ("adam", "rmsprop"))
-        _check_choice("intrinsic.schedule", self.intrinsic.schedule, ("linear", "exponential"))
-        _check_choice("forward_model.encoder_condition", self.forward_model.encoder_condition, ("type", "agent"))
-        _check_choice("forward_model.decoder_inputs", self.forward_model.decoder_inputs, ("bottleneck", "leaky"))
-        for name, value in (
-            ("budget_steps", self.budget_steps),
-            ("num_worlds", self.num_worlds),
-            ("eval_interval_steps", self.eval_interval_steps),
-            ("eval_episodes", self.eval_episodes),
-            ("checkpoint_interval_steps", self.checkpoint_interval_steps),
-            ("log_interval_steps", self.log_interval_steps),
-            ("network.embed_size", self.network.embed_size),
-            ("network.latent_size", self.network.latent_size),
-            ("network.hidden_size", self.network.hidden_size),
-            ("network.mixer_embed_size", self.network.mixer_embed_size),
-            ("network.hypernet_embed_size", self.network.hypernet_embed_size),
-            ("learner.batch_size", self.learner.batch_size),
-            ("learner.buffer_episodes", self.learner.buffer_episodes),
-            ("learner.updates_per_rollout", self.learner.updates_per_rollout),
-            ("learner.target_update_interval", self.learner.target_update_interval),
-            ("forward_model.z_size", self.forward_model.z_size),
-            ("forward_model.decoder_size", self.forward_model.decoder_size),
-            ("forward_model.batch_size", self.forward_model.batch_size),
-            ("forward_model.steps_per_update", self.forward_model.steps_per_update),
-            ("forward_model.adversary_size", self.forward_model.adversary_size),
-        ):
-            if value <= 0:
-                raise ConfigError(f"{name}={value!r} must be a positive integer; give 1 or more")
-        # a non-negative 31-bit seed fits numpy's SeedSequence, torch.manual_seed and 32-bit env RNGs alike
-        seed_max = 2**31 - 1
-        for name, seed in (("seed", self.seed), ("eval_seed", self.eval_seed)):
-            if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= seed_max:
-                raise ConfigError(
-                    f"{name}={seed!r} is outside 0..{seed_max} (2**31-1), the seeds numpy, torch and the envs all "
-                    "accept; give a non-negative integer below 2**31"
-                )
-        if self.torch_threads < 0:
-            raise ConfigError(f"torch_threads={self.torch_threads!r} must be 0 (automatic) or a positive integer")
-        for name, fvalue, low, high in (
-            ("learner.gamma", self.learner.gamma, 0.0, 1.0),
-            ("learner.td_lambda", self.learner.td_lambda, 0.0, 1.0),
-            ("learner.target_tau", self.learner.target_tau, 0.0, 1.0),
-            ("exploration.epsilon_start", self.exploration.epsilon_start, 0.0, 1.0),
-            ("exploration.epsilon_finish", self.exploration.epsilon_finish, 0.0, 1.0),
-            ("intrinsic.decay_fraction", self.intrinsic.decay_fraction, 0.0, 1.0),
-            ("intrinsic.novelty_momentum", self.intrinsic.novelty_momentum, 0.0, 1.0),
-        ):
-            if not low <= fvalue <= high:
-                raise ConfigError(f"{name}={fvalue!r} must lie in [{low}, {high}]")
-        for name, fvalue in (
-            ("learner.lr", self.learner.lr),
-            ("forward_model.lr", self.forward_model.lr),
-            ("forward_model.type_probe_lr", self.forward_model.type_probe_lr),
-            ("learner.grad_clip", self.learner.grad_clip),
-            ("learner.explode_threshold", self.learner.explode_threshold),
-            ("intrinsic.novelty_clip", self.intrinsic.novelty_clip),
-            ("normalization.clip", self.normalization.clip),
-            ("learner.q_check_ratio", self.learner.q_check_ratio),
-        ):
-            if not fvalue > 0:
-                raise ConfigError(f"{name}={fvalue!r} must be > 0")
-        for name, fvalue in (
-            ("intrinsic.exploration_coef", self.intrinsic.exploration_coef),
-            ("intrinsic.distinction_coef", self.intrinsic.distinction_coef),
-            ("intrinsic.other_type_weight", self.intrinsic.other_type_weight),
-            ("forward_model.reward_loss_weight", self.forward_model.reward_loss_weight),
-            ("forward_model.kl_weight", self.forward_model.kl_weight),
-            ("forward_model.adversary_weight", self.forward_model.adversary_weight),
-        ):
-            if fvalue < 0:
-                raise ConfigError(f"{name}={fvalue!r} must be >= 0")
-        if self.learner.q_check_after_steps < 0:
-            raise ConfigError(f"learner.q_check_after_steps={self.learner.q_check_after_steps!r} must be >= 0")
-        if self.normalization.reward_scale_steps < 0:
-            raise ConfigError(
-                f"normalization.reward_scale_steps={self.normalization.reward_scale_steps!r} must be >= 0 "
-                "(0: the scale is never fixed)"
-            )
-        if self.exploration.epsilon_anneal_steps < 0:
-            raise ConfigError(
-                f"exploration.epsilon_anneal_steps={self.exploration.epsilon_anneal_steps!r} must be >= 0"
-            )
-        for name, ivalue in (
-            ("forward_model.pretrain_episodes", self.forward_model.pretrain_episodes),
-            ("forward_model.pretrain_updates", self.forward_model.pretrain_updates),
-        ):
-            if ivalue < 0:
-                raise ConfigError(f"{name}={ivalue!r} must be >= 0")
         if self.learner.batch_size > self.learner.buffer_episodes:
             raise ConfigError(
                 f"learner.batch_size={self.learner.batch_size!r} exceeds learner.buffer_episodes="
                 f"{self.learner.buffer_episodes!r}; the buffer must hold at least one batch"
             )
         return self
+
+
+def _field_errors(config: Any, prefix: str = "") -> list[str]:
+    """Every field of ``config`` (and its nested configs) whose value breaks its type or its ``Rule``, in field
+    order, as ConfigError messages."""
+    hints = typing.get_type_hints(type(config))
+    errors: list[str] = []
+    for f in dataclasses.fields(config):
+        name, value, hint = prefix + f.name, getattr(config, f.name), hints[f.name]
+        if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+            errors += _field_errors(value, f"{name}.")
+            continue
+        error = _type_error(name, value, hint)
+        rule = f.metadata.get("rule")
+        if error is None and rule is not None and not rule.holds(value):
+            error = f"{name}={value!r} {rule.says}"
+        if error is not None:
+            errors.append(error)
+    return errors
+
+
+def _type_error(name: str, value: Any, hint: Any) -> str | None:
+    """Why ``value`` is not of the field type ``hint``, or None."""
+    origin = typing.get_origin(hint)
+    if origin is Literal:
+        return _choice_error(name, value, get_args(hint))
+    if origin is tuple:
+        (item, _) = get_args(hint)
+        for element in value:
+            error = _type_error(name, element, item)
+            if error is not None:
+                return error
+        return None
+    wanted = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}.get(hint)
+    if wanted is None:
+        return None  # dict-typed env_kwargs: the env's own keyword rules apply
+    if isinstance(value, bool) != (hint is bool) or not isinstance(value, (int, float) if hint is float else hint):
+        return f"{name}={value!r} must be {wanted}"
+    return None
+
+
+def _choice_error(name: str, value: object, allowed: tuple[str, ...]) -> str | None:
+    if value not in allowed:
+        return f"{name}={value!r} is not allowed; choose one of {', '.join(allowed)}"
+    return None
 
 
 # Automatic thread count at most this: an update's products (a few hundred rows each) gain little from more threads.
@@ -488,8 +478,9 @@ def resolve_device(device: str) -> torch.device:
 
 
 def _check_choice(name: str, value: object, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ConfigError(f"{name}={value!r} is not allowed; choose one of {', '.join(allowed)}")
+    error = _choice_error(name, value, allowed)
+    if error is not None:
+        raise ConfigError(error)
 
 
 # ----- presets: per-scenario overrides of the defaults above (never the only copy of a default) -----

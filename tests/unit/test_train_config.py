@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import typing
 
 import pytest
 
 from stsr_train.cli import SUBCOMMANDS, main
 from stsr_train.cli.train import config_from_args
-from stsr_train.config import TrainConfig, config_from_dict, resolve_threads
+from stsr_train.config import Rule, TrainConfig, config_from_dict, resolve_threads
 from stsr_train.envs import check_team_env
 from stsr_train.errors import ConfigError, TeamSpecError
 
@@ -95,3 +97,44 @@ def test_field_classes_say_what_a_resume_and_a_campaign_may_let_differ() -> None
     assert isinstance(flat["env_kwargs"], dict)
     with pytest.raises(ConfigError, match=r"field class 'resumable' is not one of \('identity', 'run_time'\)"):
         fields_of_class("resumable")
+
+
+def test_every_numeric_field_states_its_rule_beside_it() -> None:
+    """validate() names no field itself: each int/float field carries a Rule in its metadata, so a new field
+    cannot be added without saying what values it takes."""
+    hints_of = typing.get_type_hints
+
+    def unruled(cls: type, prefix: str = "") -> list[str]:
+        hints, missing = hints_of(cls), []
+        for f in dataclasses.fields(cls):
+            hint = hints[f.name]
+            if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+                missing += unruled(hint, f"{prefix}{f.name}.")
+            elif hint in (int, float) and not isinstance(f.metadata.get("rule"), Rule):
+                missing.append(prefix + f.name)
+        return missing
+
+    assert unruled(TrainConfig) == []
+
+
+@pytest.mark.parametrize(
+    ("data", "refusal"),
+    [
+        ({"budget_steps": "100"}, "budget_steps='100' must be an integer"),
+        ({"budget_steps": 2e6}, "budget_steps=2000000.0 must be an integer"),
+        ({"learner": {"lr": "1e-3"}}, "learner.lr='1e-3' must be a number"),
+        ({"learner": {"double_q": 1}}, "learner.double_q=1 must be true or false"),
+        ({"seed": True}, "seed=True must be an integer"),
+        ({"learner": {"gamma": 1.5}}, r"learner.gamma=1.5 must lie in \[0.0, 1.0\]"),
+        ({"forward_model": {"kl_weight": -1.0}}, "forward_model.kl_weight=-1.0 must be >= 0"),
+        ({"ablations": ["no-re", "bogus"]}, "ablations='bogus' is not allowed; choose one of"),
+        ({"scenario": 7}, "scenario=7 must be a string"),
+    ],
+)
+def test_a_value_of_the_wrong_type_or_range_is_named_by_its_field(data: dict[str, object], refusal: str) -> None:
+    with pytest.raises(ConfigError, match=f"^{refusal}"):
+        config_from_dict(data).validate()
+
+
+def test_a_float_field_takes_an_integer() -> None:
+    assert config_from_dict({"learner": {"lr": 1, "grad_clip": 5}}).validate().learner.lr == 1
