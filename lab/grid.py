@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar, get_args
 
 from lab.artefacts import COMPLETE_MARKER, TRAIN_ARTEFACTS
 from lab.errors import CompareError
@@ -21,7 +22,9 @@ from lab.tasks import Task
 from stsr_train.cli.train import config_from_args
 from stsr_train.config import ABLATIONS as TRAINER_ABLATIONS
 from stsr_train.config import METHODS as TRAINER_METHODS
-from stsr_train.config import TrainConfig, config_to_dict
+from stsr_train.config import POSITIVE, TrainConfig, config_to_dict
+from stsr_train.errors import ConfigError
+from stsr_train.typed_data import build_dataclass, rule
 
 __all__ = [
     "ABLATION_SWITCHES",
@@ -51,6 +54,9 @@ __all__ = [
 METHODS: tuple[str, ...] = TRAINER_METHODS
 ABLATION_SWITCHES: tuple[str, ...] = TRAINER_ABLATIONS
 
+
+IMPORT_PATH = rule(lambda v: ":" in v, "must be 'package.module:factory'")
+"""An external environment, named by the module and the factory that makes it."""
 
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.]*$")
 """A name the lab turns into a folder (and into commit messages): letters, digits, '_' and '.', not starting with
@@ -100,19 +106,19 @@ class ScenarioSpec:
 
     name: str
     """Key used in paths and tables: a built-in simulator scenario (``3s5z``) or an alias for an external env."""
-    budget_steps: int
+    budget_steps: int = field(metadata=POSITIVE)
     """Environment steps each training run gets; fixed before any run and never changed after seeing results."""
     composition: Literal["heterogeneous", "homogeneous", "unstated"]
     """Whether the controlled team mixes agent types (the paper's distinction in Table 1); ad-hoc grids say unstated."""
-    env: str | None = None
+    env: str | None = field(default=None, metadata=IMPORT_PATH)
     """``package.module:factory`` of an external PettingZoo ParallelEnv; ``None`` for a built-in scenario."""
     metric: Literal["win_rate", "return"] = "win_rate"
     """The headline number: test win rate, or test return for environments that have no win flag (mpe2)."""
-    paper_budget_steps: int | None = None
+    paper_budget_steps: int | None = field(default=None, metadata=POSITIVE)
     """The budget the paper trained with (SMAC: 2M steps for most maps), stated next to ours on the results page."""
-    eval_interval_steps: int | None = None
+    eval_interval_steps: int | None = field(default=None, metadata=POSITIVE)
     """Steps between greedy evaluations; ``None`` lets the trainer use its default."""
-    eval_episodes: int | None = None
+    eval_episodes: int | None = field(default=None, metadata=POSITIVE)
     """Greedy episodes per evaluation; ``None`` lets the trainer use its default."""
     why: str = ""
     """The reasoning behind the budget, quoted on the results page."""
@@ -128,7 +134,7 @@ class SectionSpec:
     title: str
     scenarios: tuple[str, ...]
     variants: tuple[Variant, ...]
-    budget_steps: int | None = None
+    budget_steps: int | None = field(default=None, metadata=POSITIVE)
     """This table's budget where it differs from the scenarios' (ablations at 1M on a 2M map). Runs that an earlier
     section already trains are not trained again: they are scored at this budget from their longer curves."""
 
@@ -143,7 +149,7 @@ class EvalSpec:
     source_scenario: str
     source_variant: Variant
     targets: tuple[str, ...]
-    episodes: int
+    episodes: int = field(metadata=POSITIVE)
 
 
 @dataclass(frozen=True)
@@ -156,7 +162,7 @@ class RepresentSpec:
 
 
 ClaimTest = Literal["beats", "worst", "faster", "transfer", "separation", "denser", "untested"]
-CLAIM_TESTS: tuple[str, ...] = ("beats", "worst", "faster", "transfer", "separation", "denser", "untested")
+CLAIM_TESTS: tuple[str, ...] = get_args(ClaimTest)
 """How a claim is decided (``lab.claims`` says what each test computes)."""
 
 
@@ -389,173 +395,62 @@ class Job:
         return self.result_marker.is_file()
 
 
-def _require(obj: dict[str, Any], key: str, where: str) -> Any:
-    if key not in obj:
-        raise CompareError(f"{where}: missing field {key!r}; fields present: {sorted(obj)!r}")
-    return obj[key]
+S = TypeVar("S")
 
 
-def _check_keys(obj: dict[str, Any], allowed: set[str], where: str) -> None:
-    unknown = set(obj) - allowed
-    if unknown:
-        raise CompareError(f"{where}: unknown field(s) {sorted(unknown)!r}; allowed: {sorted(allowed)!r}")
+def _build(cls: type[S], obj: Any, where: str, **derived: Any) -> S:
+    """A spec from its JSON object by the trainer's builder (unknown, missing and mistyped fields and broken rules
+    named; a variant read from its name), ``derived`` fields set by the lab; errors as CompareError after ``where``."""
+    try:
+        return build_dataclass(cls, obj, derived=derived, from_text={Variant: parse_variant})
+    except ConfigError as error:
+        raise CompareError(f"{where}: {error}") from None
 
 
-def _scenario_from_json(name: str, obj: dict[str, Any], where: str) -> ScenarioSpec:
-    allowed = {
-        "budget_steps",
-        "composition",
-        "env",
-        "metric",
-        "paper_budget_steps",
-        "eval_interval_steps",
-        "eval_episodes",
-        "why",
-        "train_args",
-    }
-    _check_keys(obj, allowed, where)
+def _titled(obj: Any) -> Any:
+    """A section's or block's JSON object, its title defaulting to its name."""
+    return {"title": obj["name"], **obj} if isinstance(obj, dict) and "name" in obj else obj
+
+
+def _each(obj: dict[str, Any], key: str, where: str, build: Callable[[Any, str], Any]) -> dict[str, tuple[Any, ...]]:
+    """``{key: specs}``, each built from an element of the list ``obj[key]`` under ``<where>[i]``; ``{}`` where
+    ``obj[key]`` is no list (the builder of the whole names its type)."""
+    items = obj.get(key)
+    if not isinstance(items, list):
+        return {}
+    return {key: tuple(build(item, f"{where}[{i}]") for i, item in enumerate(items))}
+
+
+def _scenario_from_json(name: str, obj: Any, where: str) -> ScenarioSpec:
     check_folder_name(name, f"{where}: scenario key")
-    budget = _require(obj, "budget_steps", where)
-    if not isinstance(budget, int) or budget <= 0:
-        raise CompareError(f"{where}: budget_steps={budget!r} must be a positive integer number of env steps")
-    composition = _require(obj, "composition", where)
-    if composition not in ("heterogeneous", "homogeneous"):
-        raise CompareError(f"{where}: composition={composition!r}; use 'heterogeneous' or 'homogeneous'")
-    metric = obj.get("metric", "win_rate")
-    if metric not in ("win_rate", "return"):
-        raise CompareError(f"{where}: metric={metric!r}; use 'win_rate' or 'return'")
-    train_args = obj.get("train_args", [])
-    if not isinstance(train_args, list) or not all(isinstance(a, str) for a in train_args):
-        raise CompareError(f"{where}: train_args={train_args!r} must be a list of strings (trainer flags)")
-    env = obj.get("env")
-    if env is not None and (not isinstance(env, str) or ":" not in env):
-        raise CompareError(f"{where}: env={env!r} must be 'package.module:factory'")
-    return ScenarioSpec(
-        name=name,
-        budget_steps=budget,
-        composition=composition,
-        env=env,
-        metric=metric,
-        paper_budget_steps=obj.get("paper_budget_steps"),
-        eval_interval_steps=obj.get("eval_interval_steps"),
-        eval_episodes=obj.get("eval_episodes"),
-        why=str(obj.get("why", "")),
-        train_args=tuple(train_args),
-    )
+    return _build(ScenarioSpec, obj, where, name=name)
 
 
 def grid_from_json(obj: dict[str, Any], source: Path | None = None) -> GridSpec:
     """Build and validate a ``GridSpec`` from its JSON form (see ``experiments/paper_grid.json``)."""
     where = str(source) if source is not None else "grid"
-    _check_keys(
-        obj, {"name", "seeds", "scenarios", "sections", "transfer", "represent", "notes", "campaign", "claims"}, where
-    )
-    scenarios_obj = _require(obj, "scenarios", where)
-    scenarios = {
-        name: _scenario_from_json(name, spec, f"{where}: scenarios.{name}") for name, spec in scenarios_obj.items()
-    }
-    sections = []
-    for i, section in enumerate(_require(obj, "sections", where)):
-        swhere = f"{where}: sections[{i}]"
-        _check_keys(section, {"name", "title", "scenarios", "variants", "budget_steps"}, swhere)
-        section_budget = section.get("budget_steps")
-        if section_budget is not None and (not isinstance(section_budget, int) or section_budget <= 0):
-            raise CompareError(f"{swhere}: budget_steps={section_budget!r} must be a positive integer number of steps")
-        sections.append(
-            SectionSpec(
-                name=str(_require(section, "name", swhere)),
-                title=str(section.get("title", section["name"])),
-                scenarios=tuple(_require(section, "scenarios", swhere)),
-                variants=tuple(parse_variant(v) for v in _require(section, "variants", swhere)),
-                budget_steps=section_budget,
-            )
-        )
-    transfer = None
-    if obj.get("transfer") is not None:
-        t = obj["transfer"]
-        twhere = f"{where}: transfer"
-        _check_keys(t, {"source_scenario", "source_variant", "targets", "episodes"}, twhere)
-        transfer = EvalSpec(
-            source_scenario=str(_require(t, "source_scenario", twhere)),
-            source_variant=parse_variant(str(_require(t, "source_variant", twhere))),
-            targets=tuple(_require(t, "targets", twhere)),
-            episodes=int(_require(t, "episodes", twhere)),
-        )
-    represent = None
-    if obj.get("represent") is not None:
-        r = obj["represent"]
-        rwhere = f"{where}: represent"
-        _check_keys(r, {"scenario", "variant", "seeds"}, rwhere)
-        represent = RepresentSpec(
-            scenario=str(_require(r, "scenario", rwhere)),
-            variant=parse_variant(str(_require(r, "variant", rwhere))),
-            seeds=tuple(int(s) for s in _require(r, "seeds", rwhere)),
-        )
-    campaign = None
-    if obj.get("campaign") is not None:
-        campaign = _campaign_from_json(obj["campaign"], source, f"{where}: campaign")
-    return GridSpec(
-        name=str(_require(obj, "name", where)),
-        seeds=tuple(int(s) for s in _require(obj, "seeds", where)),
-        scenarios=scenarios,
-        sections=tuple(sections),
-        transfer=transfer,
-        represent=represent,
-        notes=tuple(str(n) for n in obj.get("notes", ())),
-        source=source,
-        campaign=campaign,
-        claims=tuple(_claim_from_json(c, f"{where}: claims[{i}]") for i, c in enumerate(obj.get("claims", ()))),
-    )
-
-
-def _claim_from_json(obj: dict[str, Any], where: str) -> ClaimSpec:
-    _check_keys(obj, {"id", "paper", "test", "section", "scenario", "variant", "against", "threshold", "why"}, where)
-    test = str(_require(obj, "test", where))
-    if test not in CLAIM_TESTS:
-        raise CompareError(f"{where}: test={test!r} is not one of {CLAIM_TESTS!r}")
-    threshold = obj.get("threshold")
-    if threshold is not None and not isinstance(threshold, int | float):
-        raise CompareError(f"{where}: threshold={threshold!r} must be a number")
-    variant = obj.get("variant")
-    return ClaimSpec(
-        id=str(_require(obj, "id", where)),
-        paper=str(_require(obj, "paper", where)),
-        test=test,  # type: ignore[arg-type]
-        section=None if obj.get("section") is None else str(obj["section"]),
-        scenario=None if obj.get("scenario") is None else str(obj["scenario"]),
-        variant=None if variant is None else parse_variant(str(variant)),
-        against=tuple(parse_variant(str(v)) for v in obj.get("against", ())),
-        threshold=None if threshold is None else float(threshold),
-        why=str(obj.get("why", "")),
-    )
+    # The parts are built first, each under its own name in the errors; the grid's build then checks the rest.
+    parts: dict[str, Any] = {}
+    scenarios = obj.get("scenarios")
+    if isinstance(scenarios, dict):
+        parts["scenarios"] = {
+            name: _scenario_from_json(name, spec, f"{where}: scenarios.{name}") for name, spec in scenarios.items()
+        }
+    parts |= _each(obj, "sections", f"{where}: sections", lambda s, at: _build(SectionSpec, _titled(s), at))
+    for key, spec in (("transfer", EvalSpec), ("represent", RepresentSpec)):
+        if isinstance(obj.get(key), dict):
+            parts[key] = _build(spec, obj[key], f"{where}: {key}")
+    if isinstance(obj.get("campaign"), dict):
+        parts["campaign"] = _campaign_from_json(obj["campaign"], source, f"{where}: campaign")
+    parts |= _each(obj, "claims", f"{where}: claims", lambda c, at: _build(ClaimSpec, c, at))
+    return _build(GridSpec, {**obj, **parts}, where, source=source)
 
 
 def _campaign_from_json(obj: dict[str, Any], source: Path | None, where: str) -> CampaignSpec:
-    _check_keys(obj, {"blocks", "hyperparameters", "declared", "evaluation", "verdict_rule"}, where)
     if source is None:
         raise CompareError(f"{where}: a campaign is read from its file (its artefacts live beside it); load_grid it")
-    blocks = []
-    for i, block in enumerate(_require(obj, "blocks", where)):
-        bwhere = f"{where}.blocks[{i}]"
-        _check_keys(block, {"name", "title", "sections"}, bwhere)
-        blocks.append(
-            CampaignBlock(
-                name=str(_require(block, "name", bwhere)),
-                title=str(block.get("title", block["name"])),
-                sections=tuple(str(s) for s in _require(block, "sections", bwhere)),
-            )
-        )
-    hyperparameters = _require(obj, "hyperparameters", where)
-    if not isinstance(hyperparameters, dict):
-        raise CompareError(f"{where}: hyperparameters={hyperparameters!r} must be an object of dotted trainer keys")
-    return CampaignSpec(
-        folder=source.resolve().parent,
-        blocks=tuple(blocks),
-        hyperparameters=hyperparameters,
-        declared=str(obj.get("declared", "")),
-        evaluation=str(obj.get("evaluation", "")),
-        verdict_rule=str(obj.get("verdict_rule", "")),
-    )
+    blocks = _each(obj, "blocks", f"{where}.blocks", lambda b, at: _build(CampaignBlock, _titled(b), at))
+    return _build(CampaignSpec, {**obj, **blocks}, where, folder=source.resolve().parent)
 
 
 def load_grid(path: Path) -> GridSpec:

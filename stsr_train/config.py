@@ -10,13 +10,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from stsr_train.errors import ConfigError
+from stsr_train.typed_data import Rule, build_dataclass, choice_error, field_errors, rule
 
 if TYPE_CHECKING:
     import torch
@@ -27,6 +27,7 @@ __all__ = [
     "FIELD_CLASSES",
     "IDENTITY",
     "METHODS",
+    "POSITIVE",
     "PRESETS",
     "RUN_TIME",
     "Device",
@@ -81,33 +82,21 @@ FIELD_CLASSES = ("identity", "run_time")
 hyperparameter: a campaign declares it, and a resume must keep it."""
 
 
-# ----- what values a field takes, as field metadata too: `validate` walks the fields and checks each one's rule -----
-@dataclass(frozen=True)
-class Rule:
-    """A bound on a numeric field: ``holds(value)``, else ConfigError "<field>=<value> <says>"."""
-
-    holds: typing.Callable[[float], bool]
-    says: str
-
-
-def _rule(holds: typing.Callable[[float], bool], says: str) -> dict[str, Rule]:
-    return {"rule": Rule(holds, says)}
-
-
-POSITIVE = _rule(lambda v: v >= 1, "must be a positive integer; give 1 or more")
-COUNT = _rule(lambda v: v >= 0, "must be >= 0")
+# ----- what values a field takes, as field metadata too: the builder and `validate` check each one (typed_data) -----
+POSITIVE = rule(lambda v: v >= 1, "must be a positive integer; give 1 or more")
+COUNT = rule(lambda v: v >= 0, "must be >= 0")
 """A count or weight where 0 is meaningful (no pretraining, no warm-up, a switched-off term)."""
-GREATER_THAN_ZERO = _rule(lambda v: v > 0, "must be > 0")
-UNIT_INTERVAL = _rule(lambda v: 0.0 <= v <= 1.0, "must lie in [0.0, 1.0]")
+GREATER_THAN_ZERO = rule(lambda v: v > 0, "must be > 0")
+UNIT_INTERVAL = rule(lambda v: 0.0 <= v <= 1.0, "must lie in [0.0, 1.0]")
 SEED_MAX = 2**31 - 1
-SEED = _rule(
+SEED = rule(
     lambda v: 0 <= v <= SEED_MAX,
     f"is outside 0..{SEED_MAX} (2**31-1), the seeds numpy, torch and the envs all accept; give a non-negative "
     "integer below 2**31",
 )
 """A non-negative 31-bit seed fits numpy's SeedSequence, torch.manual_seed and 32-bit env RNGs alike."""
-THREADS = _rule(lambda v: v >= 0, "must be 0 (automatic) or a positive integer")
-SCALE_STEPS = _rule(lambda v: v >= 0, "must be >= 0 (0: the scale is never fixed)")
+THREADS = rule(lambda v: v >= 0, "must be 0 (automatic) or a positive integer")
+SCALE_STEPS = rule(lambda v: v >= 0, "must be >= 0 (0: the scale is never fixed)")
 
 
 @dataclass
@@ -376,9 +365,9 @@ class TrainConfig:
         """Raise ConfigError naming the field, its value and the allowed values; return self when valid.
 
         Each field's own rule is its type (a Literal's values, int, float, bool, str) and its metadata's ``Rule``
-        (:func:`_field_errors`); what is checked here is what relates fields to each other.
+        (``stsr_train.typed_data``); what is checked here is what relates fields to each other.
         """
-        errors = _field_errors(self)
+        errors = field_errors(self)
         if errors:
             raise ConfigError(errors[0])
         if self.ablations and self.method != "stsr":
@@ -398,51 +387,6 @@ class TrainConfig:
                 f"{self.learner.buffer_episodes!r}; the buffer must hold at least one batch"
             )
         return self
-
-
-def _field_errors(config: Any, prefix: str = "") -> list[str]:
-    """Every field of ``config`` (and its nested configs) whose value breaks its type or its ``Rule``, in field
-    order, as ConfigError messages."""
-    hints = typing.get_type_hints(type(config))
-    errors: list[str] = []
-    for f in dataclasses.fields(config):
-        name, value, hint = prefix + f.name, getattr(config, f.name), hints[f.name]
-        if dataclasses.is_dataclass(hint) and isinstance(hint, type):
-            errors += _field_errors(value, f"{name}.")
-            continue
-        error = _type_error(name, value, hint)
-        rule = f.metadata.get("rule")
-        if error is None and rule is not None and not rule.holds(value):
-            error = f"{name}={value!r} {rule.says}"
-        if error is not None:
-            errors.append(error)
-    return errors
-
-
-def _type_error(name: str, value: Any, hint: Any) -> str | None:
-    """Why ``value`` is not of the field type ``hint``, or None."""
-    origin = typing.get_origin(hint)
-    if origin is Literal:
-        return _choice_error(name, value, get_args(hint))
-    if origin is tuple:
-        (item, _) = get_args(hint)
-        for element in value:
-            error = _type_error(name, element, item)
-            if error is not None:
-                return error
-        return None
-    wanted = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}.get(hint)
-    if wanted is None:
-        return None  # dict-typed env_kwargs: the env's own keyword rules apply
-    if isinstance(value, bool) != (hint is bool) or not isinstance(value, (int, float) if hint is float else hint):
-        return f"{name}={value!r} must be {wanted}"
-    return None
-
-
-def _choice_error(name: str, value: object, allowed: tuple[str, ...]) -> str | None:
-    if value not in allowed:
-        return f"{name}={value!r} is not allowed; choose one of {', '.join(allowed)}"
-    return None
 
 
 # Automatic thread count at most this: an update's products (a few hundred rows each) gain little from more threads.
@@ -478,7 +422,7 @@ def resolve_device(device: str) -> torch.device:
 
 
 def _check_choice(name: str, value: object, allowed: tuple[str, ...]) -> None:
-    error = _choice_error(name, value, allowed)
+    error = choice_error(name, value, allowed)
     if error is not None:
         raise ConfigError(error)
 
@@ -555,51 +499,9 @@ def config_to_dict(config: TrainConfig) -> dict[str, Any]:
 
 
 def config_from_dict(data: dict[str, Any]) -> TrainConfig:
-    """Build a TrainConfig from a (possibly partial) nested dict, rejecting unknown keys by name."""
+    """Build a TrainConfig from a (possibly partial) nested dict; an unknown key or a value that breaks its field's
+    type or rule is a ConfigError naming it (``validate`` adds the rules between fields)."""
     return build_dataclass(TrainConfig, data, what="config field")
-
-
-D = typing.TypeVar("D")
-
-
-def build_dataclass(cls: type[D], data: dict[str, Any], *, what: str = "field", prefix: str = "") -> D:
-    """A dataclass from a (possibly partial) nested dict: nested dataclasses from dicts, lists as tuples where the
-    field is a tuple, a dict-typed field only from a mapping; an unknown key is a ConfigError naming it."""
-    hints = typing.get_type_hints(cls)
-    known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ConfigError(
-            f"unknown {what} {prefix + unknown[0]!r}; known fields of {cls.__name__}: {', '.join(sorted(known))}"
-        )
-    kwargs: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-        if f.name not in data:
-            continue
-        value = data[f.name]
-        hint = hints[f.name]
-        origin = typing.get_origin(hint)
-        if dataclasses.is_dataclass(hint) and isinstance(hint, type):
-            if not isinstance(value, dict):
-                raise ConfigError(f"{prefix + f.name}={value!r} must be a mapping of {hint.__name__} fields")
-            kwargs[f.name] = build_dataclass(hint, value, what=what, prefix=f"{prefix}{f.name}.")
-        elif origin is dict and not isinstance(value, dict):
-            raise ConfigError(f"{prefix + f.name}={value!r} must be a JSON object (a mapping)")
-        elif isinstance(value, list) and _is_tuple(hint):
-            kwargs[f.name] = tuple(value)
-        else:
-            kwargs[f.name] = value
-    return cls(**kwargs)
-
-
-def _is_tuple(hint: Any) -> bool:
-    """A tuple type, or an optional one (``tuple[str, ...] | None``)."""
-    options = (
-        typing.get_args(hint)
-        if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union
-        else (hint,)
-    )
-    return any(typing.get_origin(option) is tuple for option in options)
 
 
 def save_config(config: TrainConfig, path: Path) -> None:

@@ -29,7 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, Literal, TypeVar, get_args, get_origin
 
-from stsr_train.config import build_dataclass, set_dotted
+from stsr_train.config import set_dotted
+from stsr_train.typed_data import FLATTEN, build_dataclass
 
 __all__ = ["Subcommand", "aliases", "field_docs", "flatten", "invocation", "positional"]
 
@@ -45,7 +46,7 @@ def positional(*, required: bool = False, **kwargs: Any) -> Any:
 
 def flatten(**kwargs: Any) -> Any:
     """A nested dataclass field whose own fields are flags without a prefix."""
-    return dataclasses.field(metadata={"flatten": True}, **kwargs)
+    return dataclasses.field(metadata=FLATTEN, **kwargs)
 
 
 def aliases(*flags: str, **kwargs: Any) -> Any:

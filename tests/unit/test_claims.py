@@ -241,7 +241,7 @@ def test_untested_claim_says_why(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("claim", "message"),
     [
-        (_claim("prettier"), r"test='prettier' is not one of \("),
+        (_claim("prettier"), r"claims\[0\]: test='prettier' is not allowed; choose one of beats, worst, faster"),
         ({**BEATS, "section": "nope"}, r"claim 'c-beats': section 'nope' is not one of \['ablation', 'main'\]"),
         ({**BEATS, "against": ["stsr-no-re"]}, r"\['stsr-no-re'\] are not"),
         ({**BEATS, "scenario": "3s5z"}, r"scenario '3s5z' is not in section 'main'"),

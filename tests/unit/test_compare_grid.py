@@ -109,19 +109,122 @@ def test_expand_jobs_builds_trainer_commands_and_dependencies(tmp_path: Path) ->
     [
         ({"seeds": []}, r"no seeds"),
         ({"seeds": [1, 1]}, r"seeds \(1, 1\) repeat"),
-        ({"colour": "red"}, r"unknown field\(s\) \['colour'\]"),
+        ({"colour": "red"}, r"^grid: unknown field 'colour'; known fields of GridSpec: campaign, claims, name"),
         (
             {"sections": [{"name": "main", "scenarios": ["MMM2"], "variants": ["stsr"]}]},
             r"scenario 'MMM2' has no budget",
         ),
-        ({"scenarios": {"3s5z_vs_3s6z": {"budget_steps": -5, "composition": "heterogeneous"}}}, r"budget_steps=-5"),
-        ({"scenarios": {"3s5z_vs_3s6z": {"budget_steps": 5, "composition": "mixed"}}}, r"composition='mixed'"),
+        (
+            {"scenarios": {"3s5z_vs_3s6z": {"budget_steps": -5, "composition": "heterogeneous"}}},
+            r"^grid: scenarios.3s5z_vs_3s6z: budget_steps=-5 must be a positive integer; give 1 or more$",
+        ),
+        (
+            {"scenarios": {"3s5z_vs_3s6z": {"budget_steps": 5, "composition": "mixed"}}},
+            r"composition='mixed' is not allowed; choose one of heterogeneous, homogeneous",
+        ),
         ({"scenarios": {"a/b": {"budget_steps": 5, "composition": "homogeneous"}}}, r"scenario key 'a/b'"),
     ],
 )
 def test_bad_grids_name_the_field(over: dict[str, Any], match: str) -> None:
     with pytest.raises(CompareError, match=match):
         grid_from_json(_grid(**over))
+
+
+_DROP = object()
+
+
+def _edited(path: tuple[Any, ...], value: object = _DROP) -> dict[str, Any]:
+    """``_grid()`` with the value at ``path`` (keys and list indices) replaced, or dropped."""
+    obj = _grid()
+    *parents, last = path
+    node = obj
+    for key in parents:
+        node = node[key]
+    if value is _DROP:
+        del node[last]
+    else:
+        node[last] = value
+    return obj
+
+
+@pytest.mark.parametrize(
+    ("obj", "match"),
+    [
+        (
+            _edited(("scenarios", "5m_vs_6m", "budget_steps")),
+            r"^grid: scenarios.5m_vs_6m: missing field 'budget_steps'; give it \(a ScenarioSpec needs budget_steps, "
+            r"composition\)$",
+        ),
+        (_edited(("sections", 1, "variants")), r"^grid: sections\[1\]: missing field 'variants'"),
+        (_edited(("transfer", "episodes")), r"^grid: transfer: missing field 'episodes'"),
+        (_edited(("seeds",)), r"^grid: missing field 'seeds'; give it \(a GridSpec needs name, seeds,"),
+    ],
+)
+def test_a_missing_field_is_named_with_where_it_belongs(obj: dict[str, Any], match: str) -> None:
+    with pytest.raises(CompareError, match=match):
+        grid_from_json(obj)
+
+
+@pytest.mark.parametrize(
+    ("obj", "match"),
+    [
+        # Each of these was coerced before (int('0'), str(3), int('20')) or passed through unchecked.
+        (_edited(("seeds",), ["0", 1]), r"^grid: seeds='0' must be an integer$"),
+        (
+            _edited(("scenarios", "5m_vs_6m", "budget_steps"), 2e6),
+            r"^grid: scenarios.5m_vs_6m: budget_steps=2000000.0 must be an integer$",
+        ),
+        (_edited(("transfer", "episodes"), "20"), r"^grid: transfer: episodes='20' must be an integer$"),
+        (_edited(("represent", "seeds"), [0.5]), r"^grid: represent: seeds=0.5 must be an integer$"),
+        (_edited(("scenarios", "5m_vs_6m", "why"), 3), r"^grid: scenarios.5m_vs_6m: why=3 must be a string$"),
+        (
+            _edited(("scenarios", "5m_vs_6m", "train_args"), "--seed 1"),
+            r"^grid: scenarios.5m_vs_6m: train_args='--seed 1' must be a list of strings$",
+        ),
+        (
+            _edited(("scenarios", "5m_vs_6m", "env"), "mpe2"),
+            r"^grid: scenarios.5m_vs_6m: env='mpe2' must be 'package.module:factory'$",
+        ),
+        (
+            _edited(("sections", 0, "variants"), ["stsr", 3]),
+            r"^grid: sections\[0\]: variants\[1\]=3 must be a string naming a Variant$",
+        ),
+        (_edited(("sections", 0, "budget_steps"), 0), r"^grid: sections\[0\]: budget_steps=0 must be a positive"),
+        (_edited(("sections",), {"main": {}}), r"^grid: sections=\{'main': \{\}\} must be a list$"),
+        (_edited(("transfer",), ["stsr"]), r"^grid: transfer=\['stsr'\] must be a mapping of EvalSpec fields$"),
+        (_edited(("name",), 7), r"^grid: name=7 must be a string$"),
+    ],
+)
+def test_a_value_of_the_wrong_type_is_named_not_coerced(obj: dict[str, Any], match: str) -> None:
+    with pytest.raises(CompareError, match=match):
+        grid_from_json(obj)
+
+
+@pytest.mark.parametrize(
+    ("obj", "match"),
+    [
+        (
+            _edited(("scenarios", "5m_vs_6m", "colour"), "red"),
+            r"^grid: scenarios.5m_vs_6m: unknown field 'colour'; known fields of ScenarioSpec: budget_steps, ",
+        ),
+        # The key names the scenario; the object may not name it again.
+        (_edited(("scenarios", "5m_vs_6m", "name"), "x"), r"^grid: scenarios.5m_vs_6m: unknown field 'name'"),
+        (_edited(("transfer", "seeds"), [0]), r"^grid: transfer: unknown field 'seeds'; known fields of EvalSpec"),
+        (_edited(("sections", 1, "budget"), 5), r"^grid: sections\[1\]: unknown field 'budget'"),
+        (_edited(("source",), "x.json"), r"^grid: unknown field 'source'"),
+    ],
+)
+def test_an_unknown_field_is_named(obj: dict[str, Any], match: str) -> None:
+    with pytest.raises(CompareError, match=match):
+        grid_from_json(obj)
+
+
+def test_a_section_title_defaults_to_its_name_and_variants_are_read_from_their_names() -> None:
+    grid = grid_from_json(_edited(("sections", 1, "title"), "Ablations"))
+    assert [(s.name, s.title) for s in grid.sections] == [("main", "main"), ("ablation", "Ablations")]
+    assert grid.sections[1].variants == (Variant("stsr"), Variant("stsr", "no-re"))
+    assert grid.transfer is not None
+    assert grid.transfer.source_variant == Variant("stsr")
 
 
 def test_transfer_needs_a_trained_source(tmp_path: Path) -> None:

@@ -5,12 +5,13 @@ from __future__ import annotations
 import dataclasses
 import os
 import typing
+from pathlib import Path
 
 import pytest
 
 from stsr_train.cli import SUBCOMMANDS, main
 from stsr_train.cli.train import config_from_args
-from stsr_train.config import Rule, TrainConfig, config_from_dict, resolve_threads
+from stsr_train.config import POSITIVE, Rule, TrainConfig, build_dataclass, config_from_dict, resolve_threads
 from stsr_train.envs import check_team_env
 from stsr_train.errors import ConfigError, TeamSpecError
 
@@ -138,3 +139,34 @@ def test_a_value_of_the_wrong_type_or_range_is_named_by_its_field(data: dict[str
 
 def test_a_float_field_takes_an_integer() -> None:
     assert config_from_dict({"learner": {"lr": 1, "grad_clip": 5}}).validate().learner.lr == 1
+
+
+@dataclasses.dataclass(frozen=True)
+class _Part:
+    name: str
+    steps: int = dataclasses.field(metadata=POSITIVE)
+    weight: float = 1.0
+    tags: tuple[str, ...] = ()
+    source: Path | None = None
+
+
+class _PartError(ValueError):
+    pass
+
+
+def test_the_builder_names_missing_unknown_and_mistyped_fields_in_the_callers_error() -> None:
+    def build(data: dict[str, object]) -> _Part:
+        return build_dataclass(_Part, data, derived={"source": Path("p.json")}, error=lambda m: _PartError(f"p: {m}"))
+
+    assert build({"name": "a", "steps": 2, "weight": 3, "tags": ["x"]}) == _Part("a", 2, 3.0, ("x",), Path("p.json"))
+    assert isinstance(build({"name": "a", "steps": 2, "weight": 3}).weight, float)  # JSON's 3 for a float field
+    with pytest.raises(_PartError, match=r"^p: missing field 'steps'; give it \(a _Part needs name, steps\)$"):
+        build({"name": "a"})
+    with pytest.raises(_PartError, match=r"^p: unknown field 'source'; known fields of _Part: name, steps, tags, we"):
+        build({"name": "a", "steps": 2, "source": "elsewhere"})  # a derived field is not read from the data
+    with pytest.raises(_PartError, match=r"^p: steps=2.0 must be an integer$"):
+        build({"name": "a", "steps": 2.0})
+    with pytest.raises(_PartError, match=r"^p: steps=0 must be a positive integer; give 1 or more$"):
+        build({"name": "a", "steps": 0})
+    with pytest.raises(_PartError, match=r"^p: tags='x' must be a list of strings$"):
+        build({"name": "a", "steps": 1, "tags": "x"})
