@@ -4,6 +4,12 @@ A sweep runs for hours while the working tree may change under it (a checkout, a
 import whatever code is on disk when it starts, and one table would mix trainer versions. ``freeze_code`` copies the
 packages into ``<out>/code/<digest>/`` once; the jobs run with that folder first on ``PYTHONPATH`` and as their working
 directory, and every completion marker records the digest, so the results page can say which code produced a run.
+
+numba's compiled simulator kernels (``__pycache__/*.nbi`` index and ``*.nbc`` data, written by ``njit(cache=True)``
+beside the sources) are copied too, unhashed: the copy of a source file keeps its mtime, and numba takes a cached
+kernel only when its index records that source's mtime and size and the machine's CPU, else it compiles again. So
+the runs of a sweep load the kernels the checkout already compiled instead of each compiling them (5-10 s of CPU
+per run on this machine, and more when two runs compile at once).
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ PACKAGES: tuple[str, ...] = ("stsr_train", "sim_node", "stsr_ros", "lab")
 """Top-level packages of the project that a run may import (the lab too: each job's worker process is lab code)."""
 
 _SUFFIXES = (".py", ".json", ".typed")
+_NUMBA_CACHE = (".nbi", ".nbc")
 
 
 @dataclass(frozen=True)
@@ -43,6 +50,17 @@ def _files(root: Path) -> list[Path]:
                 p for p in base.rglob("*") if p.is_file() and p.suffix in _SUFFIXES and "__pycache__" not in p.parts
             ]
     return sorted(found)
+
+
+def _numba_cache(root: Path) -> list[Path]:
+    """numba's kernel cache files of the packages (derived from the sources; copied with them, not hashed)."""
+    return sorted(
+        p
+        for package in PACKAGES
+        if (root / package).is_dir()
+        for p in (root / package).rglob("__pycache__/*")
+        if p.is_file() and p.suffix in _NUMBA_CACHE
+    )
 
 
 def code_digest(root: Path) -> str:
@@ -77,10 +95,10 @@ def freeze_code(root: Path, out: Path) -> CodeSnapshot:
         tmp = out / "code" / f".{digest}.tmp"
         if tmp.exists():
             shutil.rmtree(tmp)
-        for path in _files(root):
+        for path in _files(root) + _numba_cache(root):
             target = tmp / path.relative_to(root)
             target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(path, target)
+            shutil.copy2(path, target)  # copy2 keeps the mtime numba's index checks
         info = {"digest": digest, "frozen": time.strftime("%Y-%m-%dT%H:%M:%S"), "source": str(root), **git_state(root)}
         (tmp / "SNAPSHOT.json").write_text(json.dumps(info, indent=1) + "\n")
         if dest.exists():

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 
@@ -43,6 +44,7 @@ __all__ = [
     "CheckpointWriter",
     "PreparedCheckpoint",
     "best_checkpoint",
+    "check_checkpoint",
     "checkpoint_step",
     "drop_replay",
     "latest_checkpoint",
@@ -50,6 +52,7 @@ __all__ = [
     "load_replay",
     "load_spec",
     "prepare_checkpoint",
+    "read_json",
     "save_spec",
     "spec_from_dict",
     "spec_to_dict",
@@ -254,21 +257,66 @@ def _prune_best(checkpoint_root: Path, keep: set[str]) -> None:
             older.rmdir()
 
 
+def read_json(path: Path, what: str) -> Any:
+    """The JSON document of a run-directory file the trainer wrote, or a CheckpointError naming the file and what is
+    wrong with it (missing, unreadable, not JSON): the one reader of run-directory JSON files."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError as error:
+        raise CheckpointError(f"{what} {path} is missing; the run directory is incomplete") from error
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise CheckpointError(
+            f"{what} {path} is damaged ({type(error).__name__}: {error}); the trainer writes it, so restore it from a "
+            "copy of the run or train again"
+        ) from error
+
+
+def _field(record: Any, key: str, path: Path) -> Any:
+    """``record[key]`` of the JSON file ``path``, or a CheckpointError naming the file and the missing field."""
+    if not isinstance(record, dict) or key not in record:
+        raise CheckpointError(f"{path} has no field {key!r}; the run directory is damaged (the trainer writes it)")
+    return record[key]
+
+
+def _pointed(pointer: Path) -> str:
+    """The checkpoint directory name a pointer file (latest.json, best.json) holds."""
+    return str(_field(read_json(pointer, "checkpoint pointer"), "dir", pointer))
+
+
+def _tensors(path: Path) -> dict[str, torch.Tensor]:
+    """The tensors of a checkpoint's weights file (on the CPU), or a CheckpointError naming a damaged file."""
+    try:
+        return load_file(str(path), device="cpu")
+    except FileNotFoundError as error:
+        raise CheckpointError(f"checkpoint weights {path} are missing; the run directory is incomplete") from error
+    except Exception as error:  # safetensors raises its own SafetensorError (and OSError) for a damaged file
+        raise CheckpointError(
+            f"checkpoint weights {path} cannot be read ({error}); the file is damaged: use another checkpoint "
+            "(--step N of the run's checkpoints/step_*) or restore the run from a copy"
+        ) from error
+
+
 def best_checkpoint(checkpoint_root: Path) -> tuple[Path, BestEvaluation] | None:
     """The best checkpoint best.json names and its evaluation, or None when the run wrote none."""
     pointer = checkpoint_root / BEST
     if not pointer.exists():
         return None
-    record = json.loads(pointer.read_text())
-    directory: Path = checkpoint_root / str(record["dir"])
+    record = read_json(pointer, "best-checkpoint pointer")
+    directory: Path = checkpoint_root / str(_field(record, "dir", pointer))
     if not (directory / WEIGHTS).exists() or not (directory / STATE).exists():
         raise CheckpointError(
             f"{pointer} names {directory.name!r} but {directory} lacks {WEIGHTS} or {STATE}; the run directory is "
             "damaged: delete best.json (the periodic checkpoints are unaffected)"
         )
-    evaluation = BestEvaluation(
-        int(record["env_step"]), float(record["win_rate"]), float(record["mean_return"]), int(record["episodes"])
-    )
+    try:
+        evaluation = BestEvaluation(
+            int(record["env_step"]), float(record["win_rate"]), float(record["mean_return"]), int(record["episodes"])
+        )
+    except (KeyError, TypeError, ValueError) as error:
+        raise CheckpointError(
+            f"{pointer} lacks a readable evaluation ({type(error).__name__}: {error}); the run directory is damaged: "
+            "delete best.json (the periodic checkpoints are unaffected)"
+        ) from error
     return directory, evaluation
 
 
@@ -278,12 +326,12 @@ def write_derived_checkpoint(
     """Write into ``directory`` the checkpoint ``base`` with the tensors of ``modules`` replaced by theirs (the other
     modules' and the optimisers' tensors kept) and ``state_updates`` added to its state (``retrain-model``'s model
     versions: the layout of a checkpoint, so that `load_checkpoint` and export take them like ``step_*``)."""
-    tensors = load_file(str(base / WEIGHTS))
+    tensors = _tensors(base / WEIGHTS)
     for name, module in modules.items():
         for key, value in module.state_dict().items():
             tensors[f"{name}.{key}"] = _host_copy(value)
     save_file(tensors, str(directory / WEIGHTS))
-    state = json.loads((base / STATE).read_text())
+    state = read_json(base / STATE, "checkpoint state")
     state.update(state_updates)
     (directory / STATE).write_text(json.dumps(state, indent=1) + "\n")
 
@@ -313,7 +361,7 @@ def latest_checkpoint(checkpoint_root: Path) -> Path | None:
     pointer = checkpoint_root / LATEST
     if not pointer.exists():
         return None
-    directory: Path = checkpoint_root / str(json.loads(pointer.read_text())["dir"])
+    directory: Path = checkpoint_root / _pointed(pointer)
     if not (directory / WEIGHTS).exists() or not (directory / STATE).exists():
         raise CheckpointError(
             f"{pointer} names {directory.name!r} but {directory} lacks {WEIGHTS} or {STATE}; the run directory is "
@@ -336,6 +384,23 @@ def find_checkpoint(checkpoint_root: Path, step: int | None) -> Path:
     return directory
 
 
+def check_checkpoint(directory: Path) -> None:
+    """Raise the CheckpointError `load_checkpoint` would for a damaged state.json or weights file, reading only the
+    state and the weights' header: a resume checks this before it writes anything."""
+    state_path = directory / STATE
+    state = read_json(state_path, "checkpoint state")
+    _field(state, "state", state_path)
+    _field(state, "step", state_path)
+    try:
+        with safe_open(str(directory / WEIGHTS), framework="pt", device="cpu") as weights:
+            weights.keys()
+    except Exception as error:  # safetensors raises its own SafetensorError (and OSError) for a damaged file
+        raise CheckpointError(
+            f"checkpoint weights {directory / WEIGHTS} cannot be read ({error}); the file is damaged: use another "
+            "checkpoint (--step N of the run's checkpoints/step_*) or restore the run from a copy"
+        ) from error
+
+
 def load_checkpoint(
     directory: Path,
     modules: dict[str, nn.Module],
@@ -343,8 +408,10 @@ def load_checkpoint(
 ) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     """Load module (and optimiser) state in place, onto the modules' device; returns the JSON state and the extra
     tensors (on the CPU)."""
-    tensors = load_file(str(directory / WEIGHTS), device="cpu")
-    saved = json.loads((directory / STATE).read_text())
+    tensors = _tensors(directory / WEIGHTS)
+    state_path = directory / STATE
+    saved = read_json(state_path, "checkpoint state")
+    saved_state = _field(saved, "state", state_path)
     for name, module in modules.items():
         prefix = f"{name}."
         own = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
@@ -355,7 +422,7 @@ def load_checkpoint(
         missing = set(module.state_dict()) - set(own)
         module.load_state_dict(own, strict=not missing or not all(_added_later(k) for k in missing))
     for name, optimizer in (optimizers or {}).items():
-        record = saved["optimizers"][name]
+        record = _field(_field(saved, "optimizers", state_path), name, state_path)
         state: dict[int, dict[str, Any]] = {}
         for index in record["indices"]:
             prefix = f"{name}.state.{index}."
@@ -364,17 +431,18 @@ def load_checkpoint(
             state[int(index)] = entry
         optimizer.load_state_dict({"state": state, "param_groups": record["param_groups"]})
     extras = {k[len("extra.") :]: v for k, v in tensors.items() if k.startswith("extra.")}
-    return saved["state"], extras
+    return saved_state, extras
 
 
 def checkpoint_step(directory: Path) -> int:
     """The env step a checkpoint directory (or a model version) was written at, from its state.json."""
-    return int(json.loads((directory / STATE).read_text())["step"])
+    path = directory / STATE
+    return int(_field(read_json(path, "checkpoint state"), "step", path))
 
 
 def load_module_tensors(directory: Path, name: str) -> dict[str, torch.Tensor]:
     """The state dict of one module from a checkpoint (for evaluation and export), on the CPU."""
-    tensors = load_file(str(directory / WEIGHTS), device="cpu")
+    tensors = _tensors(directory / WEIGHTS)
     prefix = f"{name}."
     return {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
 
@@ -392,7 +460,14 @@ def save_spec(spec: TeamSpec, path: Path) -> None:
 
 
 def load_spec(path: Path) -> TeamSpec:
-    return spec_from_dict(json.loads(path.read_text()))
+    data = read_json(path, "team spec")
+    try:
+        return spec_from_dict(data)
+    except (KeyError, TypeError, ValueError, AttributeError) as error:
+        raise CheckpointError(
+            f"team spec {path} does not describe a team ({type(error).__name__}: {error}); the trainer writes it: "
+            "restore it from a copy of the run or train again"
+        ) from error
 
 
 def _write_atomic(path: Path, text: str) -> None:

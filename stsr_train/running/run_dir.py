@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from stsr_train.running.checkpoint import (
     find_checkpoint,
     load_checkpoint,
     load_spec,
+    read_json,
 )
 
 __all__ = ["VERSIONS", "LoadedRun", "latest_model_version", "load_run", "scenario_to_play"]
@@ -91,7 +91,10 @@ def latest_model_version(run: Path) -> Path | None:
     pointer = run / VERSIONS / LATEST
     if not pointer.exists():
         return None
-    directory: Path = run / VERSIONS / str(json.loads(pointer.read_text())["dir"])
+    record = read_json(pointer, "model-version pointer")
+    if not isinstance(record, dict) or "dir" not in record:
+        raise RetrainError(f"{pointer} has no field 'dir'; delete it to fall back to the latest checkpoint")
+    directory: Path = run / VERSIONS / str(record["dir"])
     if not (directory / WEIGHTS).exists():
         raise RetrainError(
             f"{pointer} names {directory.name!r}, which lacks {WEIGHTS}; delete {pointer} to fall back "

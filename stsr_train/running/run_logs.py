@@ -7,7 +7,9 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["EVAL_COLUMNS", "TRAIN_COLUMNS", "CsvLog", "plot_learning_curves", "read_csv"]
+from stsr_train.errors import CheckpointError
+
+__all__ = ["EVAL_COLUMNS", "TRAIN_COLUMNS", "CsvLog", "check_log", "plot_learning_curves", "read_csv"]
 
 TRAIN_COLUMNS = (
     "env_step",
@@ -65,7 +67,7 @@ class CsvLog:
             with path.open("w", newline="") as f:
                 csv.writer(f).writerow(self.columns)
         else:
-            kept = [row for row in read_csv(path) if float(row["env_step"]) <= resume_step]
+            kept = [row for row in read_csv(path) if _row_step(row, path) <= resume_step]
             with path.open("w", newline="") as f:
                 writer = csv.DictWriter(f, fieldnames=self.columns)
                 writer.writeheader()
@@ -83,6 +85,25 @@ def _fmt(value: float | int | str) -> str:
     if isinstance(value, float):
         return "" if math.isnan(value) else f"{value:.6g}"
     return str(value)
+
+
+def _row_step(row: dict[str, str], path: Path) -> float:
+    """A log row's env step; a row without one means a damaged log, refused before anything is rewritten."""
+    try:
+        return float(row["env_step"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise CheckpointError(
+            f"{path} has a row without a readable env_step ({dict(row)!r}); the log is damaged and resuming would "
+            "rewrite it: repair or remove that row (or the file, losing its history) and resume again"
+        ) from error
+
+
+def check_log(path: Path) -> None:
+    """Raise the CheckpointError a resume's `CsvLog` would for a damaged log (a row without env_step), before the
+    resume writes anything; a missing log is fine (it is started afresh)."""
+    if path.exists():
+        for row in read_csv(path):
+            _row_step(row, path)
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:

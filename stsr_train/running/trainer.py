@@ -41,6 +41,7 @@ from stsr_train.running.checkpoint import (
     BestEvaluation,
     CheckpointWriter,
     best_checkpoint,
+    check_checkpoint,
     checkpoint_step,
     drop_replay,
     latest_checkpoint,
@@ -53,7 +54,7 @@ from stsr_train.running.checkpoint import (
 )
 from stsr_train.running.collapse import COLLAPSE_HIGH, COLLAPSE_LOW, Collapse, is_collapsed
 from stsr_train.running.rollout import run_episodes
-from stsr_train.running.run_logs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, plot_learning_curves
+from stsr_train.running.run_logs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, check_log, plot_learning_curves
 
 __all__ = ["EvalResult", "TrainResult", "evaluate_learner", "train"]
 
@@ -154,6 +155,10 @@ def train(config: TrainConfig, env_factory: Callable[[int], TeamEnv] | None = No
     checkpoints = run_dir / "checkpoints"
     resume_dir = latest_checkpoint(checkpoints) if checkpoints.exists() else None
     if resume_dir is not None:
+        # a damaged checkpoint or log is named before anything of the run is rewritten
+        check_checkpoint(resume_dir)
+        check_log(run_dir / "metrics.csv")
+        check_log(run_dir / "eval.csv")
         _check_resumable(config, run_dir)
         finished = _finished_run(config, run_dir, resume_dir)
         if finished is not None:

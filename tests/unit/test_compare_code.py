@@ -42,3 +42,22 @@ def test_freezing_twice_reuses_the_snapshot(tmp_path: Path) -> None:
     assert first == second
     assert (first.path / "stsr_train" / "marker.py").read_text() == "VALUE = 1\n"
     assert json.loads((first.path / "SNAPSHOT.json").read_text())["digest"] == first.digest
+
+
+def test_a_snapshot_takes_numbas_compiled_kernels_along_unhashed(tmp_path: Path) -> None:
+    """The runs of a sweep load the kernels the checkout compiled (numba checks each against its source's mtime)."""
+    root, out = tmp_path / "repo", tmp_path / "out"
+    _tree(root, 1)
+    digest = code_digest(root)
+    cache = root / "stsr_train" / "__pycache__"
+    cache.mkdir()
+    (cache / "marker.step-3.py311.nbi").write_bytes(b"index")
+    (cache / "marker.step-3.py311.1.nbc").write_bytes(b"kernel")
+    (cache / "marker.cpython-311.pyc").write_bytes(b"bytecode")
+    assert code_digest(root) == digest, "compiled caches are derived: they do not change the code's digest"
+    snapshot = freeze_code(root, out)
+    frozen = snapshot.path / "stsr_train"
+    assert (frozen / "__pycache__" / "marker.step-3.py311.nbi").read_bytes() == b"index"
+    assert (frozen / "__pycache__" / "marker.step-3.py311.1.nbc").read_bytes() == b"kernel"
+    assert not (frozen / "__pycache__" / "marker.cpython-311.pyc").exists()
+    assert (frozen / "marker.py").stat().st_mtime == (root / "stsr_train" / "marker.py").stat().st_mtime
