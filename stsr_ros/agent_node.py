@@ -195,11 +195,25 @@ class AgentNode(LifecycleNode):
 
     # --- lifecycle ------------------------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            return self._configure(state)
+        except Exception as error:  # rclpy's lifecycle would swallow it silently: say what failed, stay unconfigured
+            self.get_logger().error(f"configure failed ({type(error).__name__}: {error}); the node stays unconfigured")
+            return TransitionCallbackReturn.FAILURE
+
+    def _configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         policy_dir = str(self.get_parameter("policy").value)
         self.agent_id = self.resolved_agent_id()
         agent_type = str(self.get_parameter("agent_type").value)
         if not self.agent_id:
             self.get_logger().error("no agent_id: set -p agent_id:=<name> or run the node in the robot's namespace")
+            return TransitionCallbackReturn.FAILURE
+        if self.resolve_topic_name(topics.DIAGNOSTICS) == topics.STANDARD_DIAGNOSTICS:
+            self.get_logger().error(
+                f"the node runs in the root namespace, where its own counters topic {topics.DIAGNOSTICS!r} would be "
+                f"{topics.STANDARD_DIAGNOSTICS}, the standard diagnostic_msgs/DiagnosticArray topic every robot "
+                f"publishes; run it in the robot's namespace: -r __ns:=/{self.agent_id}"
+            )
             return TransitionCallbackReturn.FAILURE
         # The topics first: DDS discovery of them (in its own threads) then overlaps with loading numpy and the policy.
         self._action_publisher = self.create_lifecycle_publisher(AgentAction, topics.ACTION, ACTION_QOS)

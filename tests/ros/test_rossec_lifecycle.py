@@ -23,6 +23,7 @@ import torch
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from stsr_msgs.msg import AgentAction, AgentObservation
 
@@ -318,3 +319,43 @@ def test_someone_elses_requests_cannot_spend_the_team_launchers_restarts(
     time.sleep(1.0)  # a death would be seen by the launcher's next poll (0.1 s)
     assert "exited with code" not in team.stderr(), team.output()
     assert "restart" not in team.stderr()
+
+
+def test_an_agent_in_the_root_namespace_is_refused_with_why_not_silently(
+    ros_context: rclpy.Context, export_dir: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """In the root namespace the agent's own counters topic would be /diagnostics, the standard DiagnosticArray
+    topic: creating it raised RCLError inside configure, which rclpy's lifecycle swallowed, so `autostart` exited 2
+    with no line at all. Now configure says why and the node stays unconfigured."""
+    overrides = [
+        Parameter("policy", value=str(export_dir)),
+        Parameter("agent_id", value=ROBOT),
+        Parameter("autostart", value=False),
+        Parameter("backend", value="numpy"),
+    ]
+    node = AgentNode(context=ros_context, namespace="/", parameter_overrides=overrides)
+    try:
+        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+        assert _state(node) == State.PRIMARY_STATE_UNCONFIGURED
+    finally:
+        node.destroy_node()
+    logged = capfd.readouterr()
+    assert f"run it in the robot's namespace: -r __ns:=/{ROBOT}" in logged.out + logged.err
+
+
+def test_an_exception_inside_configure_is_logged_and_leaves_the_node_unconfigured(
+    ros_context: rclpy.Context, export_dir: Path, capfd: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    node = _agent(ros_context, export_dir)
+
+    def refuse(*_args: object, **_kwargs: object) -> None:
+        raise RuntimeError("middleware refused the endpoint")
+
+    monkeypatch.setattr(node, "create_lifecycle_publisher", refuse)
+    try:
+        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+        assert _state(node) == State.PRIMARY_STATE_UNCONFIGURED
+    finally:
+        node.destroy_node()
+    logged = capfd.readouterr()
+    assert "configure failed (RuntimeError: middleware refused the endpoint)" in logged.out + logged.err
