@@ -8,6 +8,12 @@ that same episode have arrived with consecutive steps (a simulator that really j
 off for many episodes, keeps sending; a single rogue packet does not). Until then each such observation is dropped and
 counted ``implausible_episode``. A writer that keeps sending a plausible stream can still steer a robot: that needs
 access control on the topic (SROS2, docs/DEPLOYMENT.md).
+
+The first episode a robot sees has nothing to be compared with, so it is adopted at once (a robot may join a run at
+any episode). If that was a rogue packet, the real stream then looks stale; so while the adopted episode is
+*unconfirmed* (no observation of its next step has followed), an older episode seen on ``CONFIRMING_STEPS``
+consecutive steps replaces it (:meth:`EpisodeJumpGuard.confirms`): one packet ahead of the first real observation
+costs the robot two steps, not the run.
 """
 
 from __future__ import annotations
@@ -35,15 +41,20 @@ class EpisodeJumpGuard:
         """Whether an observation of ``(episode, step)`` during episode ``current`` must be dropped for now."""
         if current is None or episode <= current + self.max_jump:
             return False
+        return not self.confirms(episode, step)
+
+    def confirms(self, episode: int, step: int) -> bool:
+        """Count an observation of a candidate episode; True (and the candidate forgotten) once ``CONFIRMING_STEPS``
+        of them have arrived with consecutive steps."""
         if self._candidate is not None and self._candidate[0] == episode and step == self._candidate[1] + 1:
             self._seen += 1
         else:
             self._seen = 1
         self._candidate = (episode, step)
         if self._seen < CONFIRMING_STEPS:
-            return True
+            return False
         self.reset()
-        return False
+        return True
 
     def reset(self) -> None:
         """Forget a candidate (its episode was adopted, or tracking starts again)."""

@@ -26,7 +26,8 @@ the current episode is a repeated or out-of-order step like any other. The one e
 observation topic has left (a simulator that exited), step 0 of a lower episode id is taken as a new simulator run
 and opens an episode. A forward jump of more than ``max_episode_jump`` episodes is counted ``implausible_episode``
 and dropped until 3 consecutive steps of that episode confirm it (``stsr_ros._episode_guard``), so one packet with
-episode id 2^64-1 cannot make the real episodes look stale.
+episode id 2^64-1 cannot make the real episodes look stale; and a first episode that nothing continued (a rogue packet
+that came before the first real observation) gives way to an older stream seen on 3 consecutive steps.
 
 Lifecycle requests that the current state does not offer (``configure`` to an active node) are answered
 ``success=False`` and logged, never a crash (``stsr_ros._lifecycle_guard``, the upstream rclpy fix applied here).
@@ -161,6 +162,8 @@ class AgentNode(LifecycleNode):
         declare_parameters(self, PARAMETERS)
         refuse_invalid_transitions(self)  # an invalid change_state request is answered, not a crash (rclpy PR 1319)
         self._episode_guard = EpisodeJumpGuard(max(int(self.get_parameter("max_episode_jump").value), 1))
+        self._episode_confirmed = False
+        """Whether an observation of the current episode's next step has followed the one that opened it."""
         if self.get_parameter("parameter_services").value:
             self._parameter_service = ParameterService(self)
         self.counters: Counter[str] = Counter({name: 0 for name in COUNTER_NAMES})
@@ -356,7 +359,15 @@ class AgentNode(LifecycleNode):
             return None
         episode_id, step = int(msg.episode_id), int(msg.step)
         new_run = self._writer_left and step == 0  # a simulator left and a run starts: ids may begin again
-        if self._episode_id is not None and episode_id < self._episode_id and not new_run:
+        if episode_id == self._episode_id and self._last_step is not None and step == self._last_step + 1:
+            self._episode_confirmed = True  # the adopted episode goes on: not one packet's
+        replaces_unconfirmed = (
+            self._episode_id is not None
+            and episode_id < self._episode_id
+            and not self._episode_confirmed
+            and self._episode_guard.confirms(episode_id, step)
+        )  # the episode adopted first was one (rogue) packet's and a real stream goes on below it (_episode_guard)
+        if self._episode_id is not None and episode_id < self._episode_id and not new_run and not replaces_unconfirmed:
             self._fault(
                 "stale_episode",
                 f"observation of episode {episode_id} (step {step}) arrived during episode {self._episode_id}; "
@@ -374,6 +385,7 @@ class AgentNode(LifecycleNode):
         if episode_id != self._episode_id:
             self._episode_guard.reset()
             self._episode_id, self._last_step, self._writer_left = episode_id, None, False
+            self._episode_confirmed = False
             self.counters["episodes"] += 1
             if self.runtime is not None:
                 self.runtime.reset()

@@ -180,8 +180,15 @@ class ReferenceModel:
         self.last_terminal = False
         self.counters: Counter[str] = Counter()
         self.far: tuple[int, int, int] | None = None
-        """A far-ahead (episode, step, times seen in a row) awaiting confirmation: a jump of more than 1000 episodes
-        is adopted on its third consecutive step."""
+        """A candidate (episode, step, times seen in a row) awaiting confirmation: a jump of more than 1000 episodes,
+        or an older episode below one nothing has continued, is adopted on its third consecutive step."""
+        self.confirmed = False
+        """Whether the current episode's next step has followed the observation that opened it."""
+
+    def _candidate_run(self, episode: int, step: int) -> int:
+        run = self.far[2] + 1 if self.far and self.far[0] == episode and step == self.far[1] + 1 else 1
+        self.far = (episode, step, run)
+        return run
 
     def expect(self, msg: AgentObservation) -> str:
         """'answer', 'repeat' (the previous answer again) or 'none'."""
@@ -190,17 +197,18 @@ class ReferenceModel:
             self.counters["foreign_observations"] += 1
             return "none"
         episode, step = int(msg.episode_id), int(msg.step)
+        if episode == self.episode and self.last_step is not None and step == self.last_step + 1:
+            self.confirmed = True
         if self.episode is not None and episode < self.episode:
-            self.counters["stale_episode"] += 1
-            return "none"
-        if self.episode is not None and episode > self.episode + 1000:
-            run = self.far[2] + 1 if self.far and self.far[0] == episode and step == self.far[1] + 1 else 1
-            self.far = (episode, step, run)
-            if run < 3:
-                self.counters["implausible_episode"] += 1
+            # an older stream replaces an episode nothing has continued yet, on its third consecutive step
+            if self.confirmed or self._candidate_run(episode, step) < 3:
+                self.counters["stale_episode"] += 1
                 return "none"
+        elif self.episode is not None and episode > self.episode + 1000 and self._candidate_run(episode, step) < 3:
+            self.counters["implausible_episode"] += 1
+            return "none"
         if episode != self.episode:
-            self.episode, self.last_step, self.far = episode, None, None
+            self.episode, self.last_step, self.far, self.confirmed = episode, None, None, False
             self.counters["episodes"] += 1
         elif self.last_step is not None and step == self.last_step:
             self.counters["repeated_steps"] += 1

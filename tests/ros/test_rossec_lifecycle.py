@@ -286,6 +286,32 @@ def test_one_packet_with_the_largest_episode_id_does_not_silence_the_robot(
         node.destroy_node()
 
 
+@pytest.mark.parametrize("rogue", [(2**64 - 1, 2**32 - 1), (7, 0)])
+def test_a_rogue_packet_before_the_first_real_observation_costs_two_steps_not_the_run(
+    ros_context: rclpy.Context, export_dir: Path, rogue: tuple[int, int]
+) -> None:
+    """Failed before: the first episode seen is adopted at once (nothing to compare it with), so a rogue packet that
+    came first made every real observation stale until the simulator passed its id. Now the real stream below an
+    unconfirmed first episode replaces it after 3 consecutive steps."""
+    node = _agent(ros_context, export_dir)
+    try:
+        node.trigger_configure()
+        node.trigger_activate()
+        assert node.handle_observation(_observation(*rogue)) is not None  # adopted: it is the first thing seen
+        answers = [node.handle_observation(_observation(0, step)) for step in range(20)]
+        assert [answer is not None for answer in answers] == [False, False] + [True] * 18
+        assert [answer.episode_id for answer in answers[2:] if answer is not None] == [0] * 18
+        assert node.counters["stale_episode"] == 2
+        # A confirmed episode is not replaced: a late stream of an older episode stays stale.
+        assert node.handle_observation(_observation(1, 0)) is not None  # the next episode opens, unconfirmed
+        assert node.handle_observation(_observation(1, 1)) is not None  # episode 1 confirmed
+        stale = [node.handle_observation(_observation(0, step)) for step in range(20, 25)]
+        assert stale == [None] * 5
+        assert node.counters["stale_episode"] == 7
+    finally:
+        node.destroy_node()
+
+
 def test_someone_elses_requests_cannot_spend_the_team_launchers_restarts(
     processes: Processes, manager: Manager, export_dir: Path
 ) -> None:
