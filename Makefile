@@ -92,7 +92,10 @@ pytest: install
 test-fast: install
 	$(TEST_ENV) $(PY) -m pytest $(PYTEST_PARALLEL) -m "not slow" tests/unit
 
-test: lint typecheck pytest
+# mypy (one process, ~1 min cold) runs beside pytest's workers: it fills their start-up and waiting gaps instead of
+# adding its minute to the wall clock. Either failing fails `make test`.
+test: lint
+	$(MAKE) --no-print-directory -j2 typecheck pytest
 
 clean:
 	rm -rf $(VENV)
