@@ -31,10 +31,13 @@ MSGS_INPUTS := $(wildcard msg_schemas/msg/*.msg) msg_schemas/CMakeLists.txt msg_
 # Every test and local run of ROS nodes keeps DDS discovery on loopback. pytest collects the tiers under tests/
 # (unit, ros, smoke, fuzz; tests/helpers holds shared helpers), which the markers `ros`, `smoke` and `fuzz` select.
 TEST_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-# Parallel test workers (pytest-xdist), one per core of a 2-core machine. A test file stays on one worker (loadfile):
-# its module fixtures are built once, and a ROS test takes its own DDS domain (tests/conftest.py locks it across
-# processes), so workers never share one. PYTEST_WORKERS=0 runs in this process.
-PYTEST_WORKERS ?= 2
+# Parallel test workers (pytest-xdist): three on a 2-core machine, because the ROS tier waits on discovery and
+# process start-up (measured 2026-12-21: 7 ROS test files on 2 workers used 0.70 of a core for 191 s while the
+# 2-core VM also ran two trainings, which would have left each CPU-bound worker 0.5), so a third worker fills those
+# gaps. A test file stays on one worker (loadfile): its module fixtures are built once, and a ROS test takes its own
+# DDS domain (tests/conftest.py locks it across processes), so workers never share one. PYTEST_WORKERS=0 runs in this
+# process.
+PYTEST_WORKERS ?= 3
 PYTEST_PARALLEL := -n $(PYTEST_WORKERS) --dist loadfile
 
 .PHONY: help install run test test-fast lint typecheck pytest clean
@@ -90,7 +93,7 @@ pytest: install
 	$(TEST_ENV) $(PY) -m pytest $(PYTEST_PARALLEL) tests
 
 test-fast: install
-	$(TEST_ENV) $(PY) -m pytest $(PYTEST_PARALLEL) -m "not slow" tests/unit
+	$(TEST_ENV) $(PY) -m pytest -n 2 --dist loadfile -m "not slow" tests/unit
 
 # mypy (one process, ~1 min cold) runs beside pytest's workers: it fills their start-up and waiting gaps instead of
 # adding its minute to the wall clock. Either failing fails `make test`.
