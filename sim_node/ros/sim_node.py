@@ -53,6 +53,10 @@ from stsr_ros.topics import ACTION, EPISODE, MARKERS, OBSERVATION, robot_topic
 __all__ = ["RunSummary", "SimNode", "SimNodeConflictError", "SimNodeParameterError", "main"]
 
 _LOG_THROTTLE_S = 5.0
+SOLE_SIMULATOR_CHECK_S = 0.5
+"""How often (wall seconds) a running simulator checks that it is still the only simulator writing /episode: a second
+one that another host started at the same instant (the domain lock is per host) is seen within this plus DDS
+discovery, and stops the run."""
 
 
 class SimNodeParameterError(SimError, ValueError):
@@ -140,6 +144,7 @@ class SimNode(Node):
                 for agent in self.spec.agent_names
             ]
         self._foreign_logged_at = -math.inf
+        self._next_sole_check = -math.inf
         self._episode_publisher = self.create_publisher(EpisodeStatus, EPISODE, EPISODE_QOS)
         self._pending: dict[str, AgentAction] = {}
         self._awaited: tuple[int, int] = (-1, -1)  # (episode_id, step) whose actions are being collected
@@ -219,6 +224,32 @@ class SimNode(Node):
             counts[robot_topic(agent, OBSERVATION)] = self.count_publishers(robot_topic(agent, OBSERVATION)) - 1
             counts[robot_topic(agent, ACTION)] = self.count_publishers(robot_topic(agent, ACTION)) - 1
         return {topic: count + 1 for topic, count in counts.items() if count > 0}
+
+    def other_simulators(self) -> int:
+        """How many other simulators write /episode: writers of it from a node with this node's name (``sim``).
+
+        Only a simulator writes /episode. A writer there under another name (or on a robot's topics) is left to the
+        checks that already meet it (a rogue node can steer a robot without SROS2, docs/DEPLOYMENT.md): stopping the
+        run for any writer would let any node on the domain stop a team by creating one.
+        """
+        name = self.get_name()
+        return sum(info.node_name == name for info in self.get_publishers_info_by_topic(EPISODE)) - 1
+
+    def check_sole_simulator(self, episode_id: int, step: int) -> None:
+        """Raise SimNodeConflictError if another simulator writes /episode (checked while running, at most every
+        ``SOLE_SIMULATOR_CHECK_S``): two teams started at the same instant on two hosts of one domain pass the start
+        check and the per-host lock together, and would answer each other's robots."""
+        now = time.monotonic()
+        if now < self._next_sole_check:
+            return
+        self._next_sole_check = now + SOLE_SIMULATOR_CHECK_S
+        others = self.other_simulators()
+        if others > 0:
+            raise SimNodeConflictError(
+                f"{others} other simulator(s) write {EPISODE} (seen at episode {episode_id} step {step}): "
+                f"two teams run in ROS_DOMAIN_ID={self.context.get_domain_id()}, whose robots would answer both; the "
+                "run stops here. Give each team its own ROS_DOMAIN_ID"
+            )
 
     def wait_for_agents(self) -> bool:
         """Spin until every robot's agent and the expected recorders are connected, or ``start_timeout_s``.
@@ -331,6 +362,7 @@ class SimNode(Node):
             self._awaited = (episode_id, step)
             started = time.monotonic()
             self._publish_observations(episode_id, step, reward, terminated, truncated)
+            self.check_sole_simulator(episode_id, step)
             if terminated or truncated:
                 break
             self._collect_actions(started + timeout)
