@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from stsr_train.errors import ConfigError
-from stsr_train.typed_data import Rule, build_dataclass, choice_error, field_errors, rule
+from stsr_train.typed_data import Rule, build_dataclass, choice_error, field_errors, read_json, rule
 
 if TYPE_CHECKING:
     import torch
@@ -512,15 +512,7 @@ def load_config(path: Path) -> TrainConfig:
     """A run's config.json. A run written before reward scaling and input normalisation existed (no
     `normalization` section) is read with them off, which is how it was trained; one written before the type
     bottleneck (no `forward_model.decoder_inputs`) with the leaky forward model and no type probe, likewise."""
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError as error:
-        raise ConfigError(f"run config {path} is missing; is {path.parent} a run directory?") from error
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ConfigError(
-            f"run config {path} is damaged ({type(error).__name__}: {error}); the trainer writes it, so restore it "
-            "from a copy of the run or train again"
-        ) from error
+    data = read_json(path, "run config")
     if not isinstance(data, dict):
         raise ConfigError(f"run config {path} holds {type(data).__name__}, not a JSON object of config fields")
     forward_model = data.get("forward_model") if isinstance(data, dict) else None

@@ -8,17 +8,34 @@ reads and names unknown and missing fields; ``field_errors`` checks a dataclass 
 from __future__ import annotations
 
 import dataclasses
+import json
 import types
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
 from stsr_train.errors import ConfigError
 
-__all__ = ["FLATTEN", "Rule", "build_dataclass", "choice_error", "field_errors", "rule", "type_error"]
+__all__ = ["FLATTEN", "Rule", "build_dataclass", "choice_error", "field_errors", "read_json", "rule", "type_error"]
 
 D = TypeVar("D")
+
+
+def read_json(path: Path, what: str, error: type[Exception] = ConfigError) -> Any:
+    """The JSON document of a file the project wrote, or ``error`` naming the file and what is wrong with it
+    (missing, unreadable, not UTF-8 JSON): the one reader of run-directory and config JSON files."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError as missing:
+        raise error(f"{what} {path} is missing; the run directory is incomplete") from missing
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as damaged:
+        raise error(
+            f"{what} {path} is damaged ({type(damaged).__name__}: {damaged}); the trainer writes it, so restore it "
+            "from a copy of the run or train again"
+        ) from damaged
+
 
 FLATTEN: dict[str, bool] = {"flatten": True}
 """Field metadata of a nested dataclass whose fields are named without its own name in front (``seed``, not

@@ -18,7 +18,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import pytest
 
@@ -64,6 +64,19 @@ def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[RosDomain]:
             lock.close()
         return
     pytest.fail(f"all ROS domain ids {_DOMAIN_IDS!r} are held by other tests; lock files in {str(_LOCK_DIR)!r}")
+
+
+@pytest.fixture
+def ros_context(ros_domain: RosDomain) -> Iterator[Any]:
+    """An rclpy context of the test's own (in-process nodes) on its domain, shut down after the test."""
+    from stsr_ros._rclpy import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        rclpy.shutdown(context=context)
 
 
 @pytest.fixture(autouse=True)

@@ -37,6 +37,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from stsr_ros.contract import TeamSpec
+from stsr_train import typed_data
 from stsr_train.errors import CheckpointError
 
 __all__ = [
@@ -259,16 +260,8 @@ def _prune_best(checkpoint_root: Path, keep: set[str]) -> None:
 
 def read_json(path: Path, what: str) -> Any:
     """The JSON document of a run-directory file the trainer wrote, or a CheckpointError naming the file and what is
-    wrong with it (missing, unreadable, not JSON): the one reader of run-directory JSON files."""
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError as error:
-        raise CheckpointError(f"{what} {path} is missing; the run directory is incomplete") from error
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise CheckpointError(
-            f"{what} {path} is damaged ({type(error).__name__}: {error}); the trainer writes it, so restore it from a "
-            "copy of the run or train again"
-        ) from error
+    wrong with it (missing, unreadable, not JSON)."""
+    return typed_data.read_json(path, what, CheckpointError)
 
 
 def _field(record: Any, key: str, path: Path) -> Any:

@@ -19,7 +19,6 @@ import resource
 import sys
 import time
 from collections import Counter
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -43,7 +42,7 @@ from stsr_train.method.networks import AgentNetwork
 from stsr_train.robots.export import export_type_policies
 
 if TYPE_CHECKING:
-    from conftest import Processes, RosDomain
+    from conftest import Processes
 
 pytestmark = pytest.mark.fuzz
 
@@ -268,16 +267,6 @@ def _rss_mb() -> float:
     """This process's resident memory."""
     with Path("/proc/self/statm").open() as statm:
         return int(statm.read().split()[1]) * resource.getpagesize() / 2**20
-
-
-@pytest.fixture
-def ros_context(ros_domain: RosDomain) -> Iterator[rclpy.Context]:
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    try:
-        yield context
-    finally:
-        rclpy.shutdown(context=context)
 
 
 def _active_node(context: rclpy.Context, export_dir: Path) -> AgentNode:

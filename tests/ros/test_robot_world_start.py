@@ -8,7 +8,6 @@ subscriptions match late no longer misses step 0 (the race that made test_robot_
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 from stsr_ros._rclpy import rclpy
@@ -25,20 +24,10 @@ from stsr_ros import topics
 from stsr_ros.qos import COMMAND_QOS, ROBOT_STATE_QOS
 
 if TYPE_CHECKING:
-    from conftest import RosDomain
+    pass
 
 SCENARIO = "1s1z_vs_1z"
 STATE_ROLES = ((topics.ODOMETRY, Odometry), (topics.BATTERY, BatteryState), (topics.JOINT_STATES, JointState))
-
-
-@pytest.fixture
-def ros_context(ros_domain: RosDomain) -> Iterator[rclpy.Context]:
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    try:
-        yield context
-    finally:
-        rclpy.shutdown(context=context)
 
 
 def _settle(executor: SingleThreadedExecutor, sim: SimNode, expected: list[str], timeout_s: float = 20.0) -> list[str]:

@@ -35,7 +35,7 @@ from stsr_train.method.networks import AgentNetwork
 from stsr_train.robots.export import export_type_policies
 
 if TYPE_CHECKING:
-    from conftest import Processes, RosDomain, StartedProcess
+    from conftest import Processes, StartedProcess
 
 pytestmark = pytest.mark.ros
 
@@ -180,17 +180,7 @@ def test_invalid_transition_requests_to_an_active_agent_are_refused_and_it_keeps
 # --- in process: every transition from every state ----------------------------------------------------------------
 
 
-@pytest.fixture
-def ros_context(ros_domain: RosDomain) -> Iterator[rclpy.Context]:
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    try:
-        yield context
-    finally:
-        rclpy.shutdown(context=context)
-
-
-def _agent(context: rclpy.Context, export_dir: Path, **parameters: object) -> AgentNode:
+def _agent(context: rclpy.Context, export_dir: Path, namespace: str = f"/{ROBOT}", **parameters: object) -> AgentNode:
     overrides = [
         Parameter("policy", value=str(export_dir)),
         Parameter("agent_id", value=ROBOT),
@@ -199,7 +189,7 @@ def _agent(context: rclpy.Context, export_dir: Path, **parameters: object) -> Ag
         Parameter("log_throttle_s", value=3600.0),
     ]
     overrides += [Parameter(name, value=value) for name, value in parameters.items()]
-    return AgentNode(context=context, namespace=f"/{ROBOT}", parameter_overrides=overrides)
+    return AgentNode(context=context, namespace=namespace, parameter_overrides=overrides)
 
 
 def _drive_to(node: AgentNode, state: int) -> None:
@@ -353,20 +343,8 @@ def test_an_agent_in_the_root_namespace_is_refused_with_why_not_silently(
     """In the root namespace the agent's own counters topic would be /diagnostics, the standard DiagnosticArray
     topic: creating it raised RCLError inside configure, which rclpy's lifecycle swallowed, so `autostart` exited 2
     with no line at all. Now configure says why and the node stays unconfigured."""
-    overrides = [
-        Parameter("policy", value=str(export_dir)),
-        Parameter("agent_id", value=ROBOT),
-        Parameter("autostart", value=False),
-        Parameter("backend", value="numpy"),
-    ]
-    node = AgentNode(context=ros_context, namespace="/", parameter_overrides=overrides)
-    try:
-        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
-        assert _state(node) == State.PRIMARY_STATE_UNCONFIGURED
-    finally:
-        node.destroy_node()
-    logged = capfd.readouterr()
-    assert f"run it in the robot's namespace: -r __ns:=/{ROBOT}" in logged.out + logged.err
+    logged = _configure_fails(_agent(ros_context, export_dir, namespace="/"), capfd)
+    assert f"run it in the robot's namespace: -r __ns:=/{ROBOT}" in logged
 
 
 def test_an_exception_inside_configure_is_logged_and_leaves_the_node_unconfigured(
@@ -378,10 +356,16 @@ def test_an_exception_inside_configure_is_logged_and_leaves_the_node_unconfigure
         raise RuntimeError("middleware refused the endpoint")
 
     monkeypatch.setattr(node, "create_lifecycle_publisher", refuse)
+    logged = _configure_fails(node, capfd)
+    assert "configure failed (RuntimeError: middleware refused the endpoint)" in logged
+
+
+def _configure_fails(node: AgentNode, capfd: pytest.CaptureFixture[str]) -> str:
+    """Configure ``node``, which must refuse and stay unconfigured; what it logged."""
     try:
         assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
         assert _state(node) == State.PRIMARY_STATE_UNCONFIGURED
     finally:
         node.destroy_node()
     logged = capfd.readouterr()
-    assert "configure failed (RuntimeError: middleware refused the endpoint)" in logged.out + logged.err
+    return logged.out + logged.err

@@ -11,7 +11,6 @@ team by creating a writer.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 from stsr_ros._rclpy import rclpy
@@ -26,19 +25,9 @@ from stsr_ros import topics
 from stsr_ros.qos import ACTION_QOS, EPISODE_QOS, OBSERVATION_QOS
 
 if TYPE_CHECKING:
-    from conftest import RosDomain
+    pass
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture
-def ros_context(ros_domain: RosDomain) -> Iterator[rclpy.Context]:
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    try:
-        yield context
-    finally:
-        rclpy.shutdown(context=context)
 
 
 def _spin_until(executor: SingleThreadedExecutor, done: object, timeout_s: float = 20.0) -> bool:

@@ -16,30 +16,11 @@ from pathlib import Path
 import pytest
 
 from stsr_train.cli import main
+from tests.helpers.tiny_run import TINY_1S1Z
 
 pytestmark = pytest.mark.smoke
 
-TINY = [
-    "--scenario",
-    "1s1z_vs_1z",
-    "--num-worlds",
-    "4",
-    "--eval-interval-steps",
-    "300",
-    "--eval-episodes",
-    "2",
-    "--checkpoint-interval-steps",
-    "300",
-    "--no-progress",
-    "--learner.batch-size",
-    "4",
-    "--forward-model.pretrain-episodes",
-    "4",
-    "--forward-model.pretrain-updates",
-    "2",
-    "--budget-steps",
-    "400",
-]
+TINY = [*TINY_1S1Z, "--budget-steps", "400"]
 
 
 @pytest.fixture(scope="module")

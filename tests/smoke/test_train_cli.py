@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers.tiny_run import SMALL_LEARNER
+
 pytestmark = pytest.mark.smoke
 
 TINY = [
@@ -115,13 +117,7 @@ def test_eval_transfer_plot_and_represent(tmp_path: Path) -> None:
         "100000",
         "--eval-episodes",
         "2",
-        "--no-progress",
-        "--learner.batch-size",
-        "4",
-        "--forward-model.pretrain-episodes",
-        "4",
-        "--forward-model.pretrain-updates",
-        "2",
+        *SMALL_LEARNER,
         "--run-dir",
         str(run_dir),
     )

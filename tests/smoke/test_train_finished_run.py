@@ -10,28 +10,11 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers.tiny_run import TINY_1S1Z
+
 pytestmark = pytest.mark.smoke
 
-TINY = [
-    "train",
-    "--scenario",
-    "1s1z_vs_1z",
-    "--num-worlds",
-    "4",
-    "--eval-interval-steps",
-    "300",
-    "--eval-episodes",
-    "2",
-    "--checkpoint-interval-steps",
-    "300",
-    "--no-progress",
-    "--learner.batch-size",
-    "4",
-    "--forward-model.pretrain-episodes",
-    "4",
-    "--forward-model.pretrain-updates",
-    "2",
-]
+TINY = ["train", *TINY_1S1Z]
 
 
 def _train(run_dir: Path, budget: int) -> subprocess.CompletedProcess[str]:
