@@ -233,7 +233,7 @@ class SimNode(Node):
         run for any writer would let any node on the domain stop a team by creating one.
         """
         name = self.get_name()
-        return sum(info.node_name == name for info in self.get_publishers_info_by_topic(EPISODE)) - 1
+        return int(sum(info.node_name == name for info in self.get_publishers_info_by_topic(EPISODE))) - 1
 
     def check_sole_simulator(self, episode_id: int, step: int) -> None:
         """Raise SimNodeConflictError if another simulator writes /episode (checked while running, at most every
