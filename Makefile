@@ -89,8 +89,9 @@ lint: install
 typecheck: install
 	$(VENV)/bin/mypy sim_node stsr_train stsr_ros lab bench
 
+# The 25 slowest tests end the report: where the suite's time goes, for whoever makes it faster.
 pytest: install
-	$(TEST_ENV) $(PY) -m pytest $(PYTEST_PARALLEL) tests
+	$(TEST_ENV) $(PY) -m pytest $(PYTEST_PARALLEL) --durations=25 tests
 
 test-fast: install
 	$(TEST_ENV) $(PY) -m pytest -n 2 --dist loadfile -m "not slow" tests/unit
