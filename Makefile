@@ -31,13 +31,13 @@ MSGS_INPUTS := $(wildcard msg_schemas/msg/*.msg) msg_schemas/CMakeLists.txt msg_
 # Every test and local run of ROS nodes keeps DDS discovery on loopback. pytest collects the tiers under tests/
 # (unit, ros, smoke, fuzz; tests/helpers holds shared helpers), which the markers `ros`, `smoke` and `fuzz` select.
 TEST_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-# Parallel test workers (pytest-xdist): three on a 2-core machine, because the ROS tier waits on discovery and
-# process start-up (measured 2026-12-21: 7 ROS test files on 2 workers used 0.70 of a core for 191 s while the
-# 2-core VM also ran two trainings, which would have left each CPU-bound worker 0.5), so a third worker fills those
-# gaps. A test file stays on one worker (loadfile): its module fixtures are built once, and a ROS test takes its own
-# DDS domain (tests/conftest.py locks it across processes), so workers never share one. PYTEST_WORKERS=0 runs in this
-# process.
-PYTEST_WORKERS ?= 3
+# Parallel test workers (pytest-xdist), one per core of a 2-core machine. A test file stays on one worker (loadfile):
+# its module fixtures are built once, and a ROS test takes its own DDS domain (tests/conftest.py locks it across
+# processes), so workers never share one. PYTEST_WORKERS=0 runs in this process. Three workers were tried on
+# 2026-12-21 (the ROS tier waits on discovery: 7 ROS files on 2 workers used 0.70 of a core where CPU-bound ones
+# would take 1.0, under load): idle fresh clones then took pytest 10 min 9 s and 10 min 24 s for 739 tests, against
+# 9 min 43 s for 670 tests on 2 workers the session before, the same time per test; not kept.
+PYTEST_WORKERS ?= 2
 PYTEST_PARALLEL := -n $(PYTEST_WORKERS) --dist loadfile
 
 .PHONY: help install run test test-fast lint typecheck pytest clean
