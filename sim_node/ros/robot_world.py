@@ -71,22 +71,15 @@ class RobotWorld:
         self.twist_subscriptions: list[Subscription] = []
         self.target_subscriptions: list[Subscription] = []
         for agent in self.agents:
-            self.twist_subscriptions.append(
-                node.create_subscription(
-                    Twist,
-                    topics.robot_topic(agent, topics.CMD_VEL),
-                    functools.partial(self._on_twist, agent),
-                    COMMAND_QOS,
+            for message_type, role, callback, kept in (
+                (Twist, topics.CMD_VEL, self._on_twist, self.twist_subscriptions),
+                (PoseStamped, topics.TARGET_POSE, self._on_target, self.target_subscriptions),
+            ):
+                kept.append(
+                    node.create_subscription(
+                        message_type, topics.robot_topic(agent, role), functools.partial(callback, agent), COMMAND_QOS
+                    )
                 )
-            )
-            self.target_subscriptions.append(
-                node.create_subscription(
-                    PoseStamped,
-                    topics.robot_topic(agent, topics.TARGET_POSE),
-                    functools.partial(self._on_target, agent),
-                    COMMAND_QOS,
-                )
-            )
         self.unmatched_targets = 0
         """Target poses that named no target slot of the robot (taken as stop, then refused or kept by the core)."""
         self._step: tuple[int, int] = (-1, -1)

@@ -283,10 +283,14 @@ def _tensors(path: Path) -> dict[str, torch.Tensor]:
     except FileNotFoundError as error:
         raise CheckpointError(f"checkpoint weights {path} are missing; the run directory is incomplete") from error
     except Exception as error:  # safetensors raises its own SafetensorError (and OSError) for a damaged file
-        raise CheckpointError(
-            f"checkpoint weights {path} cannot be read ({error}); the file is damaged: use another checkpoint "
-            "(--step N of the run's checkpoints/step_*) or restore the run from a copy"
-        ) from error
+        raise _damaged_weights(path, error) from error
+
+
+def _damaged_weights(path: Path, error: Exception) -> CheckpointError:
+    return CheckpointError(
+        f"checkpoint weights {path} cannot be read ({error}); the file is damaged: use another checkpoint "
+        "(--step N of the run's checkpoints/step_*) or restore the run from a copy"
+    )
 
 
 def best_checkpoint(checkpoint_root: Path) -> tuple[Path, BestEvaluation] | None:
@@ -388,10 +392,7 @@ def check_checkpoint(directory: Path) -> None:
         with safe_open(str(directory / WEIGHTS), framework="pt", device="cpu") as weights:
             weights.keys()
     except Exception as error:  # safetensors raises its own SafetensorError (and OSError) for a damaged file
-        raise CheckpointError(
-            f"checkpoint weights {directory / WEIGHTS} cannot be read ({error}); the file is damaged: use another "
-            "checkpoint (--step N of the run's checkpoints/step_*) or restore the run from a copy"
-        ) from error
+        raise _damaged_weights(directory / WEIGHTS, error) from error
 
 
 def load_checkpoint(
