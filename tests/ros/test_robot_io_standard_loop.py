@@ -37,10 +37,12 @@ if TYPE_CHECKING:
 pytestmark = pytest.mark.ros
 
 LISTENER = """
-import json, sys
+import json, sys, time
 from stsr_ros._rclpy import rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from stsr_msgs.msg import AgentObservation
+from stsr_msgs.msg import AgentAction, AgentObservation, EpisodeStatus
+from stsr_ros.qos import ACTION_QOS, EPISODE_QOS
+from stsr_ros.topics import ACTION, EPISODE, OBSERVATION, robot_topic
 rclpy.init()
 node = rclpy.node.Node("observation_listener")
 out = open(sys.argv[1], "w")
@@ -50,11 +52,22 @@ def keep(msg):
     record = {"agent": msg.agent_id, "episode": msg.episode_id, "step": msg.step}
     record.update(observation=[float(v) for v in msg.observation], mask=[bool(v) for v in msg.action_mask])
     out.write(json.dumps(record) + "\\n")
+# A recorder's subscriptions (every robot's observation and action, /episode): the simulator started with
+# recorders:=1 waits for them before step 0.
+topics = [robot_topic(agent, OBSERVATION) for agent in sys.argv[2:]]
+for topic in topics:
+    node.create_subscription(AgentObservation, topic, keep, qos)
 for agent in sys.argv[2:]:
-    node.create_subscription(AgentObservation, f"/{agent}/observation", keep, qos)
+    node.create_subscription(AgentAction, robot_topic(agent, ACTION), lambda msg: None, ACTION_QOS)
+node.create_subscription(EpisodeStatus, EPISODE, lambda msg: None, EPISODE_QOS)
 print("listening", flush=True)
+matched = False
 try:
-    rclpy.spin(node)
+    while rclpy.ok():
+        rclpy.spin_once(node, timeout_sec=0.05)
+        if not matched and all(node.count_publishers(topic) for topic in topics):
+            matched = True
+            print("matched", flush=True)
 except KeyboardInterrupt:
     pass
 out.close()
@@ -96,6 +109,8 @@ def _play(
             argv += ["-p", "observation_provider:=skirmish", "-p", f"world_file:={world_file}"]
             argv += ["-p", "publish_provided_observation:=true", "-p", "observation_timeout_s:=30.0"]
         processes.start(f"agent-{interface}-{agent}", argv)
+    if interface == "standard":  # the agents write the observations: the listener has seen every writer before step 0
+        listener.wait_for_output("matched", 120.0)
     sim = processes.start(
         f"sim-{interface}",
         [
@@ -113,6 +128,8 @@ def _play(
             "step_timeout_s:=20.0",
             "-p",
             "start_timeout_s:=180.0",
+            "-p",
+            f"recorders:={1 if interface == 'stsr' else 0}",
             "-p",
             f"interface:={interface}",
             "-p",
@@ -161,19 +178,20 @@ def test_the_standard_interface_loop_equals_the_stsr_loop(
     assert [line for line in std_trace if line.get("done")] == [line for line in ours_trace if line.get("done")]
     assert all(not step["missing"] for step in steps), "a robot missed a step: the comparison would be void"
     assert len({a for step in steps for a in step["actions"].values()}) > 2, "the team barely acts"
-    # Every step each robot acted on (the final observation of an episode owes no action and is left out). The
-    # listener is a late joiner on a volatile topic: on a loaded machine its match with a writer can come after the
-    # first steps of episode 0, so only those may be absent; every step from its first received one on must be there.
+    # Every step each robot acted on (the final observation of an episode owes no action and is left out). In the
+    # stsr loop the listener is a recorder the simulator waits for (recorders:=1), so it receives every step. In the
+    # standard loop the agents write the observations and nothing waits for the listener's match with each of them
+    # (the test waits until it has seen every writer): only the first steps of episode 0 may be absent, and every
+    # step from its first received one on must be there.
     compared = 0
     for step in steps:
         for agent in step["actions"]:
             key = (agent, step["episode"], step["step"])
-            for name, received in (("stsr", ours_obs), ("standard", std_obs)):
-                if key not in received:
-                    first = min((s for a, e, s in received if a == agent and e == 0), default=None)
-                    joined_late = step["episode"] == 0 and first is not None and step["step"] < first
-                    assert joined_late, f"observation {key} of the {name} loop was not received by the listener"
-            if key not in ours_obs or key not in std_obs:
+            assert key in ours_obs, f"observation {key} of the stsr loop was not received by the listener"
+            if key not in std_obs:
+                first = min((s for a, e, s in std_obs if a == agent and e == 0), default=None)
+                joined_late = step["episode"] == 0 and first is not None and step["step"] < first
+                assert joined_late, f"observation {key} of the standard loop was not received by the listener"
                 continue
             np.testing.assert_allclose(std_obs[key]["observation"], ours_obs[key]["observation"], atol=1e-6)
             assert std_obs[key]["mask"] == ours_obs[key]["mask"], key
