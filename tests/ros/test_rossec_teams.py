@@ -35,12 +35,14 @@ LOCK_ROUNDS = 20
 TEAM_ROUNDS = int(os.environ.get("STSR_TWO_TEAMS_ROUNDS", "2"))
 SCENARIO = "1s1z_vs_1z"
 
-# Waits for the start file, then takes the lock at once and holds it for a second.
+# Says it is polling, waits for the start file, then takes the lock at once and holds it until the release file
+# exists (the test writes it once the other taker has exited: the loser always tries while the lock is held).
 LOCK_TAKER = """
 import os, sys, time
 from pathlib import Path
 from stsr_ros.domain_lock import DomainBusyError, hold_domain_lock
-go = Path(sys.argv[1])
+go, release = Path(sys.argv[1]), Path(sys.argv[2])
+print("READY", flush=True)
 while not go.exists():
     time.sleep(0.001)
 try:
@@ -49,7 +51,9 @@ except DomainBusyError as error:
     print("BUSY", error, flush=True)
     sys.exit(3)
 print("HELD", flush=True)
-time.sleep(1.5)
+deadline = time.monotonic() + 60.0
+while not release.exists() and time.monotonic() < deadline:
+    time.sleep(0.01)
 """
 
 
@@ -74,13 +78,16 @@ def test_of_two_processes_released_at_once_exactly_one_holds_the_lock(
     processes: Processes, lock_env: dict[str, str], tmp_path: Path
 ) -> None:
     for round_ in range(LOCK_ROUNDS):
-        go = tmp_path / f"go-{round_}"
-        takers = [
-            processes.start(f"taker-{round_}-{i}", [sys.executable, "-c", LOCK_TAKER, str(go)], env=lock_env)
-            for i in range(2)
-        ]
-        time.sleep(0.3)  # both interpreters up and polling
+        go, release = tmp_path / f"go-{round_}", tmp_path / f"release-{round_}"
+        argv = [sys.executable, "-c", LOCK_TAKER, str(go), str(release)]
+        takers = [processes.start(f"taker-{round_}-{i}", argv, env=lock_env) for i in range(2)]
+        for taker in takers:
+            taker.wait_for_output("READY", 60.0)  # both interpreters up and polling
         go.touch()
+        deadline = time.monotonic() + 60.0
+        while all(taker.popen.poll() is None for taker in takers) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        release.touch()  # one has exited (the loser, or a winner that failed): the other may go
         codes = sorted(taker.wait(60.0) for taker in takers)
         assert codes == [0, 3], [t.output() for t in takers]
         busy = next(t for t in takers if t.popen.returncode == 3).stdout()
