@@ -22,6 +22,8 @@ from typing import IO, Any
 
 import pytest
 
+from tests.helpers.built_once import built_once
+
 # Domain ids 1..100: inside the range every RMW accepts (0..101), 0 left to whatever else runs on the machine.
 _DOMAIN_IDS = range(1, 101)
 _LOCK_DIR = Path(tempfile.gettempdir()) / "stsr-test-ros-domains"
@@ -77,6 +79,36 @@ def ros_context(ros_domain: RosDomain) -> Iterator[Any]:
         yield context
     finally:
         rclpy.shutdown(context=context)
+
+
+UNTRAINED_EXPORT_SCENARIO = "1s1z_vs_1z"
+
+
+@pytest.fixture(scope="session")
+def export_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untrained network of 1s1z_vs_1z's types (seed 0, hidden size 16), exported as the trainer exports.
+
+    Built once per session and shared by every xdist worker (``built_once``): read-only, copy it to change it.
+    """
+    return built_once(tmp_path_factory, "untrained-export", _untrained_export) / "export"
+
+
+def _untrained_export(folder: Path) -> None:
+    import torch
+
+    from sim_node.core import SkirmishCore
+    from stsr_train.config import NetworkConfig
+    from stsr_train.method.networks import AgentNetwork
+    from stsr_train.robots.export import export_type_policies
+
+    spec = SkirmishCore(UNTRAINED_EXPORT_SCENARIO, num_worlds=1).spec
+    torch.manual_seed(0)
+    network = AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=16)).eval()
+    policies = {t.name: network.type_policy(t.name) for t in spec.types}
+    (folder / "export").mkdir()
+    export_type_policies(
+        policies, spec, 16, folder / "export", source_run="r", source_step=0, scenario=UNTRAINED_EXPORT_SCENARIO
+    )
 
 
 @pytest.fixture(autouse=True)

@@ -36,9 +36,11 @@ def robot_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (project,) = wheels.glob("stsr-*.whl")
     (messages,) = wheels.glob("stsr_msgs_interfaces-*.whl")
     env_dir = root / "venv"
-    venv.create(env_dir, with_pip=True)
+    venv.create(env_dir)  # no pip of its own: this venv's pip installs into it (--python), skipping ensurepip
     python = env_dir / "bin" / "python"
-    done = _run([str(python), "-m", "pip", "install", "-q", f"{project}[ros]", str(messages)], root, timeout=1200)
+    # --no-compile: bytecode is written on first import instead (what is installed is the same).
+    install = [sys.executable, "-m", "pip", "--python", str(python), "install", "-q", "--no-compile"]
+    done = _run([*install, f"{project}[ros]", str(messages)], root, timeout=1200)
     if done.returncode != 0 and "Could not find a version" in done.stderr:
         pytest.skip(f"the ROS wheels are not reachable from here (PyPI): {done.stderr.strip()[-300:]}")
     assert done.returncode == 0, done.stderr[-3000:]

@@ -18,15 +18,10 @@ from stsr_ros._rclpy import rclpy
 
 import numpy as np
 import pytest
-import torch
 from rclpy.executors import SingleThreadedExecutor
 from stsr_msgs.msg import AgentAction, AgentDiagnostics, AgentObservation
 
-from sim_node.core import SkirmishCore
 from stsr_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS, OBSERVATION_QOS
-from stsr_train.config import NetworkConfig
-from stsr_train.method.networks import AgentNetwork
-from stsr_train.robots.export import export_type_policies
 
 if TYPE_CHECKING:
     from conftest import Processes, StartedProcess
@@ -35,16 +30,6 @@ pytestmark = pytest.mark.ros
 
 ROBOT = "zealot_0"
 OBS_SIZE, N_ACTIONS, STOP = 62, 9, 1
-
-
-@pytest.fixture(scope="module")
-def export_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    spec = SkirmishCore("1s1z_vs_1z", num_worlds=1).spec
-    torch.manual_seed(0)
-    network = AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=16)).eval()
-    policies = {t.name: network.type_policy(t.name) for t in spec.types}
-    out = tmp_path_factory.mktemp("export")
-    return export_type_policies(policies, spec, 16, out, source_run="r", source_step=0, scenario="1s1z_vs_1z")
 
 
 class Probe:

@@ -14,12 +14,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pytest
-import torch
-
-from sim_node.core import SkirmishCore
-from stsr_train.config import NetworkConfig
-from stsr_train.method.networks import AgentNetwork
-from stsr_train.robots.export import export_type_policies
 
 if TYPE_CHECKING:
     from conftest import Processes, StartedProcess
@@ -27,16 +21,6 @@ if TYPE_CHECKING:
 pytestmark = pytest.mark.ros
 
 SCENARIO = "1s1z_vs_1z"
-
-
-@pytest.fixture(scope="module")
-def export_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    spec = SkirmishCore(SCENARIO, num_worlds=1).spec
-    torch.manual_seed(0)
-    network = AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=16)).eval()
-    policies = {t.name: network.type_policy(t.name) for t in spec.types}
-    out = tmp_path_factory.mktemp("export")
-    return export_type_policies(policies, spec, 16, out, source_run="r", source_step=0, scenario=SCENARIO)
 
 
 def _agent_pids(team: StartedProcess) -> dict[str, list[int]]:

@@ -32,15 +32,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
-import torch
 
 from sim_node.core import SkirmishCore
 from stsr_ros.bags import TeamBag
 from stsr_ros.bags.reader import open_reader
 from stsr_ros.dds import bound_environment, write_profile
-from stsr_train.config import NetworkConfig
-from stsr_train.method.networks import AgentNetwork
-from stsr_train.robots.export import export_type_policies
 
 if TYPE_CHECKING:
     from conftest import Processes, RosDomain
@@ -157,16 +153,6 @@ def link() -> Iterator[Link]:
     finally:
         for namespace in (created.sim_ns, created.agents_ns):  # deleting a namespace deletes its veth end and rules
             subprocess.run(["ip", "netns", "del", namespace], capture_output=True, timeout=20, check=False)
-
-
-@pytest.fixture(scope="module")
-def export_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    spec = SkirmishCore(SCENARIO, num_worlds=1).spec
-    torch.manual_seed(0)
-    network = AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=16)).eval()
-    policies = {t.name: network.type_policy(t.name) for t in spec.types}
-    out = tmp_path_factory.mktemp("export")
-    return export_type_policies(policies, spec, 16, out, source_run="r", source_step=0, scenario=SCENARIO)
 
 
 def _trace(path: Path) -> list[dict[str, object]]:

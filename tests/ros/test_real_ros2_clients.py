@@ -23,13 +23,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pytest
-import torch
 
-from sim_node.core import SkirmishCore
 from stsr_ros._params import ParameterSpec
-from stsr_train.config import NetworkConfig
-from stsr_train.method.networks import AgentNetwork
-from stsr_train.robots.export import export_type_policies
 
 if TYPE_CHECKING:
     from conftest import Processes, StartedProcess
@@ -105,17 +100,6 @@ def _write_ros2service_api(target: Path) -> None:
     api.mkdir(parents=True)
     (target / "ros2service" / "__init__.py").write_text("")
     (api / "__init__.py").write_text(_ROS2SERVICE_API)
-
-
-@pytest.fixture(scope="module")
-def export_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A tiny exported policy (an untrained network of the scenario's types, exported as the trainer exports)."""
-    spec = SkirmishCore(SCENARIO, num_worlds=1).spec
-    torch.manual_seed(0)
-    network = AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=16)).eval()
-    policies = {t.name: network.type_policy(t.name) for t in spec.types}
-    out = tmp_path_factory.mktemp("export")
-    return export_type_policies(policies, spec, 16, out, source_run="r", source_step=0, scenario=SCENARIO)
 
 
 def _run(ros2_cli: Ros2Cli, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:

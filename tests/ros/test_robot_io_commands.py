@@ -135,11 +135,13 @@ def test_commands_follow_each_step_and_the_base_stops_on_timeout_and_deactivate(
         world.publish_step(step)
         assert world.spin_until(lambda s=step: len(world.poses) == s + 1 and len(world.twists) == s + 1, 60.0)
         assert (world.poses[-1].header.stamp.sec, world.poses[-1].header.stamp.nanosec) == (0, step)
-    answered_at = time.monotonic()
-    # No more observations: one zero twist after observation_timeout_s, no target pose.
+    # No more observations: one zero twist after observation_timeout_s (0.5 s), no target pose. Both times are when
+    # this process received the twists; the agent measures from when it sent the last answer, so only a delivery
+    # jitter (under 0.1 s) separates the two clocks: a base stopped early would show well under 0.4 s.
+    answered_at = world.twists[-1][0]
     assert world.spin_until(lambda: len(world.twists) == 6, 30.0)
     stopped_at, zero = world.twists[-1]
-    assert stopped_at - answered_at >= 0.5
+    assert stopped_at - answered_at >= 0.4
     assert (zero.linear.x, zero.linear.y, zero.angular.z) == (0.0, 0.0, 0.0)
     assert len(world.poses) == 5
     # Deactivated mid-run: the base gets a zero twist at once, and later observations are not answered.

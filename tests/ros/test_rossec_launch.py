@@ -41,14 +41,13 @@ from test_real_ros2_clients import (  # the shared ros2-clients fixtures of this
     _agent_pid,
     _sim_report,
     _text,
-    export_dir,
     ros2_cli,
 )
 
 if TYPE_CHECKING:
     from conftest import Processes, StartedProcess
 
-__all__ = ["export_dir", "ros2_cli"]  # fixtures imported for this module
+__all__ = ["ros2_cli"]  # fixture imported for this module
 
 pytestmark = pytest.mark.ros
 

@@ -19,7 +19,6 @@ from stsr_ros._rclpy import rclpy
 
 import numpy as np
 import pytest
-import torch
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.executors import SingleThreadedExecutor
@@ -27,12 +26,8 @@ from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from stsr_msgs.msg import AgentAction, AgentObservation
 
-from sim_node.core import SkirmishCore
 from stsr_ros.agent_node import AgentNode
 from stsr_ros.qos import ACTION_QOS, OBSERVATION_QOS
-from stsr_train.config import NetworkConfig
-from stsr_train.method.networks import AgentNetwork
-from stsr_train.robots.export import export_type_policies
 
 if TYPE_CHECKING:
     from conftest import Processes, StartedProcess
@@ -50,16 +45,6 @@ PRIMARY_STATES = {
 # Every transition id lifecycle_msgs defines (including the error and destroy ones), ids nobody defines, and labels.
 TRANSITION_IDS = (0, 1, 2, 3, 4, 5, 6, 7, 10, 11, 12, 13, 14, 20, 21, 42, 99, 255)
 TRANSITION_LABELS = ("configure", "cleanup", "activate", "deactivate", "shutdown", "transition_success", "bogus")
-
-
-@pytest.fixture(scope="module")
-def export_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    spec = SkirmishCore("1s1z_vs_1z", num_worlds=1).spec
-    torch.manual_seed(0)
-    network = AgentNetwork(spec, "type", True, NetworkConfig(hidden_size=16)).eval()
-    policies = {t.name: network.type_policy(t.name) for t in spec.types}
-    out = tmp_path_factory.mktemp("export")
-    return export_type_policies(policies, spec, 16, out, source_run="r", source_step=0, scenario="1s1z_vs_1z")
 
 
 def _observation(episode: int, step: int) -> AgentObservation:
