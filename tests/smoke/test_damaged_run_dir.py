@@ -8,14 +8,13 @@ a resume: each exits 2 with a message naming the file, and the damaged file is l
 from __future__ import annotations
 
 import shutil
-import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 from stsr_train.cli import main
+from tests.helpers.cli import run_stsr_train
 from tests.helpers.tiny_run import TINY_1S1Z
 
 pytestmark = pytest.mark.smoke
@@ -26,13 +25,7 @@ TINY = [*TINY_1S1Z, "--budget-steps", "400"]
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     run = tmp_path_factory.mktemp("damaged") / "run"
-    done = subprocess.run(
-        [sys.executable, "-m", "stsr_train", "train", *TINY, "--run-dir", str(run)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
+    done = run_stsr_train("train", *TINY, "--run-dir", str(run))
     assert done.returncode == 0, done.stderr[-3000:]
     return run
 

@@ -4,31 +4,17 @@ lowers the held-out prediction error on the variant; bad bags leave no model ver
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 from safetensors.torch import load_file
 
 from tests.helpers.bag_rollouts import write_rollout_bag
+from tests.helpers.cli import run_stsr_train
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = "1s1z_vs_1z"
 pytestmark = pytest.mark.smoke
-
-
-def cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "stsr_train", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        env=dict(os.environ, PYTHONPATH=str(ROOT)),
-        timeout=600,
-        check=False,
-    )
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +59,7 @@ def test_retraining_on_variant_bags_lowers_held_out_error(trained: Path, tmp_pat
     bags = [tmp_path / f"bag{i}" for i in range(2)]
     for index, bag in enumerate(bags):
         write_rollout_bag(bag, variant, episodes=12, seed=100 * index, storage=("mcap", "sqlite3")[index])
-    result = cli(
+    result = run_stsr_train(
         "retrain-model",
         "--run",
         str(trained),
@@ -115,7 +101,7 @@ def test_retraining_on_variant_bags_lowers_held_out_error(trained: Path, tmp_pat
         == weights["forward_model.shared_layer.weight"]
     ).all()
 
-    replay = cli("bag-report", str(bags[0]), "--run", str(trained), "--scenario", f"{BASE}_variant")
+    replay = run_stsr_train("bag-report", str(bags[0]), "--run", str(trained), "--scenario", f"{BASE}_variant")
     assert replay.returncode == 0, replay.stderr
     assert "episodes 12 (+0 incomplete)" in replay.stdout
 
@@ -126,7 +112,7 @@ def test_bags_from_another_scenario_write_nothing(trained: Path, tmp_path: Path)
     before = (
         sorted(p.name for p in (trained / "model_versions").glob("*")) if (trained / "model_versions").exists() else []
     )
-    result = cli("retrain-model", "--run", str(trained), "--bags", str(bag), "--epochs", "1")
+    result = run_stsr_train("retrain-model", "--run", str(trained), "--bags", str(bag), "--epochs", "1")
     assert result.returncode == 2
     assert f"topic '/episode', field 'scenario': '{BASE}_variant' where '{BASE}' is expected" in result.stderr
     after = (
@@ -140,7 +126,9 @@ def test_a_team_deployed_with_export_best_is_retrained_and_compared_from_that_ch
 ) -> None:
     bag = tmp_path / "bag"
     write_rollout_bag(bag, ROOT / "sim_node" / "scenarios" / f"{BASE}.json", episodes=4, seed=7)
-    result = cli("retrain-model", "--run", str(trained), "--bags", str(bag), "--epochs", "1", "--base", "best")
+    result = run_stsr_train(
+        "retrain-model", "--run", str(trained), "--bags", str(bag), "--epochs", "1", "--base", "best"
+    )
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout.strip().splitlines()[-1])
     best = json.loads((trained / "checkpoints" / "best.json").read_text())
@@ -152,9 +140,9 @@ def test_a_team_deployed_with_export_best_is_retrained_and_compared_from_that_ch
     assert mixer
     assert all((weights[k] == base[k]).all() for k in mixer)  # untouched by retraining: the best checkpoint's own
 
-    compared = cli("bag-report", str(bag), "--compare", str(trained), "--best")
+    compared = run_stsr_train("bag-report", str(bag), "--compare", str(trained), "--best")
     assert compared.returncode == 0, compared.stderr
     assert f"offline evaluation of {trained / 'checkpoints' / best['dir']}" in compared.stdout
-    refused = cli("bag-report", str(bag), "--best")
+    refused = run_stsr_train("bag-report", str(bag), "--best")
     assert refused.returncode != 0
     assert "--best chooses the checkpoint --compare RUN evaluates" in refused.stderr

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from tests.helpers.cli import run_stsr_train
 from tests.helpers.tiny_run import SMALL_LEARNER
 
 pytestmark = pytest.mark.smoke
@@ -37,18 +35,6 @@ TINY = [
 ]
 
 
-def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.run(
-        [sys.executable, "-m", "stsr_train", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=env,
-        check=False,
-    )
-
-
 def _assert_run_dir(run_dir: Path) -> None:
     for name in ("config.json", "spec.json", "metrics.csv", "eval.csv", "final_eval.json", "learning_curve.png"):
         assert (run_dir / name).is_file(), name
@@ -61,7 +47,7 @@ def _assert_run_dir(run_dir: Path) -> None:
 @pytest.mark.parametrize("method", ["stsr", "qmix", "vdn", "iql", "independent"])
 def test_train_every_method(tmp_path: Path, method: str) -> None:
     run_dir = tmp_path / method
-    done = _cli("train", *TINY, "--method", method, "--run-dir", str(run_dir))
+    done = run_stsr_train("train", *TINY, "--method", method, "--run-dir", str(run_dir))
     assert done.returncode == 0, done.stderr[-3000:]
     _assert_run_dir(run_dir)
     assert "final greedy evaluation" in done.stdout
@@ -75,7 +61,7 @@ def test_train_every_method(tmp_path: Path, method: str) -> None:
 
 def test_all_ablations_together(tmp_path: Path) -> None:
     run_dir = tmp_path / "ablated"
-    done = _cli(
+    done = run_stsr_train(
         "train",
         *TINY,
         "--ablations",
@@ -93,10 +79,10 @@ def test_all_ablations_together(tmp_path: Path) -> None:
 
 def test_resume_after_interruption(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-    first = _cli("train", *TINY, "--run-dir", str(run_dir))
+    first = run_stsr_train("train", *TINY, "--run-dir", str(run_dir))
     assert first.returncode == 0, first.stderr[-3000:]
     longer = [*TINY[:2], "--budget-steps", "2400", *TINY[4:]]
-    second = _cli("train", *longer, "--run-dir", str(run_dir))
+    second = run_stsr_train("train", *longer, "--run-dir", str(run_dir))
     assert second.returncode == 0, second.stderr[-3000:]
     final = json.loads((run_dir / "final_eval.json").read_text())
     assert final["resumed_from"] >= 1200
@@ -105,7 +91,7 @@ def test_resume_after_interruption(tmp_path: Path) -> None:
 
 def test_eval_transfer_plot_and_represent(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-    trained = _cli(
+    trained = run_stsr_train(
         "train",
         "--scenario",
         "3s5z_vs_3s6z",
@@ -123,24 +109,26 @@ def test_eval_transfer_plot_and_represent(tmp_path: Path) -> None:
     )
     assert trained.returncode == 0, trained.stderr[-3000:]
     out = tmp_path / "transfer.json"
-    done = _cli("eval", str(run_dir), "--scenario", "4s5z_vs_4s6z", "--episodes", "2", "--out", str(out))
+    done = run_stsr_train("eval", str(run_dir), "--scenario", "4s5z_vs_4s6z", "--episodes", "2", "--out", str(out))
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(out.read_text())
     assert result["transfer"] is True
     assert result["team"] == {"stalker": 4, "zealot": 5}
     assert 0.0 <= result["win_rate"] <= 1.0
-    exported = _cli("export", str(run_dir), "--best", "--out", str(tmp_path / "export"))
+    exported = run_stsr_train("export", str(run_dir), "--best", "--out", str(tmp_path / "export"))
     assert exported.returncode == 0, exported.stderr[-3000:]
     best = json.loads((run_dir / "checkpoints" / "best.json").read_text())
     assert json.loads(exported.stdout)["best_eval"]["env_step"] == best["env_step"]
-    refused = _cli("eval", str(run_dir), "--best", "--step", str(best["env_step"]), "--episodes", "2")
+    refused = run_stsr_train("eval", str(run_dir), "--best", "--step", str(best["env_step"]), "--episodes", "2")
     assert refused.returncode != 0
     assert "name two checkpoints; give one of them" in refused.stderr
     assert "Traceback" not in refused.stderr
-    plotted = _cli("plot", str(run_dir), "--out", str(tmp_path / "curves.png"))
+    plotted = run_stsr_train("plot", str(run_dir), "--out", str(tmp_path / "curves.png"))
     assert plotted.returncode == 0, plotted.stderr[-3000:]
     assert (tmp_path / "curves.png").is_file()
-    represented = _cli("represent", "--run-dir", str(run_dir), "--episodes", "2", "--out", str(tmp_path / "rep"))
+    represented = run_stsr_train(
+        "represent", "--run-dir", str(run_dir), "--episodes", "2", "--out", str(tmp_path / "rep")
+    )
     assert represented.returncode == 0, represented.stderr[-3000:]
     report = json.loads((tmp_path / "rep" / "representation.json").read_text())
     assert -1.0 <= report["silhouette_rl"] <= 1.0
@@ -151,6 +139,8 @@ def test_eval_transfer_plot_and_represent(tmp_path: Path) -> None:
 
 
 def test_config_error_names_field_and_values(tmp_path: Path) -> None:
-    done = _cli("train", "--scenario", "1s1z_vs_1z", "--learner.td-lambda", "2", "--run-dir", str(tmp_path / "x"))
+    done = run_stsr_train(
+        "train", "--scenario", "1s1z_vs_1z", "--learner.td-lambda", "2", "--run-dir", str(tmp_path / "x")
+    )
     assert done.returncode == 2
     assert "learner.td_lambda=2.0 must lie in [0.0, 1.0]" in done.stderr

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from tests.helpers.cli import CliResult, run_stsr_train
 from tests.helpers.tiny_run import TINY_1S1Z
 
 pytestmark = pytest.mark.smoke
@@ -17,14 +16,8 @@ pytestmark = pytest.mark.smoke
 TINY = ["train", *TINY_1S1Z]
 
 
-def _train(run_dir: Path, budget: int) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "stsr_train", *TINY, "--budget-steps", str(budget), "--run-dir", str(run_dir)],
-        capture_output=True,
-        text=True,
-        timeout=240,
-        check=False,
-    )
+def _train(run_dir: Path, budget: int) -> CliResult:
+    return run_stsr_train(*TINY, "--budget-steps", str(budget), "--run-dir", str(run_dir))
 
 
 def _hashes(run_dir: Path) -> dict[str, str]:
