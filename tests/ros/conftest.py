@@ -2,20 +2,20 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from tests.helpers.built_once import built_once
+from tests.helpers.cli import run_stsr_train
 
 TINY_RUN_SCENARIO = "1s1z_vs_1z"
 
 
 @pytest.fixture(scope="session")
 def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """A real run of the real trainer CLI on a tiny budget, exported by the real export CLI: (run dir, export dir).
+    """A real run of the real trainer CLI on a tiny budget, exported by the real export CLI (both run in this
+    process, ``run_stsr_train``): (run dir, export dir).
 
     Shared by the session and its xdist workers (built once, ``built_once``), so a test that changes the run
     (retraining, re-exporting) works on a copy.
@@ -27,9 +27,6 @@ def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 def _train_and_export(folder: Path) -> None:
     run_dir = folder / "tiny"
     train = [
-        sys.executable,
-        "-m",
-        "stsr_train",
         "train",
         "--scenario",
         TINY_RUN_SCENARIO,
@@ -51,8 +48,7 @@ def _train_and_export(folder: Path) -> None:
         "--forward-model.pretrain-updates",
         "10",
     ]
-    done = subprocess.run(train, capture_output=True, text=True, timeout=300, check=False)
+    done = run_stsr_train(*train)
     assert done.returncode == 0, done.stdout + done.stderr
-    export = [sys.executable, "-m", "stsr_train", "export", str(run_dir), "--out", str(run_dir / "export")]
-    done = subprocess.run(export, capture_output=True, text=True, timeout=300, check=False)
+    done = run_stsr_train("export", str(run_dir), "--out", str(run_dir / "export"))
     assert done.returncode == 0, done.stdout + done.stderr

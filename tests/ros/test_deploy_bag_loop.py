@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import shutil
 import signal
-import subprocess
 import sys
 import time
 from collections import Counter
@@ -22,6 +21,7 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from stsr_ros.export_manifest import ExportManifest
+from tests.helpers.cli import CliResult, run_stsr_train
 
 if TYPE_CHECKING:
     from conftest import Processes, StartedProcess
@@ -35,9 +35,9 @@ EPISODES = 4
 BAG_NAME = "bag"
 
 
-def _cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
-    done = subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=timeout, check=False)
-    assert done.returncode == 0, f"{args[:3]} exited with {done.returncode}\n{done.stdout}\n{done.stderr}"
+def _cli(*args: str) -> CliResult:
+    done = run_stsr_train(*args)
+    assert done.returncode == 0, f"{args[:2]} exited with {done.returncode}\n{done.stdout}\n{done.stderr}"
     return done
 
 
@@ -104,7 +104,7 @@ def test_recorded_team_replays_retrains_and_exports_the_new_version(
     _assert_bag_holds_every_step(bag, before.agent_names, summary)
 
     replay_file = tmp_path / "replay.json"
-    _cli("-m", "stsr_train", "bag-report", str(bag), "--compare", str(run), "--json", str(replay_file))
+    _cli("bag-report", str(bag), "--compare", str(run), "--json", str(replay_file))
     replay = json.loads(replay_file.read_text())
     assert replay["bags"]["episodes"] == EPISODES
     assert (replay["bags"]["incomplete_episodes"], replay["bags"]["missing_actions"]) == (0, 0)
@@ -114,7 +114,7 @@ def test_recorded_team_replays_retrains_and_exports_the_new_version(
     assert sum(sum(a["counts"].values()) for a in replay["actions"].values()) == summary["agent_steps"]
     assert replay["offline"]["episodes"] == EPISODES
 
-    done = _cli("-m", "stsr_train", "retrain-model", "--run", str(run), "--bags", str(bag), "--epochs", "5")
+    done = _cli("retrain-model", "--run", str(run), "--bags", str(bag), "--epochs", "5")
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert result["holdout_team_steps"] > 0
     assert result["train_team_steps"] > 0
@@ -122,7 +122,7 @@ def test_recorded_team_replays_retrains_and_exports_the_new_version(
     version = json.loads((run / "model_versions" / "v0001" / "version.json").read_text())
     assert version["bags"] == [str(bag)]
 
-    done = _cli("-m", "stsr_train", "export", str(run))
+    done = _cli("export", str(run))
     assert json.loads(done.stdout.strip().splitlines()[-1])["model_version"] == "v0001"
     after = ExportManifest.read(run / "export")
     assert after.source_model_version == "v0001"

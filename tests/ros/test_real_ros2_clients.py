@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 import pytest
 
 from stsr_ros._params import ParameterSpec
+from tests.helpers.built_once import built_once
 
 if TYPE_CHECKING:
     from conftest import Processes, StartedProcess
@@ -65,7 +66,12 @@ def ros2_cli(tmp_path_factory: pytest.TempPathFactory) -> Ros2Cli:
             "the checkout) holds no install.sh; tests/unit/test_packaging_ros_run.py checks `ros2 run` resolution "
             "without them"
         )
-    target = tmp_path_factory.mktemp("ros2-clients")
+    # Installed once per session and shared by every xdist worker (several modules use it).
+    target = built_once(tmp_path_factory, "ros2-clients", lambda into: _install_ros2_clients(folder, into))
+    return Ros2Cli(target / "bin" / "ros2")
+
+
+def _install_ros2_clients(folder: Path, target: Path) -> None:
     done = subprocess.run(
         ["bash", str(folder / "install.sh"), sys.executable, str(target)],
         capture_output=True,
@@ -76,7 +82,6 @@ def ros2_cli(tmp_path_factory: pytest.TempPathFactory) -> Ros2Cli:
     assert done.returncode == 0, done.stdout + done.stderr
     if not (target / "ros2service").exists():
         _write_ros2service_api(target)
-    return Ros2Cli(target / "bin" / "ros2")
 
 
 # ros2lifecycle imports one function of ros2service (`ros2 lifecycle get` lists the nodes that offer get_state), and

@@ -4,7 +4,6 @@ episode from them alone."""
 
 from __future__ import annotations
 
-import subprocess
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -16,6 +15,7 @@ from mcap_ros2.decoder import DecoderFactory
 from PIL import Image
 
 from stsr_ros.topics import MARKERS, MARKERS_TYPE
+from tests.helpers.cli import run_stsr_train
 
 if TYPE_CHECKING:
     from conftest import Processes
@@ -68,13 +68,7 @@ def test_a_recorded_bag_holds_the_world_markers_and_renders_from_them(
     )
 
     png = tmp_path / "episode.png"
-    done = subprocess.run(
-        [sys.executable, "-m", "stsr_train", "bag-report", str(bag), "--render", str(png), "--render-episode", "0"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
+    done = run_stsr_train("bag-report", str(bag), "--render", str(png), "--render-episode", "0")
     assert done.returncode == 0, done.stdout + done.stderr
     assert f"wrote {png}: episode 0" in done.stdout
     pixels = np.asarray(Image.open(png).convert("RGB")).reshape(-1, 3).astype(int)
