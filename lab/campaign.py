@@ -91,7 +91,7 @@ def running_here(job: Job) -> bool:
     return True
 
 
-def _progress(run_dir: Path) -> tuple[int, float]:
+def progress(run_dir: Path) -> tuple[int, float]:
     """(env step, wall seconds) of the last metrics.csv row of a run in progress ((0, 0.0) when it has none yet)."""
     try:
         with (run_dir / "metrics.csv").open(newline="") as f:
@@ -301,7 +301,7 @@ def campaign_status(grid: GridSpec, jobs: Sequence[Job], workers: int = 2) -> Ca
         state[job.job_id] = "running" if running else "left"
         if job.kind == "train" and job.run is not None:
             # A running run counts what it has left; an interrupted one starts again from zero.
-            step, wall_s = _progress(job.directory) if running else (0, 0.0)
+            step, wall_s = progress(job.directory) if running else (0, 0.0)
             remaining = job.run.scenario.budget_steps - step
             left.append((job.run.scenario.name, job.run.variant.name, float(max(0, remaining))))
             if step > 0 and wall_s > 0:

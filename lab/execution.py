@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Protocol, TextIO
 
 from lab.artefacts import store
-from lab.campaign import RUNNING_FILE, mark_running, steps_per_second
+from lab.campaign import RUNNING_FILE, mark_running, progress, steps_per_second
 from lab.code_snapshot import CodeSnapshot, git_state
 from lab.grid import CompareError, Job
 
@@ -368,8 +368,9 @@ class GridProgress:
 
     def eta_s(self) -> float | None:
         """Remaining seconds: each outstanding job's cost at the rate the campaign's ETA rule gives its group and
-        variant (``lab.campaign.steps_per_second``, from the jobs finished so far), less what a running job has
-        already run, spread over the workers."""
+        variant (``lab.campaign.steps_per_second``, from the jobs finished so far), spread over the workers. A
+        running training job owes the env steps its metrics.csv has not reached yet (a loaded machine slows it: its
+        elapsed time says nothing of how far it got); another running job its cost less what it has run."""
         timed = [(r.job_id, r.duration_s) for r in self.results.values() if r.status == "done"]
         timed += list(self._cached_s.items())
         finished = [
@@ -388,7 +389,11 @@ class GridProgress:
                 return None
             left = job.cost / rate
             if s == "running":
-                left = max(0.0, left - (now - self.started_at[job.job_id]))
+                done_steps = progress(job.directory)[0] if job.kind == "train" else 0
+                if done_steps > 0:
+                    left = max(0.0, job.cost - done_steps) / rate
+                else:
+                    left = max(0.0, left - (now - self.started_at[job.job_id]))
             remaining += left
         return remaining / max(1, self.workers)
 

@@ -126,6 +126,23 @@ def test_eta_uses_the_rate_of_finished_jobs() -> None:
     assert progress.eta_s() == pytest.approx((20.0 + 30.0) / 2)
 
 
+def test_a_running_training_job_owes_the_steps_its_metrics_have_not_reached(tmp_path: Path) -> None:
+    """Stop 32's campaign printed ETA 0:00:00 for 35 min: its runs, slowed by development beside them, had run longer
+    than their finished peers but were at 1.4M of 2M env steps."""
+    clock = iter([0.0] + [500.0] * 20)
+    jobs = [
+        Job("a", "train", ("x",), tmp_path / "a", (), cost=1000.0, cost_group="s"),
+        Job("b", "train", ("x",), tmp_path / "b", (), cost=1000.0, cost_group="s"),
+    ]
+    progress = GridProgress(jobs, workers=1, stream=io.StringIO(), clock=lambda: next(clock))
+    progress.record(JobResult("a", "done", 0, 10.0))  # 10 s per 1000 steps
+    progress.mark_running(jobs[1])  # started at t=500 s, read at t=500 s
+    assert progress.eta_s() == pytest.approx(10.0)  # no metrics yet: its cost less what it has run (nothing)
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "metrics.csv").write_text("env_step,wall_s\n100,400.0\n400,900.0\n")
+    assert progress.eta_s() == pytest.approx(6.0)  # 600 steps left at the finished rate
+
+
 @pytest.mark.slow  # starts a local Ray instance
 def test_ray_local_runs_the_same_jobs(tmp_path: Path) -> None:
     pytest.importorskip("ray")
