@@ -7,7 +7,8 @@ summarises the final test win rate (median [IQR] over seeds, ``lab.aggregate.sum
 than the reference on the final win rate by the verdict rule (``lab.verdict.beats``). Runs not committed yet are
 listed as missing, never guessed.
 
-    python -m lab.arms --scenario MMM2 --budget-steps 2000000 --out docs/RESULTS_STABILITY.md \\
+    python -m lab.arms --scenario MMM2 --methods stsr qmix --seeds 0 1 2 --budget-steps 2000000 \\
+        --out docs/RESULTS_STABILITY.md \\
         --arm "lr 1e-3, buffer 1000 (paper_2m)=experiments/campaigns/paper_2m/runs" \\
         --arm "lr 5e-4 (stability_lr)=experiments/campaigns/stability_lr/runs"
 
@@ -22,14 +23,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lab.aggregate import Stability, Summary, read_curve, stability, summarise
-from lab.grid import CompareError
+from lab.artefacts import is_complete
+from lab.grid import CompareError, run_path
 from lab.verdict import beats
 from stsr_train.running.collapse import COLLAPSE_HIGH, COLLAPSE_LOW
 
 __all__ = ["Arm", "ArmRuns", "arm_runs", "main", "page"]
-
-METHODS = ("stsr", "qmix")
-SEEDS = (0, 1, 2)
 
 
 @dataclass(frozen=True)
@@ -73,8 +72,8 @@ def parse_arm(text: str) -> Arm:
 def arm_runs(arm: Arm, scenario: str, method: str, seeds: Sequence[int], budget_steps: int) -> ArmRuns:
     per_seed: dict[int, Stability | None] = {}
     for seed in seeds:
-        run = arm.runs / scenario / method / f"seed{seed}"
-        if not (run / "COMPLETE.json").is_file():
+        run = run_path(arm.runs, scenario, method, seed)
+        if not is_complete(run):
             per_seed[seed] = None
             continue
         per_seed[seed] = stability(read_curve(run), "win_rate", budget_steps, high=COLLAPSE_HIGH, low=COLLAPSE_LOW)
@@ -102,7 +101,15 @@ def _seed_cell(seed: int, st: Stability | None) -> str:
     return f"seed {seed}: {100 * st.final:.0f} % (collapsed at {st.drop[0] / 1e6:.2f}M, {after})"
 
 
-def page(arms: Sequence[Arm], scenario: str, budget_steps: int, command: str) -> str:
+def page(
+    arms: Sequence[Arm],
+    *,
+    scenario: str,
+    methods: Sequence[str],
+    seeds: Sequence[int],
+    budget_steps: int,
+    command: str,
+) -> str:
     """The markdown page: one row per method and arm, then the collapse count over both methods per arm."""
     if not arms:
         raise CompareError("give at least one --arm (the first is the reference)")
@@ -118,10 +125,10 @@ def page(arms: Sequence[Arm], scenario: str, budget_steps: int, command: str) ->
         "| --- | --- | --- | --- | --- | --- |",
     ]
     totals: dict[str, tuple[int, int]] = {}
-    for method in METHODS:
-        reference = arm_runs(arms[0], scenario, method, SEEDS, budget_steps)
+    for method in methods:
+        reference = arm_runs(arms[0], scenario, method, seeds, budget_steps)
         for arm in arms:
-            runs = arm_runs(arm, scenario, method, SEEDS, budget_steps)
+            runs = arm_runs(arm, scenario, method, seeds, budget_steps)
             collapsed, finished = len(runs.collapsed), len(runs.finished)
             before = totals.get(arm.name, (0, 0))
             totals[arm.name] = (before[0] + collapsed, before[1] + finished)
@@ -139,6 +146,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m lab.arms", description=__doc__.split("\n\n")[0])
     parser.add_argument("--arm", action="append", required=True, help="NAME=RUNS_FOLDER; the first is the reference")
     parser.add_argument("--scenario", required=True)
+    parser.add_argument("--methods", nargs="+", required=True, help="the variants compared (stsr qmix)")
+    parser.add_argument("--seeds", nargs="+", type=int, required=True, help="the seeds every arm declares (0 1 2)")
     parser.add_argument("--budget-steps", type=int, required=True)
     parser.add_argument("--out", type=Path, help="write the page here (else print it)")
     args = parser.parse_args(argv)
@@ -146,11 +155,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--budget-steps {args.budget_steps}: give a positive number of env steps")
     command = "python -m lab.arms " + " ".join(
         [f'--arm "{a}"' for a in args.arm]
-        + [f"--scenario {args.scenario}", f"--budget-steps {args.budget_steps}"]
+        + [f"--scenario {args.scenario}", "--methods " + " ".join(args.methods)]
+        + ["--seeds " + " ".join(map(str, args.seeds)), f"--budget-steps {args.budget_steps}"]
         + ([f"--out {args.out}"] if args.out else [])
     )
     try:
-        text = page([parse_arm(a) for a in args.arm], args.scenario, args.budget_steps, command)
+        text = page(
+            [parse_arm(a) for a in args.arm],
+            scenario=args.scenario,
+            methods=args.methods,
+            seeds=args.seeds,
+            budget_steps=args.budget_steps,
+            command=command,
+        )
     except CompareError as error:
         parser.exit(2, f"error: {error}\n")
     if args.out is None:

@@ -502,8 +502,13 @@ def train_config(run: RunSpec, run_dir: Path, where: str = "grid") -> TrainConfi
     return config_from_args(scenario.train_args, values, prog=f"{where}: scenarios.{scenario.name}.train_args")
 
 
+def run_path(runs: Path, scenario: str, variant: str, seed: int) -> Path:
+    """Where a training run lives under a ``runs`` folder (a grid's scratch runs, a campaign's committed ones)."""
+    return runs / scenario / variant / f"seed{seed}"
+
+
 def run_directory(out: Path, run: RunSpec) -> Path:
-    return out / "runs" / run.scenario.name / run.variant.name / f"seed{run.seed}"
+    return run_path(out / "runs", run.scenario.name, run.variant.name, run.seed)
 
 
 def _in_campaign(grid: GridSpec, out: Path, jobs: list[Job], train_jobs: dict[str, Job]) -> list[Job]:

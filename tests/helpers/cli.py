@@ -31,10 +31,12 @@ def run_stsr_train(*args: str) -> CliResult:
         with redirect_stdout(out), redirect_stderr(err):
             try:
                 code = main(list(args))
-            except SystemExit as exit_:
-                code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
-                if not isinstance(exit_.code, int | None):
+            except SystemExit as exit_:  # argparse's --help and usage errors; a message exits 1, as Python does
+                if exit_.code is None or isinstance(exit_.code, int):
+                    code = exit_.code or 0
+                else:
                     print(exit_.code, file=err)
+                    code = 1
     finally:
         torch.set_num_threads(threads)
     return CliResult(code, out.getvalue(), err.getvalue())

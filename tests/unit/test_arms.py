@@ -9,6 +9,7 @@ import pytest
 
 from lab.arms import Arm, arm_runs, main, page
 
+REST = ["--scenario", "MMM2", "--methods", "stsr", "--seeds", "0", "--budget-steps"]
 HEADER = "env_step,episodes,wall_s,test_win_rate,test_return,test_episodes,eval_seed\n"
 
 
@@ -30,7 +31,14 @@ def test_collapses_finals_and_the_verdict_per_method(tmp_path: Path) -> None:
     stsr = arm_runs(Arm("a", arm), "MMM2", "stsr", (0, 1, 2), 300)
     assert stsr.collapsed == []
     assert arm_runs(Arm("r", reference), "MMM2", "stsr", (0, 1, 2), 300).collapsed == [0, 1, 2]
-    text = page([Arm("ref", reference), Arm("new", arm)], "MMM2", 300, "cmd")
+    text = page(
+        [Arm("ref", reference), Arm("new", arm)],
+        scenario="MMM2",
+        methods=("stsr", "qmix"),
+        seeds=(0, 1, 2),
+        budget_steps=300,
+        command="cmd",
+    )
     assert "| stsr | new | 0/3 | 85 [82, 88] | better (IQR above the reference's) |" in text
     assert "| qmix | new | 0/3 | 55 [52, 57] | tie (IQRs overlap) |" in text
     assert "ref: 3/6; new: 0/6" in text
@@ -42,19 +50,52 @@ def test_a_run_not_committed_is_named_and_defers_the_verdict(tmp_path: Path) -> 
         _run(tmp_path / "ref", "stsr", seed, [0.9])
     _run(tmp_path / "arm", "stsr", 0, [0.1])
     (tmp_path / "arm" / "MMM2" / "stsr" / "seed1").mkdir()  # running: no COMPLETE.json
-    text = page([Arm("ref", tmp_path / "ref"), Arm("new", tmp_path / "arm")], "MMM2", 100, "cmd")
+    text = page(
+        [Arm("ref", tmp_path / "ref"), Arm("new", tmp_path / "arm")],
+        scenario="MMM2",
+        methods=("stsr",),
+        seeds=(0, 1, 2),
+        budget_steps=100,
+        command="cmd",
+    )
     assert "seed 1: not committed, seed 2: not committed" in text
     assert "no verdict until every seed of both is committed" in text
 
 
 def test_bad_arguments_are_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exit_:
-        main(["--arm", "no-separator", "--scenario", "MMM2", "--budget-steps", "100"])
+        main(
+            [
+                "--arm",
+                "no-separator",
+                "--scenario",
+                "MMM2",
+                "--methods",
+                "stsr",
+                "--seeds",
+                "0",
+                "--budget-steps",
+                "100",
+            ]
+        )
     assert exit_.value.code == 2
     assert "give NAME=RUNS_FOLDER" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        main(["--arm", f"x={tmp_path / 'missing'}", "--scenario", "MMM2", "--budget-steps", "100"])
+        main(
+            [
+                "--arm",
+                f"x={tmp_path / 'missing'}",
+                "--scenario",
+                "MMM2",
+                "--methods",
+                "stsr",
+                "--seeds",
+                "0",
+                "--budget-steps",
+                "100",
+            ]
+        )
     assert "is not a folder" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        main(["--arm", f"x={tmp_path}", "--scenario", "MMM2", "--budget-steps", "0"])
+        main(["--arm", f"x={tmp_path}", *REST, "0"])
     assert "--budget-steps 0" in capsys.readouterr().err
